@@ -1,0 +1,105 @@
+"""The benchmark protocol (DESIGN §6): seeded blocks, the same episodes for every method.
+
+Each (method, block, episode) is an independent task with its own seeds, so results do not
+depend on how many worker processes run them or in which order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..config import BenchConfig, CurriculumConfig
+from ..controllers import make_controller
+from ..errors import InputError
+from ..parallel import parallel_map
+from ..rollout import run_episode
+from ..seeding import derive_seed
+from ..world.scenario import Scenario
+from ..world.sim import World
+from ..world.spawners import CurriculumSpawner
+from .metrics import EpisodeMetrics, block_row, episode_metrics
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One benchmark episode to run."""
+
+    method: str
+    block: str
+    index: int
+    bench: BenchConfig
+    options: dict[str, Any] = field(default_factory=dict)
+    scenario: Scenario | None = None
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """Rows (one per method and block) and every episode's metrics."""
+
+    rows: list[dict[str, Any]]
+    episodes: list[dict[str, Any]]
+
+
+def sample_goal(cfg: BenchConfig, block: str, index: int) -> np.ndarray:
+    """The seeded goal of episode ``index`` of ``block``: the default goal rotated about the start
+    by a uniform yaw and jittered in altitude."""
+    rng = np.random.default_rng(derive_seed(cfg.seed, block, index, "goal"))
+    start, goal = np.asarray(cfg.world.start), np.asarray(cfg.world.goal)
+    yaw = np.deg2rad(rng.uniform(-cfg.goals.yaw_deg, cfg.goals.yaw_deg))
+    d = goal - start
+    c, s = np.cos(yaw), np.sin(yaw)
+    rotated = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
+    return start + rotated + np.array([0.0, 0.0, rng.uniform(-cfg.goals.altitude_jitter, cfg.goals.altitude_jitter)])
+
+
+def run_task(task: EpisodeTask) -> EpisodeMetrics:
+    """Run one benchmark episode (in whatever process) and summarise it."""
+    cfg = task.bench
+    controller = make_controller(task.method, **task.options)
+    seed = derive_seed(cfg.seed, task.block, task.index)
+    sc = task.scenario
+    if sc is None:
+        spawner = CurriculumSpawner(CurriculumConfig(profile=task.block))
+        start, goal, fixed, steps = None, sample_goal(cfg, task.block, task.index), None, cfg.max_steps
+    else:
+        spawner = CurriculumSpawner(CurriculumConfig(profile=sc.spawner)) if sc.spawner else None
+        start, goal, fixed, steps = sc.start, sc.goal, sc.intruders, sc.steps or cfg.max_steps
+    world = World(cfg.world, 1, spawner)
+    rec = run_episode(world, controller, seed, steps, cfg.events, start=start, goal=goal, fixed=fixed)
+    return episode_metrics(rec, cfg.world.dt)
+
+
+def run_benchmark(methods: list[str], config: BenchConfig | None = None,
+                  options: dict[str, dict[str, Any]] | None = None, scenario: Scenario | None = None,
+                  progress: bool = True) -> BenchResult:
+    """Run every method on every block (or on one scenario) and build the result rows.
+
+    Args:
+        methods: method names (see :data:`era.controllers.CONTROLLERS`).
+        config: the protocol.
+        options: per-method keyword options for the controller factory.
+        scenario: run this encounter instead of the blocks.
+    """
+    cfg = config or BenchConfig()
+    if not methods:
+        raise InputError("methods: expected at least one method name")
+    for m in methods:
+        make_controller(m, **(options or {}).get(m, {}))  # fail fast on unknown names or options
+    blocks = [f"scenario:{scenario.name}"] if scenario else list(cfg.blocks)
+    if scenario is not None and scenario.intruders.kind.size > cfg.world.max_intruders:
+        raise InputError(f"intruders: {scenario.intruders.kind.size} exceed max_intruders = {cfg.world.max_intruders}")
+    tasks = [EpisodeTask(m, b, i, cfg, (options or {}).get(m, {}), scenario)
+             for b in blocks for m in methods for i in range(cfg.episodes)]
+    metrics = parallel_map(run_task, tasks, cfg.workers, desc="benchmark episodes", progress=progress)
+    rows, episodes = [], []
+    for b in blocks:
+        for m in methods:
+            eps = [e for t, e in zip(tasks, metrics) if t.block == b and t.method == m]
+            ctrl = make_controller(m, **(options or {}).get(m, {}))
+            rows.append(block_row(m, b, eps, bank_size=ctrl.bank_size))
+            episodes += [{"method": m, "difficulty": b, "index": i, **e.to_dict()} for i, e in enumerate(eps)]
+    return BenchResult(rows, episodes)
+

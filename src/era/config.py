@@ -1,0 +1,415 @@
+"""Every default of the project, in one place (DESIGN.md §1–6).
+
+Each config is a frozen dataclass; ``__post_init__`` refuses out-of-range values with a
+:class:`~era.errors.ConfigError` that names the field. Units: metres, seconds, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from .errors import ConfigError
+
+#: Intruder type codes ``c`` of the event vector.
+DRONE, BIRD, STATIC = 0, 1, 2
+INTRUDER_TYPES = {"drone": DRONE, "bird": BIRD, "static": STATIC}
+
+#: Per-step outcome codes.
+SAFE, WARNING, COLLISION = 0, 1, 2
+
+#: Hard ceiling on intruder slots per environment (the curriculum keeps at most 25 active).
+INTRUDER_CAP = 25
+
+EVENT_DIM = 13
+
+
+def _positive(cfg: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ConfigError(name, value, "a finite number > 0")
+
+
+def _non_negative(cfg: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ConfigError(name, value, "a finite number >= 0")
+
+
+def _range(cfg: Any, name: str, lo: float = 0.0, hi: float = math.inf, positive: bool = True) -> None:
+    value = getattr(cfg, name)
+    ok = (
+        isinstance(value, tuple)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+        and lo <= value[0] <= value[1] <= hi
+        and (not positive or value[0] > 0 or lo < 0)
+    )
+    if not ok:
+        raise ConfigError(name, value, f"a pair (low, high) with {lo} <= low <= high <= {hi}")
+
+
+def _vector3(cfg: Any, name: str) -> None:
+    value = getattr(cfg, name)
+    if not (
+        isinstance(value, tuple)
+        and len(value) == 3
+        and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+    ):
+        raise ConfigError(name, value, "three finite numbers")
+
+
+def _probabilities(cfg: Any, name: str, n: int) -> None:
+    value = getattr(cfg, name)
+    ok = (
+        isinstance(value, tuple)
+        and len(value) == n
+        and all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in value)
+        and abs(sum(value) - 1.0) < 1e-6
+    )
+    if not ok:
+        raise ConfigError(name, value, f"{n} non-negative probabilities summing to 1")
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The vectorised sphere world (DESIGN §1)."""
+
+    dt: float = 0.05
+    """Physics step (s)."""
+    start: tuple[float, float, float] = (0.0, 0.0, 1.5)
+    """Default ego start (m)."""
+    goal: tuple[float, float, float] = (50.0, 20.0, 5.0)
+    """Default goal (m)."""
+    ego_radius: float = 0.25
+    """Ego sphere radius (m)."""
+    v_max: float = 5.0
+    """Commanded speed is clipped to this norm (m/s)."""
+    a_max: float = 10.0
+    """Acceleration limit of the velocity-tracking ego (m/s^2)."""
+    intruder_radius: tuple[float, float, float] = (0.30, 0.15, 0.30)
+    """Radius of a drone, bird and static intruder (m), indexed by type code."""
+    goal_radius: float = 2.0
+    """The goal is reached when the ego centre is this close (m)."""
+    warning_distance: float = 1.0
+    """A step is a warning when the min surface distance is below this (m), the paper's Fig. 6 line."""
+    max_intruders: int = INTRUDER_CAP
+    """Intruder slots per environment."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "dt", "ego_radius", "v_max", "a_max", "goal_radius", "warning_distance")
+        _vector3(self, "start")
+        _vector3(self, "goal")
+        _vector3(self, "intruder_radius")
+        if min(self.intruder_radius) <= 0:
+            raise ConfigError("intruder_radius", self.intruder_radius, "three radii > 0")
+        if not (isinstance(self.max_intruders, int) and 0 <= self.max_intruders <= INTRUDER_CAP):
+            raise ConfigError("max_intruders", self.max_intruders, f"an integer in [0, {INTRUDER_CAP}]")
+
+
+@dataclass(frozen=True)
+class EventConfig:
+    """Event extraction and triggers (DESIGN §2)."""
+
+    sensing_radius: float = 5.0
+    """Distance trigger: intruders whose centre is closer than this enter the event list (m)."""
+    semantic_trigger: str = "none"
+    """Extra trigger OR-ed with the distance one: ``none`` or ``closing`` (a collision-course
+    intruder beyond the sensing radius)."""
+    closing_horizon: float = 1.5
+    """``closing`` trigger: time to closest approach below this (s) ..."""
+    closing_miss: float = 1.5
+    """... with a predicted centre miss distance below this (m) ..."""
+    closing_range: float = 12.0
+    """... and a centre distance below this (m)."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "sensing_radius", "closing_horizon", "closing_range")
+        _non_negative(self, "closing_miss")
+        if self.semantic_trigger not in ("none", "closing"):
+            raise ConfigError("semantic_trigger", self.semantic_trigger, "'none' or 'closing'")
+
+
+@dataclass(frozen=True)
+class NominalConfig:
+    """The goal-directed base velocity that residual actions are added to (DESIGN §3)."""
+
+    gain: float = 3.0
+    """Attraction speed toward the goal (m/s)."""
+    slowdown_radius: float = 3.0
+    """Inside this distance to the goal the attraction shrinks linearly (m)."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "gain", "slowdown_radius")
+
+
+@dataclass(frozen=True)
+class VPFConfig:
+    """The virtual-potential-field teacher (DESIGN §4.1; the authors' gains)."""
+
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    repulsion_gain: float = 15.0
+    """Repulsion magnitude ``gain / d^2`` from each intruder within range (d: centre distance)."""
+    sensing_radius: float = 5.0
+    """Intruders farther than this repel nothing (m)."""
+    min_distance: float = 0.05
+    """Centre distances are floored here so the repulsion stays finite (m)."""
+    tangential_gain: float = 0.6
+    """Tangential push, as a fraction of the repulsion, applied on a dead-lock."""
+    deadlock_speed: float = 1.0
+    """A dead-lock: the command's component across the nearest threat's bearing is below this (m/s)."""
+    v_max: float = 5.0
+    """Command speed limit (m/s)."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "repulsion_gain", "sensing_radius", "min_distance", "v_max")
+        _non_negative(self, "tangential_gain", "deadlock_speed")
+
+
+@dataclass(frozen=True)
+class ExpertSpawnerConfig:
+    """Intruders for the expert demonstrations (DESIGN §4.2): few, ahead, intercepting."""
+
+    max_active: int = 5
+    spawn_distance: tuple[float, float] = (7.0, 12.0)
+    """Spawn distance from the ego (m)."""
+    cone_deg: float = 35.0
+    """Spawn bearing within this half-angle of the goal direction (deg)."""
+    speed: tuple[float, float] = (1.0, 3.0)
+    """Intruder speed (m/s)."""
+    aim_noise: float = 1.0
+    """Std of the random offset of the intercept aim point (m)."""
+    type_probs: tuple[float, float, float] = (0.6, 0.2, 0.2)
+    """Probability of drone, bird, static."""
+    bird_amplitude: tuple[float, float] = (0.2, 0.8)
+    """Lateral oscillation amplitude of birds (m)."""
+    bird_frequency: tuple[float, float] = (0.3, 1.0)
+    """Lateral oscillation frequency of birds (Hz)."""
+    pass_margin: float = 1.0
+    """An intruder this far behind the ego (along the goal direction) is passed and respawned (m)."""
+    despawn_distance: float = 20.0
+    """An intruder farther than this is respawned (m)."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_active, int) and 0 <= self.max_active <= INTRUDER_CAP):
+            raise ConfigError("max_active", self.max_active, f"an integer in [0, {INTRUDER_CAP}]")
+        _range(self, "spawn_distance")
+        _range(self, "speed", positive=False)
+        _range(self, "bird_amplitude", positive=False)
+        _range(self, "bird_frequency", positive=False)
+        _probabilities(self, "type_probs", 3)
+        _positive(self, "despawn_distance")
+        _non_negative(self, "aim_noise", "pass_margin", "cone_deg")
+
+
+#: Curriculum profiles: name -> (active intruders, default difficulty). DESIGN §5 / §6.
+PROFILES: dict[str, tuple[int, float]] = {
+    "easy": (6, 0.2),
+    "medium": (10, 0.5),
+    "hard": (16, 0.7),
+    "extreme": (22, 0.9),
+}
+
+ENCOUNTER_MODES = ("collision-course", "near-miss", "crossing", "multi-conflict")
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """The adversarial curriculum spawner (DESIGN §5)."""
+
+    profile: str = "medium"
+    """``easy`` / ``medium`` / ``hard`` / ``extreme``: sets the active count and default difficulty."""
+    active: int | None = None
+    """Active intruders kept alive; ``None`` takes the profile's (6/10/16/22)."""
+    difficulty: float | None = None
+    """Difficulty in [0, 1]; ``None`` takes the profile's default."""
+    ttc: tuple[float, float] = (2.5, 0.25)
+    """Time to collision at difficulty 0 and 1 (s)."""
+    clearance: tuple[float, float] = (3.0, 0.3)
+    """Intended surface clearance of near-miss/crossing encounters at difficulty 0 and 1 (m)."""
+    jitter: float = 0.15
+    """Relative uniform jitter on the sampled time to collision and clearance."""
+    speed: tuple[float, float] = (5.0, 8.0)
+    """Intruder approach speed (m/s)."""
+    mode_probs: tuple[float, float, float, float] = (0.3, 0.3, 0.25, 0.15)
+    """Probability of collision-course, near-miss, crossing, multi-conflict encounters."""
+    multi_size: tuple[int, int] = (2, 3)
+    """Intruders in one multi-conflict encounter."""
+    type_probs: tuple[float, float, float] = (0.6, 0.25, 0.15)
+    """Probability of drone, bird, static."""
+    bird_amplitude: tuple[float, float] = (0.2, 0.6)
+    bird_frequency: tuple[float, float] = (0.3, 1.0)
+    frontal_yaw_deg: float = 60.0
+    """Collision-course / near-miss intruders come from within this yaw of straight ahead (deg)."""
+    pitch_deg: float = 15.0
+    """Approach directions tilt by at most this pitch (deg)."""
+    nominal_speed: float = 3.0
+    """Ego speed assumed when placing static obstacles while the ego is slow (m/s)."""
+    min_spawn_distance: float = 1.0
+    """No intruder spawns with its centre closer to the ego than this (m)."""
+    spawn_interval: float = 0.05
+    """At least this long between two encounters spawned in one environment (s)."""
+    max_age: float = 8.0
+    """Intruders older than this are recycled (s)."""
+    despawn_distance: float = 12.0
+    """Receding intruders farther than this are recycled (m)."""
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ConfigError("profile", self.profile, f"one of {', '.join(PROFILES)}")
+        if self.active is not None and not (isinstance(self.active, int) and 0 <= self.active <= INTRUDER_CAP):
+            raise ConfigError("active", self.active, f"an integer in [0, {INTRUDER_CAP}]")
+        if self.difficulty is not None and not (
+            isinstance(self.difficulty, (int, float)) and 0.0 <= self.difficulty <= 1.0
+        ):
+            raise ConfigError("difficulty", self.difficulty, "a number in [0, 1]")
+        for name in ("ttc", "clearance"):
+            value = getattr(self, name)
+            if not (isinstance(value, tuple) and len(value) == 2 and all(
+                isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in value
+            )):
+                raise ConfigError(name, value, "a pair (at difficulty 0, at difficulty 1) of numbers > 0")
+        _range(self, "speed")
+        _range(self, "bird_amplitude", positive=False)
+        _range(self, "bird_frequency", positive=False)
+        _probabilities(self, "mode_probs", 4)
+        _probabilities(self, "type_probs", 3)
+        lo, hi = self.multi_size if isinstance(self.multi_size, tuple) and len(self.multi_size) == 2 else (0, -1)
+        if not (isinstance(lo, int) and isinstance(hi, int) and 2 <= lo <= hi <= 5):
+            raise ConfigError("multi_size", self.multi_size, "a pair of integers 2 <= low <= high <= 5")
+        if not (0 <= self.jitter < 1):
+            raise ConfigError("jitter", self.jitter, "a number in [0, 1)")
+        _positive(self, "nominal_speed", "spawn_interval", "max_age", "despawn_distance")
+        _non_negative(self, "frontal_yaw_deg", "pitch_deg", "min_spawn_distance")
+
+    @property
+    def active_count(self) -> int:
+        return PROFILES[self.profile][0] if self.active is None else self.active
+
+    @property
+    def default_difficulty(self) -> float:
+        return PROFILES[self.profile][1] if self.difficulty is None else float(self.difficulty)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-step reward shaping (DESIGN §5; the first four are the authors')."""
+
+    progress_gain: float = 0.1
+    """Times the decrease of goal distance, on safe steps."""
+    clear_bonus: float = 0.5
+    """When nothing is in range."""
+    collision_penalty: float = 10.0
+    """Subtracted on a collision step."""
+    goal_bonus: float = 100.0
+    """Added on the step the goal is reached."""
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "progress_gain", "clear_bonus", "collision_penalty", "goal_bonus")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """The expert demonstration set (DESIGN §4.2)."""
+
+    episodes: int = 50
+    max_steps: int = 1000
+    seed: int = 0
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+    spawner: ExpertSpawnerConfig = field(default_factory=ExpertSpawnerConfig)
+    teacher: VPFConfig = field(default_factory=VPFConfig)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.episodes, int) and self.episodes > 0):
+            raise ConfigError("episodes", self.episodes, "an integer > 0")
+        if not (isinstance(self.max_steps, int) and self.max_steps > 0):
+            raise ConfigError("max_steps", self.max_steps, "an integer > 0")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ConfigError("seed", self.seed, "an integer >= 0")
+
+
+@dataclass(frozen=True)
+class GoalSamplingConfig:
+    """Seeded benchmark goals: the default goal rotated about the start (DESIGN §6)."""
+
+    yaw_deg: float = 30.0
+    """Uniform yaw in ±this (deg)."""
+    altitude_jitter: float = 2.0
+    """Uniform altitude offset in ±this (m)."""
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "yaw_deg", "altitude_jitter")
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """The benchmark protocol (DESIGN §6)."""
+
+    blocks: tuple[str, ...] = ("medium", "extreme")
+    episodes: int = 10
+    max_steps: int = 2000
+    seed: int = 0
+    workers: int = 0
+    """Worker processes; 0 uses every core."""
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+    goals: GoalSamplingConfig = field(default_factory=GoalSamplingConfig)
+
+    def __post_init__(self) -> None:
+        if not self.blocks:
+            raise ConfigError("blocks", self.blocks, "at least one block")
+        for block in self.blocks:
+            if block not in PROFILES:
+                raise ConfigError("blocks", block, f"one of {', '.join(PROFILES)}")
+        if not (isinstance(self.episodes, int) and self.episodes > 0):
+            raise ConfigError("episodes", self.episodes, "an integer > 0")
+        if not (isinstance(self.max_steps, int) and self.max_steps > 0):
+            raise ConfigError("max_steps", self.max_steps, "an integer > 0")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ConfigError("seed", self.seed, "an integer >= 0")
+        if not (isinstance(self.workers, int) and self.workers >= 0):
+            raise ConfigError("workers", self.workers, "an integer >= 0")
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A config as plain JSON-ready data (tuples become lists)."""
+    return asdict(cfg)
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild a (nested) config written by :func:`to_dict`; unknown keys are refused."""
+    if not isinstance(data, dict):
+        raise ConfigError(cls.__name__, data, "a mapping of fields")
+    known = {f.name: f for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in known:
+            raise ConfigError(f"{cls.__name__}.{key}", value, f"one of the fields {', '.join(known)}")
+        default = getattr(cls(), key) if _has_all_defaults(cls) else None
+        if hasattr(default, "__dataclass_fields__"):
+            kwargs[key] = from_dict(type(default), value)
+        elif isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _has_all_defaults(cls: type) -> bool:
+    try:
+        cls()
+    except TypeError:
+        return False
+    return True
+
+
+__all__ = [
+    "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
+    "PROFILES", "SAFE", "STATIC", "WARNING", "BenchConfig", "CurriculumConfig", "DatasetConfig",
+    "EventConfig", "ExpertSpawnerConfig", "GoalSamplingConfig", "NominalConfig", "RewardConfig",
+    "VPFConfig", "WorldConfig", "from_dict", "replace", "to_dict",
+]

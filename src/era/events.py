@@ -1,0 +1,224 @@
+"""Event lists: what a controller sees of the world (DESIGN §2).
+
+An event ``e_i = [c_i, Δp_i (3), Δv_i (3), v_ego (3), Δg (3)]`` describes one intruder that a
+trigger fired on. A batch of lists is padded into ``events [B,K,13]`` with ``mask [B,K]``,
+nearest first; ``K = 0`` (nothing in range anywhere) is a legal, empty batch. Nothing
+downstream may depend on the order of the valid events.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from .config import EVENT_DIM, EventConfig
+from .errors import InputError
+
+#: Column slices of an event vector.
+TYPE, REL_POS, REL_VEL, EGO_VEL, GOAL = 0, slice(1, 4), slice(4, 7), slice(7, 10), slice(10, 13)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A batch of padded event lists plus the ego terms a controller needs when a list is empty.
+
+    Attributes:
+        events: [B,K,13] event vectors, padded rows all zero.
+        mask: [B,K] bool, true for real events.
+        ego_velocity: [B,3] ego velocity (m/s).
+        goal_delta: [B,3] goal minus ego position (m).
+    """
+
+    events: np.ndarray
+    mask: np.ndarray
+    ego_velocity: np.ndarray
+    goal_delta: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return self.events.shape[0]
+
+    @property
+    def counts(self) -> np.ndarray:
+        """[B] number of events in each list."""
+        return self.mask.sum(axis=1)
+
+    def row(self, b: int) -> "Observation":
+        """The observation of environment ``b`` alone, as a batch of one, trimmed of padding."""
+        k = int(self.mask[b].sum())
+        order = np.argsort(~self.mask[b], kind="stable")[:k]
+        return Observation(self.events[b : b + 1, order], self.mask[b : b + 1, order],
+                           self.ego_velocity[b : b + 1], self.goal_delta[b : b + 1])
+
+
+def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
+    """Validate and wrap arrays as an :class:`Observation`; malformed input raises InputError."""
+    ev = np.asarray(events, dtype=np.float64)
+    mk = np.asarray(mask)
+    if ev.ndim != 3 or ev.shape[2] != EVENT_DIM:
+        raise InputError(f"events: expected shape [B, K, {EVENT_DIM}], got {list(ev.shape)}")
+    B, K = ev.shape[:2]
+    if mk.shape != (B, K):
+        raise InputError(f"mask: expected shape {[B, K]} to match events, got {list(mk.shape)}")
+    if mk.dtype != bool:
+        if not np.isin(mk, (0, 1)).all():
+            raise InputError("mask: expected booleans (or 0/1)")
+        mk = mk.astype(bool)
+    ego = np.asarray(ego_velocity, dtype=np.float64)
+    goal = np.asarray(goal_delta, dtype=np.float64)
+    for name, a in (("ego_velocity", ego), ("goal_delta", goal)):
+        if a.shape != (B, 3):
+            raise InputError(f"{name}: expected shape {[B, 3]}, got {list(a.shape)}")
+        if not np.isfinite(a).all():
+            raise InputError(f"{name}: contains NaN or inf")
+    if not np.isfinite(ev).all():
+        b, k, j = np.argwhere(~np.isfinite(ev))[0]
+        raise InputError(f"events: non-finite value at [env {b}, event {k}, column {j}]")
+    if K:
+        if np.any(ev[~mk] != 0.0):
+            b, k = np.argwhere(~mk & np.any(ev != 0.0, axis=2))[0]
+            raise InputError(f"mask: event [env {b}, row {k}] is masked out but holds non-zero data")
+        codes = ev[..., TYPE][mk]
+        if codes.size and not np.isin(codes, (0.0, 1.0, 2.0)).all():
+            raise InputError(f"events: type code (column 0) must be 0, 1 or 2, got {sorted(set(codes.tolist()))[:5]}")
+    return Observation(ev, mk, ego, goal)
+
+
+def from_lists(lists: list[np.ndarray], ego_velocity, goal_delta) -> Observation:
+    """Pad ragged event lists (each [n_i,13], n_i may be 0) into a validated Observation."""
+    B = len(lists)
+    arrays = [np.asarray(e, dtype=np.float64).reshape(-1, EVENT_DIM) if np.size(e) else np.zeros((0, EVENT_DIM))
+              for e in lists]
+    K = max((a.shape[0] for a in arrays), default=0)
+    events = np.zeros((B, K, EVENT_DIM))
+    mask = np.zeros((B, K), dtype=bool)
+    for b, a in enumerate(arrays):  # boundary conversion of user lists, not a hot path
+        events[b, : len(a)] = a
+        mask[b, : len(a)] = True
+    return make_observation(events, mask, ego_velocity, goal_delta)
+
+
+# -- triggers ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TriggerContext:
+    """What a trigger may look at, per environment and intruder slot."""
+
+    rel_pos: np.ndarray  # [B,M,3] intruder minus ego position
+    rel_vel: np.ndarray  # [B,M,3] intruder minus ego velocity
+    distance: np.ndarray  # [B,M] centre distance
+    intr_type: np.ndarray  # [B,M]
+    active: np.ndarray  # [B,M]
+
+
+Trigger = Callable[[TriggerContext], np.ndarray]
+"""A trigger maps a context to a [B,M] bool mask of intruders that enter the event list."""
+
+
+def distance_trigger(radius: float) -> Trigger:
+    """The paper's trigger: an intruder closer than ``radius`` (centre distance, m)."""
+
+    def fire(ctx: TriggerContext) -> np.ndarray:
+        return ctx.active & (ctx.distance < radius)
+
+    return fire
+
+
+def closing_trigger(horizon: float, miss: float, max_range: float) -> Trigger:
+    """A semantic trigger: an intruder on a collision course, seen before it is close.
+
+    Fires when the predicted closest approach (constant velocities) comes within ``horizon``
+    seconds, at a centre miss distance below ``miss`` m, for intruders within ``max_range`` m.
+    """
+
+    def fire(ctx: TriggerContext) -> np.ndarray:
+        w2 = np.einsum("bmk,bmk->bm", ctx.rel_vel, ctx.rel_vel)
+        t_star = -np.einsum("bmk,bmk->bm", ctx.rel_pos, ctx.rel_vel) / np.maximum(w2, 1e-9)
+        closest = ctx.rel_pos + ctx.rel_vel * t_star[..., None]
+        miss_d = np.sqrt(np.einsum("bmk,bmk->bm", closest, closest))
+        return ctx.active & (ctx.distance < max_range) & (t_star > 0) & (t_star < horizon) & (miss_d < miss)
+
+    return fire
+
+
+def triggers_from_config(config: EventConfig) -> tuple[Trigger, ...]:
+    """The distance trigger, plus the configured semantic trigger if any."""
+    triggers: list[Trigger] = [distance_trigger(config.sensing_radius)]
+    if config.semantic_trigger == "closing":
+        triggers.append(closing_trigger(config.closing_horizon, config.closing_miss, config.closing_range))
+    return tuple(triggers)
+
+
+class _StateLike(Protocol):
+    ego_pos: np.ndarray
+    ego_vel: np.ndarray
+    goal: np.ndarray
+    intr_pos: np.ndarray
+    intr_vel: np.ndarray
+    intr_type: np.ndarray
+    active: np.ndarray
+
+
+def observe(state: _StateLike, config: EventConfig | None = None,
+            triggers: tuple[Trigger, ...] | None = None) -> Observation:
+    """Extract the padded event batch of a world state (any object with the state's arrays).
+
+    Args:
+        state: ego and intruder arrays ([B,3] and [B,M,...]).
+        config: event settings; used for the default triggers.
+        triggers: override the triggers; an intruder enters if any trigger fires.
+    """
+    trig = triggers if triggers is not None else triggers_from_config(config or EventConfig())
+    rel_pos = state.intr_pos - state.ego_pos[:, None, :]
+    rel_vel = state.intr_vel - state.ego_vel[:, None, :]
+    dist = np.sqrt(np.einsum("bmk,bmk->bm", rel_pos, rel_pos))
+    ctx = TriggerContext(rel_pos, rel_vel, dist, state.intr_type, state.active)
+    fired = trig[0](ctx)
+    for t in trig[1:]:
+        fired = fired | t(ctx)
+    goal_delta = state.goal - state.ego_pos
+    B, M = fired.shape
+    K = int(fired.sum(axis=1).max()) if M else 0
+    if K == 0:
+        return Observation(np.zeros((B, 0, EVENT_DIM)), np.zeros((B, 0), dtype=bool),
+                           state.ego_vel.copy(), goal_delta)
+    order = np.argsort(np.where(fired, dist, np.inf), axis=1, kind="stable")[:, :K]
+    mask = np.take_along_axis(fired, order, axis=1)
+    events = np.empty((B, K, EVENT_DIM))
+    events[..., TYPE] = np.take_along_axis(state.intr_type, order, axis=1)
+    events[..., REL_POS] = np.take_along_axis(rel_pos, order[..., None], axis=1)
+    events[..., REL_VEL] = np.take_along_axis(rel_vel, order[..., None], axis=1)
+    events[..., EGO_VEL] = state.ego_vel[:, None, :]
+    events[..., GOAL] = goal_delta[:, None, :]
+    events *= mask[..., None]
+    return Observation(events, mask, state.ego_vel.copy(), goal_delta)
+
+
+def fixed_width(obs: Observation, n: int) -> np.ndarray:
+    """The nearest ``n`` events, zero-padded, flattened with their mask and the ego terms.
+
+    Returns:
+        [B, n·13 + n + 6] float32: events, mask (0/1), ego velocity, goal delta. The layout
+        RL and BC baselines consume.
+    """
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise InputError(f"n: expected an integer >= 1, got {n!r}")
+    B, K = obs.mask.shape
+    dist = np.where(obs.mask, np.linalg.norm(obs.events[..., REL_POS], axis=-1), np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :n]
+    ev = np.zeros((B, n, EVENT_DIM))
+    mk = np.zeros((B, n))
+    take = min(n, K)
+    if take:
+        ev[:, :take] = np.take_along_axis(obs.events, order[..., None], axis=1)
+        mk[:, :take] = np.take_along_axis(obs.mask, order, axis=1)
+    ev *= mk[..., None]
+    return np.concatenate([ev.reshape(B, -1), mk, obs.ego_velocity, obs.goal_delta], axis=1).astype(np.float32)
+
+
+def fixed_width_size(n: int) -> int:
+    """Width of :func:`fixed_width`'s output for ``n`` events."""
+    return n * EVENT_DIM + n + 6

@@ -1,0 +1,109 @@
+"""Versioned, hashed, atomically written array files (no pickle anywhere).
+
+Every file is a NumPy ``.npz`` holding named arrays plus a JSON header entry with the file
+kind, its format version and a SHA-256 over the arrays. Loading refuses a file that is
+truncated, bit-flipped, of another version or kind, or not ERA's, with one clear message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import DataFormatError
+
+HEADER = "__era_header__"
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], mode: str = "wb") -> Path:
+    """Write a file through ``write(fileobj)`` to a temporary name, fsync, then rename over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Atomically write a text file."""
+    return atomic_write(path, lambda f: f.write(text), mode="w")
+
+
+def write_json(path: str | os.PathLike, data: Any) -> Path:
+    """Atomically write JSON (NaN refused: undefined values must be ``null``)."""
+    return write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def content_hash(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array's name, dtype, shape and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_arrays(path: str | os.PathLike, kind: str, version: int, arrays: dict[str, np.ndarray],
+                meta: dict[str, Any] | None = None) -> Path:
+    """Atomically write ``arrays`` with a header naming ``kind`` and ``version``."""
+    if HEADER in arrays:
+        raise ValueError(f"array name {HEADER!r} is reserved")
+    header = {"kind": kind, "version": version, "sha256": content_hash(arrays), "meta": meta or {}}
+    blob = np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8)
+
+    def write(f):
+        buf = io.BytesIO()
+        np.savez(buf, **{HEADER: blob}, **arrays)
+        f.write(buf.getvalue())
+
+    return atomic_write(path, write)
+
+
+def load_arrays(path: str | os.PathLike, kind: str, version: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a file written by :func:`save_arrays`, verifying kind, version and content hash.
+
+    Returns:
+        (arrays, meta).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if HEADER not in z.files:
+                raise DataFormatError(f"{path}: not an ERA file (no header)")
+            header = json.loads(z[HEADER].tobytes().decode())
+            arrays = {name: z[name] for name in z.files if name != HEADER}
+    except DataFormatError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError,
+            json.JSONDecodeError, zipfile.LargeZipFile) as exc:
+        raise DataFormatError(f"{path}: not a readable ERA file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(header, dict) or header.get("kind") != kind:
+        found = header.get("kind") if isinstance(header, dict) else None
+        raise DataFormatError(f"{path}: expected an ERA {kind!r} file, found {found!r}")
+    if header.get("version") != version:
+        raise DataFormatError(f"{path}: format version {header.get('version')!r}, this ERA reads version {version}")
+    if header.get("sha256") != content_hash(arrays):
+        raise DataFormatError(f"{path}: content hash mismatch (the file is corrupted)")
+    return arrays, header.get("meta", {})

@@ -1,0 +1,109 @@
+"""One closed loop of world, events and controller: the episode runner every command shares.
+
+Data generation, the benchmark and (later) refinement all call :func:`run_episode`, so a
+step means the same thing everywhere: observe ``E_t`` → decide (timed) → step the world →
+classify the new state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import SAFE, EventConfig
+from .controllers.base import Controller
+from .events import Observation, observe
+from .world.sim import FixedIntruders, World
+
+
+@dataclass
+class EpisodeRecord:
+    """Everything one episode did, step by step (T steps; positions hold T+1 states)."""
+
+    seed: int
+    start: np.ndarray  # [3]
+    goal: np.ndarray  # [3]
+    positions: np.ndarray  # [T+1,3]
+    velocities: np.ndarray  # [T+1,3] actual ego velocity
+    commands: np.ndarray  # [T,3]
+    min_surface: np.ndarray  # [T] min surface distance after each step (inf: no intruder)
+    min_centre: np.ndarray  # [T] min centre distance after each step (inf: no intruder)
+    outcome: np.ndarray  # [T] int8 SAFE / WARNING / COLLISION
+    engaged: np.ndarray  # [T] bool: E_t not empty, or the step was not safe
+    n_events: np.ndarray  # [T] events in E_t
+    decision_s: np.ndarray  # [T] controller wall time per decision (s)
+    reached: bool
+    observations: list[Observation] = field(default_factory=list)
+    """Per-step observations (batch of one), kept only when asked for."""
+
+    @property
+    def steps(self) -> int:
+        return len(self.commands)
+
+    @property
+    def final_distance(self) -> float:
+        return float(np.linalg.norm(self.positions[-1] - self.goal))
+
+
+def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
+                events: EventConfig | None = None, start: np.ndarray | None = None,
+                goal: np.ndarray | None = None, fixed: FixedIntruders | None = None,
+                keep_observations: bool = False) -> EpisodeRecord:
+    """Run one episode in a single-environment world until the goal or ``max_steps``.
+
+    Args:
+        world: a World with ``batch_size == 1`` (its spawner supplies intruders).
+        controller: any Controller; reset here with ``seed``.
+        seed: seeds the world's generator and the controller.
+        max_steps: step limit.
+        events: event extraction settings.
+        start, goal, fixed: override the start, the goal, and place scenario intruders.
+        keep_observations: also return every observation (for data sets).
+    """
+    if world.batch_size != 1:
+        raise ValueError(f"run_episode needs a world with batch_size 1, got {world.batch_size}")
+    ev_cfg = events or EventConfig()
+    rng = np.random.default_rng(seed)
+    controller.reset(seed=seed, batch_size=1)
+    state = world.reset(rng, start=start, goal=goal, fixed=fixed)
+    T = max_steps
+    positions = np.empty((T + 1, 3))
+    velocities = np.empty((T + 1, 3))
+    commands = np.empty((T, 3))
+    min_surface = np.empty(T)
+    min_centre = np.empty(T)
+    outcome = np.empty(T, dtype=np.int8)
+    n_events = np.empty(T, dtype=np.int64)
+    decision = np.empty(T)
+    kept: list[Observation] = []
+    positions[0], velocities[0] = state.ego_pos[0], state.ego_vel[0]
+    t = 0
+    reached = False
+    while t < T:
+        obs = observe(state, ev_cfg)
+        tic = time.perf_counter()
+        cmd = controller.act(obs)
+        decision[t] = time.perf_counter() - tic
+        if keep_observations:
+            kept.append(obs)
+        out = world.step(cmd)
+        commands[t] = cmd[0]
+        n_events[t] = obs.mask.shape[1] and int(obs.mask[0].sum())
+        min_surface[t] = out.min_surface_distance[0]
+        min_centre[t] = out.min_centre_distance[0]
+        outcome[t] = out.outcome[0]
+        positions[t + 1], velocities[t + 1] = state.ego_pos[0], state.ego_vel[0]
+        t += 1
+        if out.reached[0]:
+            reached = True
+            break
+    engaged = (n_events[:t] > 0) | (outcome[:t] != SAFE)
+    return EpisodeRecord(
+        seed=seed, start=state.start[0].copy(), goal=state.goal[0].copy(),
+        positions=positions[: t + 1], velocities=velocities[: t + 1], commands=commands[:t],
+        min_surface=min_surface[:t], min_centre=min_centre[:t], outcome=outcome[:t], engaged=engaged,
+        n_events=n_events[:t], decision_s=decision[:t], reached=reached, observations=kept,
+    )
+

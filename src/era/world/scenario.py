@@ -1,0 +1,108 @@
+"""User-written encounters for ``era bench --scenario FILE`` (DESIGN §8), validated field by field."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import INTRUDER_TYPES
+from ..errors import InputError
+from .sim import FixedIntruders
+
+_KEYS = {"start", "goal", "steps", "intruders", "spawner"}
+_INTRUDER_KEYS = {"type", "position", "velocity", "amplitude", "frequency"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A fixed encounter: start, goal, step limit, pinned intruders, optional curriculum on top."""
+
+    name: str
+    start: np.ndarray
+    goal: np.ndarray
+    steps: int | None
+    intruders: FixedIntruders
+    spawner: str | None
+
+
+def _vec3(where: str, value: Any) -> np.ndarray:
+    if not (isinstance(value, list) and len(value) == 3 and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
+    )):
+        raise InputError(f"{where}: expected [x, y, z] of three finite numbers, got {value!r}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def _non_negative(where: str, value: Any) -> float:
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0):
+        raise InputError(f"{where}: expected a finite number >= 0, got {value!r}")
+    return float(value)
+
+
+def parse_scenario(data: Any, name: str = "scenario") -> Scenario:
+    """Validate a decoded scenario JSON object."""
+    if not isinstance(data, dict):
+        raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
+    unknown = set(data) - _KEYS
+    if unknown:
+        raise InputError(f"{name}: unknown field(s) {sorted(unknown)}; allowed: {sorted(_KEYS)}")
+    for key in ("start", "goal", "intruders"):
+        if key not in data:
+            raise InputError(f"{name}: missing field {key!r}")
+    start, goal = _vec3("start", data["start"]), _vec3("goal", data["goal"])
+    steps = data.get("steps")
+    if steps is not None and not (isinstance(steps, int) and not isinstance(steps, bool) and steps > 0):
+        raise InputError(f"steps: expected an integer > 0, got {steps!r}")
+    spawner = data.get("spawner")
+    if spawner is not None and spawner not in ("medium", "extreme"):
+        raise InputError(f"spawner: expected 'medium' or 'extreme', got {spawner!r}")
+    intruders = data["intruders"]
+    if not isinstance(intruders, list):
+        raise InputError(f"intruders: expected a list, got {type(intruders).__name__}")
+    pos, vel, kind, amp, freq = [], [], [], [], []
+    for i, item in enumerate(intruders):
+        where = f"intruders[{i}]"
+        if not isinstance(item, dict):
+            raise InputError(f"{where}: expected an object, got {item!r}")
+        extra = set(item) - _INTRUDER_KEYS
+        if extra:
+            raise InputError(f"{where}: unknown field(s) {sorted(extra)}; allowed: {sorted(_INTRUDER_KEYS)}")
+        t = item.get("type")
+        if t not in INTRUDER_TYPES:
+            raise InputError(f"{where}.type: expected one of {sorted(INTRUDER_TYPES)}, got {t!r}")
+        if "position" not in item:
+            raise InputError(f"{where}: missing field 'position'")
+        pos.append(_vec3(f"{where}.position", item["position"]))
+        v = _vec3(f"{where}.velocity", item["velocity"]) if "velocity" in item else np.zeros(3)
+        if t == "static" and np.any(v != 0):
+            raise InputError(f"{where}.velocity: a static intruder must have zero velocity, got {item['velocity']!r}")
+        if t != "bird" and ("amplitude" in item or "frequency" in item):
+            raise InputError(f"{where}: only birds take 'amplitude' and 'frequency'")
+        vel.append(v)
+        kind.append(INTRUDER_TYPES[t])
+        amp.append(_non_negative(f"{where}.amplitude", item.get("amplitude", 0.0)))
+        freq.append(_non_negative(f"{where}.frequency", item.get("frequency", 0.0)))
+    fixed = FixedIntruders(
+        position=np.array(pos).reshape(-1, 3), velocity=np.array(vel).reshape(-1, 3),
+        kind=np.array(kind, dtype=np.int8), amplitude=np.array(amp), frequency=np.array(freq),
+    )
+    return Scenario(name, start, goal, steps, fixed, spawner)
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read and validate a scenario JSON file."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such scenario file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not valid JSON ({exc})") from None
+    return parse_scenario(data, p.stem)
+

@@ -1,0 +1,283 @@
+"""The vectorised sphere world: B environments stepped as arrays (DESIGN §1).
+
+Bodies are spheres. The ego tracks its commanded velocity under an acceleration limit;
+drones fly at constant velocity, birds add a sinusoidal lateral oscillation to a base
+velocity, static obstacles stay put. No Python loop runs over environments or bodies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ..actions import speed_clip
+from ..geometry import cross, unit
+from ..config import COLLISION, SAFE, WARNING, WorldConfig
+from ..errors import InputError
+
+
+class Spawner(Protocol):
+    """Keeps a world's intruders alive: called after every reset and every step."""
+
+    def reset(self, world: "World", rng: np.random.Generator) -> None: ...
+
+    def update(self, world: "World", rng: np.random.Generator) -> None: ...
+
+
+@dataclass
+class WorldState:
+    """All arrays of a batch of B environments with M intruder slots (float64, SI units)."""
+
+    ego_pos: np.ndarray  # [B,3]
+    ego_vel: np.ndarray  # [B,3]
+    start: np.ndarray  # [B,3]
+    goal: np.ndarray  # [B,3]
+    time: np.ndarray  # [B] seconds since reset
+    steps: np.ndarray  # [B] steps since reset
+    reached: np.ndarray  # [B] bool, sticky once the goal is reached
+    intr_pos: np.ndarray  # [B,M,3]
+    intr_vel: np.ndarray  # [B,M,3] current velocity
+    intr_base_vel: np.ndarray  # [B,M,3]
+    intr_lat: np.ndarray  # [B,M,3] unit direction of a bird's oscillation
+    intr_amp: np.ndarray  # [B,M] oscillation amplitude (m)
+    intr_omega: np.ndarray  # [B,M] oscillation angular frequency (rad/s)
+    intr_phase: np.ndarray  # [B,M] oscillation phase at spawn
+    intr_sin: np.ndarray  # [B,M] sin of the current oscillation phase
+    intr_cos: np.ndarray  # [B,M] cos of the current oscillation phase
+    intr_sin_dt: np.ndarray  # [B,M] sin(omega·dt): the per-step phase rotation
+    intr_cos_dt: np.ndarray  # [B,M] cos(omega·dt)
+    intr_age: np.ndarray  # [B,M] seconds since spawn
+    intr_type: np.ndarray  # [B,M] int8 type code
+    intr_radius: np.ndarray  # [B,M]
+    active: np.ndarray  # [B,M] bool
+    pinned: np.ndarray  # [B,M] bool: placed by a scenario, never recycled by a spawner
+    intr_mode: np.ndarray  # [B,M] int8 encounter mode that spawned it (-1: none)
+    intr_ttc: np.ndarray  # [B,M] intended time to closest approach at spawn (s; nan: none)
+    intr_clearance: np.ndarray  # [B,M] intended surface clearance at spawn (m; nan: none)
+    any_oscillation: bool = False  # some slot has ever held an oscillating intruder
+
+    @property
+    def batch_size(self) -> int:
+        return self.ego_pos.shape[0]
+
+
+@dataclass(frozen=True)
+class FixedIntruders:
+    """Intruders a scenario places at reset, in every environment; spawners never recycle them."""
+
+    position: np.ndarray  # [n,3]
+    velocity: np.ndarray  # [n,3] base velocity
+    kind: np.ndarray  # [n] type codes
+    amplitude: np.ndarray  # [n] bird oscillation amplitude (m)
+    frequency: np.ndarray  # [n] bird oscillation frequency (Hz)
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """What one step did, per environment."""
+
+    min_surface_distance: np.ndarray  # [B] min over active intruders (inf when none)
+    min_centre_distance: np.ndarray  # [B] centre distance to that nearest-surface intruder
+    outcome: np.ndarray  # [B] int8: SAFE, WARNING or COLLISION
+    reached: np.ndarray  # [B] bool, goal reached (sticky)
+    newly_reached: np.ndarray  # [B] bool, reached on this very step
+    goal_distance: np.ndarray  # [B] centre distance to the goal after the step
+
+
+def classify(min_surface_distance: np.ndarray, warning_distance: float) -> np.ndarray:
+    """Per-step outcome: collision if surfaces overlap, warning if closer than the line, else safe."""
+    d = np.asarray(min_surface_distance)
+    return np.where(d < 0.0, COLLISION, np.where(d < warning_distance, WARNING, SAFE)).astype(np.int8)
+
+
+def surface_distances(ego_pos: np.ndarray, ego_radius: float, intr_pos: np.ndarray,
+                      intr_radius: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """Exact sphere-sphere surface distances ``‖p_e − p_i‖ − r_e − r_i`` [B,M]; inf where inactive."""
+    diff = intr_pos - ego_pos[:, None, :]
+    d = np.sqrt(np.einsum("bmk,bmk->bm", diff, diff)) - ego_radius - intr_radius
+    return np.where(active, d, np.inf)
+
+
+def check_finite(name: str, array: np.ndarray, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """Refuse arrays of the wrong shape or with NaN/inf, naming the field and the first bad index."""
+    a = np.asarray(array, dtype=np.float64)
+    if shape is not None and a.shape != shape:
+        raise InputError(f"{name}: expected shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise InputError(f"{name}: non-finite value {a[tuple(bad)]!r} at index {tuple(int(i) for i in bad)}")
+    return a
+
+
+class World:
+    """B environments of one ego and up to ``config.max_intruders`` intruders each.
+
+    Args:
+        config: world parameters.
+        batch_size: number of environments B stepped together.
+        spawner: keeps intruders alive (expert or curriculum); ``None`` leaves them to the caller.
+    """
+
+    def __init__(self, config: WorldConfig, batch_size: int = 1, spawner: Spawner | None = None):
+        if not (isinstance(batch_size, (int, np.integer)) and batch_size >= 1):
+            raise InputError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
+        self.config = config
+        self.batch_size = int(batch_size)
+        self.spawner = spawner
+        self.rng = np.random.default_rng(0)
+        self.state = self._empty_state()
+        self._radius_of_type = np.asarray(config.intruder_radius, dtype=np.float64)
+
+    def _empty_state(self) -> WorldState:
+        B, M = self.batch_size, self.config.max_intruders
+        z3, zm = np.zeros((B, M, 3)), np.zeros((B, M))
+        start = np.tile(np.asarray(self.config.start, dtype=np.float64), (B, 1))
+        return WorldState(
+            ego_pos=start.copy(), ego_vel=np.zeros((B, 3)), start=start.copy(),
+            goal=np.tile(np.asarray(self.config.goal, dtype=np.float64), (B, 1)),
+            time=np.zeros(B), steps=np.zeros(B, dtype=np.int64), reached=np.zeros(B, dtype=bool),
+            intr_pos=z3.copy(), intr_vel=z3.copy(), intr_base_vel=z3.copy(), intr_lat=z3.copy(),
+            intr_amp=zm.copy(), intr_omega=zm.copy(), intr_phase=zm.copy(), intr_sin=zm.copy(),
+            intr_cos=np.ones((B, M)), intr_sin_dt=zm.copy(), intr_cos_dt=np.ones((B, M)), intr_age=zm.copy(),
+            intr_type=np.zeros((B, M), dtype=np.int8), intr_radius=zm.copy(),
+            active=np.zeros((B, M), dtype=bool), pinned=np.zeros((B, M), dtype=bool),
+            intr_mode=np.full((B, M), -1, dtype=np.int8), intr_ttc=np.full((B, M), np.nan),
+            intr_clearance=np.full((B, M), np.nan),
+        )
+
+    def reset(self, rng: np.random.Generator, start: np.ndarray | None = None,
+              goal: np.ndarray | None = None, fixed: FixedIntruders | None = None) -> WorldState:
+        """Clear every environment, put the ego at ``start`` at rest, and let the spawner fill in.
+
+        Args:
+            rng: the generator every later random draw of this world comes from.
+            start, goal: [B,3] or [3] positions (m); default to the config's.
+            fixed: intruders placed first, pinned, in every environment (a scenario's).
+        """
+        self.rng = rng
+        self.state = self._empty_state()
+        B = self.batch_size
+        if start is not None:
+            self.state.ego_pos[:] = check_finite("start", np.broadcast_to(start, (B, 3)))
+            self.state.start[:] = self.state.ego_pos
+        if goal is not None:
+            self.state.goal[:] = check_finite("goal", np.broadcast_to(goal, (B, 3)))
+        if fixed is not None and len(fixed.kind):
+            n = len(fixed.kind)
+            if n > self.config.max_intruders:
+                raise InputError(f"intruders: {n} fixed intruders exceed max_intruders = {self.config.max_intruders}")
+            b = np.repeat(np.arange(B), n)
+            m = np.tile(np.arange(n), B)
+            self.spawn(b, m, np.tile(fixed.position, (B, 1)), np.tile(fixed.velocity, (B, 1)),
+                       np.tile(fixed.kind, B), np.tile(fixed.amplitude, B), np.tile(fixed.frequency, B),
+                       0.0, pinned=True)
+        if self.spawner is not None:
+            self.spawner.reset(self, self.rng)
+        return self.state
+
+    # -- intruders -------------------------------------------------------------------------
+
+    def spawn(self, b: np.ndarray, m: np.ndarray, pos: np.ndarray, vel: np.ndarray, kind: np.ndarray,
+              amp: np.ndarray | float = 0.0, freq: np.ndarray | float = 0.0,
+              phase: np.ndarray | float = 0.0, lat: np.ndarray | None = None,
+              mode: np.ndarray | int = -1, ttc: np.ndarray | float = np.nan,
+              clearance: np.ndarray | float = np.nan, pinned: bool = False) -> None:
+        """Activate intruder slots ``(b[j], m[j])`` with the given kinematics (arrays of length n).
+
+        ``vel`` is the base velocity; birds oscillate by ``amp·sin(2π·freq·t + phase)`` along ``lat``
+        (default: horizontal and perpendicular to ``vel``).
+        """
+        s = self.state
+        n = len(b)
+        if n == 0:
+            return
+        pos = check_finite("intruder position", pos, (n, 3))
+        vel = check_finite("intruder velocity", vel, (n, 3))
+        kind = np.asarray(kind, dtype=np.int8)
+        if kind.shape != (n,) or kind.min() < 0 or kind.max() > 2:
+            raise InputError(f"intruder type: expected {n} codes in {{0, 1, 2}}, got {kind!r}")
+        if lat is None:
+            lat = unit(cross(vel, np.array([0.0, 0.0, 1.0])), np.array([0.0, 1.0, 0.0]))
+        omega = 2.0 * np.pi * np.broadcast_to(np.asarray(freq, dtype=np.float64), (n,))
+        amp = np.broadcast_to(np.asarray(amp, dtype=np.float64), (n,))
+        phase = np.broadcast_to(np.asarray(phase, dtype=np.float64), (n,))
+        s.intr_pos[b, m] = pos
+        s.intr_base_vel[b, m] = vel
+        s.intr_lat[b, m] = lat
+        s.intr_amp[b, m] = amp
+        s.intr_omega[b, m] = omega
+        s.intr_phase[b, m] = phase
+        s.intr_sin[b, m] = np.sin(phase)
+        s.intr_cos[b, m] = np.cos(phase)
+        s.intr_sin_dt[b, m] = np.sin(omega * self.config.dt)
+        s.intr_cos_dt[b, m] = np.cos(omega * self.config.dt)
+        s.any_oscillation = s.any_oscillation or bool(np.any(amp * omega != 0))
+        s.intr_vel[b, m] = vel + (amp * omega * np.cos(phase))[:, None] * lat
+        s.intr_age[b, m] = 0.0
+        s.intr_type[b, m] = kind
+        s.intr_radius[b, m] = self._radius_of_type[kind]
+        s.active[b, m] = True
+        s.pinned[b, m] = pinned
+        s.intr_mode[b, m] = mode
+        s.intr_ttc[b, m] = ttc
+        s.intr_clearance[b, m] = clearance
+
+    def despawn(self, mask: np.ndarray) -> None:
+        """Deactivate the intruder slots where ``mask`` [B,M] is true."""
+        s = self.state
+        s.active &= ~mask
+        s.intr_mode[mask] = -1
+        s.intr_base_vel[mask] = 0.0  # parked: inactive slots stay put
+        s.intr_amp[mask] = 0.0
+
+    # -- stepping --------------------------------------------------------------------------
+
+    def surface_distances(self) -> np.ndarray:
+        """[B,M] surface distances from the ego to every intruder slot (inf where inactive)."""
+        s = self.state
+        return surface_distances(s.ego_pos, self.config.ego_radius, s.intr_pos, s.intr_radius, s.active)
+
+    def step(self, command: np.ndarray) -> StepOutcome:
+        """Advance every environment by ``dt`` under velocity commands [B,3] (m/s)."""
+        cfg, s = self.config, self.state
+        cmd = check_finite("command", command, (self.batch_size, 3))
+        cmd = speed_clip(cmd, cfg.v_max)
+        s.ego_vel += speed_clip(cmd - s.ego_vel, cfg.a_max * cfg.dt)
+        s.ego_pos += s.ego_vel * cfg.dt
+
+        # intruders: base velocity plus the exact displacement of the sinusoidal oscillation,
+        # its phase advanced by a rotation (no trigonometric call per step)
+        s.intr_pos += s.intr_base_vel * cfg.dt
+        if s.any_oscillation:
+            sin_new = s.intr_sin * s.intr_cos_dt + s.intr_cos * s.intr_sin_dt
+            cos_new = s.intr_cos * s.intr_cos_dt - s.intr_sin * s.intr_sin_dt
+            s.intr_pos += (s.intr_amp * (sin_new - s.intr_sin))[..., None] * s.intr_lat
+            s.intr_vel[:] = s.intr_base_vel + (s.intr_amp * s.intr_omega * cos_new)[..., None] * s.intr_lat
+            s.intr_sin, s.intr_cos = sin_new, cos_new
+        else:
+            s.intr_vel[:] = s.intr_base_vel
+        s.intr_age += cfg.dt
+        s.time += cfg.dt
+        s.steps += 1
+
+        sd = self.surface_distances()
+        if sd.shape[1]:
+            nearest = np.argmin(sd, axis=1)
+            d_min = sd[np.arange(self.batch_size), nearest]
+            centre = d_min + cfg.ego_radius + s.intr_radius[np.arange(self.batch_size), nearest]
+        else:
+            d_min = centre = np.full(self.batch_size, np.inf)
+        gdiff = s.goal - s.ego_pos
+        goal_distance = np.sqrt(np.einsum("bk,bk->b", gdiff, gdiff))
+        now = goal_distance < cfg.goal_radius
+        newly = now & ~s.reached
+        s.reached |= now
+        outcome = StepOutcome(
+            min_surface_distance=d_min, min_centre_distance=centre, outcome=classify(d_min, cfg.warning_distance),
+            reached=s.reached.copy(), newly_reached=newly, goal_distance=goal_distance,
+        )
+        if self.spawner is not None:
+            self.spawner.update(self, self.rng)
+        return outcome

@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from era.bench.metrics import block_row, episode_metrics, trajectory_quality
+from era.config import COLLISION, SAFE, WARNING
+from era.rollout import EpisodeRecord
+
+
+def record(outcome, engaged, reached=True, seed=0):
+    T = len(outcome)
+    pos = np.zeros((T + 1, 3))
+    pos[:, 0] = np.linspace(0, 10, T + 1)
+    vel = np.tile([1.0, 0, 0], (T + 1, 1))
+    return EpisodeRecord(seed=seed, start=pos[0], goal=np.array([10.0, 0, 0]), positions=pos, velocities=vel,
+                         commands=vel[:-1], min_surface=np.full(T, 2.0), min_centre=np.full(T, 2.5),
+                         outcome=np.array(outcome, np.int8), engaged=np.array(engaged), n_events=np.array(engaged, int),
+                         decision_s=np.full(T, 1e-4), reached=reached)
+
+
+def test_straight_line_has_perfect_trajectory_quality():
+    q = trajectory_quality(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0.0]]), np.tile([20.0, 0, 0], (4, 1)),
+                           np.array([3.0, 0, 0]), 0.05)
+    assert q["goal_projection_efficiency"] == pytest.approx(1.0)
+    assert q["excess_path_ratio"] == pytest.approx(0.0)
+    assert q["mean_jerk"] == 0.0 and q["mean_abs_curvature"] == 0.0
+
+
+def test_circle_curvature_is_one_over_radius():
+    t = np.linspace(0, 2 * np.pi, 2001)
+    r, w = 4.0, 0.5
+    pos = np.stack([r * np.cos(w * t), r * np.sin(w * t), 0 * t], 1)
+    dt = t[1] - t[0]
+    vel = np.gradient(pos, dt, axis=0)
+    q = trajectory_quality(pos, vel, np.array([100.0, 0, 0]), dt)
+    assert q["mean_abs_curvature"] == pytest.approx(1 / r, rel=1e-2)
+
+
+def test_rates_are_over_engaged_steps_and_sum_to_one():
+    a = episode_metrics(record([SAFE, WARNING, SAFE, COLLISION, SAFE], [True, True, False, True, False]), 0.05)
+    b = episode_metrics(record([WARNING, SAFE], [True, True], reached=False, seed=1), 0.05)
+    row = block_row("vpf", "medium", [a, b])
+    assert row["engaged_steps"] == 5
+    assert row["success_rate"] == pytest.approx(2 / 5)
+    assert row["warning_rate"] == pytest.approx(2 / 5)
+    assert row["collision_rate"] == pytest.approx(1 / 5)
+    assert row["success_rate"] + row["warning_rate"] + row["collision_rate"] == pytest.approx(1.0)
+    assert row["goal_reach_rate"] == 0.5 and row["avg_steps"] == 3.5
+    assert row["cond_episodes"] == 1 and row["cond_warning_rate"] == pytest.approx(1 / 3)
+    assert row["min_clearance"] == [2.0, 2.0]
+    assert row["reaction_time_ms"] == pytest.approx(0.1)
+
+
+def test_nothing_to_average_gives_none_not_nan():
+    a = episode_metrics(record([SAFE, SAFE], [False, False], reached=False), 0.05)
+    row = block_row("vpf", "medium", [a])
+    assert row["success_rate"] is None and row["cond_avg_steps"] is None and row["mean_jerk"] is None

@@ -1,0 +1,48 @@
+"""One contract, checked on every registered controller."""
+
+import numpy as np
+import pytest
+
+from era.controllers import CONTROLLERS, Controller, make_controller
+from era.errors import UnknownNameError
+from era.events import observe
+from era.world.sim import World
+from era.world.spawners import CurriculumSpawner
+from era.config import WorldConfig
+
+
+def observations(batch=6, steps=30, seed=0):
+    world = World(WorldConfig(), batch, CurriculumSpawner())
+    world.reset(np.random.default_rng(seed))
+    out = []
+    for _ in range(steps):
+        world.step(np.tile([3.0, 1.0, 0.0], (batch, 1)))
+        out.append(observe(world.state))
+    return out
+
+
+@pytest.fixture(scope="module")
+def obs_batches():
+    return observations()
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_contract(name, obs_batches):
+    ctrl = make_controller(name)
+    assert isinstance(ctrl, Controller) and ctrl.name == name
+    ctrl.reset(seed=3, batch_size=6)
+    first = [ctrl.act(o) for o in obs_batches]
+    for cmd in first:
+        assert cmd.shape == (6, 3) and np.isfinite(cmd).all()
+        assert np.all(np.linalg.norm(cmd, axis=1) <= ctrl.v_max + 1e-9)
+    ctrl.reset(seed=3, batch_size=6)
+    again = [ctrl.act(o) for o in obs_batches]
+    np.testing.assert_array_equal(np.stack(first), np.stack(again))  # deterministic under a seed
+    cmd, traces = ctrl.act_with_trace(obs_batches[-1])
+    np.testing.assert_allclose(cmd, first[-1])
+    assert len(traces) == 6 and all(t["controller"] == name for t in traces)
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(UnknownNameError, match="unknown method 'nope'; known: .*vpf"):
+        make_controller("nope")

@@ -1,0 +1,101 @@
+import numpy as np
+import pytest
+
+from era.config import EventConfig, WorldConfig
+from era.errors import InputError
+from era.events import (
+    EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE, closing_trigger, distance_trigger, fixed_width, fixed_width_size,
+    from_lists, make_observation, observe,
+)
+from era.world.sim import World
+from era.world.spawners import CurriculumSpawner
+
+
+def busy_state(seed=0, batch=3):
+    world = World(WorldConfig(), batch, CurriculumSpawner())
+    world.reset(np.random.default_rng(seed))
+    for _ in range(40):
+        world.step(np.tile([3.0, 1.0, 0.2], (batch, 1)))
+    return world.state
+
+
+def test_event_vector_layout():
+    s = busy_state()
+    obs = observe(s, EventConfig())
+    b, k = np.argwhere(obs.mask)[0]
+    e = obs.events[b, k]
+    rel = s.intr_pos[b] - s.ego_pos[b]
+    m = int(np.argmin(np.abs(np.linalg.norm(rel, axis=1) - np.linalg.norm(e[REL_POS]))))
+    assert e[TYPE] == s.intr_type[b, m]
+    np.testing.assert_allclose(e[REL_POS], rel[m])
+    np.testing.assert_allclose(e[REL_VEL], s.intr_vel[b, m] - s.ego_vel[b])
+    np.testing.assert_allclose(e[EGO_VEL], s.ego_vel[b])
+    np.testing.assert_allclose(e[GOAL], s.goal[b] - s.ego_pos[b])
+    assert np.all(np.linalg.norm(obs.events[..., REL_POS], axis=-1)[obs.mask] < 5.0)
+    assert np.all(obs.events[~obs.mask] == 0)
+
+
+def test_events_are_invariant_to_intruder_order():
+    s = busy_state()
+    obs = observe(s, EventConfig())
+    perm = np.random.default_rng(1).permutation(s.active.shape[1])
+    for name in ("intr_pos", "intr_vel", "intr_type", "active"):
+        setattr(s, name, getattr(s, name)[:, perm])
+    shuffled = observe(s, EventConfig())
+    for b in range(obs.batch_size):
+        a = sorted(map(tuple, obs.events[b][obs.mask[b]]))
+        c = sorted(map(tuple, shuffled.events[b][shuffled.mask[b]]))
+        assert a == c
+
+
+def test_empty_event_list_is_legal():
+    world = World(WorldConfig(), 2, None)
+    world.reset(np.random.default_rng(0))
+    obs = observe(world.state)
+    assert obs.events.shape == (2, 0, 13) and obs.mask.shape == (2, 0)
+    assert obs.counts.tolist() == [0, 0]
+    np.testing.assert_allclose(obs.goal_delta, world.state.goal - world.state.ego_pos)
+    flat = fixed_width(obs, 4)
+    assert flat.shape == (2, fixed_width_size(4)) and np.all(flat[:, : 4 * 14] == 0)
+
+
+def test_semantic_trigger_sees_a_fast_intruder_beyond_the_sensing_radius():
+    world = World(WorldConfig(), 1, None)
+    world.reset(np.random.default_rng(0), start=[0, 0, 0], goal=[50, 0, 0])
+    world.spawn(np.zeros(2, int), np.arange(2), np.array([[9.0, 0, 0], [9.0, 6.0, 0]]),
+                np.array([[-8.0, 0, 0], [0, 0, 0]]), np.zeros(2, np.int8))
+    assert observe(world.state, EventConfig()).mask.sum() == 0
+    obs = observe(world.state, EventConfig(semantic_trigger="closing"))
+    assert obs.mask.sum() == 1 and obs.events[0, 0, 1] == 9.0
+    fired = distance_trigger(11.0), closing_trigger(2.0, 1.0, 20.0)
+    assert observe(world.state, triggers=fired).mask.sum() == 2
+
+
+def test_padding_and_fixed_width_keep_the_nearest():
+    lists = [np.array([[0, 3, 0, 0, 0, 0, 0, 1, 0, 0, 9, 0, 0], [1, 1, 0, 0, 0, 0, 0, 1, 0, 0, 9, 0, 0]]),
+             np.zeros((0, 13))]
+    obs = from_lists(lists, np.array([[1.0, 0, 0], [0, 0, 0]]), np.array([[9.0, 0, 0], [1, 1, 1]]))
+    assert obs.events.shape == (2, 2, 13) and obs.mask.tolist() == [[True, True], [False, False]]
+    flat = fixed_width(obs, 1)
+    assert flat.dtype == np.float32 and flat.shape == (2, 20)
+    assert flat[0, 0] == 1 and flat[0, 1] == 1.0  # the bird at 1 m is the nearest
+    assert flat[0, 13] == 1 and flat[1, 13] == 0
+
+
+@pytest.mark.parametrize("events, mask, message", [
+    (np.zeros((1, 2, 12)), np.ones((1, 2), bool), "events: expected shape"),
+    (np.zeros((1, 2, 13)), np.ones((1, 3), bool), "mask: expected shape"),
+    (np.full((1, 1, 13), np.nan), np.ones((1, 1), bool), "events: non-finite"),
+    (np.ones((1, 1, 13)), np.zeros((1, 1), bool), "masked out but holds"),
+    (np.full((1, 1, 13), 5.0), np.ones((1, 1), bool), "type code"),
+])
+def test_malformed_events_are_refused(events, mask, message):
+    with pytest.raises(InputError, match=message):
+        make_observation(events, mask, np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+def test_malformed_ego_terms_are_refused():
+    with pytest.raises(InputError, match="goal_delta"):
+        make_observation(np.zeros((1, 0, 13)), np.zeros((1, 0), bool), np.zeros((1, 3)), [[np.inf, 0, 0]])
+    with pytest.raises(InputError, match="ego_velocity"):
+        make_observation(np.zeros((2, 0, 13)), np.zeros((2, 0), bool), np.zeros((1, 3)), np.zeros((2, 3)))

@@ -1,0 +1,22 @@
+"""Helpers shared by the tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from era.config import WorldConfig
+from era.world.sim import FixedIntruders, World
+
+
+def fixed(*intruders: tuple[list[float], list[float], int]) -> FixedIntruders:
+    """Pinned intruders from (position, velocity, type) triples."""
+    pos = np.array([p for p, _, _ in intruders], dtype=float).reshape(-1, 3)
+    vel = np.array([v for _, v, _ in intruders], dtype=float).reshape(-1, 3)
+    kind = np.array([k for _, _, k in intruders], dtype=np.int8)
+    n = len(intruders)
+    return FixedIntruders(pos, vel, kind, np.zeros(n), np.zeros(n))
+
+
+def empty_world(batch_size: int = 1, **overrides) -> World:
+    """A world without a spawner."""
+    return World(WorldConfig(**overrides), batch_size, None)

@@ -39,6 +39,13 @@ def _non_negative(cfg: Any, *names: str) -> None:
             raise ConfigError(name, value, "a finite number >= 0")
 
 
+def _integer(cfg: Any, minimum: int, *names: str) -> None:
+    for name in names:
+        value = getattr(cfg, name)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= minimum):
+            raise ConfigError(name, value, f"an integer >= {minimum}")
+
+
 def _range(cfg: Any, name: str, lo: float = 0.0, hi: float = math.inf, positive: bool = True) -> None:
     value = getattr(cfg, name)
     ok = (
@@ -324,12 +331,8 @@ class DatasetConfig:
     teacher: VPFConfig = field(default_factory=VPFConfig)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.episodes, int) and self.episodes > 0):
-            raise ConfigError("episodes", self.episodes, "an integer > 0")
-        if not (isinstance(self.max_steps, int) and self.max_steps > 0):
-            raise ConfigError("max_steps", self.max_steps, "an integer > 0")
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            raise ConfigError("seed", self.seed, "an integer >= 0")
+        _integer(self, 1, "episodes", "max_steps")
+        _integer(self, 0, "seed")
 
 
 @dataclass(frozen=True)
@@ -365,14 +368,9 @@ class BenchConfig:
         for block in self.blocks:
             if block not in PROFILES:
                 raise ConfigError("blocks", block, f"one of {', '.join(PROFILES)}")
-        if not (isinstance(self.episodes, int) and self.episodes > 0):
-            raise ConfigError("episodes", self.episodes, "an integer > 0")
-        if not (isinstance(self.max_steps, int) and self.max_steps > 0):
-            raise ConfigError("max_steps", self.max_steps, "an integer > 0")
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            raise ConfigError("seed", self.seed, "an integer >= 0")
-        if not (isinstance(self.workers, int) and self.workers >= 0):
-            raise ConfigError("workers", self.workers, "an integer >= 0")
+        _integer(self, 1, "episodes", "max_steps")
+        _integer(self, 0, "seed")
+        _integer(self, 0, "workers")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

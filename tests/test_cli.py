@@ -14,7 +14,7 @@ def era(*args):
 
 
 def test_every_command_has_help():
-    for cmd in ("dataset", "bench", "bench-world", "demo"):
+    for cmd in ("dataset", "pretrain", "bench", "explain", "bench-world", "demo"):
         r = era(cmd, "--help")
         assert r.returncode == 0 and "usage: era" in r.stdout
 
@@ -53,3 +53,31 @@ def test_truncated_dataset_is_refused_by_loading(tmp_path):
     bad.write_bytes(b"PK\x03\x04 broken")
     with pytest.raises(DataFormatError):
         dataset.load(bad)
+
+
+def test_pretrain_bench_and_explain_an_era_checkpoint(tmp_path, tiny_dataset):
+    from era import dataset
+
+    data = tmp_path / "expert.npz"
+    dataset.save(tiny_dataset, data)
+    ckpt = tmp_path / "ckpt"
+    assert main(["pretrain", "--data", str(data), "--out", str(ckpt), "--epochs", "1", "--quiet"]) == 0
+    assert (ckpt / "manifest.json").is_file() and (ckpt / "pretrain_losses.png").is_file()
+    assert (ckpt / "pretrain_losses.csv").read_text().startswith("epoch,train_loss")
+    out = tmp_path / "bench"
+    assert main(["bench", "--methods", "era,era-nocws,vpf", "--checkpoint", str(ckpt), "--blocks", "medium",
+                 "--episodes", "1", "--max-steps", "80", "--out", str(out), "--quiet", "--workers", "1"]) == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    era_row = rows[0]
+    assert era_row["method"] == "era" and era_row["episodes"] == 0 and era_row["bank_size"] > 0
+    assert 0 <= era_row["filter_rejection_rate"] <= 1 and rows[2]["filter_rejection_rate"] is None
+    exp = tmp_path / "explain"
+    assert main(["explain", "--checkpoint", str(ckpt), "--out", str(exp), "--max-steps", "80"]) == 0
+    data = json.loads((exp / "explain.json").read_text())
+    assert data["steps"] and all("trace" in s for s in data["steps"])
+    assert (exp / "explain.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_checkpoint_is_one_line(tmp_path):
+    r = era("bench", "--methods", "era", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "o"))
+    assert r.returncode != 0 and "not an ERA checkpoint" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .config import PROFILES, BenchConfig, DatasetConfig, to_dict
+from .config import PROFILES, BenchConfig, DatasetConfig, PretrainConfig, to_dict
 from .errors import EraError, InputError
 
 
@@ -64,8 +64,13 @@ def _bench_config(args: argparse.Namespace) -> BenchConfig:
                        seed=args.seed, workers=args.workers)
 
 
+def method_options(methods: list[str], checkpoint: str | None) -> dict[str, dict]:
+    """Controller options per method: ERA methods take the checkpoint."""
+    return {m: {"checkpoint": checkpoint} for m in methods if m.startswith("era") and checkpoint}
+
+
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
-              quiet: bool = False) -> str:
+              quiet: bool = False, checkpoint: str | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table."""
     from .bench.protocol import run_benchmark
     from .bench.report import format_table, write_results
@@ -73,9 +78,9 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
 
     scenario = load_scenario(scenario_path) if scenario_path else None
     tic = time.perf_counter()
-    result = run_benchmark(methods, cfg, scenario=scenario, progress=not quiet)
+    result = run_benchmark(methods, cfg, method_options(methods, checkpoint), scenario=scenario, progress=not quiet)
     meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
-            "scenario": scenario_path, "wall_s": round(time.perf_counter() - tic, 2)}
+            "scenario": scenario_path, "checkpoint": checkpoint, "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)
     table = format_table(result.rows)
     if scenario is not None:
@@ -87,11 +92,53 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.checkpoint or args.models:
-        raise InputError("--checkpoint / --models: no method that takes them is available yet (only 'vpf')")
-    table = run_bench(args.methods, _bench_config(args), Path(args.out), args.scenario, args.quiet)
+    if args.models:
+        raise InputError("--models: no baseline that takes a model is available yet (bc, ppo and mpc come later)")
+    table = run_bench(args.methods, _bench_config(args), Path(args.out), args.scenario, args.quiet, args.checkpoint)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
+    return 0
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+    from . import checkpoint, dataset
+    from .pretrain import build_checkpoint, write_loss_curves, write_report
+
+    ds = dataset.load(args.data)
+    cfg = PretrainConfig(epochs=args.epochs, seed=args.seed)
+    tic = time.perf_counter()
+    ckpt, result = build_checkpoint(ds, cfg, progress=not args.quiet, fraction=args.fraction)
+    checkpoint.save(ckpt, args.out)
+    write_loss_curves(result.history, args.out)
+    write_report(result.report, args.out)
+    r, f = result.report, result.report["final"]
+    print(f"pretrained in {time.perf_counter() - tic:.1f} s on {r['train_pairs']} pairs "
+          f"({r['heldout_pairs']} held out) -> {args.out}")
+    print(f"  final losses: train {f['train_loss']:.4f} (metric {f['train_metric']:.4f}, imitation "
+          f"{f['train_imitation']:.4f}); held-out {f['heldout_loss']:.4f} (metric {f['heldout_metric']:.4f}, "
+          f"imitation {f['heldout_imitation']:.4f})")
+    corr = r["heldout_latent_dphys_pearson"]
+    print(f"  held-out Pearson(latent distance, D_phys) = {corr:.3f}" if corr is not None else
+          "  held-out correlation: undefined")
+    print(f"  bank {r['bank_size']} entries, tau {r['tau']:.4g}, max singular value of Psi "
+          f"{r['psi_max_singular_value']:.4f}, one-step latent MSE {r['dynamics_one_step_mse']:.4g}, "
+          f"bank actions the filter would reject {r['bank_own_action_rejected_fraction']:.1%}")
+    return 0
+
+
+def cmd_explain(args: argparse.Namespace) -> int:
+    from .controllers import make_controller
+    from .explain import explain_episode, write_explanation
+
+    ctrl = make_controller(args.method, checkpoint=args.checkpoint)
+    cfg = BenchConfig(seed=args.seed, max_steps=args.max_steps)
+    ex = explain_episode(ctrl, cfg, args.block, args.episode, args.steps, args.n_steps)
+    text = write_explanation(ex, args.out, {"checkpoint": args.checkpoint, "method": args.method,
+                                           "block": args.block, "episode": args.episode, "seed": args.seed})
+    print(f"episode {args.episode} of block {args.block}: {'reached the goal' if ex.record.reached else 'did not reach the goal'}"
+          f" in {ex.record.steps} steps; explaining steps {ex.steps}\n")
+    print(text or "no engaged step to explain")
+    print(f"\ntraces -> {args.out}/explain.json, figure -> {args.out}/explain.png")
     return 0
 
 
@@ -107,17 +154,45 @@ def cmd_bench_world(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from . import checkpoint, dataset
     from .io import write_text
+    from .pretrain import build_checkpoint, write_loss_curves, write_report
 
     out = Path(args.out)
+    tic = time.perf_counter()
+    print(f"ERA demo -> {out}\n[1/3] expert data set ({args.dataset_episodes} VPF episodes)")
+    ds = dataset.generate(DatasetConfig(episodes=args.dataset_episodes), workers=args.workers, progress=not args.quiet)
+    dataset.save(ds, out / "expert.npz")
+    print(f"      {len(ds)} pairs ({int((ds.counts > 0).sum())} engaged) from "
+          f"{int(ds.episode_kept.sum())}/{len(ds.episode_kept)} goal-reaching episodes")
+    print(f"[2/3] pretraining ({args.epochs} epochs), bank and latent dynamics")
+    ckpt, result = build_checkpoint(ds, PretrainConfig(epochs=args.epochs), progress=not args.quiet)
+    ckpt_dir = out / "era0"
+    checkpoint.save(ckpt, ckpt_dir)
+    write_loss_curves(result.history, ckpt_dir)
+    write_report(result.report, ckpt_dir)
+    r, f = result.report, result.report["final"]
+    print(f"      held-out losses: metric {f['heldout_metric']:.4f}, imitation {f['heldout_imitation']:.4f}; "
+          f"Pearson(latent distance, D_phys) {r['heldout_latent_dphys_pearson']:.3f}; bank {r['bank_size']}")
     cfg = BenchConfig(episodes=args.episodes, workers=args.workers)
-    print(f"ERA demo: the VPF teacher on the benchmark blocks {', '.join(cfg.blocks)} "
-          f"({cfg.episodes} episodes each, {cfg.max_steps}-step limit) -> {out}")
-    table = run_bench(["vpf"], cfg, out, quiet=args.quiet)
+    print(f"[3/3] benchmark: ERA-0 vs VPF on {', '.join(cfg.blocks)} ({cfg.episodes} episodes each, "
+          f"{cfg.max_steps}-step limit)")
+    table = run_bench(["era", "vpf"], cfg, out, quiet=args.quiet, checkpoint=str(ckpt_dir))
     print(table)
-    write_text(out / "report.md", "# ERA demo\n\nThe VPF teacher on the benchmark protocol "
-               "(DESIGN §6).\n\n```\n" + table + "```\n\n![rates](results.png)\n")
-    print(f"report -> {out}/report.md (with results.json, results.csv, results.png)")
+    wall = time.perf_counter() - tic
+    write_text(out / "report.md", (
+        "# ERA demo\n\n"
+        f"Expert data: {len(ds)} pairs ({int((ds.counts > 0).sum())} with events) from "
+        f"{int(ds.episode_kept.sum())} goal-reaching VPF episodes.\n\n"
+        f"Pretraining ({args.epochs} epochs): held-out L_metric {f['heldout_metric']:.4f}, L_imitation "
+        f"{f['heldout_imitation']:.4f}, Pearson(latent distance, D_phys) on held-out pairs "
+        f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries; "
+        f"max singular value of Psi {r['psi_max_singular_value']:.4f}.\n\n"
+        "![pretraining losses](era0/pretrain_losses.png)\n\n"
+        "## Benchmark (DESIGN §6): ERA-0 against the VPF teacher\n\n```\n" + table + "```\n\n"
+        "![rates](results.png)\n\n"
+        f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoint: era0/.\n"))
+    print(f"report -> {out}/report.md ({wall:.0f} s)")
     return 0
 
 
@@ -150,6 +225,28 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_bench)
 
+    t = sub.add_parser("pretrain", help="pretrain the encoder, build the bank, fit the latent dynamics")
+    t.add_argument("--data", required=True, help="expert data set from `era dataset`")
+    t.add_argument("--out", required=True, help="checkpoint directory")
+    t.add_argument("--epochs", type=_positive_int, default=PretrainConfig.epochs)
+    t.add_argument("--seed", type=_non_negative_int, default=PretrainConfig.seed)
+    t.add_argument("--fraction", type=float, default=1.0, help="share of the expert episodes to use (0, 1]")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_pretrain)
+
+    x = sub.add_parser("explain", help="print and draw the traces of chosen steps of an ERA episode")
+    x.add_argument("--checkpoint", required=True)
+    x.add_argument("--out", required=True)
+    x.add_argument("--method", default="era", help="era, era-nocws, ...")
+    x.add_argument("--block", default="medium", choices=list(PROFILES))
+    x.add_argument("--episode", type=_non_negative_int, default=0)
+    x.add_argument("--seed", type=_non_negative_int, default=BenchConfig.seed)
+    x.add_argument("--max-steps", type=_positive_int, default=BenchConfig.max_steps)
+    x.add_argument("--steps", type=lambda t: [_non_negative_int(v) for v in _list(t)], default=None,
+                   help="comma-separated steps to explain (default: informative ones)")
+    x.add_argument("--n-steps", type=_positive_int, default=3)
+    x.set_defaults(func=cmd_explain)
+
     w = sub.add_parser("bench-world", help="print the simulator's throughput in env-steps/s")
     w.add_argument("--batch", type=lambda t: [_positive_int(x) for x in _list(t)], default=[1, 256],
                    help="comma-separated batch sizes")
@@ -159,7 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("demo", help="the main job on embedded defaults (report under runs/demo)")
     m.add_argument("--out", default="runs/demo")
-    m.add_argument("--episodes", type=_positive_int, default=BenchConfig.episodes)
+    m.add_argument("--episodes", type=_positive_int, default=BenchConfig.episodes, help="benchmark episodes per block")
+    m.add_argument("--dataset-episodes", type=_positive_int, default=DatasetConfig.episodes)
+    m.add_argument("--epochs", type=_positive_int, default=PretrainConfig.epochs)
     m.add_argument("--workers", type=_non_negative_int, default=0)
     m.add_argument("--quiet", action="store_true")
     m.set_defaults(func=cmd_demo)

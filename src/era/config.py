@@ -373,6 +373,76 @@ class BenchConfig:
         _integer(self, 0, "workers")
 
 
+@dataclass(frozen=True)
+class ERAConfig:
+    """The deployed ERA pipeline: retrieve, filter, fuse (DESIGN §4.5–8)."""
+
+    k: int = 5
+    """Candidates retrieved per decision."""
+    tau: float = 0.1
+    """Temperature of ``softmax(−d²/τ + log ρ)`` (the authors' value) ..."""
+    tau_from_bank: bool = False
+    """... or, if true, the median squared nearest-neighbour distance within the bank (stored)."""
+    cws: bool = True
+    """Clustered weighted selection; false gives the plain weighted mean ("w/o CWS")."""
+    cws_threshold: float = 0.8
+    """Cosine similarity that puts two actions in one cluster."""
+    stability_filter: bool = True
+    """Reject candidates with ΔV ≥ 0 (false accepts every candidate)."""
+    backend: str = "exact"
+    """Retrieval backend: ``exact`` (NumPy) or ``faiss-flat``."""
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    v_max: float = 5.0
+
+    def __post_init__(self) -> None:
+        _integer(self, 1, "k")
+        _positive(self, "tau", "v_max")
+        if not (-1.0 <= self.cws_threshold <= 1.0):
+            raise ConfigError("cws_threshold", self.cws_threshold, "a cosine in [-1, 1]")
+        if self.backend not in ("exact", "faiss-flat"):
+            raise ConfigError("backend", self.backend, "'exact' or 'faiss-flat'")
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank (DESIGN §4.3–6)."""
+
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    hidden: int = 128
+    latent_dim: int = 128
+    lambda_metric: float = 1.0
+    lambda_imitation: float = 1.0
+    holdout: float = 0.1
+    """Fraction of episodes held out for validation."""
+    seed: int = 0
+    threads: int = 2
+    """Torch intra-op threads (fixed, so runs repeat exactly)."""
+    dphys_nearest: int = 3
+    """D_phys compares the nearest this many intruders of each list ..."""
+    dphys_radius: float = 5.0
+    """... with proximity ``1 − d/radius`` (m) ..."""
+    dphys_speed_scale: float = 5.0
+    """... relative velocities divided by this (m/s) ..."""
+    dphys_context_weight: float = 0.5
+    """... and the ego velocity / goal direction terms weighted by this."""
+    ridge: float = 1e-3
+    """Ridge factor (times the sample count) of the Ψ, Γ fit."""
+    era: ERAConfig = field(default_factory=ERAConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+
+    def __post_init__(self) -> None:
+        _integer(self, 1, "epochs", "batch_size", "hidden", "latent_dim", "threads", "dphys_nearest")
+        _integer(self, 0, "seed")
+        _positive(self, "lr", "dphys_radius", "dphys_speed_scale", "ridge")
+        _non_negative(self, "weight_decay", "lambda_metric", "lambda_imitation", "dphys_context_weight")
+        if not (0.0 < self.holdout < 1.0):
+            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-ready data (tuples become lists)."""
     return asdict(cfg)
@@ -406,7 +476,7 @@ def _has_all_defaults(cls: type) -> bool:
 
 
 __all__ = [
-    "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
+    "ERAConfig", "PretrainConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
     "PROFILES", "SAFE", "STATIC", "WARNING", "BenchConfig", "CurriculumConfig", "DatasetConfig",
     "EventConfig", "ExpertSpawnerConfig", "GoalSamplingConfig", "NominalConfig", "RewardConfig",
     "VPFConfig", "WorldConfig", "from_dict", "replace", "to_dict",

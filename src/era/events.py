@@ -86,6 +86,13 @@ def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
     return Observation(ev, mk, ego, goal)
 
 
+def validate(obs: Observation) -> Observation:
+    """Re-check an Observation built by hand (controllers call this before acting)."""
+    if not isinstance(obs, Observation):
+        raise InputError(f"observation: expected an era.events.Observation, got {type(obs).__name__}")
+    return make_observation(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta)
+
+
 def from_lists(lists: list[np.ndarray], ego_velocity, goal_delta) -> Observation:
     """Pad ragged event lists (each [n_i,13], n_i may be 0) into a validated Observation."""
     B = len(lists)
@@ -222,3 +229,26 @@ def fixed_width(obs: Observation, n: int) -> np.ndarray:
 def fixed_width_size(n: int) -> int:
     """Width of :func:`fixed_width`'s output for ``n`` events."""
     return n * EVENT_DIM + n + 6
+
+
+def kinematic_successor(obs: Observation, command: np.ndarray, dt: float, a_max: float,
+                        sensing_radius: float) -> Observation:
+    """The event lists one step later, predicted from the events alone (DESIGN §4.4).
+
+    The ego tracks ``command`` [B,3] (already clipped to v_max) under the acceleration limit;
+    each intruder keeps its velocity; events that leave the sensing radius drop out.
+    """
+    from .actions import speed_clip
+
+    v_ego = obs.ego_velocity
+    v_new = v_ego + speed_clip(command - v_ego, a_max * dt)
+    ev = obs.events.copy()
+    v_int = ev[..., REL_VEL] + v_ego[:, None, :]
+    ev[..., REL_POS] += (v_int - v_new[:, None, :]) * dt
+    ev[..., REL_VEL] = v_int - v_new[:, None, :]
+    goal = obs.goal_delta - v_new * dt
+    ev[..., EGO_VEL] = v_new[:, None, :]
+    ev[..., GOAL] = goal[:, None, :]
+    keep = obs.mask & (np.linalg.norm(ev[..., REL_POS], axis=-1) < sensing_radius)
+    ev *= keep[..., None]
+    return Observation(ev, keep, v_new, goal)

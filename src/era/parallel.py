@@ -19,6 +19,13 @@ def resolve_workers(workers: int, tasks: int) -> int:
     return max(1, min(n, tasks))
 
 
+def _single_threaded() -> None:
+    """Worker initialiser: one BLAS / OpenMP thread per process, so workers do not oversubscribe cores."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
 def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, desc: str = "",
                  progress: bool = True) -> list[R]:
     """``[fn(t) for t in tasks]``, spread over processes (fork); results keep the task order."""
@@ -32,7 +39,7 @@ def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, des
                 out.append(fn(t))
                 bar.update()
             return out
-        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("fork")) as pool:
+        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("fork"), initializer=_single_threaded) as pool:
             futures = [pool.submit(fn, t) for t in items]
             for f in futures:
                 f.add_done_callback(lambda _: bar.update())

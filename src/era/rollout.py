@@ -37,6 +37,8 @@ class EpisodeRecord:
     reached: bool
     observations: list[Observation] = field(default_factory=list)
     """Per-step observations (batch of one), kept only when asked for."""
+    traces: list[dict] = field(default_factory=list)
+    """Per-step decision traces, kept only when asked for."""
 
     @property
     def steps(self) -> int:
@@ -50,7 +52,7 @@ class EpisodeRecord:
 def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
                 events: EventConfig | None = None, start: np.ndarray | None = None,
                 goal: np.ndarray | None = None, fixed: FixedIntruders | None = None,
-                keep_observations: bool = False) -> EpisodeRecord:
+                keep_observations: bool = False, keep_traces: bool = False) -> EpisodeRecord:
     """Run one episode in a single-environment world until the goal or ``max_steps``.
 
     Args:
@@ -61,6 +63,7 @@ def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
         events: event extraction settings.
         start, goal, fixed: override the start, the goal, and place scenario intruders.
         keep_observations: also return every observation (for data sets).
+        keep_traces: decide through ``act_with_trace`` and keep every trace (for explanations).
     """
     if world.batch_size != 1:
         raise ValueError(f"run_episode needs a world with batch_size 1, got {world.batch_size}")
@@ -78,13 +81,18 @@ def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
     n_events = np.empty(T, dtype=np.int64)
     decision = np.empty(T)
     kept: list[Observation] = []
+    traces: list[dict] = []
     positions[0], velocities[0] = state.ego_pos[0], state.ego_vel[0]
     t = 0
     reached = False
     while t < T:
         obs = observe(state, ev_cfg)
         tic = time.perf_counter()
-        cmd = controller.act(obs)
+        if keep_traces:
+            cmd, trace = controller.act_with_trace(obs)
+            traces.append(trace[0])
+        else:
+            cmd = controller.act(obs)
         decision[t] = time.perf_counter() - tic
         if keep_observations:
             kept.append(obs)
@@ -104,6 +112,6 @@ def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
         seed=seed, start=state.start[0].copy(), goal=state.goal[0].copy(),
         positions=positions[: t + 1], velocities=velocities[: t + 1], commands=commands[:t],
         min_surface=min_surface[:t], min_centre=min_centre[:t], outcome=outcome[:t], engaged=engaged,
-        n_events=n_events[:t], decision_s=decision[:t], reached=reached, observations=kept,
+        n_events=n_events[:t], decision_s=decision[:t], reached=reached, observations=kept, traces=traces,
     )
 

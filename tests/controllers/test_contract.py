@@ -27,8 +27,8 @@ def obs_batches():
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
-def test_contract(name, obs_batches):
-    ctrl = make_controller(name)
+def test_contract(name, obs_batches, tiny_checkpoint):
+    ctrl = make_controller(name, checkpoint=str(tiny_checkpoint[0]))
     assert isinstance(ctrl, Controller) and ctrl.name == name
     ctrl.reset(seed=3, batch_size=6)
     first = [ctrl.act(o) for o in obs_batches]
@@ -46,3 +46,25 @@ def test_contract(name, obs_batches):
 def test_unknown_method_is_refused():
     with pytest.raises(UnknownNameError, match="unknown method 'nope'; known: .*vpf"):
         make_controller("nope")
+
+
+def test_era_methods_need_a_checkpoint():
+    from era.errors import InputError
+
+    with pytest.raises(InputError, match="needs a checkpoint"):
+        make_controller("era")
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_malformed_observations_get_a_clear_error(name, tiny_checkpoint):
+    from era.errors import InputError
+    from era.events import Observation
+
+    ctrl = make_controller(name, checkpoint=str(tiny_checkpoint[0]))
+    ctrl.reset(0, 1)
+    ev = np.zeros((1, 1, 13))
+    ev[0, 0, 1] = np.nan
+    with pytest.raises(InputError, match="non-finite"):
+        ctrl.act(Observation(ev, np.ones((1, 1), bool), np.zeros((1, 3)), np.ones((1, 3))))
+    with pytest.raises(InputError, match="expected shape"):
+        ctrl.act(Observation(np.zeros((1, 1, 12)), np.ones((1, 1), bool), np.zeros((1, 3)), np.ones((1, 3))))

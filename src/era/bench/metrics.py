@@ -8,7 +8,7 @@ is ``None``, never NaN.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -24,7 +24,7 @@ ROW_COLUMNS = (
     "cond_success_rate", "cond_collision_rate", "cond_warning_rate", "cond_avg_steps",
     "cond_avg_final_distance", "cond_episodes",
     "goal_projection_efficiency", "excess_path_ratio", "mean_jerk", "mean_abs_curvature",
-    "min_clearance",
+    "min_clearance", "filter_rejection_rate", "fallback_rate",
 )
 
 #: Below this speed (m/s) curvature is not defined and the step is left out.
@@ -49,6 +49,8 @@ class EpisodeMetrics:
     excess_path_ratio: float | None
     mean_jerk: float | None
     mean_abs_curvature: float | None
+    controller_stats: dict[str, int] = field(default_factory=dict)
+    """The controller's counters for the episode (ERA: retrievals, candidates, rejected, fallbacks)."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -84,7 +86,7 @@ def trajectory_quality(positions: np.ndarray, velocities: np.ndarray, goal: np.n
     }
 
 
-def episode_metrics(rec: EpisodeRecord, dt: float) -> EpisodeMetrics:
+def episode_metrics(rec: EpisodeRecord, dt: float, controller_stats: dict[str, int] | None = None) -> EpisodeMetrics:
     """Summarise one episode record."""
     eng = rec.engaged
     out = rec.outcome[eng]
@@ -96,6 +98,7 @@ def episode_metrics(rec: EpisodeRecord, dt: float) -> EpisodeMetrics:
         min_clearance=float(finite.min()) if len(finite) else None,
         reaction_time_ms=float(rec.decision_s.mean() * 1e3) if rec.steps else 0.0,
         **trajectory_quality(rec.positions, rec.velocities, rec.goal, dt),
+        controller_stats=dict(controller_stats or {}),
     )
 
 
@@ -146,4 +149,12 @@ def block_row(method: str, difficulty: str, eps: list[EpisodeMetrics], bank_size
         "mean_jerk": _mean([e.mean_jerk for e in reached]),
         "mean_abs_curvature": _mean([e.mean_abs_curvature for e in reached]),
         "min_clearance": [e.min_clearance for e in eps],
+        "filter_rejection_rate": _ratio(eps, "rejected", "candidates"),
+        "fallback_rate": _ratio(eps, "fallbacks", "retrievals"),
     }
+
+
+def _ratio(eps: list[EpisodeMetrics], num: str, den: str) -> float | None:
+    """Pooled ratio of two controller counters (None if the controller has no such counters)."""
+    d = sum(e.controller_stats.get(den, 0) for e in eps)
+    return sum(e.controller_stats.get(num, 0) for e in eps) / d if d else None

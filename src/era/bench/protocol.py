@@ -55,21 +55,25 @@ def sample_goal(cfg: BenchConfig, block: str, index: int) -> np.ndarray:
     return start + rotated + np.array([0.0, 0.0, rng.uniform(-cfg.goals.altitude_jitter, cfg.goals.altitude_jitter)])
 
 
+def make_episode(cfg: BenchConfig, block: str, index: int, scenario: Scenario | None = None
+                 ) -> tuple[World, int, dict[str, Any]]:
+    """The world, seed and ``run_episode`` keyword arguments of one benchmark episode."""
+    seed = derive_seed(cfg.seed, block, index)
+    if scenario is None:
+        world = World(cfg.world, 1, CurriculumSpawner(CurriculumConfig(profile=block)))
+        return world, seed, {"goal": sample_goal(cfg, block, index), "max_steps": cfg.max_steps, "events": cfg.events}
+    spawner = CurriculumSpawner(CurriculumConfig(profile=scenario.spawner)) if scenario.spawner else None
+    return World(cfg.world, 1, spawner), seed, {
+        "start": scenario.start, "goal": scenario.goal, "fixed": scenario.intruders,
+        "max_steps": scenario.steps or cfg.max_steps, "events": cfg.events}
+
+
 def run_task(task: EpisodeTask) -> EpisodeMetrics:
     """Run one benchmark episode (in whatever process) and summarise it."""
-    cfg = task.bench
     controller = make_controller(task.method, **task.options)
-    seed = derive_seed(cfg.seed, task.block, task.index)
-    sc = task.scenario
-    if sc is None:
-        spawner = CurriculumSpawner(CurriculumConfig(profile=task.block))
-        start, goal, fixed, steps = None, sample_goal(cfg, task.block, task.index), None, cfg.max_steps
-    else:
-        spawner = CurriculumSpawner(CurriculumConfig(profile=sc.spawner)) if sc.spawner else None
-        start, goal, fixed, steps = sc.start, sc.goal, sc.intruders, sc.steps or cfg.max_steps
-    world = World(cfg.world, 1, spawner)
-    rec = run_episode(world, controller, seed, steps, cfg.events, start=start, goal=goal, fixed=fixed)
-    return episode_metrics(rec, cfg.world.dt)
+    world, seed, kwargs = make_episode(task.bench, task.block, task.index, task.scenario)
+    rec = run_episode(world, controller, seed, **kwargs)
+    return episode_metrics(rec, task.bench.world.dt, controller.stats())
 
 
 def run_benchmark(methods: list[str], config: BenchConfig | None = None,
@@ -99,7 +103,8 @@ def run_benchmark(methods: list[str], config: BenchConfig | None = None,
         for m in methods:
             eps = [e for t, e in zip(tasks, metrics) if t.block == b and t.method == m]
             ctrl = make_controller(m, **(options or {}).get(m, {}))
-            rows.append(block_row(m, b, eps, bank_size=ctrl.bank_size))
+            rows.append(block_row(m, b, eps, bank_size=ctrl.bank_size,
+                                  checkpoint_episodes=ctrl.checkpoint_episodes))
             episodes += [{"method": m, "difficulty": b, "index": i, **e.to_dict()} for i, e in enumerate(eps)]
     return BenchResult(rows, episodes)
 

@@ -17,7 +17,7 @@ TABLE_COLUMNS = (
     ("method", "Method"), ("episodes", "Episodes"), ("success_rate", "Success"),
     ("collision_rate", "Collision"), ("warning_rate", "Warning"), ("goal_reach_rate", "GoalReach"),
     ("avg_steps", "AvgSteps"), ("avg_final_distance", "FinalDist"), ("reaction_time_ms", "React(ms)"),
-    ("bank_size", "Bank"),
+    ("bank_size", "Bank"), ("filter_rejection_rate", "Rejected"),
 )
 
 

@@ -1,19 +1,42 @@
 """Controllers behind one contract, found by name.
 
-``CONTROLLERS`` maps every method name ``era bench --methods`` accepts to a factory; the
-contract test runs over all of them.
+``CONTROLLERS`` maps every method name ``era bench --methods`` accepts to a factory taking
+keyword options (``checkpoint`` for ERA methods); the contract test runs over all of them.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any, Callable
 
-from ..errors import UnknownNameError
+from ..errors import InputError, UnknownNameError
 from .base import Controller
 from .vpf import VPFController
 
+
+@lru_cache(maxsize=4)
+def _checkpoint(path: str, backend: str | None):
+    from ..checkpoint import load
+
+    return load(path, backend)
+
+
+def _era(name: str, **overrides: Any) -> Callable[..., Controller]:
+    def factory(checkpoint: str | None = None, backend: str | None = None, **_: Any) -> Controller:
+        from ..policy import ERAController
+
+        if checkpoint is None:
+            raise InputError(f"method {name!r} needs a checkpoint (--checkpoint DIR)")
+        return ERAController(_checkpoint(str(checkpoint), backend), name=name, **overrides)
+
+    return factory
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "vpf": lambda **options: VPFController(options.get("vpf_config")),
+    "era": _era("era"),
+    "era-nocws": _era("era-nocws", cws=False),
+    "era-nofilter": _era("era-nofilter", stability_filter=False),
 }
 
 

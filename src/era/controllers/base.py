@@ -42,3 +42,12 @@ class Controller(abc.ABC):
     def bank_size(self) -> int | None:
         """Entries in the controller's knowledge bank, ``None`` for controllers without one."""
         return None
+
+    @property
+    def checkpoint_episodes(self) -> int | None:
+        """Refinement episodes behind the controller's checkpoint; ``None`` for controllers without one."""
+        return None
+
+    def stats(self) -> dict[str, int]:
+        """Counters since the last reset that reports may aggregate (e.g. filter rejections)."""
+        return {}

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..actions import nominal_velocity, speed_clip
 from ..config import VPFConfig
-from ..events import REL_POS, Observation
+from ..events import REL_POS, Observation, validate
 from ..geometry import cross, norm
 from .base import Controller
 
@@ -33,6 +33,7 @@ class VPFController(Controller):
 
     def _terms(self, obs: Observation) -> dict[str, np.ndarray]:
         cfg = self.config
+        obs = validate(obs)
         att = nominal_velocity(obs.goal_delta, cfg.nominal)
         B, K = obs.mask.shape
         if K == 0:

@@ -1,0 +1,140 @@
+"""ERA checkpoints: one directory, everything a deployed controller needs, verified on load.
+
+Layout::
+
+    CKPT/manifest.json        format, version, latent dim, bank size, τ, SHA-256 of every file
+    CKPT/encoder.safetensors  encoder + normalisation + imitation head (float32)
+    CKPT/bank.npz             the knowledge bank
+    CKPT/dynamics.npz         Ψ, Γ
+    CKPT/config.json          the ERA and pretraining configs
+
+The directory is written under a temporary name and renamed into place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .bank import KnowledgeBank
+from .config import ERAConfig, PretrainConfig, from_dict, to_dict
+from .dynamics import LatentDynamics
+from .encoder import EncoderParams
+from .errors import ConfigError, DataFormatError, InputError
+from .io import load_arrays, save_arrays, write_json
+
+FORMAT = "era-checkpoint"
+VERSION = 1
+FILES = ("encoder.safetensors", "bank.npz", "dynamics.npz", "config.json")
+
+
+@dataclass
+class Checkpoint:
+    """The deployable model: encoder, bank, dynamics, settings, and free-form metadata."""
+
+    encoder: EncoderParams
+    bank: KnowledgeBank
+    dynamics: LatentDynamics
+    era: ERAConfig
+    tau: float
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    meta: dict[str, Any] = field(default_factory=dict)
+    """Provenance: e.g. refinement episodes, data set, training report."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def save(ckpt: Checkpoint, out: str | os.PathLike) -> Path:
+    """Write ``ckpt`` as a directory, atomically replacing any previous one at ``out``."""
+    from safetensors.numpy import save_file
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        save_file(ckpt.encoder.as_dict(), str(tmp / "encoder.safetensors"),
+                  metadata={"format": FORMAT, "version": str(VERSION)})
+        ckpt.bank.save(tmp / "bank.npz")
+        save_arrays(tmp / "dynamics.npz", "latent-dynamics", 1, {"psi": ckpt.dynamics.psi, "gamma": ckpt.dynamics.gamma})
+        write_json(tmp / "config.json", {"era": to_dict(ckpt.era), "pretrain": to_dict(ckpt.pretrain), "meta": ckpt.meta})
+        manifest = {
+            "format": FORMAT, "version": VERSION, "era_version": __version__,
+            "latent_dim": ckpt.encoder.latent_dim, "bank_size": len(ckpt.bank), "tau": float(ckpt.tau),
+            "files": {name: _sha256(tmp / name) for name in FILES},
+        }
+        write_json(tmp / "manifest.json", manifest)
+        old = None
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
+    """Read and verify a checkpoint directory; any mismatch raises DataFormatError."""
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    path = Path(path)
+    mpath = path / "manifest.json"
+    if not mpath.is_file():
+        raise DataFormatError(f"{path}: not an ERA checkpoint (no manifest.json)")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{mpath}: unreadable manifest ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise DataFormatError(f"{path}: not an ERA checkpoint (format {manifest.get('format') if isinstance(manifest, dict) else None!r})")
+    if manifest.get("version") != VERSION:
+        raise DataFormatError(f"{path}: checkpoint version {manifest.get('version')!r}, this ERA reads version {VERSION}")
+    files = manifest.get("files", {})
+    for name in FILES:
+        f = path / name
+        if not f.is_file():
+            raise DataFormatError(f"{path}: missing {name}")
+        if files.get(name) != _sha256(f):
+            raise DataFormatError(f"{path}: {name} does not match its hash in the manifest (corrupted or edited)")
+    dim = manifest.get("latent_dim")
+    try:
+        encoder = EncoderParams.from_dict(load_file(str(path / "encoder.safetensors")))
+        if encoder.latent_dim != dim:
+            raise DataFormatError(f"{path}: encoder latent dimension {encoder.latent_dim}, manifest says {dim}")
+        cfg = json.loads((path / "config.json").read_text())
+        era = from_dict(ERAConfig, cfg["era"])
+        if backend is not None:
+            era = from_dict(ERAConfig, {**cfg["era"], "backend": backend})
+        pretrain = from_dict(PretrainConfig, cfg["pretrain"])
+        bank = KnowledgeBank.load(path / "bank.npz", era.backend, dim=dim)
+        dyn, _ = load_arrays(path / "dynamics.npz", "latent-dynamics", 1)
+        dynamics = LatentDynamics(dyn["psi"].astype(np.float32), dyn["gamma"].astype(np.float32))
+    except (SafetensorError, KeyError, InputError, ConfigError, json.JSONDecodeError) as exc:
+        raise DataFormatError(f"{path}: malformed checkpoint ({exc})") from None
+    if dynamics.psi.shape != (dim, dim) or dynamics.gamma.shape != (dim, 3):
+        raise DataFormatError(f"{path}: dynamics shapes {dynamics.psi.shape}, {dynamics.gamma.shape} do not fit dim {dim}")
+    if len(bank) != manifest.get("bank_size"):
+        raise DataFormatError(f"{path}: bank holds {len(bank)} entries, manifest says {manifest.get('bank_size')}")
+    tau = manifest.get("tau")
+    if not (isinstance(tau, (int, float)) and tau > 0):
+        raise DataFormatError(f"{path}: tau {tau!r} is not a positive number")
+    return Checkpoint(encoder, bank, dynamics, era, float(tau), pretrain, cfg.get("meta", {}))

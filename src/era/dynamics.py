@@ -1,0 +1,70 @@
+"""Latent dynamics ``z' = Ψ z + Γ a`` and the Lyapunov stability filter (DESIGN §4.6–7)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+#: Singular values of Ψ are clamped to at most this, so ρ(Ψ) ≤ ‖Ψ‖₂ < 1.
+SPECTRAL_CAP = 0.99
+
+
+@dataclass(frozen=True)
+class LatentDynamics:
+    """``psi`` [D,D], ``gamma`` [D,3] (float32)."""
+
+    psi: np.ndarray
+    gamma: np.ndarray
+
+    def predict(self, z: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Predicted successors of ``z`` [B,D] under candidate actions [B,k,3] -> [B,k,D]."""
+        return (z @ self.psi.T)[:, None, :] + actions @ self.gamma.T
+
+    def energy_change(self, z: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``ΔV = ‖Ψz + Γa‖² − ‖z‖²`` [B,k] for every candidate."""
+        nxt = self.predict(z, actions)
+        return np.einsum("bkd,bkd->bk", nxt, nxt) - np.einsum("bd,bd->b", z, z)[:, None]
+
+
+def clamp_spectrum(psi: np.ndarray, cap: float = SPECTRAL_CAP) -> np.ndarray:
+    """``U min(S, cap) Vᵀ``: the nearest matrix (in every unitarily invariant norm) with ‖Ψ‖₂ ≤ cap."""
+    u, s, vt = np.linalg.svd(psi.astype(np.float64))
+    return ((u * np.minimum(s, cap)) @ vt).astype(np.float32)
+
+
+def fit_dynamics(z: np.ndarray, actions: np.ndarray, z_next: np.ndarray, ridge: float = 1e-3,
+                 cap: float = SPECTRAL_CAP) -> LatentDynamics:
+    """Ridge least squares ``min ‖[z a] W − z_next‖² + ridge ‖W‖²``, then the spectral clamp on Ψ."""
+    z, a, zn = (np.asarray(x, np.float64) for x in (z, actions, z_next))
+    if len(z) == 0 or len(z) != len(a) or len(z) != len(zn):
+        raise InputError(f"fit_dynamics: expected equal, non-zero row counts, got {len(z)}, {len(a)}, {len(zn)}")
+    x = np.concatenate([z, a], axis=1)
+    w = np.linalg.solve(x.T @ x + ridge * len(x) * np.eye(x.shape[1]), x.T @ zn)
+    d = z.shape[1]
+    return LatentDynamics(clamp_spectrum(w[:d].T, cap), w[d:].T.astype(np.float32))
+
+
+def update_psi(dyn: LatentDynamics, z: np.ndarray, actions: np.ndarray, z_next: np.ndarray,
+               ridge: float = 1e-3, cap: float = SPECTRAL_CAP) -> LatentDynamics:
+    """Refit Ψ alone with Γ fixed (online refinement), then clamp its spectrum."""
+    z = np.asarray(z, np.float64)
+    target = np.asarray(z_next, np.float64) - np.asarray(actions, np.float64) @ dyn.gamma.T.astype(np.float64)
+    w = np.linalg.solve(z.T @ z + ridge * len(z) * np.eye(z.shape[1]), z.T @ target)
+    return LatentDynamics(clamp_spectrum(w.T, cap), dyn.gamma)
+
+
+def stability_mask(delta_v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Accept candidates with ``ΔV < 0``; where none passes, accept the nearest (column 0) alone.
+
+    Returns:
+        accepted [B,k] bool, fallback [B] bool.
+    """
+    if delta_v.shape != valid.shape:
+        raise InputError(f"delta_v {delta_v.shape} and valid {valid.shape} disagree")
+    accepted = valid & (delta_v < 0)
+    fallback = ~accepted.any(axis=1)
+    accepted[fallback, 0] = True
+    return accepted, fallback

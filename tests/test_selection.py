@@ -1,0 +1,45 @@
+import numpy as np
+
+from era.selection import cluster_actions, fuse
+
+LEFT, RIGHT = np.array([0.0, 2.0, 0.0]), np.array([0.0, -2.0, 0.0])
+
+
+def fork():
+    """A symmetric fork: strong dodges left and right with similar weight, plus weaker ones."""
+    actions = np.array([[LEFT, RIGHT, LEFT * 0.9 + [0.1, 0, 0], RIGHT * 0.95, [0.0, 0.1, 1.5]]])
+    weights = np.array([[0.26, 0.25, 0.2, 0.2, 0.09]])
+    return actions, weights, np.ones((1, 5), bool)
+
+
+def test_cws_picks_one_side_of_a_symmetric_fork():
+    actions, weights, accepted = fork()
+    fused, cluster, chosen = fuse(actions, weights, accepted, use_cws=True)
+    assert cluster[0, 0] == cluster[0, 2] != cluster[0, 1] == cluster[0, 3] != cluster[0, 4]
+    assert fused[0, 1] > 1.5  # a left dodge, not the near-zero average
+    np.testing.assert_allclose(fused[0], (0.26 * LEFT + 0.2 * (LEFT * 0.9 + [0.1, 0, 0])) / 0.46)
+    assert chosen[0] == cluster[0, 0]
+
+
+def test_without_cws_the_fork_averages_to_almost_straight():
+    actions, weights, accepted = fork()
+    fused, cluster, chosen = fuse(actions, weights, accepted, use_cws=False)
+    np.testing.assert_allclose(fused[0], (weights[0, :, None] * actions[0]).sum(0) / weights.sum())
+    assert abs(fused[0, 1]) < 0.2 and (cluster == -1).all() and chosen[0] == -1
+
+
+def test_rejected_candidates_never_join_and_zero_actions_cluster_together():
+    actions = np.array([[LEFT, np.zeros(3), np.zeros(3), RIGHT]])
+    weights = np.array([[0.1, 0.3, 0.3, 0.3]])
+    accepted = np.array([[True, True, True, False]])
+    cluster = cluster_actions(actions, weights, accepted)
+    assert cluster[0, 3] == -1 and cluster[0, 1] == cluster[0, 2] != cluster[0, 0]
+    fused, _, _ = fuse(actions, weights, accepted)
+    np.testing.assert_allclose(fused, 0.0)  # the zero-action cluster weighs more
+
+
+def test_batched_rows_are_independent():
+    a1, w1, m1 = fork()
+    batch = np.concatenate([a1, a1[:, ::-1]]), np.concatenate([w1, w1[:, ::-1]]), np.ones((2, 5), bool)
+    fused, _, _ = fuse(*batch)
+    np.testing.assert_allclose(fused[0], fused[1])

@@ -20,7 +20,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -59,8 +59,13 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def save(ckpt: Checkpoint, out: str | os.PathLike) -> Path:
-    """Write ``ckpt`` as a directory, atomically replacing any previous one at ``out``."""
+def save(ckpt: Checkpoint, out: str | os.PathLike,
+         extras: dict[str, Callable[[Path], Any]] | None = None) -> Path:
+    """Write ``ckpt`` as a directory, atomically replacing any previous one at ``out``.
+
+    ``extras`` maps further file names to writers ``write(path)``; they are hashed in the
+    manifest and verified on load like the rest (e.g. refinement state).
+    """
     from safetensors.numpy import save_file
 
     out = Path(out)
@@ -72,10 +77,12 @@ def save(ckpt: Checkpoint, out: str | os.PathLike) -> Path:
         ckpt.bank.save(tmp / "bank.npz")
         save_arrays(tmp / "dynamics.npz", "latent-dynamics", 1, {"psi": ckpt.dynamics.psi, "gamma": ckpt.dynamics.gamma})
         write_json(tmp / "config.json", {"era": to_dict(ckpt.era), "pretrain": to_dict(ckpt.pretrain), "meta": ckpt.meta})
+        for name, write in (extras or {}).items():
+            write(tmp / name)
         manifest = {
             "format": FORMAT, "version": VERSION, "era_version": __version__,
             "latent_dim": ckpt.encoder.latent_dim, "bank_size": len(ckpt.bank), "tau": float(ckpt.tau),
-            "files": {name: _sha256(tmp / name) for name in FILES},
+            "files": {name: _sha256(tmp / name) for name in (*FILES, *(extras or {}))},
         }
         write_json(tmp / "manifest.json", manifest)
         old = None
@@ -109,7 +116,7 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
     if manifest.get("version") != VERSION:
         raise DataFormatError(f"{path}: checkpoint version {manifest.get('version')!r}, this ERA reads version {VERSION}")
     files = manifest.get("files", {})
-    for name in FILES:
+    for name in (*FILES, *(n for n in files if n not in FILES)):
         f = path / name
         if not f.is_file():
             raise DataFormatError(f"{path}: missing {name}")

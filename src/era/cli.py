@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .config import PROFILES, BenchConfig, DatasetConfig, PretrainConfig, to_dict
+from .config import PROFILES, BenchConfig, DatasetConfig, PretrainConfig, RefineConfig, to_dict
 from .errors import EraError, InputError
 
 
@@ -142,6 +142,38 @@ def cmd_explain(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_refine(args: argparse.Namespace) -> int:
+    from .refine import refine
+
+    cfg = RefineConfig(episodes=args.episodes, save_every=args.save_every, seed=args.seed, max_steps=args.max_steps,
+                       use_rphys=not args.no_rphys, capacity=args.capacity)
+    tic = time.perf_counter()
+    episodes = refine(args.checkpoint, cfg, args.out, progress=not args.quiet)
+    print(f"refined {len(episodes)} episodes in {time.perf_counter() - tic:.1f} s -> {args.out}")
+    for e in episodes:
+        if e["episode"] % cfg.save_every == cfg.save_every - 1 or e["episode"] == len(episodes) - 1:
+            print(f"  after episode {e['episode'] + 1:>4}: bank {e['bank_size']}, difficulty {e['difficulty']:.2f} "
+                  f"({e['profile']}), last success {e['success_rate'] or 0:.3f}")
+    print(f"checkpoints {args.out}/ep000 ... ; log {args.out}/transitions.sqlite; "
+          f"{args.out}/training.csv, training_dynamics.png")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from .checkpoint import load
+    from .validate import validate, write_validation
+
+    v = validate(load(args.checkpoint), args.block, args.seed, args.max_steps)
+    write_validation(v, args.out, {"checkpoint": args.checkpoint, "block": args.block, "seed": args.seed})
+    fmt = lambda x, f: "n/a" if x is None else format(x, f)  # noqa: E731
+    print(f"held-out {args.block} episode (protocol seed {args.seed}): {v.steps} steps, {v.transitions} with retrieval")
+    print(f"  one-step latent MSE {fmt(v.mse, '.4g')} (per dimension), latent variance {fmt(v.latent_variance, '.4g')}, "
+          f"explained variance {fmt(v.explained_variance, '.1%')}")
+    print(f"  ΔV < 0 on {fmt(v.negative_delta_v_fraction, '.1%')} of those steps")
+    print(f"figure -> {args.out}/validate.png, numbers -> {args.out}/validate.json")
+    return 0
+
+
 def cmd_bench_world(args: argparse.Namespace) -> int:
     from .bench.world_speed import measure
 
@@ -246,6 +278,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated steps to explain (default: informative ones)")
     x.add_argument("--n-steps", type=_positive_int, default=3)
     x.set_defaults(func=cmd_explain)
+
+    r = sub.add_parser("refine", help="online refinement under the adversarial curriculum (resumable)")
+    r.add_argument("--checkpoint", required=True, help="the checkpoint to start from (e.g. from `era pretrain`)")
+    r.add_argument("--episodes", type=_non_negative_int, default=RefineConfig.episodes)
+    r.add_argument("--save-every", type=_positive_int, default=RefineConfig.save_every)
+    r.add_argument("--seed", type=_non_negative_int, default=RefineConfig.seed)
+    r.add_argument("--max-steps", type=_positive_int, default=RefineConfig.max_steps)
+    r.add_argument("--no-rphys", action="store_true", help="never update Psi (the paper's w/o R_phys ablation)")
+    r.add_argument("--capacity", type=_positive_int, default=None, help="bank capacity (least reliable replaced)")
+    r.add_argument("--out", required=True, help="run directory (re-running the same command resumes)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_refine)
+
+    v = sub.add_parser("validate", help="latent transition fidelity and contraction on a held-out episode")
+    v.add_argument("--checkpoint", required=True)
+    v.add_argument("--out", required=True)
+    v.add_argument("--block", default="extreme", choices=list(PROFILES))
+    v.add_argument("--seed", type=_non_negative_int, default=12345, help="protocol seed of the held-out episode")
+    v.add_argument("--max-steps", type=_positive_int, default=BenchConfig.max_steps)
+    v.set_defaults(func=cmd_validate)
 
     w = sub.add_parser("bench-world", help="print the simulator's throughput in env-steps/s")
     w.add_argument("--batch", type=lambda t: [_positive_int(x) for x in _list(t)], default=[1, 256],

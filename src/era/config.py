@@ -443,6 +443,72 @@ class PretrainConfig:
             raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
 
 
+@dataclass(frozen=True)
+class RefineConfig:
+    """Online refinement under the adversarial curriculum (DESIGN §5)."""
+
+    episodes: int = 700
+    save_every: int = 100
+    seed: int = 0
+    max_steps: int = 1000
+    """Step limit of a refinement episode."""
+    warning_factor: float = 0.5
+    """Reliability of the entries used for a warning step is multiplied by this ..."""
+    collision_factor: float = 0.01
+    """... and by this for a collision step (the authors' factors) ..."""
+    rho_min: float = 1e-3
+    """... floored here."""
+    blame_steps: int = 0
+    """Also blame the entries used in this many steps before the bad one."""
+    growth_horizon: int = 5
+    """H: an executed (z, a) is appended once it and the next H − 1 steps ended safe."""
+    merge_distance2: float = 1e-3
+    """A new entry within this squared latent distance of an existing one ..."""
+    merge_action: float = 0.1
+    """... whose action differs by less than this (m/s) is merged into it (not appended)."""
+    capacity: int | None = None
+    """Bank capacity; when full, a new entry replaces the least reliable one (oldest on ties)."""
+    use_rphys: bool = True
+    """Update Ψ from observed transitions (false: the paper's "w/o R_phys" ablation)."""
+    psi_window: int = 20000
+    """Ψ is refit on the most recent this many engaged transitions ..."""
+    psi_ridge: float = 1e-2
+    """... shrunk toward the current Ψ by this (times the sample count)."""
+    ramp_steps: int = 60000
+    """The sigmoid's midpoint is at half this many env steps."""
+    schedule_sharpness: float = 10.0
+    difficulty_base: float = 0.05
+    difficulty_gain: float = 0.85
+    success_gain: float = 0.2
+    """Difficulty = clip(base + gain·sigmoid(sharpness·(steps/ramp − 0.5)) + success_gain·recent success, 0, 1)."""
+    recent_window: int = 10
+    """Recent success = mean safe-step rate of this many last episodes."""
+    profile_edges: tuple[float, float, float] = (0.25, 0.5, 0.75)
+    """Difficulty below these picks easy / medium / hard, above the last extreme (6/10/16/22 intruders)."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+    goals: GoalSamplingConfig = field(default_factory=GoalSamplingConfig)
+
+    def __post_init__(self) -> None:
+        _integer(self, 0, "episodes", "seed", "blame_steps")
+        _integer(self, 1, "save_every", "max_steps", "psi_window", "ramp_steps", "recent_window")
+        _integer(self, 2, "growth_horizon")
+        if self.episodes and self.save_every > self.episodes:
+            raise ConfigError("save_every", self.save_every, f"at most the run's {self.episodes} episodes")
+        for name in ("warning_factor", "collision_factor", "rho_min"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v <= 1):
+                raise ConfigError(name, v, "a number in (0, 1]")
+        _non_negative(self, "merge_distance2", "merge_action", "psi_ridge", "difficulty_base", "difficulty_gain",
+                      "success_gain", "schedule_sharpness")
+        if self.capacity is not None:
+            _integer(self, 1, "capacity")
+        e = self.profile_edges
+        if not (isinstance(e, tuple) and len(e) == 3 and 0 <= e[0] <= e[1] <= e[2] <= 1):
+            raise ConfigError("profile_edges", e, "three increasing difficulties in [0, 1]")
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-ready data (tuples become lists)."""
     return asdict(cfg)
@@ -476,7 +542,7 @@ def _has_all_defaults(cls: type) -> bool:
 
 
 __all__ = [
-    "ERAConfig", "PretrainConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
+    "ERAConfig", "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
     "PROFILES", "SAFE", "STATIC", "WARNING", "BenchConfig", "CurriculumConfig", "DatasetConfig",
     "EventConfig", "ExpertSpawnerConfig", "GoalSamplingConfig", "NominalConfig", "RewardConfig",
     "VPFConfig", "WorldConfig", "from_dict", "replace", "to_dict",

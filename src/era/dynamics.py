@@ -48,11 +48,18 @@ def fit_dynamics(z: np.ndarray, actions: np.ndarray, z_next: np.ndarray, ridge: 
 
 
 def update_psi(dyn: LatentDynamics, z: np.ndarray, actions: np.ndarray, z_next: np.ndarray,
-               ridge: float = 1e-3, cap: float = SPECTRAL_CAP) -> LatentDynamics:
-    """Refit Ψ alone with Γ fixed (online refinement), then clamp its spectrum."""
+               ridge: float = 1e-2, cap: float = SPECTRAL_CAP) -> LatentDynamics:
+    """Refit Ψ alone with Γ fixed (online refinement), shrunk toward the current Ψ, then clamp.
+
+    Minimises ``‖Z Ψᵀ − (Z' − A Γᵀ)‖² + ridge·n·‖Ψ − Ψ_current‖²``.
+    """
     z = np.asarray(z, np.float64)
+    if len(z) == 0:
+        return dyn
     target = np.asarray(z_next, np.float64) - np.asarray(actions, np.float64) @ dyn.gamma.T.astype(np.float64)
-    w = np.linalg.solve(z.T @ z + ridge * len(z) * np.eye(z.shape[1]), z.T @ target)
+    lam = ridge * len(z)
+    prior = dyn.psi.T.astype(np.float64)
+    w = np.linalg.solve(z.T @ z + lam * np.eye(z.shape[1]), z.T @ target + lam * prior)
     return LatentDynamics(clamp_spectrum(w.T, cap), dyn.gamma)
 
 

@@ -95,6 +95,7 @@ class ERAController(Controller):
         self.name = name
         self.v_max = cfg.v_max
         self._counts = dict.fromkeys(("decisions", "retrievals", "candidates", "rejected", "fallbacks"), 0)
+        self.last_decision: Decision | None = None
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         super().reset(seed, batch_size)
@@ -102,6 +103,7 @@ class ERAController(Controller):
 
     def _decide(self, obs: Observation) -> Decision:
         dec = decide(self.checkpoint, self.config, validate(obs))
+        self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size
         c["retrievals"] += len(dec.rows)
@@ -112,6 +114,7 @@ class ERAController(Controller):
 
     def act(self, obs: Observation) -> np.ndarray:
         return self._decide(obs).command
+
 
     def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         dec = self._decide(obs)
@@ -159,3 +162,10 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
                      chosen_cluster=int(dec.chosen[j]), fallback=bool(dec.fallback[j]))
         out.append(t)
     return out
+
+
+def used_entries(dec: Decision, j: int) -> np.ndarray:
+    """Bank indices that shaped decision row ``j``: the chosen cluster's members (all accepted
+    candidates without CWS; the nearest one on a fallback)."""
+    member = dec.accepted[j] & ((dec.cluster[j] == dec.chosen[j]) if dec.chosen[j] >= 0 else True)
+    return dec.indices[j][member & (dec.indices[j] >= 0)]

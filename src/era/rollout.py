@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from .config import SAFE, EventConfig
 from .controllers.base import Controller
 from .events import Observation, observe
-from .world.sim import FixedIntruders, World
+from .world.sim import FixedIntruders, StepOutcome, World
 
 
 @dataclass
@@ -52,7 +53,8 @@ class EpisodeRecord:
 def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
                 events: EventConfig | None = None, start: np.ndarray | None = None,
                 goal: np.ndarray | None = None, fixed: FixedIntruders | None = None,
-                keep_observations: bool = False, keep_traces: bool = False) -> EpisodeRecord:
+                keep_observations: bool = False, keep_traces: bool = False,
+                on_step: Callable[[int, Observation, np.ndarray, StepOutcome], None] | None = None) -> EpisodeRecord:
     """Run one episode in a single-environment world until the goal or ``max_steps``.
 
     Args:
@@ -64,6 +66,7 @@ def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
         start, goal, fixed: override the start, the goal, and place scenario intruders.
         keep_observations: also return every observation (for data sets).
         keep_traces: decide through ``act_with_trace`` and keep every trace (for explanations).
+        on_step: called after every step with ``(t, E_t, command, outcome)`` (online refinement).
     """
     if world.batch_size != 1:
         raise ValueError(f"run_episode needs a world with batch_size 1, got {world.batch_size}")
@@ -97,6 +100,8 @@ def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
         if keep_observations:
             kept.append(obs)
         out = world.step(cmd)
+        if on_step is not None:
+            on_step(t, obs, cmd, out)
         commands[t] = cmd[0]
         n_events[t] = obs.mask.shape[1] and int(obs.mask[0].sum())
         min_surface[t] = out.min_surface_distance[0]

@@ -1,0 +1,335 @@
+"""Online refinement (Algorithm 1, lines 9–10; DESIGN §5): ERA improves itself while it flies.
+
+Episodes run under the adversarial curriculum with the ERA controller acting. Online, after
+every step: the entries that shaped a warning or collision decision lose reliability; an
+executed ``(z, a)`` whose next ``H`` outcomes were safe joins the bank (near-duplicates are
+merged). After every episode: ``Ψ`` is refit on recent observed transitions with ``Γ`` fixed
+and its spectrum clamped (unless the ``R_phys`` term is switched off); the episode's
+transitions and summary are committed to the SQLite log in one transaction. The encoder never
+changes. Every ``save_every`` episodes a full checkpoint (``RUN/ep100`` …) is written
+atomically, with the refinement state inside, so a killed run resumes from the last one and
+reproduces the uninterrupted run exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import checkpoint as ckpt_io
+from .bank import SOURCE_ONLINE
+from .bench.protocol import sample_goal
+from .checkpoint import Checkpoint
+from .config import COLLISION, PROFILES, SAFE, WARNING, BenchConfig, CurriculumConfig, RefineConfig, to_dict
+from .dynamics import update_psi
+from .errors import InputError
+from .events import observe
+from .io import atomic_write, load_arrays, save_arrays, write_json, write_text
+from .policy import ERAController, used_entries
+from .rewards import step_reward
+from .rollout import run_episode
+from .seeding import derive_seed
+from .translog import TransitionLog
+from .world.sim import World
+from .world.spawners import CurriculumSpawner
+
+STATE_FILE = "refine_state.npz"
+STATE_KIND, STATE_VERSION = "refine-state", 1
+
+
+# -- curriculum schedule ---------------------------------------------------------------------
+
+
+def difficulty(cfg: RefineConfig, total_steps: int, recent_success: float) -> float:
+    """``clip(base + gain·sigmoid(sharpness·(steps/ramp − 0.5)) + success_gain·recent, 0, 1)``."""
+    progress = 1.0 / (1.0 + math.exp(-cfg.schedule_sharpness * (total_steps / cfg.ramp_steps - 0.5)))
+    return float(min(1.0, max(0.0, cfg.difficulty_base + cfg.difficulty_gain * progress
+                              + cfg.success_gain * recent_success)))
+
+
+def profile_for(cfg: RefineConfig, d: float) -> str:
+    """The curriculum profile (and so the active intruder count) of difficulty ``d``."""
+    names = list(PROFILES)
+    return names[int(np.searchsorted(np.asarray(cfg.profile_edges), d, side="right"))]
+
+
+# -- state ------------------------------------------------------------------------------------
+
+
+@dataclass
+class RefineState:
+    """Everything besides the checkpoint that the next episode depends on."""
+
+    episodes_done: int = 0
+    total_steps: int = 0
+    recent: list[float] = field(default_factory=list)
+    window_z: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    window_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    window_zn: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+
+    def recent_success(self, n: int) -> float:
+        tail = self.recent[-n:]
+        return float(np.mean(tail)) if tail else 0.0
+
+    def save(self, path: Path) -> None:
+        save_arrays(path, STATE_KIND, STATE_VERSION,
+                    {"window_z": self.window_z, "window_a": self.window_a, "window_zn": self.window_zn,
+                     "recent": np.asarray(self.recent, np.float64)},
+                    {"episodes_done": self.episodes_done, "total_steps": self.total_steps})
+
+    @classmethod
+    def load(cls, path: Path) -> "RefineState":
+        arrays, meta = load_arrays(path, STATE_KIND, STATE_VERSION)
+        return cls(int(meta["episodes_done"]), int(meta["total_steps"]), arrays["recent"].tolist(),
+                   arrays["window_z"], arrays["window_a"], arrays["window_zn"])
+
+
+# -- one episode ------------------------------------------------------------------------------
+
+
+class _EpisodeLearner:
+    """The per-step online updates of one episode (reliability, growth) and its records."""
+
+    def __init__(self, ckpt: Checkpoint, cfg: RefineConfig, controller: ERAController, episode: int, goal_distance: float):
+        self.ckpt, self.cfg, self.ctrl, self.episode = ckpt, cfg, controller, episode
+        self.prev_goal = goal_distance
+        dim = ckpt.encoder.latent_dim
+        self.obs: list = []
+        self.z: list[np.ndarray] = []
+        self.a: list[np.ndarray] = []
+        self.engaged_dec: list[bool] = []
+        self.used: list[np.ndarray] = []
+        self.outcome: list[int] = []
+        self.reward: list[float] = []
+        self.engaged: list[bool] = []
+        self.zero = np.zeros(dim, np.float32)
+        self.appended = self.merged = self.replaced = self.downweighted = 0
+
+    def __call__(self, t: int, obs, cmd, out) -> None:
+        cfg, bank = self.cfg, self.ckpt.bank
+        dec = self.ctrl.last_decision
+        on = len(dec.rows) == 1
+        self.obs.append(obs)
+        self.z.append(dec.z[0] if on else self.zero)
+        self.a.append(dec.residual[0].astype(np.float32))
+        self.engaged_dec.append(on)
+        self.used.append(used_entries(dec, 0) if on else np.zeros(0, np.int64))
+        o = int(out.outcome[0])
+        self.outcome.append(o)
+        engaged = bool(obs.mask.any()) or o != SAFE
+        self.engaged.append(engaged)
+        gd = float(out.goal_distance[0])
+        r = step_reward(out.outcome, out.min_surface_distance, np.array([self.prev_goal - gd]), np.array([engaged]),
+                        out.newly_reached, cfg.reward)
+        self.prev_goal = gd
+        self.reward.append(float(r[0]))
+        # reliability: the entries that shaped this (and optionally the previous) decisions
+        if o in (WARNING, COLLISION):
+            factor = cfg.warning_factor if o == WARNING else cfg.collision_factor
+            blamed = np.concatenate(self.used[max(0, t - cfg.blame_steps): t + 1])
+            if blamed.size:
+                bank.downweight(blamed, factor, cfg.rho_min)
+                self.downweighted += int(blamed.size)
+        # growth: decision c = t − H + 1 is settled once its H outcomes are in
+        c = t - cfg.growth_horizon + 1
+        if c >= 0 and self.engaged_dec[c] and all(x == SAFE for x in self.outcome[c: t + 1]):
+            self._grow(c)
+
+    def _grow(self, c: int) -> None:
+        cfg, bank = self.cfg, self.ckpt.bank
+        z, a, z_next = self.z[c], self.a[c], self.z[c + 1]
+        d, i = bank.search(z[None], 1)
+        if d[0, 0] < cfg.merge_distance2 and np.linalg.norm(bank.action[i[0, 0]] - a) < cfg.merge_action:
+            self.merged += 1
+            return
+        if cfg.capacity is not None and len(bank) >= cfg.capacity:
+            rel = bank.reliability
+            j = int(np.lexsort((np.arange(len(bank)), rel))[0])  # least reliable, oldest on ties
+            bank.replace(j, z, a, z_next, SOURCE_ONLINE, self.episode, c)
+            self.replaced += 1
+            return
+        bank.add(z[None], a[None], z_next[None], SOURCE_ONLINE, self.episode, c)
+        self.appended += 1
+
+
+def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log: TransitionLog) -> dict[str, Any]:
+    """Run refinement episode ``state.episodes_done``, update the model and the state, log it."""
+    tic = time.perf_counter()
+    ep = state.episodes_done
+    d = difficulty(cfg, state.total_steps, state.recent_success(cfg.recent_window))
+    profile = profile_for(cfg, d)
+    seed = derive_seed(cfg.seed, "refine", ep)
+    goal = sample_goal(BenchConfig(seed=cfg.seed, world=cfg.world, goals=cfg.goals), "refine", ep)
+    world = World(cfg.world, 1, CurriculumSpawner(CurriculumConfig(profile=profile), difficulty=d))
+    ctrl = ERAController(ckpt)
+    start_goal = float(np.linalg.norm(goal - np.asarray(cfg.world.start)))
+    learner = _EpisodeLearner(ckpt, cfg, ctrl, ep, start_goal)
+    rec = run_episode(world, ctrl, seed, cfg.max_steps, cfg.events, goal=goal, on_step=learner)
+    final = observe(world.state, cfg.events)
+    z_final = np.zeros(ckpt.encoder.latent_dim, np.float32)
+    if final.mask.any():
+        from .encoder import encode
+
+        z_final = encode(ckpt.encoder, final)[0]
+    # transitions (z_t, a_t, z_{t+1}) of engaged decisions
+    z_seq = np.array(learner.z + [z_final], dtype=np.float32)
+    on = np.array(learner.engaged_dec)
+    zt, at, zn = z_seq[:-1][on], np.array(learner.a, np.float32)[on], z_seq[1:][on]
+    dyn = ckpt.dynamics
+    r_phys = float(((zt @ dyn.psi.T + at @ dyn.gamma.T - zn) ** 2).sum(1).mean()) if len(zt) else None
+    rewards = np.array(learner.reward)
+    j_perf = float(rewards[on].mean()) if on.any() else None
+    if len(zt):
+        dim = ckpt.encoder.latent_dim
+        wz = state.window_z if state.window_z.size else np.zeros((0, dim), np.float32)
+        wzn = state.window_zn if state.window_zn.size else np.zeros((0, dim), np.float32)
+        state.window_z = np.concatenate([wz, zt])[-cfg.psi_window:]
+        state.window_a = np.concatenate([state.window_a, at])[-cfg.psi_window:]
+        state.window_zn = np.concatenate([wzn, zn])[-cfg.psi_window:]
+        if cfg.use_rphys:
+            ckpt.dynamics = update_psi(dyn, state.window_z, state.window_a, state.window_zn, cfg.psi_ridge)
+    outcomes = np.array(learner.outcome, np.int8)
+    engaged = np.array(learner.engaged)
+    n_eng = int(engaged.sum())
+    rate = (lambda k: float((outcomes[engaged] == k).sum() / n_eng) if n_eng else None)
+    summary = {
+        "episode": ep, "seed": seed, "profile": profile, "difficulty": d, "steps": rec.steps,
+        "reached": int(rec.reached), "engaged_steps": n_eng, "success_rate": rate(SAFE),
+        "collision_rate": rate(COLLISION), "warning_rate": rate(WARNING), "r_phys": r_phys, "j_perf": j_perf,
+        "bank_size": len(ckpt.bank), "appended": learner.appended, "merged": learner.merged,
+        "replaced": learner.replaced, "downweighted": learner.downweighted,
+        "mean_reliability": float(ckpt.bank.reliability.mean()),
+        "psi_max_singular_value": float(np.linalg.svd(ckpt.dynamics.psi.astype(np.float64), compute_uv=False).max()),
+        "wall_s": time.perf_counter() - tic,
+    }
+    log.write_episode(summary, learner.obs, final, np.array(learner.a), rewards, outcomes)
+    state.episodes_done += 1
+    state.total_steps += rec.steps
+    state.recent.append(summary["success_rate"] or 0.0)
+    return summary
+
+
+# -- the run ----------------------------------------------------------------------------------
+
+
+def _ckpt_name(ep: int) -> str:
+    return f"ep{ep:03d}"
+
+
+def save_run_checkpoint(run: Path, ckpt: Checkpoint, state: RefineState) -> Path:
+    ckpt.meta = {**ckpt.meta, "refinement_episodes": state.episodes_done}
+    return ckpt_io.save(ckpt, run / _ckpt_name(state.episodes_done), extras={STATE_FILE: state.save})
+
+
+def _latest_checkpoint(run: Path) -> Path | None:
+    found = sorted((p for p in run.glob("ep[0-9][0-9][0-9]*") if (p / "manifest.json").is_file()),
+                   key=lambda p: int(p.name[2:]))
+    return found[-1] if found else None
+
+
+def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathLike,
+           progress: bool = True) -> list[dict[str, Any]]:
+    """Refine the checkpoint at ``source`` for ``cfg.episodes`` episodes into ``run_dir``, resuming
+    from the run's last checkpoint if it has one. Returns every episode's summary."""
+    from tqdm import tqdm
+
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    for stale in run.glob(".ep*"):  # temporaries of a checkpoint write that was killed
+        shutil.rmtree(stale, ignore_errors=True)
+    source_manifest = json.loads((Path(source) / "manifest.json").read_text()) if (Path(source) / "manifest.json").is_file() else None
+    if source_manifest is None:
+        ckpt_io.load(source)  # raises the precise error
+    identity = {"format": "era-refine-run", "version": 1, "config": to_dict(cfg),
+                "source_files": source_manifest["files"]}
+    run_json = run / "run.json"
+    if run_json.is_file():
+        existing = json.loads(run_json.read_text())
+        if existing != json.loads(json.dumps(identity)):
+            raise InputError(f"{run}: holds a refinement run with another configuration or source checkpoint; "
+                             "use a new --out directory")
+    else:
+        write_json(run_json, identity)
+    latest = _latest_checkpoint(run)
+    log = TransitionLog(run / "transitions.sqlite")
+    try:
+        if latest is None:
+            ckpt = ckpt_io.load(source)
+            state = RefineState(window_z=np.zeros((0, ckpt.encoder.latent_dim), np.float32),
+                                window_zn=np.zeros((0, ckpt.encoder.latent_dim), np.float32))
+            log.truncate(0)
+            save_run_checkpoint(run, ckpt, state)
+        else:
+            ckpt = ckpt_io.load(latest)
+            state = RefineState.load(latest / STATE_FILE)
+            log.truncate(state.episodes_done)
+        bar = tqdm(total=cfg.episodes, initial=state.episodes_done, desc="refine", unit="episode",
+                   disable=not progress, dynamic_ncols=True)
+        while state.episodes_done < cfg.episodes:
+            s = refine_episode(ckpt, cfg, state, log)
+            bar.update()
+            bar.set_postfix(d=f"{s['difficulty']:.2f}", success=f"{s['success_rate'] or 0:.2f}", bank=s["bank_size"])
+            if state.episodes_done % cfg.save_every == 0 or state.episodes_done == cfg.episodes:
+                save_run_checkpoint(run, ckpt, state)
+                write_training_outputs(log.episodes(), run)
+        bar.close()
+        episodes = log.episodes()
+        write_training_outputs(episodes, run)
+        return episodes
+    finally:
+        log.close()
+
+
+# -- outputs ------------------------------------------------------------------------------------
+
+TRAINING_COLUMNS = ("episode", "profile", "difficulty", "steps", "reached", "engaged_steps", "success_rate",
+                    "collision_rate", "warning_rate", "r_phys", "j_perf", "bank_size", "appended", "merged",
+                    "replaced", "downweighted", "mean_reliability", "psi_max_singular_value")
+
+
+def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
+    """``training.csv`` and the paper's Fig. 2 (``training_dynamics.png``)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(TRAINING_COLUMNS), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    w.writerows(episodes)
+    write_text(run / "training.csv", buf.getvalue())
+    if not episodes:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [e["episode"] for e in episodes]
+    val = lambda k: [np.nan if e[k] is None else e[k] for e in episodes]  # noqa: E731
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 3.8))
+    a1.plot(ep, val("r_phys"), label="R_phys")
+    a1.set_xlabel("episode")
+    a1.set_ylabel("R_phys")
+    a1b = a1.twinx()
+    a1b.plot(ep, val("j_perf"), color="tab:orange", label="J_perf")
+    a1b.set_ylabel("J_perf")
+    a1.set_title("online refinement terms")
+    for k, c in (("success_rate", "tab:green"), ("collision_rate", "tab:red"), ("warning_rate", "tab:orange")):
+        a2.plot(ep, val(k), color=c, label=k.replace("_rate", ""))
+    a2.plot(ep, val("difficulty"), color="gray", ls="--", label="difficulty")
+    a2.set_xlabel("episode")
+    a2.set_ylim(0, 1)
+    a2.legend(fontsize=8, loc="upper right")
+    a2.set_title("episode rates under the curriculum")
+    fig.tight_layout()
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write(run / "training_dynamics.png", lambda f: f.write(png.getvalue()))

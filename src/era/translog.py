@@ -1,0 +1,155 @@
+"""The durable transition log ``S_t = (E_t, a_t, r_t, E_{t+1})``, kept apart from the bank.
+
+SQLite in WAL mode. Each episode is committed in one transaction together with its summary
+row, so a crash mid-episode leaves no trace of that episode (it is rolled back, never
+half-read), and resuming a run first deletes the episodes after its last checkpoint, so
+nothing is ever duplicated.
+
+Tables::
+
+    meta(key, value)                         format and version
+    episodes(episode, ..., summary columns)  one row per finished episode
+    transitions(episode, step, n_events, events, context, action_x/y/z, reward, outcome)
+    final_events(episode, n_events, events, context)   the list after the last step
+
+``events`` is float32 ``[n,13]`` bytes, ``context`` float32 ``[ego velocity, goal delta]``. The
+view ``transition_tuples`` pairs every transition with its successor list ``E_{t+1}``.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import DataFormatError
+from .events import EVENT_DIM, Observation
+
+FORMAT, VERSION = "era-transition-log", 1
+
+EPISODE_COLUMNS = (
+    ("episode", "INTEGER PRIMARY KEY"), ("seed", "INTEGER"), ("profile", "TEXT"), ("difficulty", "REAL"),
+    ("steps", "INTEGER"), ("reached", "INTEGER"), ("engaged_steps", "INTEGER"), ("success_rate", "REAL"),
+    ("collision_rate", "REAL"), ("warning_rate", "REAL"), ("r_phys", "REAL"), ("j_perf", "REAL"),
+    ("bank_size", "INTEGER"), ("appended", "INTEGER"), ("merged", "INTEGER"), ("replaced", "INTEGER"),
+    ("downweighted", "INTEGER"), ("mean_reliability", "REAL"), ("psi_max_singular_value", "REAL"),
+    ("wall_s", "REAL"),
+)
+
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS episodes({", ".join(f"{n} {t}" for n, t in EPISODE_COLUMNS)});
+CREATE TABLE IF NOT EXISTS transitions(
+    episode INTEGER NOT NULL, step INTEGER NOT NULL, n_events INTEGER NOT NULL, events BLOB NOT NULL,
+    context BLOB NOT NULL, action_x REAL, action_y REAL, action_z REAL, reward REAL, outcome INTEGER,
+    PRIMARY KEY(episode, step));
+CREATE TABLE IF NOT EXISTS final_events(
+    episode INTEGER PRIMARY KEY, n_events INTEGER NOT NULL, events BLOB NOT NULL, context BLOB NOT NULL);
+CREATE VIEW IF NOT EXISTS transition_tuples AS
+    SELECT t.episode, t.step, t.n_events, t.events, t.context, t.action_x, t.action_y, t.action_z, t.reward,
+           t.outcome, COALESCE(n.n_events, f.n_events) AS next_n_events, COALESCE(n.events, f.events) AS next_events,
+           COALESCE(n.context, f.context) AS next_context
+    FROM transitions t
+    LEFT JOIN transitions n ON n.episode = t.episode AND n.step = t.step + 1
+    LEFT JOIN final_events f ON f.episode = t.episode AND n.step IS NULL;
+"""
+
+
+def _pack(obs: Observation) -> tuple[int, bytes, bytes]:
+    ev = obs.events[0][obs.mask[0]].astype(np.float32)
+    ctx = np.concatenate([obs.ego_velocity[0], obs.goal_delta[0]]).astype(np.float32)
+    return len(ev), ev.tobytes(), ctx.tobytes()
+
+
+def unpack_events(n: int, blob: bytes) -> np.ndarray:
+    """The [n,13] float32 event list stored in a blob."""
+    return np.frombuffer(blob, dtype=np.float32).reshape(n, EVENT_DIM)
+
+
+class TransitionLog:
+    """Open (or create) a log; refuses files of another format or version."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fresh = not self.path.exists()
+        try:
+            self.db = sqlite3.connect(self.path, isolation_level=None)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")
+            if fresh:
+                self.db.executescript(_SCHEMA)
+                self.db.executemany("INSERT INTO meta VALUES (?, ?)", [("format", FORMAT), ("version", str(VERSION))])
+            meta = dict(self.db.execute("SELECT key, value FROM meta").fetchall())
+        except sqlite3.DatabaseError as exc:
+            raise DataFormatError(f"{self.path}: not an ERA transition log ({exc})") from None
+        if meta.get("format") != FORMAT:
+            raise DataFormatError(f"{self.path}: not an ERA transition log (format {meta.get('format')!r})")
+        if meta.get("version") != str(VERSION):
+            raise DataFormatError(f"{self.path}: transition log version {meta.get('version')!r}, this ERA reads {VERSION}")
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> "TransitionLog":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def write_episode(self, summary: dict[str, Any], observations: list[Observation], final: Observation,
+                      actions: np.ndarray, rewards: np.ndarray, outcomes: np.ndarray) -> None:
+        """Commit one finished episode (its transitions, final list and summary) atomically."""
+        ep = int(summary["episode"])
+        rows = []
+        for t, obs in enumerate(observations):
+            n, ev, ctx = _pack(obs)
+            a = actions[t]
+            rows.append((ep, t, n, ev, ctx, float(a[0]), float(a[1]), float(a[2]), float(rewards[t]), int(outcomes[t])))
+        fn, fev, fctx = _pack(final)
+        cols = [c for c, _ in EPISODE_COLUMNS]
+        cur = self.db.cursor()
+        cur.execute("BEGIN IMMEDIATE")
+        try:
+            cur.executemany("INSERT INTO transitions VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
+            cur.execute("INSERT INTO final_events VALUES (?,?,?,?)", (ep, fn, fev, fctx))
+            cur.execute(f"INSERT INTO episodes({','.join(cols)}) VALUES ({','.join('?' * len(cols))})",
+                        [summary.get(c) for c in cols])
+            cur.execute("COMMIT")
+        except BaseException:
+            cur.execute("ROLLBACK")
+            raise
+
+    def truncate(self, first_episode: int) -> int:
+        """Delete every episode ``>= first_episode`` (resume from a checkpoint); returns how many."""
+        cur = self.db.cursor()
+        cur.execute("BEGIN IMMEDIATE")
+        n = cur.execute("SELECT COUNT(*) FROM episodes WHERE episode >= ?", (first_episode,)).fetchone()[0]
+        for table in ("transitions", "final_events", "episodes"):
+            cur.execute(f"DELETE FROM {table} WHERE episode >= ?", (first_episode,))
+        cur.execute("COMMIT")
+        return int(n)
+
+    def episodes(self) -> list[dict[str, Any]]:
+        """Every finished episode's summary, in order."""
+        cur = self.db.execute("SELECT * FROM episodes ORDER BY episode")
+        names = [d[0] for d in cur.description]
+        return [dict(zip(names, row)) for row in cur.fetchall()]
+
+    def transitions(self, episode: int) -> dict[str, Any]:
+        """One episode's tuples: ``events`` / ``next_events`` lists of [n,13] arrays, actions, rewards, outcomes."""
+        rows = self.db.execute(
+            "SELECT n_events, events, action_x, action_y, action_z, reward, outcome, next_n_events, next_events "
+            "FROM transition_tuples WHERE episode = ? ORDER BY step", (episode,)).fetchall()
+        return {
+            "events": [unpack_events(r[0], r[1]) for r in rows],
+            "actions": np.array([r[2:5] for r in rows], dtype=np.float64).reshape(-1, 3),
+            "rewards": np.array([r[5] for r in rows]), "outcomes": np.array([r[6] for r in rows], dtype=np.int8),
+            "next_events": [unpack_events(r[7], r[8]) for r in rows],
+        }
+
+    def count(self) -> int:
+        return int(self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0])

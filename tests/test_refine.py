@@ -1,0 +1,196 @@
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from era import checkpoint
+from era.config import COLLISION, SAFE, WARNING, RefineConfig
+from era.errors import ConfigError, DataFormatError, InputError
+from era.events import from_lists
+from era.policy import ERAController, decide, used_entries
+from era.refine import _EpisodeLearner, difficulty, profile_for, refine
+from era.translog import TransitionLog
+from era.world.sim import StepOutcome
+
+
+def outcome(kind, surface=2.0, goal=10.0):
+    return StepOutcome(np.array([surface]), np.array([surface + 0.5]), np.array([kind], np.int8),
+                       np.array([False]), np.array([False]), np.array([goal]))
+
+
+class FakeController:
+    """Hands the learner a prepared decision, as ERAController would after acting."""
+
+    def __init__(self, ckpt, obs):
+        self.last_decision = decide(ckpt, ckpt.era, obs)
+
+
+def engaged_obs(shift=0.0):
+    ev = np.array([[0, 2.0 + shift, 0.5, 0, -3.0, 0, 0, 3.0, 0, 0, 20.0, 0, 0]])
+    return from_lists([ev], np.array([[3.0, 0, 0]]), np.array([[20.0, 0, 0]]))
+
+
+def fresh(tiny_checkpoint):
+    return checkpoint.load(tiny_checkpoint[0])
+
+
+@pytest.mark.parametrize("kind, factor", [(WARNING, 0.5), (COLLISION, 0.01), (SAFE, 1.0)])
+def test_reliability_factors_hit_exactly_the_entries_used(tiny_checkpoint, kind, factor):
+    ckpt = fresh(tiny_checkpoint)
+    obs = engaged_obs()
+    ctrl = FakeController(ckpt, obs)
+    used = used_entries(ctrl.last_decision, 0)
+    assert used.size >= 1
+    before = ckpt.bank.reliability.copy()
+    learner = _EpisodeLearner(ckpt, RefineConfig(), ctrl, 0, 10.0)
+    learner(0, obs, ctrl.last_decision.command, outcome(kind))
+    after = ckpt.bank.reliability
+    expected = before.copy()
+    expected[np.unique(used)] *= factor
+    np.testing.assert_allclose(after, np.maximum(expected, np.where(expected < before, 1e-3, 0)), rtol=1e-6)
+    changed = np.nonzero(after != before)[0]
+    assert set(changed) <= set(used.tolist())
+
+
+def test_growth_appends_only_safe_outcomes_and_merges_duplicates(tiny_checkpoint):
+    ckpt = fresh(tiny_checkpoint)
+    cfg = RefineConfig(growth_horizon=3)
+    n0 = len(ckpt.bank)
+    obs = [engaged_obs(0.3 * i) for i in range(8)]
+    ctrls = [FakeController(ckpt, o) for o in obs]
+    learner = _EpisodeLearner(ckpt, cfg, ctrls[0], 0, 10.0)
+    kinds = [SAFE, SAFE, SAFE, WARNING, SAFE, SAFE, SAFE, SAFE]
+    for t, (o, c, k) in enumerate(zip(obs, ctrls, kinds)):
+        learner.ctrl = c
+        learner(t, o, c.last_decision.command, outcome(k))
+    # settled decisions: c=0 (steps 0-2 safe) yes; c=1..3 include the warning at 3: no; c=4 (4-6) and c=5 (5-7) yes
+    assert learner.appended + learner.merged == 3
+    new = np.nonzero(ckpt.bank.source == 1)[0]
+    assert sorted(ckpt.bank.step[new].tolist()) == [0, 4, 5][: len(new)]
+    np.testing.assert_allclose(ckpt.bank.z[new[0]], ctrls[0].last_decision.z[0])
+    np.testing.assert_allclose(ckpt.bank.z_next[new[0]], ctrls[1].last_decision.z[0])
+    # the very same decision again is a near-duplicate: merged, not appended
+    size = len(ckpt.bank)
+    again = _EpisodeLearner(ckpt, cfg, ctrls[0], 1, 10.0)
+    for t in range(4):
+        again(t, obs[0], ctrls[0].last_decision.command, outcome(SAFE))
+    assert again.merged == 2 and again.appended == 0 and len(ckpt.bank) == size
+    assert len(ckpt.bank) > n0
+
+
+def test_capacity_replaces_the_least_reliable(tiny_checkpoint):
+    ckpt = fresh(tiny_checkpoint)
+    n = len(ckpt.bank)
+    ckpt.bank.downweight(np.array([7]), 0.1)
+    cfg = RefineConfig(growth_horizon=2, capacity=n, merge_distance2=0.0)
+    obs = engaged_obs()
+    ctrl = FakeController(ckpt, obs)
+    learner = _EpisodeLearner(ckpt, cfg, ctrl, 3, 10.0)
+    for t in range(3):
+        learner(t, obs, ctrl.last_decision.command, outcome(SAFE))
+    assert len(ckpt.bank) == n and learner.replaced == 2
+    assert ckpt.bank.source[7] == 1 and ckpt.bank.episode[7] == 3
+
+
+def test_curriculum_schedule_and_profiles():
+    cfg = RefineConfig()
+    d = [difficulty(cfg, s, 0.0) for s in (0, 15000, 30000, 45000, 60000, 120000)]
+    assert d == sorted(d) and d[0] == pytest.approx(0.05 + 0.85 / (1 + np.exp(5)))
+    assert d[2] == pytest.approx(0.05 + 0.85 * 0.5)
+    assert difficulty(cfg, 30000, 1.0) == pytest.approx(min(1.0, d[2] + 0.2))
+    assert difficulty(cfg, 10**7, 1.0) == 1.0
+    assert [profile_for(cfg, x) for x in (0.0, 0.3, 0.6, 0.8, 1.0)] == ["easy", "medium", "hard", "extreme", "extreme"]
+
+
+def test_bad_refine_settings(tiny_checkpoint, tmp_path):
+    with pytest.raises(ConfigError, match="save_every"):
+        RefineConfig(episodes=5, save_every=10)
+    with pytest.raises(ConfigError, match="episodes"):
+        RefineConfig(episodes=-1)
+    with pytest.raises(ConfigError, match="growth_horizon"):
+        RefineConfig(growth_horizon=1)
+    run = tmp_path / "run"
+    refine(tiny_checkpoint[0], RefineConfig(episodes=1, save_every=1, max_steps=30), run, progress=False)
+    with pytest.raises(InputError, match="another configuration"):
+        refine(tiny_checkpoint[0], RefineConfig(episodes=2, save_every=1, max_steps=30), run, progress=False)
+    db = sqlite3.connect(tmp_path / "other.sqlite")
+    db.executescript("CREATE TABLE meta(key TEXT, value TEXT); INSERT INTO meta VALUES ('format', 'era-transition-log'),"
+                     " ('version', '99');")
+    db.commit()
+    db.close()
+    with pytest.raises(DataFormatError, match="version '99'"):
+        TransitionLog(tmp_path / "other.sqlite")
+    (tmp_path / "junk.sqlite").write_bytes(b"definitely not sqlite" * 100)
+    with pytest.raises(DataFormatError, match="not an ERA transition log"):
+        TransitionLog(tmp_path / "junk.sqlite")
+
+
+def test_refine_run_logs_every_episode_and_keeps_psi_contractive(tiny_checkpoint, tmp_path):
+    run = tmp_path / "run"
+    episodes = refine(tiny_checkpoint[0], RefineConfig(episodes=4, save_every=2, max_steps=120), run, progress=False)
+    assert [e["episode"] for e in episodes] == [0, 1, 2, 3]
+    assert all(e["psi_max_singular_value"] <= 0.99 + 1e-6 for e in episodes)
+    for name in ("ep000", "ep002", "ep004"):
+        c = checkpoint.load(run / name)
+        assert c.meta["refinement_episodes"] == int(name[2:])
+        assert np.linalg.svd(c.dynamics.psi, compute_uv=False).max() <= 0.99 + 1e-6
+    assert len(checkpoint.load(run / "ep004").bank) == episodes[-1]["bank_size"]
+    with TransitionLog(run / "transitions.sqlite") as log:
+        tr = log.transitions(1)
+        assert len(tr["events"]) == episodes[1]["steps"] and tr["actions"].shape == (episodes[1]["steps"], 3)
+        for t in range(len(tr["events"]) - 1):  # E_{t+1} of a tuple is E_t of the next one
+            np.testing.assert_array_equal(tr["next_events"][t], tr["events"][t + 1])
+    assert (run / "training.csv").read_text().startswith("episode,profile,difficulty")
+    assert (run / "training_dynamics.png").is_file()
+    # the w/o R_phys ablation never touches Ψ
+    run2 = tmp_path / "norphys"
+    refine(tiny_checkpoint[0], RefineConfig(episodes=2, save_every=2, max_steps=120, use_rphys=False), run2, progress=False)
+    np.testing.assert_array_equal(checkpoint.load(run2 / "ep002").dynamics.psi, tiny_checkpoint[1].dynamics.psi)
+
+
+def _era(*args):
+    return [sys.executable, "-m", "era.cli", *args]
+
+
+def _log_rows(path):
+    db = sqlite3.connect(path)
+    tr = db.execute("SELECT * FROM transitions ORDER BY episode, step").fetchall()
+    ep = db.execute("SELECT * FROM episodes ORDER BY episode").fetchall()
+    db.close()
+    return tr, [row[:-1] for row in ep]  # wall_s (last column) is a timing
+
+
+def test_killed_refine_resumes_to_the_uninterrupted_result(tiny_checkpoint, tmp_path):
+    args = ["refine", "--checkpoint", str(tiny_checkpoint[0]), "--episodes", "6", "--save-every", "2",
+            "--max-steps", "250", "--quiet"]
+    whole = tmp_path / "whole"
+    assert subprocess.run(_era(*args, "--out", str(whole)), capture_output=True, timeout=600).returncode == 0
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(_era(*args, "--out", str(cut)), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while not (cut / "ep002" / "manifest.json").exists() and time.time() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.3)  # into episode 3
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (cut / "ep006").exists()
+    assert subprocess.run(_era(*args, "--out", str(cut)), capture_output=True, timeout=600).returncode == 0
+    a, b = checkpoint.load(whole / "ep006"), checkpoint.load(cut / "ep006")
+    for name in ("z", "action", "reliability", "z_next", "source", "episode", "step"):
+        np.testing.assert_array_equal(getattr(a.bank, name), getattr(b.bank, name))
+    np.testing.assert_array_equal(a.dynamics.psi, b.dynamics.psi)
+    assert _log_rows(whole / "transitions.sqlite") == _log_rows(cut / "transitions.sqlite")
+
+
+def test_validation_measures_the_latent_model(tiny_checkpoint):
+    from era.validate import validate
+
+    v = validate(checkpoint.load(tiny_checkpoint[0]), "medium", seed=5, max_steps=150)
+    assert v.transitions > 0 and v.mse >= 0 and v.latent_variance > 0
+    assert v.explained_variance <= 1.0 and 0 <= v.negative_delta_v_fraction <= 1
+    assert len(v.delta_v) == v.steps and np.isfinite(v.delta_v).all()

@@ -64,13 +64,27 @@ def _bench_config(args: argparse.Namespace) -> BenchConfig:
                        seed=args.seed, workers=args.workers)
 
 
-def method_options(methods: list[str], checkpoint: str | None) -> dict[str, dict]:
-    """Controller options per method: ERA methods take the checkpoint."""
-    return {m: {"checkpoint": checkpoint} for m in methods if m.startswith("era") and checkpoint}
+def parse_models(text: str | None) -> dict[str, str]:
+    """``bc=DIR,ppo=DIR`` -> ``{"bc": "DIR", "ppo": "DIR"}``."""
+    models = {}
+    for item in _list(text or ""):
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise InputError(f"--models: expected METHOD=DIR pairs, got {item!r}")
+        models[name.strip()] = path.strip()
+    return models
+
+
+def method_options(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None) -> dict[str, dict]:
+    """Controller options per method: ERA methods take the checkpoint, BC and PPO their model."""
+    opts: dict[str, dict] = {m: {"checkpoint": checkpoint} for m in methods if m.startswith("era") and checkpoint}
+    for m, path in (models or {}).items():
+        opts.setdefault(m, {})["model"] = path
+    return opts
 
 
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
-              quiet: bool = False, checkpoint: str | None = None) -> str:
+              quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table."""
     from .bench.protocol import run_benchmark
     from .bench.report import format_table, write_results
@@ -78,9 +92,10 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
 
     scenario = load_scenario(scenario_path) if scenario_path else None
     tic = time.perf_counter()
-    result = run_benchmark(methods, cfg, method_options(methods, checkpoint), scenario=scenario, progress=not quiet)
+    result = run_benchmark(methods, cfg, method_options(methods, checkpoint, models), scenario=scenario,
+                           progress=not quiet)
     meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
-            "scenario": scenario_path, "checkpoint": checkpoint, "wall_s": round(time.perf_counter() - tic, 2)}
+            "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)
     table = format_table(result.rows)
     if scenario is not None:
@@ -92,9 +107,8 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.models:
-        raise InputError("--models: no baseline that takes a model is available yet (bc, ppo and mpc come later)")
-    table = run_bench(args.methods, _bench_config(args), Path(args.out), args.scenario, args.quiet, args.checkpoint)
+    table = run_bench(args.methods, _bench_config(args), Path(args.out), args.scenario, args.quiet, args.checkpoint,
+                      parse_models(args.models))
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -139,6 +153,35 @@ def cmd_explain(args: argparse.Namespace) -> int:
           f" in {ex.record.steps} steps; explaining steps {ex.steps}\n")
     print(text or "no engaged step to explain")
     print(f"\ntraces -> {args.out}/explain.json, figure -> {args.out}/explain.png")
+    return 0
+
+
+def cmd_train_bc(args: argparse.Namespace) -> int:
+    from . import dataset
+    from .train.bc import BCConfig, save_bc, train_bc
+
+    cfg = BCConfig(epochs=args.epochs, seed=args.seed, fraction=args.fraction)
+    ds = dataset.load(args.data)
+    tic = time.perf_counter()
+    policy, history = train_bc(ds, cfg, progress=not args.quiet)
+    save_bc(policy, history, args.out)
+    f = history[-1]
+    print(f"BC ({cfg.fraction:.0%} of the expert episodes, {policy.meta['pairs']} pairs) trained in "
+          f"{time.perf_counter() - tic:.1f} s: train loss {f['train_loss']:.4f}, held-out {f['heldout_loss']:.4f}"
+          f" -> {args.out}")
+    return 0
+
+
+def cmd_train_ppo(args: argparse.Namespace) -> int:
+    from .train.ppo import PPOConfig, train_ppo
+
+    cfg = PPOConfig(timesteps=args.timesteps, seed=args.seed, n_envs=args.envs)
+    tic = time.perf_counter()
+    result = train_ppo(cfg, args.out, progress=not args.quiet)
+    wall = time.perf_counter() - tic
+    last = result["curve"][-1] if result["curve"] else {}
+    print(f"PPO trained for {cfg.timesteps:,} timesteps in {wall / 60:.1f} min ({cfg.timesteps / wall:,.0f} steps/s)"
+          f" -> {args.out}; last evaluation: reward {last.get('eval_reward')}, success {last.get('eval_success_rate')}")
     return 0
 
 
@@ -278,6 +321,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated steps to explain (default: informative ones)")
     x.add_argument("--n-steps", type=_positive_int, default=3)
     x.set_defaults(func=cmd_explain)
+
+    c = sub.add_parser("train-bc", help="train the behavioural-cloning baseline on the expert data")
+    c.add_argument("--data", required=True)
+    c.add_argument("--out", required=True, help="model directory")
+    c.add_argument("--fraction", type=float, default=1.0, help="share of the expert episodes (0, 1]")
+    c.add_argument("--epochs", type=_positive_int, default=30)
+    c.add_argument("--seed", type=_non_negative_int, default=0)
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_train_bc)
+
+    from .train.ppo import DEFAULT_TIMESTEPS
+
+    o = sub.add_parser("train-ppo", help="train the PPO baseline (stable-baselines3) under the curriculum")
+    o.add_argument("--timesteps", type=_positive_int, default=DEFAULT_TIMESTEPS,
+                   help=f"training budget (default {DEFAULT_TIMESTEPS:,}: about an hour on 2 cores)")
+    o.add_argument("--envs", type=_positive_int, default=4, help="vectorised environments")
+    o.add_argument("--seed", type=_non_negative_int, default=0)
+    o.add_argument("--out", required=True, help="model directory")
+    o.add_argument("--quiet", action="store_true")
+    o.set_defaults(func=cmd_train_ppo)
 
     r = sub.add_parser("refine", help="online refinement under the adversarial curriculum (resumable)")
     r.add_argument("--checkpoint", required=True, help="the checkpoint to start from (e.g. from `era pretrain`)")

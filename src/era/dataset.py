@@ -8,7 +8,7 @@ residual action ``a* = v_teacher − v_nominal``, with the ego state and ids.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -17,7 +17,7 @@ from . import __version__
 from .actions import nominal_velocity
 from .config import DatasetConfig, from_dict, to_dict
 from .controllers.vpf import VPFController
-from .errors import DataFormatError
+from .errors import DataFormatError, InputError
 from .events import Observation, make_observation
 from .io import load_arrays, save_arrays
 from .parallel import parallel_map
@@ -145,3 +145,20 @@ def load(path: str | os.PathLike) -> ExpertDataset:
         if len(getattr(ds, name)) != n:
             raise DataFormatError(f"{path}: field {name!r} has {len(getattr(ds, name))} rows, expected {n}")
     return ds
+
+
+def subset_episodes(dataset: ExpertDataset, fraction: float, seed: int) -> ExpertDataset:
+    """A seeded share of the data set's goal-reaching episodes, as a data set of its own."""
+    episodes = np.unique(dataset.episode)
+    n = max(2, int(round(fraction * len(episodes))))
+    keep = np.sort(np.random.default_rng(seed + 7).permutation(episodes)[:n])
+    if not (0.0 < fraction <= 1.0):
+        raise InputError(f"fraction: expected a value in (0, 1], got {fraction!r}")
+    keep_pair = np.isin(dataset.episode, keep)
+    rows = np.nonzero(keep_pair)[0]
+    counts = dataset.counts[rows]
+    keep_event = np.repeat(keep_pair, dataset.counts)
+    return replace(dataset, events=dataset.events[keep_event],
+                   offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                   **{f: getattr(dataset, f)[rows] for f in ("ego_position", "ego_velocity", "goal", "teacher_velocity",
+                                                              "nominal_velocity", "action", "episode", "step")})

@@ -204,8 +204,11 @@ def observe(state: _StateLike, config: EventConfig | None = None,
     return Observation(events, mask, state.ego_vel.copy(), goal_delta)
 
 
-def fixed_width(obs: Observation, n: int) -> np.ndarray:
+def fixed_width(obs: Observation, n: int, goal_range: float | None = None) -> np.ndarray:
     """The nearest ``n`` events, zero-padded, flattened with their mask and the ego terms.
+
+    ``goal_range`` (m), if given, shortens every goal offset to at most that length (direction
+    kept), so a policy never sees a goal distance outside what it was trained on.
 
     Returns:
         [B, n·13 + n + 6] float32: events, mask (0/1), ego velocity, goal delta. The layout
@@ -222,8 +225,13 @@ def fixed_width(obs: Observation, n: int) -> np.ndarray:
     if take:
         ev[:, :take] = np.take_along_axis(obs.events, order[..., None], axis=1)
         mk[:, :take] = np.take_along_axis(obs.mask, order, axis=1)
+    goal = obs.goal_delta
+    if goal_range is not None:
+        scale = np.minimum(1.0, goal_range / np.maximum(np.linalg.norm(goal, axis=1), 1e-9))[:, None]
+        goal = goal * scale
+        ev[..., GOAL] = goal[:, None, :]
     ev *= mk[..., None]
-    return np.concatenate([ev.reshape(B, -1), mk, obs.ego_velocity, obs.goal_delta], axis=1).astype(np.float32)
+    return np.concatenate([ev.reshape(B, -1), mk, obs.ego_velocity, goal], axis=1).astype(np.float32)
 
 
 def fixed_width_size(n: int) -> int:

@@ -28,7 +28,7 @@ from .actions import nominal_velocity, speed_clip
 from .bank import SOURCE_EXPERT, KnowledgeBank
 from .checkpoint import Checkpoint
 from .config import PretrainConfig
-from .dataset import ExpertDataset
+from .dataset import ExpertDataset, subset_episodes
 from .dynamics import fit_dynamics
 from .encoder import EncoderParams, encode_arrays
 from .errors import InputError
@@ -269,27 +269,12 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     return ckpt, PretrainResult(result.encoder, result.history, report)
 
 
-def subset_episodes(dataset: ExpertDataset, fraction: float, seed: int) -> ExpertDataset:
-    """A seeded share of the data set's goal-reaching episodes, as a data set of its own."""
-    from dataclasses import replace
-
-    episodes = np.unique(dataset.episode)
-    n = max(2, int(round(fraction * len(episodes))))
-    keep = np.sort(np.random.default_rng(seed + 7).permutation(episodes)[:n])
-    rows = np.nonzero(np.isin(dataset.episode, keep))[0]
-    counts = dataset.counts[rows]
-    ev_idx = np.concatenate([np.arange(dataset.offsets[r], dataset.offsets[r + 1]) for r in rows]) if len(rows) else []
-    return replace(dataset, events=dataset.events[np.asarray(ev_idx, dtype=np.int64)],
-                   offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-                   **{f: getattr(dataset, f)[rows] for f in ("ego_position", "ego_velocity", "goal", "teacher_velocity",
-                                                              "nominal_velocity", "action", "episode", "step")})
-
-
 # -- loss curves ---------------------------------------------------------------------------------
 
 
-def write_loss_curves(history: list[dict[str, float]], out_dir: str | os.PathLike) -> tuple[Path, Path]:
-    """``pretrain_losses.csv`` and ``pretrain_losses.png`` in ``out_dir``."""
+def write_curves(history: list[dict[str, float]], out_dir: str | os.PathLike, stem: str,
+                 keys: tuple[str, ...], titles: tuple[str, ...] | None = None) -> tuple[Path, Path]:
+    """``STEM.csv`` and ``STEM.png``: train and held-out curves of ``keys`` per epoch."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -300,10 +285,10 @@ def write_loss_curves(history: list[dict[str, float]], out_dir: str | os.PathLik
     w = csv.DictWriter(buf, fieldnames=list(history[0]), lineterminator="\n")
     w.writeheader()
     w.writerows(history)
-    csv_path = write_text(out / "pretrain_losses.csv", buf.getvalue())
+    csv_path = write_text(out / f"{stem}.csv", buf.getvalue())
     epochs = [h["epoch"] for h in history]
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for ax, key, title in zip(axes, ("loss", "metric", "imitation"), ("total", "L_metric", "L_imitation")):
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.4), squeeze=False)
+    for ax, key, title in zip(axes[0], keys, titles or keys):
         ax.plot(epochs, [h[f"train_{key}"] for h in history], label="train")
         ax.plot(epochs, [h[f"heldout_{key}"] for h in history], label="held-out")
         ax.set_title(title)
@@ -314,8 +299,14 @@ def write_loss_curves(history: list[dict[str, float]], out_dir: str | os.PathLik
     png = io.BytesIO()
     fig.savefig(png, format="png", dpi=110)
     plt.close(fig)
-    png_path = atomic_write(out / "pretrain_losses.png", lambda f: f.write(png.getvalue()))
+    png_path = atomic_write(out / f"{stem}.png", lambda f: f.write(png.getvalue()))
     return csv_path, png_path
+
+
+def write_loss_curves(history: list[dict[str, float]], out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """``pretrain_losses.csv`` and ``pretrain_losses.png`` in ``out_dir``."""
+    return write_curves(history, out_dir, "pretrain_losses", ("loss", "metric", "imitation"),
+                        ("total", "L_metric", "L_imitation"))
 
 
 def write_report(report: dict[str, Any], out_dir: str | os.PathLike) -> Path:

@@ -27,8 +27,8 @@ def obs_batches():
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
-def test_contract(name, obs_batches, tiny_checkpoint):
-    ctrl = make_controller(name, checkpoint=str(tiny_checkpoint[0]))
+def test_contract(name, obs_batches, controller_options):
+    ctrl = make_controller(name, **controller_options(name))
     assert isinstance(ctrl, Controller) and ctrl.name == name
     ctrl.reset(seed=3, batch_size=6)
     first = [ctrl.act(o) for o in obs_batches]
@@ -38,6 +38,9 @@ def test_contract(name, obs_batches, tiny_checkpoint):
     ctrl.reset(seed=3, batch_size=6)
     again = [ctrl.act(o) for o in obs_batches]
     np.testing.assert_array_equal(np.stack(first), np.stack(again))  # deterministic under a seed
+    ctrl.reset(seed=3, batch_size=6)  # controllers may carry state (MPC warm starts): replay
+    for o in obs_batches[:-1]:
+        ctrl.act(o)
     cmd, traces = ctrl.act_with_trace(obs_batches[-1])
     np.testing.assert_allclose(cmd, first[-1])
     assert len(traces) == 6 and all(t["controller"] == name for t in traces)
@@ -53,14 +56,16 @@ def test_era_methods_need_a_checkpoint():
 
     with pytest.raises(InputError, match="needs a checkpoint"):
         make_controller("era")
+    with pytest.raises(InputError, match="needs a trained model"):
+        make_controller("bc")
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
-def test_malformed_observations_get_a_clear_error(name, tiny_checkpoint):
+def test_malformed_observations_get_a_clear_error(name, controller_options):
     from era.errors import InputError
     from era.events import Observation
 
-    ctrl = make_controller(name, checkpoint=str(tiny_checkpoint[0]))
+    ctrl = make_controller(name, **controller_options(name))
     ctrl.reset(0, 1)
     ev = np.zeros((1, 1, 13))
     ev[0, 0, 1] = np.nan

@@ -24,7 +24,7 @@ ROW_COLUMNS = (
     "cond_success_rate", "cond_collision_rate", "cond_warning_rate", "cond_avg_steps",
     "cond_avg_final_distance", "cond_episodes",
     "goal_projection_efficiency", "excess_path_ratio", "mean_jerk", "mean_abs_curvature",
-    "min_clearance", "filter_rejection_rate", "fallback_rate",
+    "min_clearance", "filter_rejection_rate", "fallback_rate", "solver_failure_rate",
 )
 
 #: Below this speed (m/s) curvature is not defined and the step is left out.
@@ -151,6 +151,7 @@ def block_row(method: str, difficulty: str, eps: list[EpisodeMetrics], bank_size
         "min_clearance": [e.min_clearance for e in eps],
         "filter_rejection_rate": _ratio(eps, "rejected", "candidates"),
         "fallback_rate": _ratio(eps, "fallbacks", "retrievals"),
+        "solver_failure_rate": _ratio(eps, "failures", "solves"),
     }
 
 

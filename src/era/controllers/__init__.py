@@ -1,7 +1,8 @@
 """Controllers behind one contract, found by name.
 
 ``CONTROLLERS`` maps every method name ``era bench --methods`` accepts to a factory taking
-keyword options (``checkpoint`` for ERA methods); the contract test runs over all of them.
+keyword options (``checkpoint`` for ERA methods, ``model`` for BC and PPO); the contract test
+runs over all of them.
 """
 
 from __future__ import annotations
@@ -32,11 +33,38 @@ def _era(name: str, **overrides: Any) -> Callable[..., Controller]:
     return factory
 
 
+@lru_cache(maxsize=8)
+def _policy(path: str, kind: str):
+    from ..mlp import load_policy
+
+    return load_policy(path, kind)
+
+
+def _mlp(name: str) -> Callable[..., Controller]:
+    def factory(model: str | None = None, **_: Any) -> Controller:
+        from ..mlp import MLPController
+
+        if model is None:
+            raise InputError(f"method {name!r} needs a trained model (--models {name}=DIR)")
+        return MLPController(_policy(str(model), name), name)
+
+    return factory
+
+
+def _mpc(**options: Any) -> Controller:
+    from .mpc import MPCController
+
+    return MPCController()
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "vpf": lambda **options: VPFController(options.get("vpf_config")),
     "era": _era("era"),
     "era-nocws": _era("era-nocws", cws=False),
     "era-nofilter": _era("era-nofilter", stability_filter=False),
+    "bc": _mlp("bc"),
+    "ppo": _mlp("ppo"),
+    "mpc": _mpc,
 }
 
 

@@ -14,7 +14,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..config import EVENT_DIM, SAFE, EventConfig, RewardConfig, WorldConfig
+from ..actions import nominal_velocity
+from ..config import EVENT_DIM, SAFE, EventConfig, NominalConfig, RewardConfig, WorldConfig
 from ..errors import ConfigError
 from ..events import Observation, fixed_width, fixed_width_size, observe
 from ..rewards import step_reward
@@ -32,16 +33,22 @@ class UAVAvoidEnv(gym.Env):
         difficulty: curriculum difficulty in [0, 1] (default: the profile's).
         observation: ``events`` (Dict) or ``nearest`` (flat Box).
         nearest: events kept by the ``nearest`` observation.
+        goal_range: the ``nearest`` observation shortens goal offsets to this length (m).
+        action: ``velocity`` (the command, m/s) or ``residual`` (in [-1, 1]³, times v_max, added to
+            the nominal velocity; ignored, like ERA's, when nothing is in range).
         max_steps: truncation limit.
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, spawner: str = "medium", difficulty: float | None = None, observation: str = "events",
-                 nearest: int = 8, max_steps: int = 2000, world_config: WorldConfig | None = None,
+                 nearest: int = 8, max_steps: int = 2000, goal_range: float | None = None, action: str = "velocity",
+                 world_config: WorldConfig | None = None,
                  event_config: EventConfig | None = None, reward_config: RewardConfig | None = None):
         if observation not in ("events", "nearest"):
             raise ConfigError("observation", observation, "'events' or 'nearest'")
+        if action not in ("velocity", "residual"):
+            raise ConfigError("action", action, "'velocity' or 'residual'")
         if not (isinstance(nearest, int) and nearest >= 1):
             raise ConfigError("nearest", nearest, "an integer >= 1")
         if not (isinstance(max_steps, int) and max_steps >= 1):
@@ -51,8 +58,12 @@ class UAVAvoidEnv(gym.Env):
         self.reward_config = reward_config or RewardConfig()
         self.world = World(self.world_config, 1, make_spawner(spawner, difficulty))
         self.observation_mode, self.nearest, self.max_steps = observation, nearest, max_steps
+        self.goal_range, self.action_mode = goal_range, action
+        self.nominal = NominalConfig()
         v = self.world_config.v_max
-        self.action_space = spaces.Box(-v, v, shape=(3,), dtype=np.float32)
+        lim = 1.0 if action == "residual" else v
+        self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
+        self._next_spawner: Any = None
         M = self.world_config.max_intruders
         inf = np.float32(np.inf)
         if observation == "events":
@@ -69,7 +80,7 @@ class UAVAvoidEnv(gym.Env):
 
     def _encode(self, obs: Observation) -> Any:
         if self.observation_mode == "nearest":
-            return fixed_width(obs, self.nearest)[0]
+            return fixed_width(obs, self.nearest, self.goal_range)[0]
         M = self.world_config.max_intruders
         k = obs.mask.shape[1]
         events = np.zeros((M, EVENT_DIM), dtype=np.float32)
@@ -79,8 +90,14 @@ class UAVAvoidEnv(gym.Env):
         return {"events": events, "mask": mask, "ego_velocity": obs.ego_velocity[0].astype(np.float32),
                 "goal_delta": obs.goal_delta[0].astype(np.float32)}
 
+    def set_curriculum(self, profile: str, difficulty: float) -> None:
+        """Use this curriculum profile and difficulty from the next reset on (training schedules)."""
+        self._next_spawner = make_spawner(profile, difficulty)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        if self._next_spawner is not None:
+            self.world.spawner, self._next_spawner = self._next_spawner, None
         state = self.world.reset(self.np_random)
         self.observation = observe(state, self.event_config)
         self._goal_distance = float(np.linalg.norm(state.goal[0] - state.ego_pos[0]))
@@ -90,7 +107,11 @@ class UAVAvoidEnv(gym.Env):
         if self.observation is None:
             raise RuntimeError("call reset() before step()")
         engaged_before = bool(self.observation.mask.any())
-        out = self.world.step(np.asarray(action, dtype=np.float64).reshape(1, 3))
+        a = np.asarray(action, dtype=np.float64).reshape(1, 3)
+        if self.action_mode == "residual":
+            residual = np.clip(a, -1.0, 1.0) * self.world_config.v_max * engaged_before
+            a = nominal_velocity(self.observation.goal_delta, self.nominal) + residual
+        out = self.world.step(a)
         progress = self._goal_distance - out.goal_distance[0]
         self._goal_distance = float(out.goal_distance[0])
         engaged = engaged_before or out.outcome[0] != SAFE

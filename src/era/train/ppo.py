@@ -1,0 +1,224 @@
+"""PPO (stable-baselines3) on the project's Gymnasium environment.
+
+The agent sees the fixed-width nearest-8 observation (goal offsets shortened to 10 m, as BC),
+outputs a normalised residual in [-1, 1]³ (times v_max, on the nominal velocity, none when
+nothing is in range), is rewarded by DESIGN §5's shaping, and trains under the curriculum:
+every rollout, each environment's profile and difficulty follow the refinement schedule over
+the training budget (ramp over the first half), nudged by recent success. Observations are
+normalised by ``VecNormalize``; periodic evaluation on the medium profile, SB3 checkpoints,
+and a learning curve are written. The deployable export is an :class:`~era.mlp.MLPPolicy`
+(the deterministic actor with the observation statistics), so acting never needs SB3.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import SAFE, RefineConfig, _integer, _positive
+from ..errors import ConfigError
+from ..io import atomic_write, write_text
+from ..mlp import MLPPolicy, save_policy
+
+#: ~1 hour on 2 cores at the throughput measured here (see README).
+DEFAULT_TIMESTEPS = 2_500_000
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    timesteps: int = DEFAULT_TIMESTEPS
+    n_envs: int = 4
+    nearest: int = 8
+    goal_range: float | None = 10.0
+    max_steps: int = 1000
+    """Episode length in training."""
+    n_steps: int = 1024
+    batch_size: int = 256
+    n_epochs: int = 10
+    lr: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    hidden: tuple[int, ...] = (256, 256)
+    eval_every: int = 100_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 250_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _integer(self, 1, "timesteps", "n_envs", "nearest", "max_steps", "n_steps", "batch_size", "n_epochs",
+                 "eval_every", "eval_episodes", "checkpoint_every")
+        _integer(self, 0, "seed")
+        _positive(self, "lr", "gamma", "gae_lambda")
+        if self.ent_coef < 0:
+            raise ConfigError("ent_coef", self.ent_coef, "a number >= 0")
+
+
+def _env_factory(cfg: PPOConfig, spawner: str, difficulty: float | None, seed: int):
+    def make():
+        from stable_baselines3.common.monitor import Monitor
+
+        from ..world.env import UAVAvoidEnv
+
+        env = UAVAvoidEnv(spawner=spawner, difficulty=difficulty, observation="nearest", nearest=cfg.nearest,
+                          goal_range=cfg.goal_range, action="residual", max_steps=cfg.max_steps)
+        env.reset(seed=seed)
+        return Monitor(env)
+
+    return make
+
+
+def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True) -> dict[str, Any]:
+    """Train PPO and write ``OUT/`` (policy export, SB3 model, VecNormalize stats, curves)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from ..refine import difficulty as schedule, profile_for
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    venv = VecNormalize(DummyVecEnv([_env_factory(cfg, "easy", 0.05, cfg.seed + i) for i in range(cfg.n_envs)]),
+                        norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=cfg.gamma)
+    venv.seed(cfg.seed)
+    eval_env = VecNormalize(DummyVecEnv([_env_factory(cfg, "medium", None, cfg.seed + 10_000)]),
+                            norm_obs=True, norm_reward=False, clip_obs=10.0, training=False)
+    sched = RefineConfig(ramp_steps=max(1, cfg.timesteps // 2))
+    curve: list[dict[str, Any]] = []
+
+    class Curriculum(BaseCallback):
+        """Sets profile and difficulty every rollout; evaluates and checkpoints periodically."""
+
+        def __init__(self):
+            super().__init__()
+            self.recent: deque[float] = deque(maxlen=10)
+            self.ep_steps = np.zeros(cfg.n_envs)
+            self.ep_safe = np.zeros(cfg.n_envs)
+            self.next_eval, self.next_ckpt = cfg.eval_every, cfg.checkpoint_every
+            self.bar = None
+
+        def _on_training_start(self) -> None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=cfg.timesteps, desc="train-ppo", unit="step", disable=not progress,
+                            dynamic_ncols=True, unit_scale=True)
+
+        def _on_rollout_start(self) -> None:
+            d = schedule(sched, self.num_timesteps, float(np.mean(self.recent)) if self.recent else 0.0)
+            self.training_env.env_method("set_curriculum", profile_for(sched, d), d)
+            self.difficulty = d
+
+        def _on_step(self) -> bool:
+            for i, info in enumerate(self.locals["infos"]):
+                if info.get("engaged"):
+                    self.ep_steps[i] += 1
+                    self.ep_safe[i] += info["outcome"] == SAFE
+                if self.locals["dones"][i]:
+                    self.recent.append(self.ep_safe[i] / self.ep_steps[i] if self.ep_steps[i] else 1.0)
+                    self.ep_steps[i] = self.ep_safe[i] = 0
+            self.bar.update(cfg.n_envs)
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += cfg.eval_every
+                curve.append(self._evaluate())
+            if self.num_timesteps >= self.next_ckpt:
+                self.next_ckpt += cfg.checkpoint_every
+                self.model.save(out / "checkpoints" / f"ppo_{self.num_timesteps}")
+                venv.save(str(out / "checkpoints" / f"vecnormalize_{self.num_timesteps}.pkl"))
+            return True
+
+        def _evaluate(self) -> dict[str, Any]:
+            eval_env.obs_rms = venv.obs_rms
+            rewards, safe, engaged, reached = [], 0, 0, 0
+            for _ in range(cfg.eval_episodes):
+                obs = eval_env.reset()
+                done, total = False, 0.0
+                while not done:
+                    action, _ = self.model.predict(obs, deterministic=True)
+                    obs, r, dones, infos = eval_env.step(action)
+                    total += float(r[0])
+                    done = bool(dones[0])
+                    info = infos[0]
+                    if info.get("engaged"):
+                        engaged += 1
+                        safe += info["outcome"] == SAFE
+                reached += info["goal_distance"] < 2.0
+                rewards.append(total)
+            ep_rewards = [e["r"] for e in self.model.ep_info_buffer]
+            return {"timesteps": self.num_timesteps, "train_episode_reward": float(np.mean(ep_rewards)) if ep_rewards else None,
+                    "eval_reward": float(np.mean(rewards)), "eval_success_rate": safe / engaged if engaged else None,
+                    "eval_goal_reach_rate": reached / cfg.eval_episodes,
+                    "difficulty": self.difficulty}
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    model = PPO("MlpPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
+                policy_kwargs={"net_arch": list(cfg.hidden)}, seed=cfg.seed, device="cpu", verbose=0)
+    callback = Curriculum()
+    model.learn(total_timesteps=cfg.timesteps, callback=callback)
+    model.save(out / "sb3_model")
+    venv.save(str(out / "vecnormalize.pkl"))
+    policy = export_policy(model, venv, cfg)
+    save_policy(policy, out)
+    write_learning_curve(curve, out)
+    return {"timesteps": cfg.timesteps, "curve": curve}
+
+
+def export_policy(model, venv, cfg: PPOConfig) -> MLPPolicy:
+    """The deterministic actor (mean action) with VecNormalize's observation statistics."""
+    from torch import nn
+
+    pol = model.policy
+    linears = [m for m in pol.mlp_extractor.policy_net if isinstance(m, nn.Linear)] + [pol.action_net]
+    rms = venv.obs_rms
+    return MLPPolicy(
+        kind="ppo", nearest=cfg.nearest, goal_range=cfg.goal_range, activation="tanh",
+        obs_mean=rms.mean.astype(np.float32), obs_std=np.sqrt(rms.var + venv.epsilon).astype(np.float32),
+        obs_clip=float(venv.clip_obs), weights=tuple(m.weight.detach().numpy().T.copy() for m in linears),
+        biases=tuple(m.bias.detach().numpy().copy() for m in linears), out_clip=1.0, out_scale=5.0,
+        meta={"timesteps": cfg.timesteps, "seed": cfg.seed, "n_envs": cfg.n_envs},
+    )
+
+
+def write_learning_curve(curve: list[dict[str, Any]], out: Path) -> None:
+    """``learning_curve.csv`` and ``learning_curve.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = ["timesteps", "train_episode_reward", "eval_reward", "eval_success_rate", "eval_goal_reach_rate", "difficulty"]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    w.writerows(curve)
+    write_text(out / "learning_curve.csv", buf.getvalue())
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.6))
+    t = [c["timesteps"] for c in curve]
+    nan = lambda k: [np.nan if c[k] is None else c[k] for c in curve]  # noqa: E731
+    a1.plot(t, nan("train_episode_reward"), label="training episodes (curriculum)")
+    a1.plot(t, nan("eval_reward"), label="evaluation (medium)")
+    a1.set_xlabel("timesteps")
+    a1.set_ylabel("episode reward")
+    a1.legend(fontsize=8)
+    a2.plot(t, nan("eval_success_rate"), label="eval success rate")
+    a2.plot(t, nan("eval_goal_reach_rate"), label="eval goal reach")
+    a2.plot(t, nan("difficulty"), ls="--", color="gray", label="curriculum difficulty")
+    a2.set_ylim(0, 1)
+    a2.set_xlabel("timesteps")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write(out / "learning_curve.png", lambda f: f.write(png.getvalue()))

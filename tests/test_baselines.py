@@ -1,0 +1,133 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from era import dataset
+from era.config import WorldConfig
+from era.errors import ConfigError, DataFormatError, InputError
+from era.events import fixed_width, observe
+from era.mlp import MLPController, load_policy
+from era.rollout import run_episode
+from era.world.sim import World
+from era.world.spawners import CurriculumSpawner
+from utils import fixed
+
+
+def test_bc_training_reduces_the_loss(tiny_dataset):
+    from era.train.bc import BCConfig, train_bc
+
+    _, history = train_bc(tiny_dataset, BCConfig(epochs=4, hidden=(32, 32)), progress=False)
+    assert history[-1]["train_loss"] < history[0]["train_loss"]
+    assert history[-1]["heldout_loss"] < history[0]["heldout_loss"]
+
+
+def test_bc_bad_inputs(tiny_dataset, tmp_path):
+    from era.train.bc import BCConfig, train_bc
+
+    for f in (0.0, 1.5, -0.25):
+        with pytest.raises(ConfigError, match="fraction"):
+            BCConfig(fraction=f)
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(2))
+    with pytest.raises(DataFormatError):
+        dataset.load(tmp_path / "foreign.npz")
+    one_episode = dataset.subset_episodes(tiny_dataset, 0.25, 0)
+    empty = dataset.replace(one_episode, **{k: getattr(one_episode, k)[:0] for k in (
+        "ego_position", "ego_velocity", "goal", "teacher_velocity", "nominal_velocity", "action", "episode", "step")},
+        events=one_episode.events[:0], offsets=one_episode.offsets[:1])
+    with pytest.raises(InputError, match="no pairs"):
+        train_bc(empty, BCConfig(epochs=1))
+
+
+def test_policy_of_another_width_is_refused(tiny_models, tmp_path):
+    with pytest.raises(InputError, match="nearest = 4"):
+        load_policy(tiny_models["bc"], "bc", nearest=4)
+    with pytest.raises(DataFormatError, match="a 'bc' model, expected 'ppo'"):
+        load_policy(tiny_models["bc"], "ppo")
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_models["bc"], bad)
+    m = json.loads((bad / "manifest.json").read_text())
+    (bad / "manifest.json").write_text(json.dumps({**m, "nearest": 3, "width": 3 * 14 + 6}))
+    with pytest.raises(DataFormatError, match="input width"):
+        load_policy(bad)
+
+
+def test_ppo_timesteps_must_be_positive():
+    from era.train.ppo import PPOConfig
+
+    for t in (0, -5):
+        with pytest.raises(ConfigError, match="timesteps"):
+            PPOConfig(timesteps=t)
+
+
+def test_ppo_export_acts_like_the_sb3_model(tiny_models):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from era.world.env import UAVAvoidEnv
+
+    path = tiny_models["ppo"]
+    policy = load_policy(path, "ppo")
+    model = PPO.load(path / "sb3_model", device="cpu")
+    venv = VecNormalize.load(str(path / "vecnormalize.pkl"), DummyVecEnv([lambda: UAVAvoidEnv(observation="nearest")]))
+    venv.training = False
+    world = World(WorldConfig(), 4, CurriculumSpawner())
+    world.reset(np.random.default_rng(1))
+    for _ in range(30):
+        world.step(np.tile([3.0, 1.0, 0.0], (4, 1)))
+    obs = observe(world.state)
+    x = fixed_width(obs, policy.nearest, policy.goal_range)
+    sb3, _ = model.predict(venv.normalize_obs(x), deterministic=True)
+    np.testing.assert_allclose(policy.forward(x), np.clip(sb3, -1, 1) * 5.0, rtol=1e-4, atol=1e-4)
+    assert (path / "learning_curve.png").is_file() and (path / "learning_curve.csv").is_file()
+
+
+def test_mpc_steers_around_a_static_sphere_on_the_straight_path():
+    from era.controllers.mpc import MPCController
+
+    ctrl = MPCController()
+    world = World(WorldConfig(), 1, None)
+    rec = run_episode(world, ctrl, 0, 600, start=np.array([0.0, 0, 1.5]), goal=np.array([30.0, 0, 1.5]),
+                      fixed=fixed(([15.0, 0, 1.5], [0, 0, 0], 2)))
+    assert rec.reached and rec.min_surface.min() > 0.0
+    assert np.abs(rec.positions[:, 1:] - [0, 1.5]).max() > 0.5  # it left the straight line
+    assert ctrl.stats()["failures"] == 0
+
+
+def test_mpc_solver_is_cached_and_reused_by_another_process():
+    from era.controllers.mpc import MPCController
+
+    MPCController()  # built (or loaded) here
+    code = "from era.controllers.mpc import MPCController; print(MPCController().built)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=os.environ, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_mpc_failed_solve_brakes_and_is_counted():
+    from era.controllers.mpc import MPCController
+
+    ctrl = MPCController()
+    ctrl.reset(0, 1)
+
+    class Broken:
+        def __getattr__(self, name):
+            return getattr(ctrl_solver, name)
+
+        def solve(self):
+            return 4
+
+        def get(self, k, field):
+            return np.full(3, np.nan)
+
+    ctrl_solver, ctrl.solver = ctrl.solver, Broken()
+    world = World(WorldConfig(), 1, CurriculumSpawner())
+    world.reset(np.random.default_rng(0))
+    world.state.ego_vel[:] = [4.0, 0, 0]
+    cmd = ctrl.act(observe(world.state))
+    assert np.isfinite(cmd).all() and np.linalg.norm(cmd) == pytest.approx(4.0 - 10.0 * 0.05)
+    assert ctrl.stats()["failures"] == 1

@@ -2,8 +2,10 @@
 
 Retrieval has FAISS's shape: ``search(z [B,D], k) -> (distances [B,k], indices [B,k])``,
 batched, nearest first, distances **squared** L2 (as ``IndexFlatL2``), ``-1`` for a missing
-neighbour. Two interchangeable backends give the same neighbours: ``exact`` (vectorised NumPy)
-and ``faiss-flat`` (``faiss.IndexFlatL2``).
+neighbour. Interchangeable backends: ``exact`` (vectorised NumPy) and ``faiss-flat``
+(``IndexFlatL2``) give the same neighbours; ``hnsw``, ``ivf``, ``ivf-pq`` (re-ranked exactly) and
+``sq-fp16`` (float16 codes) trade recall for speed or memory and report ``recall@k``. Indexes
+grow with the bank, entry by entry, and can be persisted beside it.
 """
 
 from __future__ import annotations
@@ -14,14 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .io import load_arrays, save_arrays
+from .config import INDEX_KINDS, IndexConfig
+from .errors import DataFormatError, InputError
+from .io import content_hash, load_arrays, save_arrays
 
 KIND = "knowledge-bank"
-VERSION = 1
+VERSION = 2
 SOURCE_EXPERT, SOURCE_ONLINE = 0, 1
 SOURCE_NAMES = {SOURCE_EXPERT: "expert", SOURCE_ONLINE: "online"}
-BACKENDS = ("exact", "faiss-flat")
+BACKENDS = INDEX_KINDS
+INDEX_KIND, INDEX_VERSION = "bank-index", 1
 
 
 def retrieval_weights(distances: np.ndarray, reliability: np.ndarray, tau: float) -> np.ndarray:
@@ -56,23 +60,78 @@ class _Exact:
         return np.maximum(np.take_along_axis(part, order, axis=1), 0.0), idx
 
 
-class _FaissFlat:
-    def __init__(self, dim: int):
+class _Faiss:
+    """A FAISS index kept in step with the bank: built on the first rows, grown by ``add``."""
+
+    def __init__(self, dim: int, kind: str, cfg: IndexConfig):
         import faiss
 
-        self.index = faiss.IndexFlatL2(dim)
+        faiss.omp_set_num_threads(cfg.threads)
+        self.dim, self.kind, self.cfg = dim, kind, cfg
+        self.index = None
+
+    def _make(self, z: np.ndarray):
+        import faiss
+
+        cfg, d = self.cfg, self.dim
+        if self.kind == "faiss-flat":
+            return faiss.IndexFlatL2(d)
+        if self.kind == "hnsw":
+            index = faiss.IndexHNSWFlat(d, cfg.hnsw_m)
+            index.hnsw.efConstruction = cfg.hnsw_ef_construction
+            index.hnsw.efSearch = cfg.hnsw_ef_search
+            return index
+        if self.kind == "sq-fp16":
+            return faiss.IndexScalarQuantizer(d, faiss.ScalarQuantizer.QT_fp16)
+        nlist = max(1, min(cfg.ivf_nlist, len(z) // 39))
+        quantizer = faiss.IndexFlatL2(d)
+        if self.kind == "ivf":
+            index = faiss.IndexIVFFlat(quantizer, d, nlist)
+        else:
+            if d % cfg.pq_m:
+                raise InputError(f"pq_m: {cfg.pq_m} does not divide the latent dimension {d}")
+            index = faiss.IndexIVFPQ(quantizer, d, nlist, cfg.pq_m, cfg.pq_bits)
+        index.train(z)
+        index.nprobe = min(cfg.ivf_nprobe, nlist)
+        self._quantizer = quantizer  # the index only borrows it
+        return index
 
     def reset(self, z: np.ndarray) -> None:
-        self.index.reset()
-        self.index.add(z)
+        self.index = None
+        if len(z):
+            self.add(z)
 
     def add(self, z_new: np.ndarray) -> None:
-        self.index.add(z_new)
+        if self.index is None:
+            self.index = self._make(z_new)
+        self.index.add(np.ascontiguousarray(z_new, dtype=np.float32))
 
     def search(self, q: np.ndarray, k: int, z: np.ndarray, sq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d, i = self.index.search(q, k)
+        rerank = self.kind == "ivf-pq"
+        kk = min(len(z), k * self.cfg.rerank_factor) if rerank else k
+        d, i = self.index.search(q, kk)
+        if rerank:  # exact distances of the candidates, then the best k
+            safe = np.maximum(i, 0)
+            diff = z[safe] - q[:, None, :]
+            d = np.where(i >= 0, np.einsum("bkd,bkd->bk", diff, diff), np.inf)
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]
+            d, i = np.take_along_axis(d, order, 1), np.take_along_axis(i, order, 1)
         d = np.where(i < 0, np.inf, d)
         return np.maximum(d, 0.0), i
+
+    def serialize(self) -> np.ndarray:
+        import faiss
+
+        return faiss.serialize_index(self.index)
+
+    def deserialize(self, blob: np.ndarray) -> None:
+        import faiss
+
+        self.index = faiss.deserialize_index(np.ascontiguousarray(blob, dtype=np.uint8))
+        if self.kind == "hnsw":
+            self.index.hnsw.efSearch = self.cfg.hnsw_ef_search
+        elif self.kind in ("ivf", "ivf-pq"):
+            self.index.nprobe = min(self.cfg.ivf_nprobe, self.index.nlist)
 
 
 @dataclass(frozen=True)
@@ -88,20 +147,32 @@ class KnowledgeBank:
     """Entries with latent ``z``, residual action ``a``, reliability ``ρ``, successor ``z_next``
     and provenance. ``backend`` picks the retrieval implementation."""
 
-    _FIELDS = ("z", "action", "reliability", "z_next", "source", "episode", "step")
+    _FIELDS = ("z", "action", "reliability", "z_next", "source", "episode", "step", "inserted")
 
-    def __init__(self, dim: int, backend: str = "exact"):
+    def __init__(self, dim: int, backend: str = "exact", index: IndexConfig | None = None):
         if backend not in BACKENDS:
             raise InputError(f"backend: expected one of {BACKENDS}, got {backend!r}")
-        self.dim, self.backend = int(dim), backend
+        self.dim, self.requested, self.index_config = int(dim), backend, index or IndexConfig()
+        self.backend = "exact" if backend == "auto" else backend
         self._n = 0
         self._buf = {
             "z": np.zeros((0, dim), np.float32), "action": np.zeros((0, 3), np.float32),
             "reliability": np.zeros(0, np.float32), "z_next": np.zeros((0, dim), np.float32),
             "source": np.zeros(0, np.int8), "episode": np.zeros(0, np.int32), "step": np.zeros(0, np.int32),
-            "sq": np.zeros(0, np.float32),
+            "inserted": np.zeros(0, np.int64), "sq": np.zeros(0, np.float32),
         }
-        self._index = _Exact(dim) if backend == "exact" else _FaissFlat(dim)
+        self._clock = 0  # insertion counter: entry ages for FIFO replacement
+        self._index = self._make_index(self.backend)
+
+    def _make_index(self, kind: str):
+        return _Exact(self.dim) if kind == "exact" else _Faiss(self.dim, kind, self.index_config)
+
+    def _maybe_switch(self) -> None:
+        """``auto``: move from exact search to HNSW once the bank reaches the threshold."""
+        if self.requested == "auto" and self.backend == "exact" and self._n >= self.index_config.auto_threshold:
+            self.backend = "hnsw"
+            self._index = self._make_index("hnsw")
+            self._index.reset(self.z)
 
     # views of the live rows (growing the bank reallocates geometrically, not per entry)
     z = property(lambda self: self._buf["z"][: self._n])
@@ -111,6 +182,7 @@ class KnowledgeBank:
     source = property(lambda self: self._buf["source"][: self._n])
     episode = property(lambda self: self._buf["episode"][: self._n])
     step = property(lambda self: self._buf["step"][: self._n])
+    inserted = property(lambda self: self._buf["inserted"][: self._n])
 
     def __len__(self) -> int:
         return self._n
@@ -158,8 +230,11 @@ class KnowledgeBank:
         b["episode"][rows] = np.broadcast_to(np.asarray(episode, np.int32), (n,))
         b["step"][rows] = np.broadcast_to(np.asarray(step, np.int32), (n,))
         b["sq"][rows] = np.einsum("nd,nd->n", z, z)
+        b["inserted"][rows] = self._clock + np.arange(n)
+        self._clock += n
         self._n = start + n
         self._index.add(z)
+        self._maybe_switch()
         return np.arange(start, start + n)
 
     def replace(self, i: int, z: np.ndarray, action: np.ndarray, z_next: np.ndarray, source: int,
@@ -173,8 +248,10 @@ class KnowledgeBank:
         b["z"][i], b["action"][i], b["z_next"][i], b["reliability"][i] = z[0], action[0], z_next[0], rel[0]
         b["source"][i], b["episode"][i], b["step"][i] = source, episode, step
         b["sq"][i] = float(z[0] @ z[0])
+        b["inserted"][i] = self._clock
+        self._clock += 1
         if not isinstance(self._index, _Exact):
-            self._index.reset(self.z)
+            self._index.reset(self.z)  # FAISS indexes have no in-place update: rebuild
 
     def _matrix(self, name: str, x: np.ndarray) -> np.ndarray:
         a = np.ascontiguousarray(x, dtype=np.float32)
@@ -214,36 +291,98 @@ class KnowledgeBank:
         np.multiply.at(rel, idx, np.float32(factor))
         rel[idx] = np.maximum(rel[idx], np.float32(floor))
 
+    def eviction_candidate(self, rule: str) -> int:
+        """The entry a full bank gives up: ``fifo`` the oldest; ``least-reliable`` the lowest ρ,
+        the oldest among equals."""
+        if rule == "fifo":
+            return int(np.argmin(self.inserted))
+        if rule == "least-reliable":
+            return int(np.lexsort((self.inserted, self.reliability))[0])
+        raise InputError(f"replacement: expected 'fifo' or 'least-reliable', got {rule!r}")
+
     def provenance(self, i: int) -> Provenance:
         return Provenance(SOURCE_NAMES.get(int(self.source[i]), "unknown"), int(self.episode[i]), int(self.step[i]))
 
-    def with_backend(self, backend: str) -> "KnowledgeBank":
-        """The same entries behind another retrieval backend."""
-        other = KnowledgeBank(self.dim, backend)
+    def with_backend(self, backend: str, index: IndexConfig | None = None) -> "KnowledgeBank":
+        """The same entries behind another retrieval backend (and index settings)."""
+        other = KnowledgeBank(self.dim, backend, index or self.index_config)
         other.add(self.z, self.action, self.z_next, self.source, self.episode, self.step, self.reliability)
+        other._buf["inserted"][: len(self)] = self.inserted
+        other._clock = self._clock
+        other.check_recall()
         return other
 
     def copy(self) -> "KnowledgeBank":
         return self.with_backend(self.backend)
 
+    def recall(self, queries: np.ndarray, k: int = 5) -> float:
+        """recall@k of this bank's index against exact search on ``queries``."""
+        _, approx = self.search(queries, k)
+        exact = _Exact(self.dim).search(self._matrix("query", queries), k, self.z, self._buf["sq"][: self._n])[1]
+        hits = sum(len(set(a[a >= 0]) & set(e)) for a, e in zip(approx, exact))
+        return hits / exact.size
+
+    def check_recall(self, seed: int = 0) -> float | None:
+        """Enforce ``index_config.recall_floor`` on the current index (see IndexConfig)."""
+        floor = self.index_config.recall_floor
+        if floor is None or isinstance(self._index, _Exact) or len(self) < 2:
+            return None
+        rng = np.random.default_rng(seed)
+        pick = rng.choice(len(self), min(256, len(self)), replace=False)
+        q = self.z[pick] + rng.normal(0.0, 1e-3, (len(pick), self.dim)).astype(np.float32)
+        r = self.recall(q, min(5, len(self)))
+        if r < floor:
+            if not self.index_config.fallback_to_exact:
+                raise InputError(f"index {self.backend!r}: recall@5 {r:.3f} is below the floor {floor}; "
+                                 "tune the index or allow fallback_to_exact")
+            self.backend, self._index = "exact", _Exact(self.dim)
+        return r
+
+    def save_index(self, path: str | os.PathLike) -> Path | None:
+        """Persist a FAISS index with what it indexes (size, dimension, hash of the latents)."""
+        if isinstance(self._index, _Exact):
+            return None
+        return save_arrays(path, INDEX_KIND, INDEX_VERSION, {"index": self._index.serialize()},
+                           {"backend": self.backend, "size": len(self), "dim": self.dim, "z_sha256": content_hash({"z": self.z})})
+
+    def load_index(self, path: str | os.PathLike) -> None:
+        """Use a persisted index instead of rebuilding it; refuses one that does not match this bank."""
+        arrays, meta = load_arrays(path, INDEX_KIND, INDEX_VERSION)
+        if meta.get("backend") != self.backend:
+            raise DataFormatError(f"{path}: a {meta.get('backend')!r} index, this bank uses {self.backend!r}")
+        if meta.get("size") != len(self) or meta.get("dim") != self.dim:
+            raise DataFormatError(f"{path}: index of {meta.get('size')} x {meta.get('dim')}, bank is {len(self)} x {self.dim}")
+        if meta.get("z_sha256") != content_hash({"z": self.z}):
+            raise DataFormatError(f"{path}: the index was built on other latents than this bank's")
+        index = self._make_index(self.backend)
+        try:
+            index.deserialize(arrays["index"])
+        except Exception as exc:  # faiss raises RuntimeError on a corrupt blob
+            raise DataFormatError(f"{path}: corrupt index ({exc})") from None
+        if index.index.ntotal != len(self) or index.index.d != self.dim:
+            raise DataFormatError(f"{path}: index holds {index.index.ntotal} x {index.index.d}")
+        self._index = index
+
     # -- persistence ---------------------------------------------------------------------------
 
     def save(self, path: str | os.PathLike) -> Path:
         arrays = {name: getattr(self, name) for name in self._FIELDS}
-        return save_arrays(path, KIND, VERSION, arrays, {"dim": self.dim, "size": len(self)})
+        return save_arrays(path, KIND, VERSION, arrays, {"dim": self.dim, "size": len(self), "clock": self._clock})
 
     @classmethod
-    def load(cls, path: str | os.PathLike, backend: str = "exact", dim: int | None = None) -> "KnowledgeBank":
-        from .errors import DataFormatError
-
+    def load(cls, path: str | os.PathLike, backend: str = "exact", dim: int | None = None,
+             index: IndexConfig | None = None) -> "KnowledgeBank":
         arrays, meta = load_arrays(path, KIND, VERSION)
         stored = int(meta.get("dim", -1))
         if dim is not None and stored != dim:
             raise DataFormatError(f"{path}: bank latent dimension {stored}, expected {dim}")
-        bank = cls(stored, backend)
+        bank = cls(stored, backend, index)
         try:
             bank.add(arrays["z"], arrays["action"], arrays["z_next"], arrays["source"], arrays["episode"],
                      arrays["step"], arrays["reliability"])
-        except (KeyError, InputError) as exc:
+            bank._buf["inserted"][: len(bank)] = arrays["inserted"]
+            bank._clock = int(meta.get("clock", len(bank)))
+            bank.check_recall()
+        except (KeyError, InputError, ValueError) as exc:
             raise DataFormatError(f"{path}: malformed knowledge bank ({exc})") from None
         return bank

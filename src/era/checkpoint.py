@@ -35,6 +35,7 @@ from .io import load_arrays, save_arrays, write_json
 FORMAT = "era-checkpoint"
 VERSION = 1
 FILES = ("encoder.safetensors", "bank.npz", "dynamics.npz", "config.json")
+INDEX_FILE = "index.npz"  # present when the bank uses a FAISS index
 
 
 @dataclass
@@ -77,12 +78,15 @@ def save(ckpt: Checkpoint, out: str | os.PathLike,
         ckpt.bank.save(tmp / "bank.npz")
         save_arrays(tmp / "dynamics.npz", "latent-dynamics", 1, {"psi": ckpt.dynamics.psi, "gamma": ckpt.dynamics.gamma})
         write_json(tmp / "config.json", {"era": to_dict(ckpt.era), "pretrain": to_dict(ckpt.pretrain), "meta": ckpt.meta})
-        for name, write in (extras or {}).items():
+        extras = dict(extras or {})
+        if ckpt.bank.save_index(tmp / INDEX_FILE) is not None:
+            extras[INDEX_FILE] = lambda path: None  # written above; hashed with the rest
+        for name, write in extras.items():
             write(tmp / name)
         manifest = {
             "format": FORMAT, "version": VERSION, "era_version": __version__,
             "latent_dim": ckpt.encoder.latent_dim, "bank_size": len(ckpt.bank), "tau": float(ckpt.tau),
-            "files": {name: _sha256(tmp / name) for name in (*FILES, *(extras or {}))},
+            "files": {name: _sha256(tmp / name) for name in (*FILES, *extras)},
         }
         write_json(tmp / "manifest.json", manifest)
         old = None
@@ -132,7 +136,11 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
         if backend is not None:
             era = from_dict(ERAConfig, {**cfg["era"], "backend": backend})
         pretrain = from_dict(PretrainConfig, cfg["pretrain"])
-        bank = KnowledgeBank.load(path / "bank.npz", era.backend, dim=dim)
+        bank = KnowledgeBank.load(path / "bank.npz", era.backend, dim=dim, index=era.index)
+        if (path / INDEX_FILE).is_file() and INDEX_FILE in files:
+            meta_backend = load_arrays(path / INDEX_FILE, "bank-index", 1)[1].get("backend")
+            if meta_backend == bank.backend:
+                bank.load_index(path / INDEX_FILE)
         dyn, _ = load_arrays(path / "dynamics.npz", "latent-dynamics", 1)
         dynamics = LatentDynamics(dyn["psi"].astype(np.float32), dyn["gamma"].astype(np.float32))
     except (SafetensorError, KeyError, InputError, ConfigError, json.JSONDecodeError) as exc:

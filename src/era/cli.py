@@ -189,7 +189,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     from .refine import refine
 
     cfg = RefineConfig(episodes=args.episodes, save_every=args.save_every, seed=args.seed, max_steps=args.max_steps,
-                       use_rphys=not args.no_rphys, capacity=args.capacity)
+                       use_rphys=not args.no_rphys, capacity=args.capacity, replacement=args.replacement)
     tic = time.perf_counter()
     episodes = refine(args.checkpoint, cfg, args.out, progress=not args.quiet)
     print(f"refined {len(episodes)} episodes in {time.perf_counter() - tic:.1f} s -> {args.out}")
@@ -214,6 +214,39 @@ def cmd_validate(args: argparse.Namespace) -> int:
           f"explained variance {fmt(v.explained_variance, '.1%')}")
     print(f"  ΔV < 0 on {fmt(v.negative_delta_v_fraction, '.1%')} of those steps")
     print(f"figure -> {args.out}/validate.png, numbers -> {args.out}/validate.json")
+    return 0
+
+
+def cmd_latency(args: argparse.Namespace) -> int:
+    from .bench.latency import format_latency, measure_latency
+    from .checkpoint import load
+    from .io import write_json
+
+    ckpt = load(args.checkpoint, backend=args.backend)
+    report = measure_latency(ckpt, tuple(args.batch), args.threads)
+    report["checkpoint"] = args.checkpoint
+    write_json(Path(args.out) / "latency.json", report)
+    print(format_latency(report))
+    print(f"-> {args.out}/latency.json")
+    return 0
+
+
+def cmd_scale(args: argparse.Namespace) -> int:
+    from .bench.scale import format_scale, measure_scale, plot_scale
+    from .checkpoint import load
+    from .io import write_json
+
+    ckpt = Path(args.checkpoint)
+    siblings = sorted((p for p in ckpt.parent.glob("ep[0-9][0-9][0-9]*") if (p / "manifest.json").is_file()),
+                      key=lambda p: int(p.name[2:]))
+    paths = siblings if ckpt in siblings else [ckpt]
+    banks = [(p.name, load(p).bank) for p in paths]
+    rows = measure_scale(banks, tuple(args.sizes), tuple(args.backends), progress=not args.quiet)
+    write_json(Path(args.out) / "scale.json", {"format": "era-scale", "version": 1, "checkpoints": [str(p) for p in paths],
+                                               "queries": 256, "k": 5, "rows": rows})
+    plot_scale(rows, Path(args.out) / "scale.png")
+    print(format_scale(rows))
+    print(f"-> {args.out}/scale.json, scale.png")
     return 0
 
 
@@ -350,6 +383,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-steps", type=_positive_int, default=RefineConfig.max_steps)
     r.add_argument("--no-rphys", action="store_true", help="never update Psi (the paper's w/o R_phys ablation)")
     r.add_argument("--capacity", type=_positive_int, default=None, help="bank capacity (least reliable replaced)")
+    r.add_argument("--replacement", choices=["least-reliable", "fifo"], default="least-reliable",
+                   help="which entry a full bank gives up")
     r.add_argument("--out", required=True, help="run directory (re-running the same command resumes)")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_refine)
@@ -361,6 +396,23 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=_non_negative_int, default=12345, help="protocol seed of the held-out episode")
     v.add_argument("--max-steps", type=_positive_int, default=BenchConfig.max_steps)
     v.set_defaults(func=cmd_validate)
+
+    la = sub.add_parser("latency", help="per-stage decision latency (Table IV) and static footprint")
+    la.add_argument("--checkpoint", required=True)
+    la.add_argument("--out", required=True)
+    la.add_argument("--backend", default="hnsw", help="retrieval backend to deploy with (exact, hnsw, ivf, ...)")
+    la.add_argument("--batch", type=lambda t: [_positive_int(x) for x in _list(t)], default=[1, 256])
+    la.add_argument("--threads", type=_positive_int, default=1)
+    la.set_defaults(func=cmd_latency)
+
+    sc = sub.add_parser("scale", help="bank size vs memory, retrieval latency and recall (Table V, Fig. 9)")
+    sc.add_argument("--checkpoint", required=True, help="a checkpoint; its sibling ep* checkpoints are included")
+    sc.add_argument("--out", required=True)
+    sc.add_argument("--sizes", type=lambda t: [_positive_int(x) for x in _list(t)], default=[100_000, 300_000, 1_000_000],
+                    help="synthetic bank sizes grown from the last checkpoint's bank")
+    sc.add_argument("--backends", type=_list, default=["exact", "hnsw", "ivf"])
+    sc.add_argument("--quiet", action="store_true")
+    sc.set_defaults(func=cmd_scale)
 
     w = sub.add_parser("bench-world", help="print the simulator's throughput in env-steps/s")
     w.add_argument("--batch", type=lambda t: [_positive_int(x) for x in _list(t)], default=[1, 256],

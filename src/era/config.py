@@ -373,6 +373,40 @@ class BenchConfig:
         _integer(self, 0, "workers")
 
 
+INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "ivf", "ivf-pq", "sq-fp16", "auto")
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    """Approximate retrieval indexes behind the bank's one ``search`` (FAISS)."""
+
+    auto_threshold: int = 50000
+    """``auto``: exact search below this bank size, HNSW from it on."""
+    hnsw_m: int = 32
+    hnsw_ef_construction: int = 40
+    hnsw_ef_search: int = 64
+    ivf_nlist: int = 1024
+    """Inverted lists (capped at size/39 for small banks)."""
+    ivf_nprobe: int = 16
+    pq_m: int = 16
+    """IVF-PQ: sub-quantizers (must divide the latent dimension) ..."""
+    pq_bits: int = 8
+    rerank_factor: int = 4
+    """... and exact re-ranking of this many times k candidates."""
+    threads: int = 1
+    """FAISS OpenMP threads (single queries are fastest on one)."""
+    recall_floor: float | None = None
+    """If set, an index is checked when built (recall@5 on 256 perturbed bank latents) ..."""
+    fallback_to_exact: bool = False
+    """... and one below the floor is refused, or, if this is true, replaced by exact search."""
+
+    def __post_init__(self) -> None:
+        if self.recall_floor is not None and not (0.0 <= self.recall_floor <= 1.0):
+            raise ConfigError("recall_floor", self.recall_floor, "a recall in [0, 1]")
+        _integer(self, 1, "auto_threshold", "hnsw_m", "hnsw_ef_construction", "hnsw_ef_search", "ivf_nlist",
+                 "ivf_nprobe", "pq_m", "pq_bits", "rerank_factor", "threads")
+
+
 @dataclass(frozen=True)
 class ERAConfig:
     """The deployed ERA pipeline: retrieve, filter, fuse (DESIGN §4.5–8)."""
@@ -389,8 +423,10 @@ class ERAConfig:
     """Cosine similarity that puts two actions in one cluster."""
     stability_filter: bool = True
     """Reject candidates with ΔV ≥ 0 (false accepts every candidate)."""
-    backend: str = "exact"
-    """Retrieval backend: ``exact`` (NumPy) or ``faiss-flat``."""
+    backend: str = "auto"
+    """Retrieval: ``exact`` (NumPy), ``faiss-flat``, ``hnsw``, ``ivf``, ``ivf-pq`` (exact re-ranking),
+    ``sq-fp16`` (float16 codes), or ``auto`` (exact below ``index.auto_threshold``, else HNSW)."""
+    index: IndexConfig = field(default_factory=IndexConfig)
     nominal: NominalConfig = field(default_factory=NominalConfig)
     v_max: float = 5.0
 
@@ -399,8 +435,8 @@ class ERAConfig:
         _positive(self, "tau", "v_max")
         if not (-1.0 <= self.cws_threshold <= 1.0):
             raise ConfigError("cws_threshold", self.cws_threshold, "a cosine in [-1, 1]")
-        if self.backend not in ("exact", "faiss-flat"):
-            raise ConfigError("backend", self.backend, "'exact' or 'faiss-flat'")
+        if self.backend not in INDEX_KINDS:
+            raise ConfigError("backend", self.backend, f"one of {', '.join(INDEX_KINDS)}")
 
 
 @dataclass(frozen=True)
@@ -467,7 +503,9 @@ class RefineConfig:
     merge_action: float = 0.1
     """... whose action differs by less than this (m/s) is merged into it (not appended)."""
     capacity: int | None = None
-    """Bank capacity; when full, a new entry replaces the least reliable one (oldest on ties)."""
+    """Bank capacity; when full, a new entry replaces the one ``replacement`` picks."""
+    replacement: str = "least-reliable"
+    """``least-reliable`` (lowest ρ, the oldest among equals) or ``fifo`` (the oldest entry)."""
     use_rphys: bool = True
     """Update Ψ from observed transitions (false: the paper's "w/o R_phys" ablation)."""
     psi_window: int = 20000
@@ -504,6 +542,8 @@ class RefineConfig:
                       "success_gain", "schedule_sharpness")
         if self.capacity is not None:
             _integer(self, 1, "capacity")
+        if self.replacement not in ("least-reliable", "fifo"):
+            raise ConfigError("replacement", self.replacement, "'least-reliable' or 'fifo'")
         e = self.profile_edges
         if not (isinstance(e, tuple) and len(e) == 3 and 0 <= e[0] <= e[1] <= e[2] <= 1):
             raise ConfigError("profile_edges", e, "three increasing difficulties in [0, 1]")
@@ -542,7 +582,7 @@ def _has_all_defaults(cls: type) -> bool:
 
 
 __all__ = [
-    "ERAConfig", "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
+    "ERAConfig", "INDEX_KINDS", "IndexConfig", "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
     "PROFILES", "SAFE", "STATIC", "WARNING", "BenchConfig", "CurriculumConfig", "DatasetConfig",
     "EventConfig", "ExpertSpawnerConfig", "GoalSamplingConfig", "NominalConfig", "RewardConfig",
     "VPFConfig", "WorldConfig", "from_dict", "replace", "to_dict",

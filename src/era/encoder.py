@@ -9,6 +9,7 @@ same weights are trained by :mod:`era.pretrain` (PyTorch), and a test checks bot
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,11 @@ class EncoderParams:
     @property
     def latent_dim(self) -> int:
         return self.rho_w2.shape[1]
+
+    @functools.cached_property
+    def rho_of_empty(self) -> np.ndarray:
+        """``ρ(0)``, the shift that makes the empty list encode to 0 (computed once)."""
+        return _rho(self, np.zeros((1, self.rho_w1.shape[0]), self.rho_w1.dtype))
 
     def as_dict(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in PARAM_NAMES}
@@ -85,13 +91,14 @@ def encode(p: EncoderParams, obs: Observation) -> np.ndarray:
 def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """:func:`encode` on raw padded arrays ``events [B,K,13]``, ``mask [B,K]``."""
     B, K = mask.shape
+    dtype = p.phi_w1.dtype
     if K == 0:
-        return np.zeros((B, p.latent_dim), dtype=np.float32)
-    x = (events.astype(np.float32) - p.norm_mean) / p.norm_std
+        return np.zeros((B, p.latent_dim), dtype=dtype)
+    x = (events.astype(dtype) - p.norm_mean) / p.norm_std
     h = np.maximum(x @ p.phi_w1 + p.phi_b1, 0.0)
     h = np.maximum(h @ p.phi_w2 + p.phi_b2, 0.0)
-    pooled = np.einsum("bkh,bk->bh", h, mask.astype(np.float32))
-    return (_rho(p, pooled) - _rho(p, np.zeros((1, pooled.shape[1]), np.float32))).astype(np.float32)
+    pooled = np.einsum("bkh,bk->bh", h, mask.astype(dtype))
+    return (_rho(p, pooled) - p.rho_of_empty).astype(dtype)
 
 
 def predict_action(p: EncoderParams, z: np.ndarray) -> np.ndarray:

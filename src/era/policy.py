@@ -17,7 +17,7 @@ from .checkpoint import Checkpoint
 from .config import ERAConfig
 from .controllers.base import Controller
 from .dynamics import stability_mask
-from .encoder import encode
+from .encoder import encode_arrays
 from .events import Observation, validate
 from .selection import fuse
 
@@ -41,6 +41,36 @@ class Decision:
     chosen: np.ndarray  # [n] chosen cluster (-1 with CWS off)
 
 
+# The four stages, each a leaf that only decide() joins (and era latency times one by one).
+
+
+def stage_encode(ckpt: Checkpoint, obs: Observation, rows: np.ndarray) -> np.ndarray:
+    """Latents [n,D] of the engaged rows."""
+    if len(rows) == obs.batch_size:
+        return encode_arrays(ckpt.encoder, obs.events, obs.mask)
+    return encode_arrays(ckpt.encoder, obs.events[rows], obs.mask[rows])
+
+
+def stage_retrieve(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Top-k neighbours and their weights: (distances, indices, weights, actions [n,k,3])."""
+    d, idx = ckpt.bank.search(z, min(cfg.k, len(ckpt.bank)))
+    safe_idx = np.maximum(idx, 0)
+    w = retrieval_weights(d, ckpt.bank.reliability[safe_idx], ckpt.tau)
+    return d, idx, w, ckpt.bank.action[safe_idx]
+
+
+def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, idx: np.ndarray,
+                 actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ΔV of every candidate and the accept / fallback masks."""
+    dv = ckpt.dynamics.energy_change(z, actions)
+    valid = idx >= 0
+    if cfg.stability_filter:
+        accepted, fallback = stability_mask(dv, valid)
+    else:
+        accepted, fallback = valid.copy(), np.zeros(len(z), dtype=bool)
+    return dv, accepted, fallback
+
+
 def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
     """Run the ERA pipeline on a batch of observations."""
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
@@ -49,18 +79,9 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
     rows = np.nonzero(obs.mask.any(axis=1))[0] if obs.mask.shape[1] else np.zeros(0, np.int64)
     n, k = len(rows), min(cfg.k, len(ckpt.bank))
     if n:
-        sub = obs.events[rows], obs.mask[rows]
-        z = encode(ckpt.encoder, Observation(sub[0], sub[1], obs.ego_velocity[rows], obs.goal_delta[rows]))
-        d, idx = ckpt.bank.search(z, k)
-        valid = idx >= 0
-        safe_idx = np.maximum(idx, 0)
-        w = retrieval_weights(d, ckpt.bank.reliability[safe_idx], ckpt.tau)
-        actions = ckpt.bank.action[safe_idx].astype(np.float64)
-        dv = ckpt.dynamics.energy_change(z, ckpt.bank.action[safe_idx])
-        if cfg.stability_filter:
-            accepted, fallback = stability_mask(dv, valid)
-        else:
-            accepted, fallback = valid.copy(), np.zeros(n, dtype=bool)
+        z = stage_encode(ckpt, obs, rows)
+        d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
+        dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
         fused, cluster, chosen = fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
         residual[rows] = fused
     else:

@@ -153,8 +153,7 @@ class _EpisodeLearner:
             self.merged += 1
             return
         if cfg.capacity is not None and len(bank) >= cfg.capacity:
-            rel = bank.reliability
-            j = int(np.lexsort((np.arange(len(bank)), rel))[0])  # least reliable, oldest on ties
+            j = bank.eviction_candidate(cfg.replacement)
             bank.replace(j, z, a, z_next, SOURCE_ONLINE, self.episode, c)
             self.replaced += 1
             return

@@ -9,6 +9,41 @@ import numpy as np
 NULL_ACTION = 1e-6
 
 
+#: Up to this many rows, the leader loop runs in plain Python (cheaper than array calls).
+SMALL_BATCH = 8
+
+
+def _cluster_rows(cos: list, order: list, accepted: list, threshold: float) -> np.ndarray:
+    """The leader clustering of :func:`cluster_actions`, row by row, for small batches."""
+    out = []
+    for c_row, o_row, a_row in zip(cos, order, accepted):
+        ids = [-1] * len(o_row)
+        leaders: list[int] = []
+        for c in o_row:
+            if not a_row[c]:
+                continue
+            for cid, lead in enumerate(leaders):
+                if c_row[c][lead] >= threshold:
+                    ids[c] = cid
+                    break
+            else:
+                ids[c] = len(leaders)
+                leaders.append(c)
+        out.append(ids)
+    return np.array(out, dtype=np.int64).reshape(len(cos), -1)
+
+
+def _heaviest(cluster: list[int], weights: list[float]) -> int:
+    """The cluster id with the largest summed weight (ties: more members, then the lower id)."""
+    mass: dict[int, list[float]] = {}
+    for c, w in zip(cluster, weights):
+        if c >= 0:
+            m = mass.setdefault(c, [0.0, 0.0])
+            m[0] += w
+            m[1] += 1
+    return max(mass, key=lambda c: (mass[c][0] + 1e-12 * mass[c][1], -c))
+
+
 def cluster_actions(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray,
                     threshold: float = 0.8) -> np.ndarray:
     """Leader clustering by cosine similarity, heaviest candidate first.
@@ -21,13 +56,15 @@ def cluster_actions(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarr
         cluster ids [B,k] (0, 1, ... in order of creation; -1 for rejected candidates).
     """
     B, k, _ = actions.shape
-    norm = np.linalg.norm(actions, axis=-1)
+    norm = np.sqrt(np.einsum("bkd,bkd->bk", actions, actions))
     null = norm < NULL_ACTION
     unit = actions / np.maximum(norm, NULL_ACTION)[..., None]
     cos = np.einsum("bid,bjd->bij", unit, unit)
     both_null = null[:, :, None] & null[:, None, :]
     cos = np.where(both_null, 1.0, np.where(null[:, :, None] | null[:, None, :], 0.0, cos))
     order = np.argsort(np.where(accepted, -weights, np.inf), axis=1, kind="stable")
+    if B <= SMALL_BATCH:
+        return _cluster_rows(cos.tolist(), order.tolist(), accepted.tolist(), threshold)
     cluster = np.full((B, k), -1, dtype=np.int64)
     leaders = np.full((B, k), -1, dtype=np.int64)  # leader candidate index of each cluster
     n_clusters = np.zeros(B, dtype=np.int64)
@@ -63,11 +100,14 @@ def fuse(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray, use_cws
     B, k = w.shape
     if use_cws:
         cluster = cluster_actions(actions, weights, accepted, threshold)
-        onehot = cluster[..., None] == np.arange(k)[None, None, :]
-        mass = np.einsum("bk,bkc->bc", w, onehot)
-        # a cluster of all-zero weights (tiny reliabilities) still has members: break ties by size
-        mass = mass + 1e-12 * onehot.sum(axis=1)
-        chosen = np.argmax(mass, axis=1)
+        if B <= SMALL_BATCH:
+            chosen = np.array([_heaviest(c, r) for c, r in zip(cluster.tolist(), w.tolist())], dtype=np.int64)
+        else:
+            onehot = cluster[..., None] == np.arange(k)[None, None, :]
+            mass = np.einsum("bk,bkc->bc", w, onehot)
+            # a cluster of all-zero weights (tiny reliabilities) still has members: break ties by size
+            mass = mass + 1e-12 * onehot.sum(axis=1)
+            chosen = np.argmax(mass, axis=1)
         member = cluster == chosen[:, None]
     else:
         cluster = np.full((B, k), -1, dtype=np.int64)

@@ -1,0 +1,129 @@
+"""``era latency`` (the paper's Table IV): per-stage timing of the deployed pipeline.
+
+Protocol (the paper's): for each stage, 30 warm-up calls, then 200 timed calls on the same
+inputs; mean, p50, p95, p99 in ms. Stages: encoder, bank retrieval (search + weights),
+stability filter, fusion (CWS + command), and the whole decision. Measured at batch 1 and
+batch 256, in float32 and in float16 (NumPy float16 weights and inputs, FAISS fp16 codes for
+retrieval; CPUs without float16 arithmetic emulate it, so it may well be slower — reported as
+measured), with the thread counts printed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from typing import Any, Callable
+
+import numpy as np
+
+from ..checkpoint import Checkpoint
+from ..config import CurriculumConfig, WorldConfig
+from ..encoder import EncoderParams
+from ..events import Observation, observe
+from ..policy import decide, stage_encode, stage_filter, stage_retrieve
+from ..selection import fuse
+from ..world.sim import World
+from ..world.spawners import CurriculumSpawner
+
+WARMUP, ITERS = 30, 200
+
+
+def timings(fn: Callable[[], Any], warmup: int = WARMUP, iters: int = ITERS) -> dict[str, float]:
+    """Mean / p50 / p95 / p99 wall time of ``fn()`` in ms."""
+    for _ in range(warmup):
+        fn()
+    t = np.empty(iters)
+    for i in range(iters):
+        tic = time.perf_counter()
+        fn()
+        t[i] = time.perf_counter() - tic
+    t *= 1e3
+    return {"mean_ms": float(t.mean()), "p50_ms": float(np.percentile(t, 50)), "p95_ms": float(np.percentile(t, 95)),
+            "p99_ms": float(np.percentile(t, 99))}
+
+
+def engaged_observations(batch: int, seed: int = 0, block: str = "extreme", steps: int = 40) -> Observation:
+    """A batch of real, non-empty event lists from the benchmark's curriculum."""
+    world = World(WorldConfig(), batch, CurriculumSpawner(CurriculumConfig(profile=block)))
+    world.reset(np.random.default_rng(seed))
+    obs = observe(world.state)
+    for _ in range(steps):
+        world.step(np.tile([3.0, 1.2, 0.2], (batch, 1)))
+        obs = observe(world.state)
+        if obs.mask.any(axis=1).all():
+            break
+    return obs
+
+
+def half_precision(ckpt: Checkpoint) -> Checkpoint:
+    """The same model with float16 encoder weights and float16 (FAISS SQ) retrieval codes."""
+    enc = EncoderParams(**{k: v.astype(np.float16) for k, v in ckpt.encoder.as_dict().items()})
+    bank = ckpt.bank.with_backend("sq-fp16")
+    return replace(ckpt, encoder=enc, bank=bank, era=replace(ckpt.era, backend="sq-fp16"))
+
+
+def stage_table(ckpt: Checkpoint, obs: Observation) -> dict[str, dict[str, float]]:
+    """Per-stage and end-to-end timings on one observation batch."""
+    cfg = ckpt.era
+    rows = np.nonzero(obs.mask.any(axis=1))[0]
+    z = stage_encode(ckpt, obs, rows)
+    d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
+    dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
+    return {
+        "encoder": timings(lambda: stage_encode(ckpt, obs, rows)),
+        "knowledge_bank": timings(lambda: stage_retrieve(ckpt, cfg, z)),
+        "stabilizer": timings(lambda: stage_filter(ckpt, cfg, z, idx, actions)),
+        "action_fusion": timings(lambda: fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)),
+        "end_to_end": timings(lambda: decide(ckpt, cfg, obs)),
+    }
+
+
+def thread_info() -> dict[str, Any]:
+    from threadpoolctl import threadpool_info
+
+    import faiss
+
+    return {"cpu_count": os.cpu_count(), "blas": [{"api": i.get("internal_api"), "threads": i.get("num_threads")}
+                                                   for i in threadpool_info()],
+            "faiss_omp_threads": faiss.omp_get_max_threads()}
+
+
+def footprint(ckpt: Checkpoint) -> dict[str, float]:
+    params = sum(a.nbytes for a in ckpt.encoder.as_dict().values()) + ckpt.dynamics.psi.nbytes + ckpt.dynamics.gamma.nbytes
+    return {"parameters_mb": params / 1e6, "bank_payload_mb": ckpt.bank.payload_bytes / 1e6,
+            "bank_size": len(ckpt.bank)}
+
+
+def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threads: int = 1,
+                    precisions: tuple[str, ...] = ("float32", "float16")) -> dict[str, Any]:
+    """Table IV for ``ckpt`` on this machine."""
+    from threadpoolctl import threadpool_limits
+
+    import faiss
+
+    faiss.omp_set_num_threads(threads)
+    out: dict[str, Any] = {"footprint": footprint(ckpt), "backend": ckpt.bank.backend, "threads": threads,
+                           "warmup": WARMUP, "iterations": ITERS, "results": {}}
+    with threadpool_limits(threads):
+        out["thread_info"] = thread_info()
+        models = {"float32": ckpt}
+        if "float16" in precisions:
+            models["float16"] = half_precision(ckpt)
+        for b in batches:
+            obs = engaged_observations(b)
+            for name, model in models.items():
+                out["results"][f"{name}/batch{b}"] = stage_table(model, obs)
+    return out
+
+
+def format_latency(report: dict[str, Any]) -> str:
+    lines = [f"backend {report['backend']}, {report['threads']} thread(s); parameters "
+             f"{report['footprint']['parameters_mb']:.3f} MB, bank payload {report['footprint']['bank_payload_mb']:.2f} MB "
+             f"({report['footprint']['bank_size']} entries)"]
+    for key, stages in report["results"].items():
+        lines.append(f"{key}:")
+        lines.append(f"  {'stage':<16}{'mean':>9}{'p50':>9}{'p95':>9}{'p99':>9}  (ms)")
+        for stage, t in stages.items():
+            lines.append(f"  {stage:<16}{t['mean_ms']:>9.4f}{t['p50_ms']:>9.4f}{t['p95_ms']:>9.4f}{t['p99_ms']:>9.4f}")
+    return "\n".join(lines)

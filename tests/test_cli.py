@@ -81,3 +81,21 @@ def test_pretrain_bench_and_explain_an_era_checkpoint(tmp_path, tiny_dataset):
 def test_bad_checkpoint_is_one_line(tmp_path):
     r = era("bench", "--methods", "era", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "o"))
     assert r.returncode != 0 and "not an ERA checkpoint" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
+    path = str(tiny_checkpoint[0])
+    assert main(["latency", "--checkpoint", path, "--out", str(tmp_path / "lat"), "--batch", "1,4",
+                 "--backend", "hnsw"]) == 0
+    rep = json.loads((tmp_path / "lat" / "latency.json").read_text())
+    assert set(rep["results"]) == {"float32/batch1", "float16/batch1", "float32/batch4", "float16/batch4"}
+    stages = rep["results"]["float32/batch1"]
+    assert set(stages) == {"encoder", "knowledge_bank", "stabilizer", "action_fusion", "end_to_end"}
+    assert all(0 < s["p50_ms"] <= s["p99_ms"] for s in stages.values())
+    assert rep["footprint"]["parameters_mb"] > 0 and rep["threads"] == 1
+    assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "3000",
+                 "--backends", "exact,hnsw", "--quiet"]) == 0
+    rows = json.loads((tmp_path / "scale" / "scale.json").read_text())["rows"]
+    assert [r["bank_size"] for r in rows][-1] == 3000 and {r["backend"] for r in rows} == {"exact", "hnsw"}
+    assert all(0 <= r["recall_at_5"] <= 1 and r["mean_ms"] > 0 for r in rows)
+    assert (tmp_path / "scale" / "scale.png").is_file()

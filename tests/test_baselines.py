@@ -10,7 +10,7 @@ from era import dataset
 from era.config import WorldConfig
 from era.errors import ConfigError, DataFormatError, InputError
 from era.events import fixed_width, observe
-from era.mlp import MLPController, load_policy
+from era.mlp import load_policy
 from era.rollout import run_episode
 from era.world.sim import World
 from era.world.spawners import CurriculumSpawner

@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from era.dynamics import LatentDynamics, clamp_spectrum, fit_dynamics, stability_mask, update_psi
+from era.dynamics import (
+    LatentDynamics,
+    clamp_spectrum,
+    fit_dynamics,
+    stability_mask,
+    update_psi,
+)
 
 
 def test_fit_recovers_a_contractive_model_and_clamps_an_expansive_one():

@@ -4,8 +4,18 @@ import pytest
 from era.config import EventConfig, WorldConfig
 from era.errors import InputError
 from era.events import (
-    EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE, closing_trigger, distance_trigger, fixed_width, fixed_width_size,
-    from_lists, make_observation, observe,
+    EGO_VEL,
+    GOAL,
+    REL_POS,
+    REL_VEL,
+    TYPE,
+    closing_trigger,
+    distance_trigger,
+    fixed_width,
+    fixed_width_size,
+    from_lists,
+    make_observation,
+    observe,
 )
 from era.world.sim import World
 from era.world.spawners import CurriculumSpawner

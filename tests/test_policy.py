@@ -5,10 +5,10 @@ import pytest
 
 from era import checkpoint
 from era.actions import nominal_velocity
+from era.config import WorldConfig
 from era.errors import DataFormatError
 from era.events import from_lists, observe
 from era.policy import ERAController, decide
-from era.config import WorldConfig
 from era.world.sim import World
 from era.world.spawners import CurriculumSpawner
 
@@ -111,9 +111,9 @@ def test_corrupted_or_foreign_checkpoints_are_refused(tiny_checkpoint, tmp_path)
 
 
 def test_pretraining_is_reproducible(tiny_dataset):
+    from conftest import TINY_PRETRAIN
     from era.config import PretrainConfig
     from era.pretrain import build_checkpoint
-    from conftest import TINY_PRETRAIN
 
     a, ra = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)
     b, rb = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)

@@ -12,7 +12,7 @@ from era import checkpoint
 from era.config import COLLISION, SAFE, WARNING, RefineConfig
 from era.errors import ConfigError, DataFormatError, InputError
 from era.events import from_lists
-from era.policy import ERAController, decide, used_entries
+from era.policy import decide, used_entries
 from era.refine import _EpisodeLearner, difficulty, profile_for, refine
 from era.translog import TransitionLog
 from era.world.sim import StepOutcome

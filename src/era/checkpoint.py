@@ -13,7 +13,6 @@ The directory is written under a temporary name and renamed into place.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -30,7 +29,7 @@ from .config import ERAConfig, PretrainConfig, from_dict, to_dict
 from .dynamics import LatentDynamics
 from .encoder import EncoderParams
 from .errors import ConfigError, DataFormatError, InputError
-from .io import load_arrays, save_arrays, write_json
+from .io import file_sha256, load_arrays, read_manifest, save_arrays, write_json
 
 FORMAT = "era-checkpoint"
 VERSION = 1
@@ -50,14 +49,6 @@ class Checkpoint:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     meta: dict[str, Any] = field(default_factory=dict)
     """Provenance: e.g. refinement episodes, data set, training report."""
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def save(ckpt: Checkpoint, out: str | os.PathLike,
@@ -86,7 +77,7 @@ def save(ckpt: Checkpoint, out: str | os.PathLike,
         manifest = {
             "format": FORMAT, "version": VERSION, "era_version": __version__,
             "latent_dim": ckpt.encoder.latent_dim, "bank_size": len(ckpt.bank), "tau": float(ckpt.tau),
-            "files": {name: _sha256(tmp / name) for name in (*FILES, *extras)},
+            "files": {name: file_sha256(tmp / name) for name in (*FILES, *extras)},
         }
         write_json(tmp / "manifest.json", manifest)
         old = None
@@ -108,23 +99,13 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
     from safetensors.numpy import load_file
 
     path = Path(path)
-    mpath = path / "manifest.json"
-    if not mpath.is_file():
-        raise DataFormatError(f"{path}: not an ERA checkpoint (no manifest.json)")
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataFormatError(f"{mpath}: unreadable manifest ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise DataFormatError(f"{path}: not an ERA checkpoint (format {manifest.get('format') if isinstance(manifest, dict) else None!r})")
-    if manifest.get("version") != VERSION:
-        raise DataFormatError(f"{path}: checkpoint version {manifest.get('version')!r}, this ERA reads version {VERSION}")
+    manifest = read_manifest(path, FORMAT, VERSION, "checkpoint")
     files = manifest.get("files", {})
     for name in (*FILES, *(n for n in files if n not in FILES)):
         f = path / name
         if not f.is_file():
             raise DataFormatError(f"{path}: missing {name}")
-        if files.get(name) != _sha256(f):
+        if files.get(name) != file_sha256(f):
             raise DataFormatError(f"{path}: {name} does not match its hash in the manifest (corrupted or edited)")
     dim = manifest.get("latent_dim")
     try:

@@ -9,7 +9,14 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .config import PROFILES, BenchConfig, DatasetConfig, PretrainConfig, RefineConfig, to_dict
+from .config import (
+    PROFILES,
+    BenchConfig,
+    DatasetConfig,
+    PretrainConfig,
+    RefineConfig,
+    to_dict,
+)
 from .errors import EraError, InputError
 
 

@@ -8,7 +8,6 @@ candidate maneuvers coloured by cluster, the nominal velocity and the executed c
 
 from __future__ import annotations
 
-import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ from .config import BenchConfig
 from .controllers.base import Controller
 from .errors import InputError
 from .events import REL_POS, REL_VEL, TYPE
-from .io import atomic_write, write_json
+from .io import save_figure, write_json
 from .rollout import EpisodeRecord, run_episode
 
 TYPE_NAMES = {0: "drone", 1: "bird", 2: "static"}
@@ -136,10 +135,7 @@ def plot_explanation(ex: Explanation, path: str | os.PathLike) -> Path:
     fig.suptitle("ERA decisions: candidates by cluster (grey dashed: rejected), green nominal, black command",
                  fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return save_figure(fig, path, dpi=110)
 
 
 def write_explanation(ex: Explanation, out_dir: str | os.PathLike, meta: dict[str, Any]) -> str:

@@ -107,3 +107,40 @@ def load_arrays(path: str | os.PathLike, kind: str, version: int) -> tuple[dict[
     if header.get("sha256") != content_hash(arrays):
         raise DataFormatError(f"{path}: content hash mismatch (the file is corrupted)")
     return arrays, header.get("meta", {})
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_manifest(path: str | os.PathLike, fmt: str, version: int, what: str) -> dict[str, Any]:
+    """``path/manifest.json`` of a directory artefact, refusing another format or version."""
+    path = Path(path)
+    mpath = path / "manifest.json"
+    if not mpath.is_file():
+        raise DataFormatError(f"{path}: not an ERA {what} (no manifest.json)")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{mpath}: unreadable manifest ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != fmt:
+        found = manifest.get("format") if isinstance(manifest, dict) else None
+        raise DataFormatError(f"{path}: not an ERA {what} (format {found!r})")
+    if manifest.get("version") != version:
+        raise DataFormatError(f"{path}: {what} version {manifest.get('version')!r}, this ERA reads version {version}")
+    return manifest
+
+
+def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
+    """Render a matplotlib figure to PNG, write it atomically, and close it."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return atomic_write(path, lambda f: f.write(buf.getvalue()))

@@ -8,8 +8,6 @@ decisions run a float32 NumPy forward (no framework in the acting path, no pickl
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import shutil
 import tempfile
@@ -25,7 +23,7 @@ from .config import NominalConfig
 from .controllers.base import Controller
 from .errors import DataFormatError, InputError
 from .events import Observation, fixed_width, fixed_width_size, validate
-from .io import write_json
+from .io import file_sha256, read_manifest, write_json
 
 FORMAT, VERSION = "era-mlp-policy", 1
 
@@ -62,10 +60,6 @@ class MLPPolicy:
         return np.clip(h, -self.out_clip, self.out_clip) * self.out_scale
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def save_policy(policy: MLPPolicy, out: str | os.PathLike) -> Path:
     """Write the policy directory atomically."""
     from safetensors.numpy import save_file
@@ -82,7 +76,7 @@ def save_policy(policy: MLPPolicy, out: str | os.PathLike) -> Path:
                     "nearest": policy.nearest, "goal_range": policy.goal_range, "width": policy.width, "activation": policy.activation,
                     "layers": len(policy.weights), "obs_clip": _finite_or_none(policy.obs_clip),
                     "out_clip": _finite_or_none(policy.out_clip), "out_scale": policy.out_scale, "meta": policy.meta,
-                    "files": {"policy.safetensors": _sha256(tmp / "policy.safetensors")}}
+                    "files": {"policy.safetensors": file_sha256(tmp / "policy.safetensors")}}
         write_json(tmp / "manifest.json", manifest)
         # keep training artefacts already in the destination (loss curves, SB3 files)
         if out.exists():
@@ -108,21 +102,11 @@ def load_policy(path: str | os.PathLike, kind: str | None = None, nearest: int |
     from safetensors.numpy import load_file
 
     path = Path(path)
-    mpath = path / "manifest.json"
-    if not mpath.is_file():
-        raise DataFormatError(f"{path}: not an ERA policy (no manifest.json)")
-    try:
-        m = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataFormatError(f"{mpath}: unreadable manifest ({exc})") from None
-    if not isinstance(m, dict) or m.get("format") != FORMAT:
-        raise DataFormatError(f"{path}: not an ERA policy")
-    if m.get("version") != VERSION:
-        raise DataFormatError(f"{path}: policy version {m.get('version')!r}, this ERA reads version {VERSION}")
+    m = read_manifest(path, FORMAT, VERSION, "policy")
     if kind is not None and m.get("kind") != kind:
         raise DataFormatError(f"{path}: a {m.get('kind')!r} model, expected {kind!r}")
     f = path / "policy.safetensors"
-    if not f.is_file() or m.get("files", {}).get("policy.safetensors") != _sha256(f):
+    if not f.is_file() or m.get("files", {}).get("policy.safetensors") != file_sha256(f):
         raise DataFormatError(f"{path}: policy.safetensors is missing or does not match its hash")
     try:
         t = load_file(str(f))

@@ -32,9 +32,8 @@ from .dataset import ExpertDataset, subset_episodes
 from .dynamics import fit_dynamics
 from .encoder import EncoderParams, encode_arrays
 from .errors import InputError
-from .events import GOAL, REL_POS, REL_VEL, EGO_VEL, kinematic_successor, Observation
-from .io import atomic_write, write_json, write_text
-
+from .events import EGO_VEL, GOAL, REL_POS, REL_VEL, Observation, kinematic_successor
+from .io import save_figure, write_json, write_text
 
 # -- D_phys ----------------------------------------------------------------------------------
 
@@ -296,10 +295,7 @@ def write_curves(history: list[dict[str, float]], out_dir: str | os.PathLike, st
         ax.set_yscale("log")
         ax.legend()
     fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=110)
-    plt.close(fig)
-    png_path = atomic_write(out / f"{stem}.png", lambda f: f.write(png.getvalue()))
+    png_path = save_figure(fig, out / f"{stem}.png", dpi=110)
     return csv_path, png_path
 
 

@@ -30,11 +30,20 @@ from . import checkpoint as ckpt_io
 from .bank import SOURCE_ONLINE
 from .bench.protocol import sample_goal
 from .checkpoint import Checkpoint
-from .config import COLLISION, PROFILES, SAFE, WARNING, BenchConfig, CurriculumConfig, RefineConfig, to_dict
+from .config import (
+    COLLISION,
+    PROFILES,
+    SAFE,
+    WARNING,
+    BenchConfig,
+    CurriculumConfig,
+    RefineConfig,
+    to_dict,
+)
 from .dynamics import update_psi
 from .errors import InputError
 from .events import observe
-from .io import atomic_write, load_arrays, save_arrays, write_json, write_text
+from .io import load_arrays, save_arrays, save_figure, write_json, write_text
 from .policy import ERAController, used_entries
 from .rewards import step_reward
 from .rollout import run_episode
@@ -328,7 +337,4 @@ def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
     a2.legend(fontsize=8, loc="upper right")
     a2.set_title("episode rates under the curriculum")
     fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write(run / "training_dynamics.png", lambda f: f.write(png.getvalue()))
+    save_figure(fig, run / "training_dynamics.png", dpi=110)

@@ -10,7 +10,6 @@ paper's "global latent variance"), and ``ΔV_t = ‖z_{t+1}‖² − ‖z_t‖²
 
 from __future__ import annotations
 
-import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +22,10 @@ from .checkpoint import Checkpoint
 from .config import BenchConfig
 from .encoder import encode
 from .events import observe
-from .io import atomic_write, write_json
+from .io import save_figure, write_json
 from .policy import ERAController
 from .rollout import run_episode
+
 
 @dataclass(frozen=True)
 class Validation:
@@ -107,10 +107,7 @@ def plot_validation(v: Validation, path: str | os.PathLike) -> Path:
     a2.set_xlabel("step")
     a2.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return save_figure(fig, path, dpi=110)
 
 
 def write_validation(v: Validation, out_dir: str | os.PathLike, meta: dict[str, Any]) -> None:

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
+from era.config import WorldConfig
 from era.controllers import CONTROLLERS, Controller, make_controller
 from era.errors import UnknownNameError
 from era.events import observe
 from era.world.sim import World
 from era.world.spawners import CurriculumSpawner
-from era.config import WorldConfig
 
 
 def observations(batch=6, steps=30, seed=0):

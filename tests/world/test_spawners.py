@@ -4,7 +4,14 @@ import pytest
 from era.config import CurriculumConfig, ExpertSpawnerConfig, WorldConfig
 from era.errors import ConfigError
 from era.world.sim import World
-from era.world.spawners import COLLISION_COURSE, CROSSING, MULTI_CONFLICT, NEAR_MISS, CurriculumSpawner, ExpertSpawner
+from era.world.spawners import (
+    COLLISION_COURSE,
+    CROSSING,
+    MULTI_CONFLICT,
+    NEAR_MISS,
+    CurriculumSpawner,
+    ExpertSpawner,
+)
 
 
 def test_expert_spawner_keeps_five_ahead_at_spawn_distance():

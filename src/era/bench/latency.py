@@ -80,9 +80,8 @@ def stage_table(ckpt: Checkpoint, obs: Observation) -> dict[str, dict[str, float
 
 
 def thread_info() -> dict[str, Any]:
-    from threadpoolctl import threadpool_info
-
     import faiss
+    from threadpoolctl import threadpool_info
 
     return {"cpu_count": os.cpu_count(), "blas": [{"api": i.get("internal_api"), "threads": i.get("num_threads")}
                                                    for i in threadpool_info()],
@@ -98,9 +97,8 @@ def footprint(ckpt: Checkpoint) -> dict[str, float]:
 def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threads: int = 1,
                     precisions: tuple[str, ...] = ("float32", "float16")) -> dict[str, Any]:
     """Table IV for ``ckpt`` on this machine."""
-    from threadpoolctl import threadpool_limits
-
     import faiss
+    from threadpoolctl import threadpool_limits
 
     faiss.omp_set_num_threads(threads)
     out: dict[str, Any] = {"footprint": footprint(ckpt), "backend": ckpt.bank.backend, "threads": threads,

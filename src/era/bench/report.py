@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..io import atomic_write, write_json, write_text
+from ..io import save_figure, write_json, write_text
 from .metrics import ROW_COLUMNS
 from .protocol import BenchResult
 
@@ -81,10 +81,7 @@ def plot_rates(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
         ax.set_ylabel("fraction of engaged steps")
     axes[0][0].legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    return atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return save_figure(fig, path, dpi=120)
 
 
 def write_results(result: BenchResult, out_dir: str | os.PathLike, meta: dict[str, Any] | None = None) -> Path:

@@ -10,7 +10,6 @@ of the same latents (one pass, ``z @ q``) gives the bandwidth bound the exact mo
 
 from __future__ import annotations
 
-import io
 import os
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 
 from ..bank import SOURCE_EXPERT, KnowledgeBank, retrieval_weights
 from ..config import IndexConfig
-from ..io import atomic_write
+from ..io import save_figure
 
 QUERIES, K = 256, 5
 
@@ -154,7 +153,4 @@ def plot_scale(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
     ax.set_title("knowledge-bank scalability")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return save_figure(fig, path, dpi=110)

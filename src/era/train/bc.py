@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import _integer, _positive, ConfigError
+from ..config import ConfigError, _integer, _positive
 from ..dataset import ExpertDataset, subset_episodes
 from ..errors import InputError
 from ..events import fixed_width

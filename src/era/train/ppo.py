@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import SAFE, RefineConfig, _integer, _positive
 from ..errors import ConfigError
-from ..io import atomic_write, write_text
+from ..io import save_figure, write_text
 from ..mlp import MLPPolicy, save_policy
 
 #: ~1 hour on 2 cores at the throughput measured here (see README).
@@ -82,7 +82,8 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True) -> 
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from ..refine import difficulty as schedule, profile_for
+    from ..refine import difficulty as schedule
+    from ..refine import profile_for
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -218,7 +219,4 @@ def write_learning_curve(curve: list[dict[str, Any]], out: Path) -> None:
     a2.set_xlabel("timesteps")
     a2.legend(fontsize=8)
     fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write(out / "learning_curve.png", lambda f: f.write(png.getvalue()))
+    save_figure(fig, out / "learning_curve.png", dpi=110)

@@ -5,7 +5,14 @@ from __future__ import annotations
 import gymnasium as gym
 
 from .env import ENV_ID, UAVAvoidEnv
-from .sim import FixedIntruders, StepOutcome, World, WorldState, classify, surface_distances
+from .sim import (
+    FixedIntruders,
+    StepOutcome,
+    World,
+    WorldState,
+    classify,
+    surface_distances,
+)
 from .spawners import CurriculumSpawner, ExpertSpawner, make_spawner
 
 if ENV_ID not in gym.registry:

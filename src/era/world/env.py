@@ -15,7 +15,14 @@ import numpy as np
 from gymnasium import spaces
 
 from ..actions import nominal_velocity
-from ..config import EVENT_DIM, SAFE, EventConfig, NominalConfig, RewardConfig, WorldConfig
+from ..config import (
+    EVENT_DIM,
+    SAFE,
+    EventConfig,
+    NominalConfig,
+    RewardConfig,
+    WorldConfig,
+)
 from ..errors import ConfigError
 from ..events import Observation, fixed_width, fixed_width_size, observe
 from ..rewards import step_reward

@@ -13,9 +13,9 @@ from typing import Protocol
 import numpy as np
 
 from ..actions import speed_clip
-from ..geometry import cross, unit
 from ..config import COLLISION, SAFE, WARNING, WorldConfig
 from ..errors import InputError
+from ..geometry import cross, unit
 
 
 class Spawner(Protocol):

@@ -9,7 +9,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import (
-    BIRD, DRONE, ENCOUNTER_MODES, STATIC, CurriculumConfig, ExpertSpawnerConfig, WorldConfig,
+    BIRD,
+    DRONE,
+    ENCOUNTER_MODES,
+    STATIC,
+    CurriculumConfig,
+    ExpertSpawnerConfig,
+    WorldConfig,
 )
 from ..errors import ConfigError
 from ..geometry import cross, dot, norm, unit

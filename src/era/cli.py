@@ -82,16 +82,20 @@ def parse_models(text: str | None) -> dict[str, str]:
     return models
 
 
-def method_options(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None) -> dict[str, dict]:
-    """Controller options per method: ERA methods take the checkpoint, BC and PPO their model."""
-    opts: dict[str, dict] = {m: {"checkpoint": checkpoint} for m in methods if m.startswith("era") and checkpoint}
+def method_options(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
+                   backend: str | None = None) -> dict[str, dict]:
+    """Controller options per method: ERA methods take the checkpoint (and a retrieval backend
+    override), BC and PPO their model."""
+    opts: dict[str, dict] = {m: {"checkpoint": checkpoint, "backend": backend}
+                             for m in methods if m.startswith("era") and checkpoint}
     for m, path in (models or {}).items():
         opts.setdefault(m, {})["model"] = path
     return opts
 
 
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
-              quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None) -> str:
+              quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
+              backend: str | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table."""
     from .bench.protocol import run_benchmark
     from .bench.report import format_table, write_results
@@ -99,10 +103,10 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
 
     scenario = load_scenario(scenario_path) if scenario_path else None
     tic = time.perf_counter()
-    result = run_benchmark(methods, cfg, method_options(methods, checkpoint, models), scenario=scenario,
+    result = run_benchmark(methods, cfg, method_options(methods, checkpoint, models, backend), scenario=scenario,
                            progress=not quiet)
     meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
-            "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "wall_s": round(time.perf_counter() - tic, 2)}
+            "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "backend": backend, "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)
     table = format_table(result.rows)
     if scenario is not None:
@@ -115,7 +119,7 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
 
 def cmd_bench(args: argparse.Namespace) -> int:
     table = run_bench(args.methods, _bench_config(args), Path(args.out), args.scenario, args.quiet, args.checkpoint,
-                      parse_models(args.models))
+                      parse_models(args.models), args.backend)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -329,6 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--methods", type=_list, default=["vpf"], help="comma-separated method names")
     b.add_argument("--checkpoint", help="ERA checkpoint directory (for era methods)")
     b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
+    b.add_argument("--backend", choices=list(INDEX_KINDS), help="ERA retrieval backend override")
     b.add_argument("--blocks", type=_list, default=list(BenchConfig.blocks),
                    help=f"comma-separated blocks among {', '.join(PROFILES)}")
     b.add_argument("--episodes", type=_positive_int, default=BenchConfig.episodes)
@@ -407,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     la = sub.add_parser("latency", help="per-stage decision latency (Table IV) and static footprint")
     la.add_argument("--checkpoint", required=True)
     la.add_argument("--out", required=True)
-    la.add_argument("--backend", default="hnsw", help="retrieval backend to deploy with (exact, hnsw, ivf, ...)")
+    la.add_argument("--backend", default="hnsw", choices=list(INDEX_KINDS), help="retrieval backend to deploy with")
     la.add_argument("--batch", type=lambda t: [_positive_int(x) for x in _list(t)], default=[1, 256])
     la.add_argument("--threads", type=_positive_int, default=1)
     la.set_defaults(func=cmd_latency)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from . import __version__
 from .config import (
+    INDEX_KINDS,
     PROFILES,
     BenchConfig,
     DatasetConfig,

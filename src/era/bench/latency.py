@@ -95,7 +95,7 @@ def footprint(ckpt: Checkpoint) -> dict[str, float]:
 
 
 def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threads: int = 1,
-                    precisions: tuple[str, ...] = ("float32", "float16")) -> dict[str, Any]:
+                    precisions: tuple[str, ...] = ("float32", "float16"), compare_mpc: bool = True) -> dict[str, Any]:
     """Table IV for ``ckpt`` on this machine."""
     import faiss
     from threadpoolctl import threadpool_limits
@@ -112,7 +112,26 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threa
             obs = engaged_observations(b)
             for name, model in models.items():
                 out["results"][f"{name}/batch{b}"] = stage_table(model, obs)
+            e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
+            out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
+        if compare_mpc:
+            out["mpc_batch1"] = mpc_latency(engaged_observations(1))
+            if out["mpc_batch1"] is not None:
+                out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
+                    out["results"]["float32/batch1"]["end_to_end"]["mean_ms"]
     return out
+
+
+def mpc_latency(obs: Observation) -> dict[str, float] | None:
+    """The acados MPC's decision time on the same observation (None if acados is unavailable)."""
+    from ..controllers.mpc import AcadosUnavailable, MPCController
+
+    try:
+        mpc = MPCController()
+    except AcadosUnavailable:
+        return None
+    mpc.reset(0, obs.batch_size)
+    return timings(lambda: mpc.act(obs))
 
 
 def format_latency(report: dict[str, Any]) -> str:
@@ -124,4 +143,10 @@ def format_latency(report: dict[str, Any]) -> str:
         lines.append(f"  {'stage':<16}{'mean':>9}{'p50':>9}{'p95':>9}{'p99':>9}  (ms)")
         for stage, t in stages.items():
             lines.append(f"  {stage:<16}{t['mean_ms']:>9.4f}{t['p50_ms']:>9.4f}{t['p95_ms']:>9.4f}{t['p99_ms']:>9.4f}")
+    for key, rate in report.get("decisions_per_s", {}).items():
+        lines.append(f"decisions/s at {key} (float32): {rate:,.0f}")
+    mpc = report.get("mpc_batch1")
+    if mpc:
+        lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "
+                     f"ERA is {report['era_speedup_over_mpc']:.1f}x faster")
     return "\n".join(lines)

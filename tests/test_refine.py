@@ -194,3 +194,17 @@ def test_validation_measures_the_latent_model(tiny_checkpoint):
     assert v.transitions > 0 and v.mse >= 0 and v.latent_variance > 0
     assert v.explained_variance <= 1.0 and 0 <= v.negative_delta_v_fraction <= 1
     assert len(v.delta_v) == v.steps and np.isfinite(v.delta_v).all()
+
+
+def test_nearest_replacement_supersedes_the_closest_entry(tiny_checkpoint):
+    ckpt = fresh(tiny_checkpoint)
+    n = len(ckpt.bank)
+    cfg = RefineConfig(growth_horizon=2, capacity=n, merge_distance2=0.0, replacement="nearest")
+    obs = engaged_obs()
+    ctrl = FakeController(ckpt, obs)
+    nearest = int(ckpt.bank.search(ctrl.last_decision.z, 1)[1][0, 0])
+    learner = _EpisodeLearner(ckpt, cfg, ctrl, 5, 10.0)
+    for t in range(2):
+        learner(t, obs, ctrl.last_decision.command, outcome(SAFE))
+    assert len(ckpt.bank) == n and learner.replaced == 1
+    assert ckpt.bank.source[nearest] == 1 and ckpt.bank.episode[nearest] == 5

@@ -505,7 +505,8 @@ class RefineConfig:
     capacity: int | None = None
     """Bank capacity; when full, a new entry replaces the one ``replacement`` picks."""
     replacement: str = "least-reliable"
-    """``least-reliable`` (lowest ρ, the oldest among equals) or ``fifo`` (the oldest entry)."""
+    """``least-reliable`` (lowest ρ, the oldest among equals), ``fifo`` (the oldest entry), or
+    ``nearest`` (the entry closest to the new one: the most redundant once it arrives)."""
     use_rphys: bool = True
     """Update Ψ from observed transitions (false: the paper's "w/o R_phys" ablation)."""
     psi_window: int = 20000
@@ -542,8 +543,8 @@ class RefineConfig:
                       "success_gain", "schedule_sharpness")
         if self.capacity is not None:
             _integer(self, 1, "capacity")
-        if self.replacement not in ("least-reliable", "fifo"):
-            raise ConfigError("replacement", self.replacement, "'least-reliable' or 'fifo'")
+        if self.replacement not in ("least-reliable", "fifo", "nearest"):
+            raise ConfigError("replacement", self.replacement, "'least-reliable', 'fifo' or 'nearest'")
         e = self.profile_edges
         if not (isinstance(e, tuple) and len(e) == 3 and 0 <= e[0] <= e[1] <= e[2] <= 1):
             raise ConfigError("profile_edges", e, "three increasing difficulties in [0, 1]")

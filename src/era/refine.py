@@ -162,7 +162,8 @@ class _EpisodeLearner:
             self.merged += 1
             return
         if cfg.capacity is not None and len(bank) >= cfg.capacity:
-            j = bank.eviction_candidate(cfg.replacement)
+            # "nearest": the new experience supersedes the entry it makes most redundant
+            j = int(i[0, 0]) if cfg.replacement == "nearest" else bank.eviction_candidate(cfg.replacement)
             bank.replace(j, z, a, z_next, SOURCE_ONLINE, self.episode, c)
             self.replaced += 1
             return

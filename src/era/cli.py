@@ -396,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-steps", type=_positive_int, default=RefineConfig.max_steps)
     r.add_argument("--no-rphys", action="store_true", help="never update Psi (the paper's w/o R_phys ablation)")
     r.add_argument("--capacity", type=_positive_int, default=None, help="bank capacity (least reliable replaced)")
-    r.add_argument("--replacement", choices=["least-reliable", "fifo", "nearest"], default="least-reliable",
+    r.add_argument("--replacement", choices=["least-reliable", "fifo", "nearest"], default="nearest",
                    help="which entry a full bank gives up")
     r.add_argument("--out", required=True, help="run directory (re-running the same command resumes)")
     r.add_argument("--quiet", action="store_true")

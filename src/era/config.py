@@ -504,9 +504,9 @@ class RefineConfig:
     """... whose action differs by less than this (m/s) is merged into it (not appended)."""
     capacity: int | None = None
     """Bank capacity; when full, a new entry replaces the one ``replacement`` picks."""
-    replacement: str = "least-reliable"
-    """``least-reliable`` (lowest ρ, the oldest among equals), ``fifo`` (the oldest entry), or
-    ``nearest`` (the entry closest to the new one: the most redundant once it arrives)."""
+    replacement: str = "nearest"
+    """``nearest`` (the entry closest to the new one: the most redundant once it arrives; best in
+    our comparison), ``least-reliable`` (lowest ρ, the oldest among equals) or ``fifo`` (the oldest)."""
     use_rphys: bool = True
     """Update Ψ from observed transitions (false: the paper's "w/o R_phys" ablation)."""
     psi_window: int = 20000

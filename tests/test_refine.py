@@ -87,7 +87,7 @@ def test_capacity_replaces_the_least_reliable(tiny_checkpoint):
     ckpt = fresh(tiny_checkpoint)
     n = len(ckpt.bank)
     ckpt.bank.downweight(np.array([7]), 0.1)
-    cfg = RefineConfig(growth_horizon=2, capacity=n, merge_distance2=0.0)
+    cfg = RefineConfig(growth_horizon=2, capacity=n, merge_distance2=0.0, replacement="least-reliable")
     obs = engaged_obs()
     ctrl = FakeController(ckpt, obs)
     learner = _EpisodeLearner(ckpt, cfg, ctrl, 3, 10.0)

@@ -97,10 +97,17 @@ def scale_row(label: str, bank: KnowledgeBank, backends: tuple[str, ...], index:
 def measure_scale(checkpoints: list[tuple[str, KnowledgeBank]], sizes: tuple[int, ...],
                   backends: tuple[str, ...] = ("exact", "hnsw", "ivf"), index: IndexConfig | None = None,
                   progress: bool = True) -> list[dict[str, Any]]:
-    """Rows for every checkpoint bank and every synthetic size."""
+    """Rows for every checkpoint bank and every synthetic size (one BLAS / FAISS thread)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _measure_scale(checkpoints, sizes, backends, index, progress)
+
+
+def _measure_scale(checkpoints, sizes, backends, index, progress) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
-    index = index or IndexConfig()
+    index = index or IndexConfig(threads=1)
     rows: list[dict[str, Any]] = []
     work = [(label, bank) for label, bank in checkpoints]
     base = checkpoints[-1][1] if checkpoints else None

@@ -50,8 +50,9 @@ def tiny_checkpoint(tiny_dataset, tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_models(tiny_dataset, tmp_path_factory):
     """Tiny trained BC and PPO model directories, by method name."""
-    from era.train.bc import BCConfig, save_bc, train_bc
-    from era.train.ppo import PPOConfig, train_ppo
+    from era.config import BCConfig, PPOConfig
+    from era.train.bc import save_bc, train_bc
+    from era.train.ppo import train_ppo
 
     root = tmp_path_factory.mktemp("models")
     policy, history = train_bc(tiny_dataset, BCConfig(epochs=2, hidden=(32, 32)), progress=False)

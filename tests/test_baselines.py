@@ -18,7 +18,8 @@ from utils import fixed
 
 
 def test_bc_training_reduces_the_loss(tiny_dataset):
-    from era.train.bc import BCConfig, train_bc
+    from era.config import BCConfig
+    from era.train.bc import train_bc
 
     _, history = train_bc(tiny_dataset, BCConfig(epochs=4, hidden=(32, 32)), progress=False)
     assert history[-1]["train_loss"] < history[0]["train_loss"]
@@ -26,7 +27,8 @@ def test_bc_training_reduces_the_loss(tiny_dataset):
 
 
 def test_bc_bad_inputs(tiny_dataset, tmp_path):
-    from era.train.bc import BCConfig, train_bc
+    from era.config import BCConfig
+    from era.train.bc import train_bc
 
     for f in (0.0, 1.5, -0.25):
         with pytest.raises(ConfigError, match="fraction"):
@@ -58,7 +60,7 @@ def test_policy_of_another_width_is_refused(tiny_models, tmp_path):
 
 
 def test_ppo_timesteps_must_be_positive():
-    from era.train.ppo import PPOConfig
+    from era.config import PPOConfig
 
     for t in (0, -5):
         with pytest.raises(ConfigError, match="timesteps"):

@@ -10,10 +10,13 @@ from pathlib import Path
 
 from . import __version__
 from .config import (
+    DEFAULT_PPO_TIMESTEPS,
     INDEX_KINDS,
     PROFILES,
+    BCConfig,
     BenchConfig,
     DatasetConfig,
+    PPOConfig,
     PretrainConfig,
     RefineConfig,
     to_dict,
@@ -170,7 +173,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 def cmd_train_bc(args: argparse.Namespace) -> int:
     from . import dataset
-    from .train.bc import BCConfig, save_bc, train_bc
+    from .train.bc import save_bc, train_bc
 
     cfg = BCConfig(epochs=args.epochs, seed=args.seed, fraction=args.fraction)
     ds = dataset.load(args.data)
@@ -185,7 +188,7 @@ def cmd_train_bc(args: argparse.Namespace) -> int:
 
 
 def cmd_train_ppo(args: argparse.Namespace) -> int:
-    from .train.ppo import PPOConfig, train_ppo
+    from .train.ppo import train_ppo
 
     cfg = PPOConfig(timesteps=args.timesteps, seed=args.seed, n_envs=args.envs)
     tic = time.perf_counter()
@@ -377,11 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_train_bc)
 
-    from .train.ppo import DEFAULT_TIMESTEPS
-
     o = sub.add_parser("train-ppo", help="train the PPO baseline (stable-baselines3) under the curriculum")
-    o.add_argument("--timesteps", type=_positive_int, default=DEFAULT_TIMESTEPS,
-                   help=f"training budget (default {DEFAULT_TIMESTEPS:,}: about an hour on 2 cores)")
+    o.add_argument("--timesteps", type=_positive_int, default=DEFAULT_PPO_TIMESTEPS,
+                   help=f"training budget (default {DEFAULT_PPO_TIMESTEPS:,}: about an hour on 2 cores)")
     o.add_argument("--envs", type=_positive_int, default=4, help="vectorised environments")
     o.add_argument("--seed", type=_non_negative_int, default=0)
     o.add_argument("--out", required=True, help="model directory")

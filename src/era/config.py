@@ -550,6 +550,95 @@ class RefineConfig:
             raise ConfigError("profile_edges", e, "three increasing difficulties in [0, 1]")
 
 
+@dataclass(frozen=True)
+class BCConfig:
+    """BC training settings."""
+
+    nearest: int = 8
+    """Events in the fixed-width observation."""
+    goal_range: float | None = 10.0
+    """Goal offsets in the observation are shortened to this length (m); None keeps them raw."""
+    hidden: tuple[int, ...] = (256, 256)
+    epochs: int = 30
+    batch_size: int = 512
+    lr: float = 1e-3
+    holdout: float = 0.1
+    seed: int = 0
+    threads: int = 2
+    fraction: float = 1.0
+    """Share of the expert episodes used (the paper's 25 % / 50 % rows)."""
+
+    def __post_init__(self) -> None:
+        _integer(self, 1, "nearest", "epochs", "batch_size", "threads")
+        _integer(self, 0, "seed")
+        _positive(self, "lr")
+        if not (0.0 < self.fraction <= 1.0):
+            raise ConfigError("fraction", self.fraction, "a value in (0, 1]")
+        if not (0.0 < self.holdout < 1.0):
+            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
+
+
+
+#: ~1 hour on 2 cores at the throughput measured here (see README).
+DEFAULT_PPO_TIMESTEPS = 2_500_000
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    timesteps: int = DEFAULT_PPO_TIMESTEPS
+    n_envs: int = 4
+    nearest: int = 8
+    goal_range: float | None = 10.0
+    max_steps: int = 1000
+    """Episode length in training."""
+    n_steps: int = 1024
+    batch_size: int = 256
+    n_epochs: int = 10
+    lr: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    hidden: tuple[int, ...] = (256, 256)
+    eval_every: int = 100_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 250_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _integer(self, 1, "timesteps", "n_envs", "nearest", "max_steps", "n_steps", "batch_size", "n_epochs",
+                 "eval_every", "eval_episodes", "checkpoint_every")
+        _integer(self, 0, "seed")
+        _positive(self, "lr", "gamma", "gae_lambda")
+        if self.ent_coef < 0:
+            raise ConfigError("ent_coef", self.ent_coef, "a number >= 0")
+
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    horizon_steps: int = 20
+    dt: float = 0.05
+    max_obstacles: int = 8
+    """The nearest this many events enter the OCP."""
+    margin: float = 0.3
+    """Extra clearance (m) on top of the two radii."""
+    w_pos: float = 1.0
+    w_vel: float = 2.0
+    w_acc: float = 0.02
+    slack_l1: float = 100.0
+    slack_l2: float = 1000.0
+    v_max: float = 5.0
+    a_max: float = 10.0
+    ego_radius: float = 0.25
+    intruder_radius: tuple[float, float, float] = (0.30, 0.15, 0.30)
+
+    @classmethod
+    def from_world(cls, world: WorldConfig) -> "MPCConfig":
+        return cls(dt=world.dt, v_max=world.v_max, a_max=world.a_max, ego_radius=world.ego_radius,
+                   intruder_radius=world.intruder_radius)
+
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-ready data (tuples become lists)."""
     return asdict(cfg)
@@ -583,7 +672,7 @@ def _has_all_defaults(cls: type) -> bool:
 
 
 __all__ = [
-    "ERAConfig", "INDEX_KINDS", "IndexConfig", "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
+    "BCConfig", "DEFAULT_PPO_TIMESTEPS", "MPCConfig", "PPOConfig", "ERAConfig", "INDEX_KINDS", "IndexConfig", "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
     "PROFILES", "SAFE", "STATIC", "WARNING", "BenchConfig", "CurriculumConfig", "DatasetConfig",
     "EventConfig", "ExpertSpawnerConfig", "GoalSamplingConfig", "NominalConfig", "RewardConfig",
     "VPFConfig", "WorldConfig", "from_dict", "replace", "to_dict",

@@ -210,7 +210,10 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
     outcomes = np.array(learner.outcome, np.int8)
     engaged = np.array(learner.engaged)
     n_eng = int(engaged.sum())
-    rate = (lambda k: float((outcomes[engaged] == k).sum() / n_eng) if n_eng else None)
+
+    def rate(kind: int) -> float | None:
+        return float((outcomes[engaged] == kind).sum() / n_eng) if n_eng else None
+
     summary = {
         "episode": ep, "seed": seed, "profile": profile, "difficulty": d, "steps": rec.steps,
         "reached": int(rec.reached), "engaged_steps": n_eng, "success_rate": rate(SAFE),

@@ -29,7 +29,10 @@ def test_rows_carry_the_columns_and_rates_sum_to_one(tiny_result):
 
 def test_same_seed_same_rows_whatever_the_worker_count(tiny_result):
     again = run_benchmark(["vpf"], BenchConfig(episodes=2, max_steps=150, workers=2), progress=False)
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "reaction_time_ms"} for r in rows]
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k != "reaction_time_ms"} for r in rows]
+
     assert strip(again.rows) == strip(tiny_result.rows)
 
 

@@ -26,43 +26,19 @@ import io
 import json
 import os
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from ..actions import nominal_velocity, speed_clip
-from ..config import NominalConfig, WorldConfig
+from ..config import MPCConfig, NominalConfig
 from ..errors import EraError
 from ..events import REL_POS, REL_VEL, TYPE, Observation, validate
 from .base import Controller
 
 PARKED = 1000.0  # unused obstacle slots sit this far away (squared distance far below the bound)
 H_UPPER = 1e8
-
-
-@dataclass(frozen=True)
-class MPCConfig:
-    horizon_steps: int = 20
-    dt: float = 0.05
-    max_obstacles: int = 8
-    """The nearest this many events enter the OCP."""
-    margin: float = 0.3
-    """Extra clearance (m) on top of the two radii."""
-    w_pos: float = 1.0
-    w_vel: float = 2.0
-    w_acc: float = 0.02
-    slack_l1: float = 100.0
-    slack_l2: float = 1000.0
-    v_max: float = 5.0
-    a_max: float = 10.0
-    ego_radius: float = 0.25
-    intruder_radius: tuple[float, float, float] = (0.30, 0.15, 0.30)
-
-    @classmethod
-    def from_world(cls, world: WorldConfig) -> "MPCConfig":
-        return cls(dt=world.dt, v_max=world.v_max, a_max=world.a_max, ego_radius=world.ego_radius,
-                   intruder_radius=world.intruder_radius)
 
 
 class AcadosUnavailable(EraError):

@@ -9,46 +9,17 @@ held-out loss; training is seeded and runs on a fixed thread count.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..config import ConfigError, _integer, _positive
+from ..config import BCConfig
 from ..dataset import ExpertDataset, subset_episodes
 from ..errors import InputError
 from ..events import fixed_width
 from ..mlp import MLPPolicy, save_policy
 from ..pretrain import write_curves
-
-
-@dataclass(frozen=True)
-class BCConfig:
-    """BC training settings."""
-
-    nearest: int = 8
-    """Events in the fixed-width observation."""
-    goal_range: float | None = 10.0
-    """Goal offsets in the observation are shortened to this length (m); None keeps them raw."""
-    hidden: tuple[int, ...] = (256, 256)
-    epochs: int = 30
-    batch_size: int = 512
-    lr: float = 1e-3
-    holdout: float = 0.1
-    seed: int = 0
-    threads: int = 2
-    fraction: float = 1.0
-    """Share of the expert episodes used (the paper's 25 % / 50 % rows)."""
-
-    def __post_init__(self) -> None:
-        _integer(self, 1, "nearest", "epochs", "batch_size", "threads")
-        _integer(self, 0, "seed")
-        _positive(self, "lr")
-        if not (0.0 < self.fraction <= 1.0):
-            raise ConfigError("fraction", self.fraction, "a value in (0, 1]")
-        if not (0.0 < self.holdout < 1.0):
-            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
 
 
 def train_bc(dataset: ExpertDataset, cfg: BCConfig | None = None, progress: bool = True

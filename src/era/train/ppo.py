@@ -16,49 +16,14 @@ import csv
 import io
 import os
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..config import SAFE, RefineConfig, _integer, _positive
-from ..errors import ConfigError
+from ..config import SAFE, PPOConfig, RefineConfig
 from ..io import save_figure, write_text
 from ..mlp import MLPPolicy, save_policy
-
-#: ~1 hour on 2 cores at the throughput measured here (see README).
-DEFAULT_TIMESTEPS = 2_500_000
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    timesteps: int = DEFAULT_TIMESTEPS
-    n_envs: int = 4
-    nearest: int = 8
-    goal_range: float | None = 10.0
-    max_steps: int = 1000
-    """Episode length in training."""
-    n_steps: int = 1024
-    batch_size: int = 256
-    n_epochs: int = 10
-    lr: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    ent_coef: float = 0.0
-    hidden: tuple[int, ...] = (256, 256)
-    eval_every: int = 100_000
-    eval_episodes: int = 5
-    checkpoint_every: int = 250_000
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        _integer(self, 1, "timesteps", "n_envs", "nearest", "max_steps", "n_steps", "batch_size", "n_epochs",
-                 "eval_every", "eval_episodes", "checkpoint_every")
-        _integer(self, 0, "seed")
-        _positive(self, "lr", "gamma", "gae_lambda")
-        if self.ent_coef < 0:
-            raise ConfigError("ent_coef", self.ent_coef, "a number >= 0")
 
 
 def _env_factory(cfg: PPOConfig, spawner: str, difficulty: float | None, seed: int):

@@ -110,7 +110,8 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     result = run_benchmark(methods, cfg, method_options(methods, checkpoint, models, backend), scenario=scenario,
                            progress=not quiet)
     meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
-            "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "backend": backend, "wall_s": round(time.perf_counter() - tic, 2)}
+            "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "backend": backend,
+            "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)
     table = format_table(result.rows)
     if scenario is not None:

@@ -672,7 +672,9 @@ def _has_all_defaults(cls: type) -> bool:
 
 
 __all__ = [
-    "BCConfig", "DEFAULT_PPO_TIMESTEPS", "MPCConfig", "PPOConfig", "ERAConfig", "INDEX_KINDS", "IndexConfig", "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP", "INTRUDER_TYPES",
+    "BCConfig", "DEFAULT_PPO_TIMESTEPS", "MPCConfig", "PPOConfig", "ERAConfig", "INDEX_KINDS", "IndexConfig",
+    "PretrainConfig", "RefineConfig", "BIRD", "COLLISION", "DRONE", "ENCOUNTER_MODES", "EVENT_DIM", "INTRUDER_CAP",
+    "INTRUDER_TYPES",
     "PROFILES", "SAFE", "STATIC", "WARNING", "BenchConfig", "CurriculumConfig", "DatasetConfig",
     "EventConfig", "ExpertSpawnerConfig", "GoalSamplingConfig", "NominalConfig", "RewardConfig",
     "VPFConfig", "WorldConfig", "from_dict", "replace", "to_dict",

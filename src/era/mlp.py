@@ -73,7 +73,8 @@ def save_policy(policy: MLPPolicy, out: str | os.PathLike) -> Path:
             tensors[f"w{i}"], tensors[f"b{i}"] = w.astype(np.float32), b.astype(np.float32)
         save_file(tensors, str(tmp / "policy.safetensors"))
         manifest = {"format": FORMAT, "version": VERSION, "era_version": __version__, "kind": policy.kind,
-                    "nearest": policy.nearest, "goal_range": policy.goal_range, "width": policy.width, "activation": policy.activation,
+                    "nearest": policy.nearest, "goal_range": policy.goal_range, "width": policy.width,
+                    "activation": policy.activation,
                     "layers": len(policy.weights), "obs_clip": _finite_or_none(policy.obs_clip),
                     "out_clip": _finite_or_none(policy.out_clip), "out_scale": policy.out_scale, "meta": policy.meta,
                     "files": {"policy.safetensors": file_sha256(tmp / "policy.safetensors")}}

@@ -43,7 +43,7 @@ from .config import (
 from .dynamics import update_psi
 from .errors import InputError
 from .events import observe
-from .io import load_arrays, save_arrays, save_figure, write_json, write_text
+from .io import load_arrays, read_manifest, save_arrays, save_figure, write_json, write_text
 from .policy import ERAController, used_entries
 from .rewards import step_reward
 from .rollout import run_episode
@@ -259,9 +259,7 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
     run.mkdir(parents=True, exist_ok=True)
     for stale in run.glob(".ep*"):  # temporaries of a checkpoint write that was killed
         shutil.rmtree(stale, ignore_errors=True)
-    source_manifest = json.loads((Path(source) / "manifest.json").read_text()) if (Path(source) / "manifest.json").is_file() else None
-    if source_manifest is None:
-        ckpt_io.load(source)  # raises the precise error
+    source_manifest = read_manifest(source, ckpt_io.FORMAT, ckpt_io.VERSION, "checkpoint")
     identity = {"format": "era-refine-run", "version": 1, "config": to_dict(cfg),
                 "source_files": source_manifest["files"]}
     run_json = run / "run.json"

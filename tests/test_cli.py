@@ -14,7 +14,7 @@ def era(*args):
 
 
 def test_every_command_has_help():
-    for cmd in ("dataset", "pretrain", "bench", "explain", "bench-world", "demo"):
+    for cmd in ("dataset", "pretrain", "bench", "explain", "bench-world", "demo", "reproduce"):
         r = era(cmd, "--help")
         assert r.returncode == 0 and "usage: era" in r.stdout
 
@@ -37,6 +37,7 @@ def test_dataset_and_bench_commands(tmp_path):
     (["bench", "--episodes", "0", "--out", "x"], "expected an integer > 0"),
     (["dataset", "--episodes", "-3", "--out", "x"], "expected an integer"),
     (["bench", "--scenario", "/nonexistent.json", "--out", "x"], "no such scenario file"),
+    (["reproduce", "--only", "table9", "--out", "x"], "unknown experiment 'table9'"),
 ])
 def test_bad_usage_is_one_line_on_stderr(args, message, tmp_path):
     r = era(*args)

@@ -22,6 +22,22 @@ def test_permutation_invariance_and_padding(tiny_checkpoint):
     assert z.dtype == np.float32 and z.shape == (1, 16)
 
 
+def test_large_batches_encode_like_single_lists(tiny_checkpoint):
+    """Batches from COMPACT_FROM lists on skip the padding; each row must match its own encoding."""
+    from era.encoder import COMPACT_FROM
+
+    _, ckpt, _ = tiny_checkpoint
+    rng = np.random.default_rng(1)
+    B, K = 2 * COMPACT_FROM, 7
+    events = rng.normal(size=(B, K, 13))
+    mask = rng.random((B, K)) < 0.5
+    mask[3] = False  # an empty list inside the batch
+    z = encode_arrays(ckpt.encoder, events, mask)
+    rows = np.concatenate([encode_arrays(ckpt.encoder, events[b : b + 1], mask[b : b + 1]) for b in range(B)])
+    np.testing.assert_allclose(z, rows, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(z[3], 0.0)
+
+
 def test_empty_list_encodes_to_zero(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
     z = encode_arrays(ckpt.encoder, np.zeros((3, 2, 13)), np.zeros((3, 2), bool))

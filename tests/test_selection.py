@@ -43,3 +43,30 @@ def test_batched_rows_are_independent():
     batch = np.concatenate([a1, a1[:, ::-1]]), np.concatenate([w1, w1[:, ::-1]]), np.ones((2, 5), bool)
     fused, _, _ = fuse(*batch)
     np.testing.assert_allclose(fused[0], fused[1])
+
+
+def test_single_decisions_and_batches_fuse_alike():
+    """Small batches take a plain-Python path; it must agree with the vectorised one."""
+    rng = np.random.default_rng(3)
+    B, k = 64, 5
+    actions = rng.normal(size=(B, k, 3)) * rng.choice([0.0, 1.0], size=(B, k, 1), p=[0.1, 0.9])
+    actions[:8, 1] = actions[:8, 0] * 0.5  # same direction: must share a cluster
+    weights = rng.dirichlet(np.ones(k), size=B)
+    accepted = rng.random((B, k)) < 0.7
+    accepted[:, 0] |= ~accepted.any(axis=1)
+    for cws in (True, False):
+        batch = fuse(actions, weights, accepted, cws)
+        rows = [fuse(actions[b : b + 1], weights[b : b + 1], accepted[b : b + 1], cws) for b in range(B)]
+        np.testing.assert_allclose(np.concatenate([r[0] for r in rows]), batch[0], atol=1e-12)
+        np.testing.assert_array_equal(np.concatenate([r[1] for r in rows]), batch[1])
+        np.testing.assert_array_equal(np.concatenate([r[2] for r in rows]), batch[2])
+
+
+def test_a_row_without_accepted_candidates_is_refused():
+    import pytest
+
+    from era.errors import InputError
+
+    actions, weights, accepted = fork()
+    with pytest.raises(InputError, match="accepted"):
+        fuse(actions, weights, np.zeros_like(accepted))

@@ -31,6 +31,9 @@ INDEX_KIND, INDEX_VERSION = "bank-index", 1
 def retrieval_weights(distances: np.ndarray, reliability: np.ndarray, tau: float) -> np.ndarray:
     """``softmax(−d²/τ + log ρ)`` over the last axis; ``distances`` are squared L2 (inf: missing)."""
     logits = -distances / tau + np.log(np.maximum(reliability, 1e-30))
+    if np.isfinite(distances).all():  # the usual case: every neighbour present
+        e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+        return e / e.sum(axis=-1, keepdims=True)
     logits = np.where(np.isfinite(distances), logits, -np.inf)
     top = logits.max(axis=-1, keepdims=True)
     e = np.exp(logits - np.where(np.isfinite(top), top, 0.0))
@@ -39,9 +42,16 @@ def retrieval_weights(distances: np.ndarray, reliability: np.ndarray, tau: float
 
 
 class _Exact:
-    """Brute force: ``‖q‖² − 2 q·z + ‖z‖²`` as one matrix product, then a partial sort."""
+    """Brute force in one pass over the latents (FAISS's SIMD scan with a heap, or its BLAS
+    path for large batches), then the candidates ordered by distance, ties by index."""
 
-    def __init__(self, dim: int):
+    #: extra candidates fetched so that ties at the k-th distance are still ordered by index
+    TIE_MARGIN = 8
+
+    def __init__(self, dim: int, cfg: IndexConfig):
+        import faiss
+
+        faiss.omp_set_num_threads(cfg.threads)  # one thread: a single query's scan is memory-bound
         self.dim = dim
 
     def reset(self, z: np.ndarray) -> None:
@@ -50,14 +60,13 @@ class _Exact:
     def add(self, z_new: np.ndarray) -> None:
         pass
 
-    def search(self, q: np.ndarray, k: int, z: np.ndarray, sq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d = sq[None, :] - 2.0 * (q @ z.T) + np.einsum("bd,bd->b", q, q)[:, None]
-        n = d.shape[1]
-        idx = np.argpartition(d, k - 1, axis=1)[:, :k] if k < n else np.tile(np.arange(n), (len(q), 1))
-        part = np.take_along_axis(d, idx, axis=1)
-        order = np.lexsort((idx, part), axis=1)  # by distance, ties by index
-        idx = np.take_along_axis(idx, order, axis=1)
-        return np.maximum(np.take_along_axis(part, order, axis=1), 0.0), idx
+    def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import faiss
+
+        kk = min(len(z), k + self.TIE_MARGIN)
+        d, idx = faiss.knn(q, z, kk)
+        order = np.lexsort((idx, d), axis=1)[:, :k]
+        return np.maximum(np.take_along_axis(d, order, axis=1), 0.0), np.take_along_axis(idx, order, axis=1)
 
 
 class _Faiss:
@@ -106,7 +115,7 @@ class _Faiss:
             self.index = self._make(z_new)
         self.index.add(np.ascontiguousarray(z_new, dtype=np.float32))
 
-    def search(self, q: np.ndarray, k: int, z: np.ndarray, sq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rerank = self.kind == "ivf-pq"
         kk = min(len(z), k * self.cfg.rerank_factor) if rerank else k
         d, i = self.index.search(q, kk)
@@ -159,13 +168,13 @@ class KnowledgeBank:
             "z": np.zeros((0, dim), np.float32), "action": np.zeros((0, 3), np.float32),
             "reliability": np.zeros(0, np.float32), "z_next": np.zeros((0, dim), np.float32),
             "source": np.zeros(0, np.int8), "episode": np.zeros(0, np.int32), "step": np.zeros(0, np.int32),
-            "inserted": np.zeros(0, np.int64), "sq": np.zeros(0, np.float32),
+            "inserted": np.zeros(0, np.int64),
         }
         self._clock = 0  # insertion counter: entry ages for FIFO replacement
         self._index = self._make_index(self.backend)
 
     def _make_index(self, kind: str):
-        return _Exact(self.dim) if kind == "exact" else _Faiss(self.dim, kind, self.index_config)
+        return _Exact(self.dim, self.index_config) if kind == "exact" else _Faiss(self.dim, kind, self.index_config)
 
     def _maybe_switch(self) -> None:
         """``auto``: move from exact search to HNSW once the bank reaches the threshold."""
@@ -229,7 +238,6 @@ class KnowledgeBank:
         b["source"][rows] = np.broadcast_to(np.asarray(source, np.int8), (n,))
         b["episode"][rows] = np.broadcast_to(np.asarray(episode, np.int32), (n,))
         b["step"][rows] = np.broadcast_to(np.asarray(step, np.int32), (n,))
-        b["sq"][rows] = np.einsum("nd,nd->n", z, z)
         b["inserted"][rows] = self._clock + np.arange(n)
         self._clock += n
         self._n = start + n
@@ -247,7 +255,6 @@ class KnowledgeBank:
         b = self._buf
         b["z"][i], b["action"][i], b["z_next"][i], b["reliability"][i] = z[0], action[0], z_next[0], rel[0]
         b["source"][i], b["episode"][i], b["step"][i] = source, episode, step
-        b["sq"][i] = float(z[0] @ z[0])
         b["inserted"][i] = self._clock
         self._clock += 1
         if not isinstance(self._index, _Exact):
@@ -276,7 +283,7 @@ class KnowledgeBank:
             raise InputError("search: the knowledge bank is empty")
         if not (isinstance(k, (int, np.integer)) and 1 <= k <= len(self)):
             raise InputError(f"k: expected an integer in [1, {len(self)}] (the bank size), got {k!r}")
-        d, i = self._index.search(q, int(k), self.z, self._buf["sq"][: self._n])
+        d, i = self._index.search(q, int(k), self.z)
         return d.astype(np.float32), i.astype(np.int64)
 
     def downweight(self, indices: np.ndarray, factor: float, floor: float = 1e-3) -> None:
@@ -318,7 +325,7 @@ class KnowledgeBank:
     def recall(self, queries: np.ndarray, k: int = 5) -> float:
         """recall@k of this bank's index against exact search on ``queries``."""
         _, approx = self.search(queries, k)
-        exact = _Exact(self.dim).search(self._matrix("query", queries), k, self.z, self._buf["sq"][: self._n])[1]
+        exact = _Exact(self.dim, self.index_config).search(self._matrix("query", queries), k, self.z)[1]
         hits = sum(len(set(a[a >= 0]) & set(e)) for a, e in zip(approx, exact))
         return hits / exact.size
 
@@ -335,7 +342,7 @@ class KnowledgeBank:
             if not self.index_config.fallback_to_exact:
                 raise InputError(f"index {self.backend!r}: recall@5 {r:.3f} is below the floor {floor}; "
                                  "tune the index or allow fallback_to_exact")
-            self.backend, self._index = "exact", _Exact(self.dim)
+            self.backend, self._index = "exact", _Exact(self.dim, self.index_config)
         return r
 
     def save_index(self, path: str | os.PathLike) -> Path | None:

@@ -4,8 +4,10 @@ exits non-zero with one line on stderr."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from . import __version__
@@ -13,6 +15,7 @@ from .config import (
     DEFAULT_PPO_TIMESTEPS,
     INDEX_KINDS,
     PROFILES,
+    REPRODUCE_PROFILES,
     BCConfig,
     BenchConfig,
     DatasetConfig,
@@ -22,6 +25,7 @@ from .config import (
     to_dict,
 )
 from .errors import EraError, InputError
+from .reproduce.pipeline import EXPERIMENTS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -239,7 +243,7 @@ def cmd_latency(args: argparse.Namespace) -> int:
     from .io import write_json
 
     ckpt = load(args.checkpoint, backend=args.backend)
-    report = measure_latency(ckpt, tuple(args.batch), args.threads)
+    report = measure_latency(ckpt, tuple(args.batch), args.threads, batch_threads=args.batch_threads)
     report["checkpoint"] = args.checkpoint
     write_json(Path(args.out) / "latency.json", report)
     print(format_latency(report))
@@ -317,6 +321,22 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "![rates](results.png)\n\n"
         f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoint: era0/.\n"))
     print(f"report -> {out}/report.md ({wall:.0f} s)")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .config import reproduce_profile
+    from .reproduce.pipeline import reproduce
+
+    cfg = reproduce_profile(args.profile)
+    if args.workers is not None:
+        cfg = replace(cfg, bench=replace(cfg.bench, workers=args.workers))
+    only = tuple(args.only) if args.only else None
+    result = reproduce(cfg, args.out, backend=args.backend, address=args.address, only=only, progress=not args.quiet)
+    print(f"ran {len(result.ran)} stage(s) ({', '.join(result.ran) or 'none'}), "
+          f"skipped {len(result.skipped)} already done; {result.wall_s:.0f} s")
+    if result.report is not None:
+        print(f"report -> {result.report} and {result.report.with_suffix('.html')}")
     return 0
 
 
@@ -417,7 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--out", required=True)
     la.add_argument("--backend", default="hnsw", choices=list(INDEX_KINDS), help="retrieval backend to deploy with")
     la.add_argument("--batch", type=lambda t: [_positive_int(x) for x in _list(t)], default=[1, 256])
-    la.add_argument("--threads", type=_positive_int, default=1)
+    la.add_argument("--threads", type=_positive_int, default=1, help="threads for single decisions")
+    la.add_argument("--batch-threads", type=_positive_int, default=os.cpu_count() or 1,
+                    help="threads for batched decisions (default: every core)")
     la.set_defaults(func=cmd_latency)
 
     sc = sub.add_parser("scale", help="bank size vs memory, retrieval latency and recall (Table V, Fig. 9)")
@@ -444,6 +466,16 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--workers", type=_non_negative_int, default=0)
     m.add_argument("--quiet", action="store_true")
     m.set_defaults(func=cmd_demo)
+    rp = sub.add_parser("reproduce", help="every table and figure of the paper, side by side with it (report.md/.html)")
+    rp.add_argument("--profile", default="quick", choices=list(REPRODUCE_PROFILES),
+                    help="quick (<= 20 min here), full (the paper's protocol) or tiny (the tests' size)")
+    rp.add_argument("--out", default="runs/reproduce", help="output folder; a re-run resumes it")
+    rp.add_argument("--only", type=_list, help=f"comma-separated experiments: {', '.join(EXPERIMENTS)}")
+    rp.add_argument("--backend", default="local", choices=["local", "ray"], help="where tasks run")
+    rp.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
+    rp.add_argument("--workers", type=_non_negative_int, help="local worker processes (0: every core)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bars")
+    rp.set_defaults(func=cmd_reproduce)
     return p
 
 

@@ -639,6 +639,75 @@ class MPCConfig:
 
 
 
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """``era reproduce``: every stage's budget. The profiles below fill it in; ``full`` is the
+    paper's protocol (§III), ``quick`` a ≤ 20-minute run, ``tiny`` what the test suite runs."""
+
+    profile: str = "full"
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    """The main refinement run; it checkpoints every ``save_every`` episodes (paper: Ep. 0 … 700)."""
+    ablation_episodes: int = 100
+    """The checkpoint the ablations, the data-fraction runs and the figures use (paper: Ep. 100)."""
+    fractions: tuple[float, ...] = (0.25, 0.5)
+    """Expert-data fractions for "ERA x %" against "BC-IL x %"."""
+    bc: BCConfig = field(default_factory=BCConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+    validation_max_steps: int = 2000
+    latency_batches: tuple[int, ...] = (1, 256)
+    latency_iterations: int = 200
+    latency_warmup: int = 30
+    latency_precisions: tuple[str, ...] = ("float32", "float16")
+    scale_sizes: tuple[int, ...] = (100_000, 300_000, 1_000_000)
+    scale_backends: tuple[str, ...] = ("exact", "hnsw", "ivf")
+
+    def __post_init__(self) -> None:
+        _integer(self, 1, "ablation_episodes", "validation_max_steps", "latency_iterations")
+        _integer(self, 0, "latency_warmup")
+        r = self.refine
+        if self.ablation_episodes > r.episodes or self.ablation_episodes % r.save_every:
+            raise ConfigError("ablation_episodes", self.ablation_episodes,
+                              f"a checkpoint of the main run (a multiple of save_every = {r.save_every}, "
+                              f"at most {r.episodes})")
+        if not all(isinstance(f, float) and 0 < f < 1 for f in self.fractions):
+            raise ConfigError("fractions", self.fractions, "fractions in (0, 1)")
+        for b in self.latency_batches:
+            if not (isinstance(b, int) and b >= 1):
+                raise ConfigError("latency_batches", self.latency_batches, "positive batch sizes")
+        for k in self.scale_backends:
+            if k not in INDEX_KINDS:
+                raise ConfigError("scale_backends", k, f"one of {', '.join(INDEX_KINDS)}")
+
+
+def reproduce_profile(name: str) -> ReproduceConfig:
+    """The named ``era reproduce`` profile: ``full``, ``quick`` or ``tiny``."""
+    if name == "full":
+        return ReproduceConfig()
+    if name == "quick":  # the paper's data and pretraining; shorter refinement, fewer and shorter runs
+        return ReproduceConfig(
+            profile="quick", refine=RefineConfig(episodes=100, save_every=50), ablation_episodes=50,
+            ppo=PPOConfig(timesteps=50_000, eval_every=25_000, checkpoint_every=25_000),
+            bench=BenchConfig(episodes=5), scale_sizes=(100_000,))
+    if name == "tiny":
+        return ReproduceConfig(
+            profile="tiny", dataset=DatasetConfig(episodes=4, seed=2),
+            pretrain=PretrainConfig(epochs=2, hidden=32, latent_dim=16, batch_size=128),
+            refine=RefineConfig(episodes=2, save_every=1, max_steps=60), ablation_episodes=1,
+            bc=BCConfig(epochs=2, hidden=(32,)),
+            ppo=PPOConfig(timesteps=256, n_envs=2, n_steps=128, batch_size=64, n_epochs=1, hidden=(16,),
+                          eval_every=256, eval_episodes=1, checkpoint_every=256, max_steps=60),
+            bench=BenchConfig(episodes=1, max_steps=60), validation_max_steps=60,
+            latency_batches=(1, 4), latency_iterations=5, latency_warmup=1, latency_precisions=("float32",),
+            scale_sizes=(3000,), scale_backends=("exact", "hnsw"))
+    raise ConfigError("profile", name, "one of full, quick, tiny")
+
+
+REPRODUCE_PROFILES = ("quick", "full", "tiny")
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A config as plain JSON-ready data (tuples become lists)."""
     return asdict(cfg)

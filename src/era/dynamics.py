@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,9 +25,20 @@ class LatentDynamics:
         return (z @ self.psi.T)[:, None, :] + actions @ self.gamma.T
 
     def energy_change(self, z: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """``ΔV = ‖Ψz + Γa‖² − ‖z‖²`` [B,k] for every candidate."""
-        nxt = self.predict(z, actions)
-        return np.einsum("bkd,bkd->bk", nxt, nxt) - np.einsum("bd,bd->b", z, z)[:, None]
+        """``ΔV = ‖Ψz + Γa‖² − ‖z‖²`` [B,k] for every candidate.
+
+        Expanded as ``‖Ψz‖² − ‖z‖² + 2 a·(ΓᵀΨz) + aᵀ(ΓᵀΓ)a`` so that no [B,k,D] successor is
+        formed: the per-candidate work is in the 3-d action space.
+        """
+        p = z @ self.psi.T
+        u = p @ self.gamma  # [B,3]
+        base = np.einsum("bd,bd->b", p, p) - np.einsum("bd,bd->b", z, z)
+        return base[:, None] + np.einsum("bkc,bkc->bk", actions, 2.0 * u[:, None, :] + actions @ self.gram)
+
+    @functools.cached_property
+    def gram(self) -> np.ndarray:
+        """``ΓᵀΓ`` [3,3] (symmetric), computed once."""
+        return self.gamma.T @ self.gamma
 
 
 def clamp_spectrum(psi: np.ndarray, cap: float = SPECTRAL_CAP) -> np.ndarray:

@@ -88,17 +88,40 @@ def encode(p: EncoderParams, obs: Observation) -> np.ndarray:
     return encode_arrays(p, obs.events, obs.mask)
 
 
+#: Up to this many lists, the padded batch goes through ``φ`` as is (fewest array calls);
+#: above it only the real events do (no work on padding).
+COMPACT_FROM = 8
+
+
+def _phi(p: EncoderParams, events: np.ndarray) -> np.ndarray:
+    x = (events.astype(p.phi_w1.dtype, copy=False) - p.norm_mean) / p.norm_std
+    h = np.maximum(x @ p.phi_w1 + p.phi_b1, 0.0)
+    return np.maximum(h @ p.phi_w2 + p.phi_b2, 0.0)
+
+
 def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """:func:`encode` on raw padded arrays ``events [B,K,13]``, ``mask [B,K]``."""
+    """:func:`encode` on raw padded arrays ``events [B,K,13]``, ``mask [B,K]``.
+
+    Large batches send only the real events through ``φ`` (one 2-D product per layer) and sum
+    them per list with ``reduceat``; lists with no events are 0 by construction.
+    """
     B, K = mask.shape
     dtype = p.phi_w1.dtype
     if K == 0:
         return np.zeros((B, p.latent_dim), dtype=dtype)
-    x = (events.astype(dtype) - p.norm_mean) / p.norm_std
-    h = np.maximum(x @ p.phi_w1 + p.phi_b1, 0.0)
-    h = np.maximum(h @ p.phi_w2 + p.phi_b2, 0.0)
-    pooled = np.einsum("bkh,bk->bh", h, mask.astype(dtype))
-    return (_rho(p, pooled) - p.rho_of_empty).astype(dtype)
+    if B < COMPACT_FROM:
+        pooled = np.einsum("bkh,bk->bh", _phi(p, events), mask.astype(dtype))
+        return _rho(p, pooled) - p.rho_of_empty
+    mask = mask.astype(bool, copy=False)
+    counts = mask.sum(axis=1)
+    z = np.zeros((B, p.latent_dim), dtype=dtype)
+    live = counts > 0
+    if not live.any():
+        return z
+    h = _phi(p, events[mask])  # [N,H], the real events, list by list
+    starts = np.concatenate(([0], np.cumsum(counts[live])[:-1]))
+    z[live] = _rho(p, np.add.reduceat(h, starts, axis=0)) - p.rho_of_empty
+    return z
 
 
 def predict_action(p: EncoderParams, z: np.ndarray) -> np.ndarray:

@@ -3,45 +3,65 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .errors import InputError
 
 #: Actions shorter than this (m/s) have no direction: they cluster only with each other.
 NULL_ACTION = 1e-6
 
 
-#: Up to this many rows, the leader loop runs in plain Python (cheaper than array calls).
+#: Up to this many rows, :func:`fuse` runs in plain Python: a flight loop's single decision
+#: costs a few microseconds there instead of dozens of small array calls.
 SMALL_BATCH = 8
 
 
-def _cluster_rows(cos: list, order: list, accepted: list, threshold: float) -> np.ndarray:
-    """The leader clustering of :func:`cluster_actions`, row by row, for small batches."""
-    out = []
-    for c_row, o_row, a_row in zip(cos, order, accepted):
-        ids = [-1] * len(o_row)
+def _cosine(u: list[float], v: list[float], nu: float, nv: float) -> float:
+    """Cosine similarity of two 3-vectors with the null-action convention of :func:`cluster_actions`."""
+    if nu < NULL_ACTION or nv < NULL_ACTION:
+        return 1.0 if (nu < NULL_ACTION and nv < NULL_ACTION) else 0.0
+    return (u[0] * v[0] + u[1] * v[1] + u[2] * v[2]) / (nu * nv)
+
+
+def _fuse_row(acts: list, w: list[float], acc: list[bool], use_cws: bool,
+              threshold: float) -> tuple[list[float], list[int], int]:
+    """:func:`fuse` for one row of k candidates, in plain Python (same rules, float64)."""
+    k = len(acts)
+    w = [wi if ai else 0.0 for wi, ai in zip(w, acc)]
+    ids = [-1] * k
+    chosen = -1
+    if use_cws:
+        norms = [math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) for a in acts]
+        order = sorted((c for c in range(k) if acc[c]), key=lambda c: -w[c])  # stable: ties by index
         leaders: list[int] = []
-        for c in o_row:
-            if not a_row[c]:
-                continue
+        for c in order:
             for cid, lead in enumerate(leaders):
-                if c_row[c][lead] >= threshold:
+                if _cosine(acts[c], acts[lead], norms[c], norms[lead]) >= threshold:
                     ids[c] = cid
                     break
             else:
                 ids[c] = len(leaders)
                 leaders.append(c)
-        out.append(ids)
-    return np.array(out, dtype=np.int64).reshape(len(cos), -1)
-
-
-def _heaviest(cluster: list[int], weights: list[float]) -> int:
-    """The cluster id with the largest summed weight (ties: more members, then the lower id)."""
-    mass: dict[int, list[float]] = {}
-    for c, w in zip(cluster, weights):
-        if c >= 0:
-            m = mass.setdefault(c, [0.0, 0.0])
-            m[0] += w
-            m[1] += 1
-    return max(mass, key=lambda c: (mass[c][0] + 1e-12 * mass[c][1], -c))
+        mass = [0.0] * len(leaders)
+        size = [0] * len(leaders)
+        for c in range(k):
+            if ids[c] >= 0:
+                mass[ids[c]] += w[c]
+                size[ids[c]] += 1
+        # the heaviest cluster; all-zero weights (tiny reliabilities) fall back to size, then the lower id
+        chosen = max(range(len(leaders)), key=lambda c: (mass[c] + 1e-12 * size[c], -c))
+        member = [i == chosen for i in ids]
+    else:
+        member = list(acc)
+    wm = [wi if m else 0.0 for wi, m in zip(w, member)]
+    total = sum(wm)
+    if total <= 0:  # members with zero total weight: plain mean of the members
+        wm = [1.0 if m else 0.0 for m in member]
+        total = sum(wm)
+    out = [sum(wm[c] * acts[c][d] for c in range(k)) / total for d in range(3)]
+    return out, ids, chosen
 
 
 def cluster_actions(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray,
@@ -63,8 +83,6 @@ def cluster_actions(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarr
     both_null = null[:, :, None] & null[:, None, :]
     cos = np.where(both_null, 1.0, np.where(null[:, :, None] | null[:, None, :], 0.0, cos))
     order = np.argsort(np.where(accepted, -weights, np.inf), axis=1, kind="stable")
-    if B <= SMALL_BATCH:
-        return _cluster_rows(cos.tolist(), order.tolist(), accepted.tolist(), threshold)
     cluster = np.full((B, k), -1, dtype=np.int64)
     leaders = np.full((B, k), -1, dtype=np.int64)  # leader candidate index of each cluster
     n_clusters = np.zeros(B, dtype=np.int64)
@@ -96,18 +114,23 @@ def fuse(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray, use_cws
     Returns:
         (action [B,3], cluster ids [B,k], chosen cluster [B]; -1 everywhere without CWS).
     """
+    B, k = weights.shape
+    if not accepted.any(axis=1).all():
+        raise InputError(f"accepted: rows {np.nonzero(~accepted.any(axis=1))[0].tolist()} have no accepted candidate")
+    if B <= SMALL_BATCH:
+        rows = [_fuse_row(a, w, acc, use_cws, threshold)
+                for a, w, acc in zip(actions.tolist(), weights.tolist(), accepted.tolist())]
+        return (np.array([r[0] for r in rows], dtype=np.float64).reshape(B, 3),
+                np.array([r[1] for r in rows], dtype=np.int64).reshape(B, k),
+                np.array([r[2] for r in rows], dtype=np.int64))
     w = np.where(accepted, weights, 0.0)
-    B, k = w.shape
     if use_cws:
         cluster = cluster_actions(actions, weights, accepted, threshold)
-        if B <= SMALL_BATCH:
-            chosen = np.array([_heaviest(c, r) for c, r in zip(cluster.tolist(), w.tolist())], dtype=np.int64)
-        else:
-            onehot = cluster[..., None] == np.arange(k)[None, None, :]
-            mass = np.einsum("bk,bkc->bc", w, onehot)
-            # a cluster of all-zero weights (tiny reliabilities) still has members: break ties by size
-            mass = mass + 1e-12 * onehot.sum(axis=1)
-            chosen = np.argmax(mass, axis=1)
+        onehot = cluster[..., None] == np.arange(k)[None, None, :]
+        mass = np.einsum("bk,bkc->bc", w, onehot)
+        # a cluster of all-zero weights (tiny reliabilities) still has members: break ties by size
+        mass = mass + 1e-12 * onehot.sum(axis=1)
+        chosen = np.argmax(mass, axis=1)
         member = cluster == chosen[:, None]
     else:
         cluster = np.full((B, k), -1, dtype=np.int64)

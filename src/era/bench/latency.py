@@ -63,19 +63,24 @@ def half_precision(ckpt: Checkpoint) -> Checkpoint:
     return replace(ckpt, encoder=enc, bank=bank, era=replace(ckpt.era, backend="sq-fp16"))
 
 
-def stage_table(ckpt: Checkpoint, obs: Observation) -> dict[str, dict[str, float]]:
+def stage_table(ckpt: Checkpoint, obs: Observation, warmup: int = WARMUP, iters: int = ITERS
+                ) -> dict[str, dict[str, float]]:
     """Per-stage and end-to-end timings on one observation batch."""
     cfg = ckpt.era
+
+    def timed(fn: Callable[[], Any]) -> dict[str, float]:
+        return timings(fn, warmup, iters)
+
     rows = np.nonzero(obs.mask.any(axis=1))[0]
     z = stage_encode(ckpt, obs, rows)
     d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
     dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
     return {
-        "encoder": timings(lambda: stage_encode(ckpt, obs, rows)),
-        "knowledge_bank": timings(lambda: stage_retrieve(ckpt, cfg, z)),
-        "stabilizer": timings(lambda: stage_filter(ckpt, cfg, z, idx, actions)),
-        "action_fusion": timings(lambda: fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)),
-        "end_to_end": timings(lambda: decide(ckpt, cfg, obs)),
+        "encoder": timed(lambda: stage_encode(ckpt, obs, rows)),
+        "knowledge_bank": timed(lambda: stage_retrieve(ckpt, cfg, z)),
+        "stabilizer": timed(lambda: stage_filter(ckpt, cfg, z, idx, actions)),
+        "action_fusion": timed(lambda: fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)),
+        "end_to_end": timed(lambda: decide(ckpt, cfg, obs)),
     }
 
 
@@ -95,34 +100,43 @@ def footprint(ckpt: Checkpoint) -> dict[str, float]:
 
 
 def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threads: int = 1,
-                    precisions: tuple[str, ...] = ("float32", "float16"), compare_mpc: bool = True) -> dict[str, Any]:
-    """Table IV for ``ckpt`` on this machine."""
+                    precisions: tuple[str, ...] = ("float32", "float16"), compare_mpc: bool = True,
+                    batch_threads: int | None = None, warmup: int = WARMUP, iters: int = ITERS) -> dict[str, Any]:
+    """Table IV for ``ckpt`` on this machine: batch 1 on ``threads`` threads, larger batches on
+    ``batch_threads`` (default: the same)."""
     import faiss
     from threadpoolctl import threadpool_limits
 
-    faiss.omp_set_num_threads(threads)
+    batch_threads = batch_threads or threads
     out: dict[str, Any] = {"footprint": footprint(ckpt), "backend": ckpt.bank.backend, "threads": threads,
-                           "warmup": WARMUP, "iterations": ITERS, "results": {}}
-    with threadpool_limits(threads):
-        out["thread_info"] = thread_info()
-        models = {"float32": ckpt}
-        if "float16" in precisions:
-            models["float16"] = half_precision(ckpt)
-        for b in batches:
+                           "batch_threads": batch_threads, "warmup": warmup, "iterations": iters, "results": {},
+                           "thread_info": {}}
+    models = {"float32": ckpt}
+    if "float16" in precisions:
+        models["float16"] = half_precision(ckpt)
+    for b in batches:
+        # retrieval (FAISS, OpenMP) gets the threads; the small matrix products stay on one BLAS
+        # thread, whose idle spinning would otherwise compete with FAISS for the same cores
+        n_threads = threads if b == 1 else batch_threads
+        with threadpool_limits(threads, user_api="blas"):
+            faiss.omp_set_num_threads(n_threads)
+            out["thread_info"][f"batch{b}"] = thread_info()
             obs = engaged_observations(b)
             for name, model in models.items():
-                out["results"][f"{name}/batch{b}"] = stage_table(model, obs)
-            e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
-            out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
-        if compare_mpc:
-            out["mpc_batch1"] = mpc_latency(engaged_observations(1))
-            if out["mpc_batch1"] is not None:
-                out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
-                    out["results"]["float32/batch1"]["end_to_end"]["mean_ms"]
+                out["results"][f"{name}/batch{b}"] = stage_table(model, obs, warmup, iters)
+        e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
+        out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
+    faiss.omp_set_num_threads(threads)
+    if compare_mpc:
+        with threadpool_limits(threads, user_api="blas"):
+            out["mpc_batch1"] = mpc_latency(engaged_observations(1), warmup, iters)
+        if out["mpc_batch1"] is not None and "float32/batch1" in out["results"]:
+            out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
+                out["results"]["float32/batch1"]["end_to_end"]["mean_ms"]
     return out
 
 
-def mpc_latency(obs: Observation) -> dict[str, float] | None:
+def mpc_latency(obs: Observation, warmup: int = WARMUP, iters: int = ITERS) -> dict[str, float] | None:
     """The acados MPC's decision time on the same observation (None if acados is unavailable)."""
     from ..controllers.mpc import AcadosUnavailable, MPCController
 
@@ -131,11 +145,12 @@ def mpc_latency(obs: Observation) -> dict[str, float] | None:
     except AcadosUnavailable:
         return None
     mpc.reset(0, obs.batch_size)
-    return timings(lambda: mpc.act(obs))
+    return timings(lambda: mpc.act(obs), warmup, iters)
 
 
 def format_latency(report: dict[str, Any]) -> str:
-    lines = [f"backend {report['backend']}, {report['threads']} thread(s); parameters "
+    lines = [f"backend {report['backend']}, {report['threads']} thread(s) at batch 1, {report['batch_threads']} for "
+             f"larger batches; parameters "
              f"{report['footprint']['parameters_mb']:.3f} MB, bank payload {report['footprint']['bank_payload_mb']:.2f} MB "
              f"({report['footprint']['bank_size']} entries)"]
     for key, stages in report["results"].items():

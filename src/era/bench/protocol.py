@@ -24,6 +24,16 @@ from .metrics import EpisodeMetrics, block_row, episode_metrics
 
 
 @dataclass(frozen=True)
+class MethodSpec:
+    """A method as the result rows name it: ``label`` (e.g. ``era@ep100``), the controller
+    ``name`` in :data:`era.controllers.CONTROLLERS`, and the factory's options."""
+
+    label: str
+    name: str
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class EpisodeTask:
     """One benchmark episode to run."""
 
@@ -68,12 +78,17 @@ def make_episode(cfg: BenchConfig, block: str, index: int, scenario: Scenario | 
         "max_steps": scenario.steps or cfg.max_steps, "events": cfg.events}
 
 
-def run_task(task: EpisodeTask) -> EpisodeMetrics:
-    """Run one benchmark episode (in whatever process) and summarise it."""
+def run_record(task: EpisodeTask) -> tuple[Any, dict[str, int]]:
+    """Run one benchmark episode; its full record and the controller's counters."""
     controller = make_controller(task.method, **task.options)
     world, seed, kwargs = make_episode(task.bench, task.block, task.index, task.scenario)
-    rec = run_episode(world, controller, seed, **kwargs)
-    return episode_metrics(rec, task.bench.world.dt, controller.stats())
+    return run_episode(world, controller, seed, **kwargs), controller.stats()
+
+
+def run_task(task: EpisodeTask) -> EpisodeMetrics:
+    """Run one benchmark episode (in whatever process) and summarise it."""
+    rec, stats = run_record(task)
+    return episode_metrics(rec, task.bench.world.dt, stats)
 
 
 def run_benchmark(methods: list[str], config: BenchConfig | None = None,
@@ -87,24 +102,36 @@ def run_benchmark(methods: list[str], config: BenchConfig | None = None,
         options: per-method keyword options for the controller factory.
         scenario: run this encounter instead of the blocks.
     """
-    cfg = config or BenchConfig()
     if not methods:
         raise InputError("methods: expected at least one method name")
-    for m in methods:
-        make_controller(m, **(options or {}).get(m, {}))  # fail fast on unknown names or options
+    specs = [MethodSpec(m, m, (options or {}).get(m, {})) for m in methods]
+    return run_methods(specs, config, scenario, progress)
+
+
+def run_methods(specs: list[MethodSpec], config: BenchConfig | None = None, scenario: Scenario | None = None,
+                progress: bool = True) -> BenchResult:
+    """:func:`run_benchmark` for labelled methods: the same controller may appear several times
+    with different options (checkpoints, ablations); rows carry the labels."""
+    cfg = config or BenchConfig()
+    if not specs:
+        raise InputError("methods: expected at least one method")
+    labels = [s.label for s in specs]
+    if len(set(labels)) != len(labels):
+        raise InputError(f"methods: labels must be unique, got {labels}")
+    for s in specs:
+        make_controller(s.name, **s.options)  # fail fast on unknown names or options
     blocks = [f"scenario:{scenario.name}"] if scenario else list(cfg.blocks)
     if scenario is not None and scenario.intruders.kind.size > cfg.world.max_intruders:
         raise InputError(f"intruders: {scenario.intruders.kind.size} exceed max_intruders = {cfg.world.max_intruders}")
-    tasks = [EpisodeTask(m, b, i, cfg, (options or {}).get(m, {}), scenario)
-             for b in blocks for m in methods for i in range(cfg.episodes)]
-    metrics = parallel_map(run_task, tasks, cfg.workers, desc="benchmark episodes", progress=progress)
+    tasks = [(s.label, EpisodeTask(s.name, b, i, cfg, s.options, scenario))
+             for b in blocks for s in specs for i in range(cfg.episodes)]
+    metrics = parallel_map(run_task, [t for _, t in tasks], cfg.workers, desc="benchmark episodes", progress=progress)
     rows, episodes = [], []
     for b in blocks:
-        for m in methods:
-            eps = [e for t, e in zip(tasks, metrics) if t.block == b and t.method == m]
-            ctrl = make_controller(m, **(options or {}).get(m, {}))
-            rows.append(block_row(m, b, eps, bank_size=ctrl.bank_size,
-                                  checkpoint_episodes=ctrl.checkpoint_episodes))
-            episodes += [{"method": m, "difficulty": b, "index": i, **e.to_dict()} for i, e in enumerate(eps)]
+        for s in specs:
+            eps = [e for (label, t), e in zip(tasks, metrics) if t.block == b and label == s.label]
+            ctrl = make_controller(s.name, **s.options)
+            row = block_row(s.label, b, eps, bank_size=ctrl.bank_size, checkpoint_episodes=ctrl.checkpoint_episodes)
+            rows.append(row)
+            episodes += [{"method": s.label, "difficulty": b, "index": i, **e.to_dict()} for i, e in enumerate(eps)]
     return BenchResult(rows, episodes)
-

@@ -1,0 +1,1 @@
+"""``era reproduce``: the paper's experimental section from one command (stages, experiments, report)."""

@@ -1,0 +1,188 @@
+"""The experiments of ``era reproduce``, one function each: ``(layout, config, progress) -> summary``.
+
+Each writes its files under ``OUT/experiments/NAME/`` and returns a small summary for the
+stage marker; the report reads the files, never the summaries' numbers by hand.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Callable
+
+from ..bench.protocol import EpisodeTask, MethodSpec, run_methods, run_record
+from ..bench.report import format_table, write_results
+from ..config import ReproduceConfig
+from ..io import write_json, write_text
+from ..parallel import parallel_map
+from .pipeline import Layout, checkpoint_name, pct
+
+#: The five methods of the paper's Figs. 6–8, by row label.
+MAIN_METHODS = ("era", "vpf", "bc", "ppo", "mpc")
+
+
+def selected_label(cfg: ReproduceConfig) -> str:
+    """The row label of the deployed checkpoint (the ablation checkpoint, paper: Ep. 100)."""
+    return f"era@ep{cfg.ablation_episodes}"
+
+
+def refinement_checkpoints(cfg: ReproduceConfig) -> list[int]:
+    return list(range(0, cfg.refine.episodes + 1, cfg.refine.save_every))
+
+
+def method_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
+    """Every row of Table II: ERA at each checkpoint, the ablations, the baselines, the data fractions."""
+    ab = checkpoint_name(cfg.ablation_episodes)
+    specs = [MethodSpec(f"era@ep{ep}", "era", {"checkpoint": str(lay.main_run / checkpoint_name(ep))})
+             for ep in refinement_checkpoints(cfg)]
+    specs += [
+        MethodSpec("era-norphys", "era", {"checkpoint": str(lay.norphys_run / ab)}),
+        MethodSpec("era-nocws", "era-nocws", {"checkpoint": str(lay.main_run / ab)}),
+        MethodSpec("vpf", "vpf"),
+        MethodSpec("bc", "bc", {"model": str(lay.bc())}),
+        MethodSpec("ppo", "ppo", {"model": str(lay.ppo)}),
+        MethodSpec("mpc", "mpc"),
+    ]
+    for f in cfg.fractions:
+        specs += [MethodSpec(f"era-{pct(f)}", "era", {"checkpoint": str(lay.fraction_run(f) / ab)}),
+                  MethodSpec(f"bc-{pct(f)}", "bc", {"model": str(lay.bc(f))})]
+    return specs
+
+
+def main_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
+    """The five methods of Figs. 6–8, labelled as in the table (ERA at the deployed checkpoint)."""
+    by_label = {s.label: s for s in method_specs(lay, cfg)}
+    return [by_label[selected_label(cfg)] if m == "era" else by_label[m] for m in MAIN_METHODS]
+
+
+def load_table2(lay: Layout) -> dict[str, Any]:
+    return json.loads((lay.experiments / "table2" / "results.json").read_text())
+
+
+# -- Table II / III -----------------------------------------------------------------------------------
+
+def table2(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """Every method on both blocks under the benchmark protocol (Table III is the same run's
+    goal-reached-only columns)."""
+    result = run_methods(method_specs(lay, cfg), cfg.bench, progress=progress)
+    out = lay.experiments / "table2"
+    write_results(result, out, {"profile": cfg.profile, "episodes": cfg.bench.episodes})
+    write_text(out / "table.txt", format_table(result.rows))
+    return {"rows": len(result.rows), "episodes": len(result.episodes)}
+
+
+# -- Fig. 3 -----------------------------------------------------------------------------------------
+
+def fig3(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """Latent-model validation on a held-out extreme episode, for ERA-0 and the deployed checkpoint."""
+    from ..checkpoint import load
+    from ..validate import validate, write_validation
+
+    out: dict[str, Any] = {}
+    for ep in sorted({0, cfg.ablation_episodes}):
+        path = lay.main_run / checkpoint_name(ep)
+        v = validate(load(path), "extreme", max_steps=cfg.validation_max_steps)
+        write_validation(v, lay.experiments / "fig3" / checkpoint_name(ep), {"checkpoint": str(path)})
+        out[checkpoint_name(ep)] = v.summary()
+    return out
+
+
+# -- Fig. 4 -----------------------------------------------------------------------------------------
+
+def fig4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """Success rate, average steps and reaction time against bank size (from Table II's ERA rows)."""
+    from .figures import plot_bank_scaling
+
+    rows = [r for r in load_table2(lay)["rows"] if r["method"].startswith("era@ep")]
+    plot_bank_scaling(rows, lay.experiments / "fig4" / "fig4.png")
+    return {"checkpoints": len({r["method"] for r in rows})}
+
+
+# -- Figs. 5–8 --------------------------------------------------------------------------------------
+
+def _common_reached(episodes: list[dict[str, Any]], labels: list[str], block: str, n: int) -> int:
+    """The first episode index that every method in ``labels`` completed (0 if none)."""
+    reached = {(e["method"], e["index"]) for e in episodes if e["difficulty"] == block and e["reached"]}
+    for i in range(n):
+        if all((m, i) in reached for m in labels):
+            return i
+    return 0
+
+
+def _records(specs: list[MethodSpec], cfg: ReproduceConfig, block: str, index: int, progress: bool) -> dict[str, Any]:
+    tasks = [EpisodeTask(s.name, block, index, cfg.bench, s.options) for s in specs]
+    out = parallel_map(run_record, tasks, cfg.bench.workers, desc=f"{block} episode {index}", progress=progress)
+    return {s.label: rec for s, (rec, _) in zip(specs, out)}
+
+
+def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """Fig. 5 (ablation trajectories + quality box plots), Fig. 6 (distance to intruders),
+    Fig. 7 (3D trajectories) and Fig. 8 (quality box plots across methods)."""
+    from .figures import plot_distances, plot_quality_boxes, plot_trajectories
+
+    table = load_table2(lay)
+    eps, n = table["episodes"], cfg.bench.episodes
+    by_label = {s.label: s for s in method_specs(lay, cfg)}
+    out = lay.experiments / "figures"
+    sel = selected_label(cfg)
+
+    ablation = [sel, "era-norphys", "era-nocws"]
+    i5 = _common_reached(eps, ablation, "extreme", n)
+    rec5 = _records([by_label[m] for m in ablation], cfg, "extreme", i5, progress)
+    plot_trajectories(rec5, out / "fig5_ablation_trajectories.png",
+                      f"Ablation, extreme episode {i5}: ERA / w/o R_phys / w/o CWS")
+    plot_quality_boxes(eps, ablation, "extreme", out / "fig5_ablation_quality.png")
+
+    main = [s.label for s in main_specs(lay, cfg)]
+    i6 = _common_reached(eps, main, "medium", n)
+    rec6 = _records(main_specs(lay, cfg), cfg, "medium", i6, progress)
+    plot_distances(rec6, out / "fig6_distances.png", f"medium episode {i6}")
+    plot_trajectories(rec6, out / "fig7_trajectories.png", f"medium episode {i6}: all methods")
+    plot_quality_boxes(eps, main, "extreme", out / "fig8_quality.png")
+    same = bool((rec5[sel].positions.shape == rec5["era-norphys"].positions.shape)
+                and (rec5[sel].positions == rec5["era-norphys"].positions).all())
+    write_json(out / "figures.json", {"fig5_episode": i5, "fig6_episode": i6,
+                                      "fig5_norphys_identical_path": same,
+                                      "fig6_min_clearance": {k: float(r.min_surface.min()) if len(r.min_surface) else None
+                                                             for k, r in rec6.items()},
+                                      "reached": {**{f"fig5/{k}": r.reached for k, r in rec5.items()},
+                                                  **{f"fig6/{k}": r.reached for k, r in rec6.items()}}})
+    return {"fig5_episode": i5, "fig6_episode": i6, "fig5_norphys_identical_path": same}
+
+
+# -- Tables IV and V --------------------------------------------------------------------------------
+
+def table4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """The latency breakdown of the deployed checkpoint (HNSW retrieval), as ``era latency``."""
+    from ..bench.latency import format_latency, measure_latency
+    from ..checkpoint import load
+
+    path = lay.main_run / checkpoint_name(cfg.ablation_episodes)
+    report = measure_latency(load(path, backend="hnsw"), cfg.latency_batches, 1, cfg.latency_precisions,
+                             batch_threads=None, warmup=cfg.latency_warmup, iters=cfg.latency_iterations)
+    report["checkpoint"] = str(path)
+    out = lay.experiments / "table4"
+    write_json(out / "latency.json", report)
+    write_text(out / "latency.txt", format_latency(report))
+    e2e = report["results"]["float32/batch1"]["end_to_end"]
+    return {"end_to_end_mean_ms": e2e["mean_ms"], "speedup_over_mpc": report.get("era_speedup_over_mpc")}
+
+
+def table5(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """Bank size against memory, retrieval latency and recall, as ``era scale``."""
+    from ..bench.scale import format_scale, measure_scale, plot_scale
+    from ..checkpoint import load
+
+    paths = [lay.main_run / checkpoint_name(ep) for ep in refinement_checkpoints(cfg)]
+    rows = measure_scale([(p.name, load(p).bank) for p in paths], cfg.scale_sizes, cfg.scale_backends,
+                         progress=progress)
+    out = lay.experiments / "table5"
+    write_json(out / "scale.json", {"format": "era-scale", "version": 1, "checkpoints": [str(p) for p in paths],
+                                    "queries": 256, "k": 5, "rows": rows})
+    plot_scale(rows, out / "fig9_scale.png")
+    write_text(out / "scale.txt", format_scale(rows))
+    return {"rows": len(rows)}
+
+
+EXPERIMENT_FUNCS: dict[str, Callable[[Layout, ReproduceConfig, bool], dict[str, Any]]] = {
+    "table2": table2, "fig3": fig3, "fig4": fig4, "figures": figures, "table4": table4, "table5": table5,
+}

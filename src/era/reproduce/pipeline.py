@@ -1,0 +1,249 @@
+"""``era reproduce``: the paper's whole experimental section (§III) as cached stages.
+
+Order: expert data → pretraining (all data, and the 25 % / 50 % subsets) → refinement (the
+main run with checkpoints every ``save_every`` episodes, the "w/o R_phys" run and the subset
+runs) → baselines (BC 100/50/25 %, PPO; the MPC solver is built once) → experiments (Table II /
+III, Fig. 3 validation, Fig. 4 bank scaling, Figs. 5–8 episode figures, Table IV latency,
+Table V / Fig. 9 scalability) → ``report.md`` / ``report.html``.
+
+Episodes and training runs are tasks handed to :func:`era.parallel.parallel_map`, so the same
+run goes to a local process pool or, inside :func:`era.parallel.use_backend`, to Ray.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from ..config import ReproduceConfig
+from ..errors import InputError
+from ..parallel import current_backend, parallel_map, use_backend
+from .stages import StageStore
+
+#: Experiments, in the order they run; each is reachable alone with ``--only``.
+EXPERIMENTS = ("table2", "fig3", "fig4", "figures", "table4", "table5")
+#: Experiments that read another's results.
+AFTER = {"fig4": ("table2",), "figures": ("table2",)}
+#: What each experiment needs trained first.
+NEEDS = {
+    "table2": ("main", "ablations", "fractions", "baselines"),
+    "fig3": ("main",),
+    "fig4": ("main",),
+    "figures": ("main", "ablations", "baselines"),
+    "table4": ("main",),
+    "table5": ("main",),
+}
+
+
+def pct(f: float) -> str:
+    return f"{round(100 * f)}pct"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where every artefact of a run lives."""
+
+    out: Path
+
+    data = property(lambda self: self.out / "data" / "expert.npz")
+    era0 = property(lambda self: self.out / "models" / "era0")
+    main_run = property(lambda self: self.out / "runs" / "main")
+    norphys_run = property(lambda self: self.out / "runs" / "norphys")
+    ppo = property(lambda self: self.out / "models" / "ppo")
+    experiments = property(lambda self: self.out / "experiments")
+
+    def era0_fraction(self, f: float) -> Path:
+        return self.out / "models" / f"era0-{pct(f)}"
+
+    def fraction_run(self, f: float) -> Path:
+        return self.out / "runs" / pct(f)
+
+    def bc(self, f: float = 1.0) -> Path:
+        return self.out / "models" / ("bc" if f == 1.0 else f"bc-{pct(f)}")
+
+
+def checkpoint_name(ep: int) -> str:
+    return f"ep{ep:03d}"
+
+
+# -- training tasks (module level: they travel to worker processes or Ray) ------------------------
+
+@dataclass(frozen=True)
+class TrainTask:
+    """One training run: ``kind`` in pretrain / refine / bc / ppo, with what it needs."""
+
+    kind: str
+    out: str
+    cfg: ReproduceConfig
+    source: str = ""
+    fraction: float = 1.0
+    rphys: bool = True
+    episodes: int = 0
+
+
+def run_training(task: TrainTask) -> dict[str, Any]:
+    """Run one training task into ``task.out``; a summary for the stage marker."""
+    from .. import checkpoint, dataset
+
+    cfg, out = task.cfg, Path(task.out)
+    if task.kind == "pretrain":
+        from ..pretrain import build_checkpoint, write_loss_curves, write_report
+
+        ds = dataset.load(task.source)
+        ckpt, result = build_checkpoint(ds, cfg.pretrain, progress=False, fraction=task.fraction)
+        checkpoint.save(ckpt, out)
+        write_loss_curves(result.history, out)
+        write_report(result.report, out)
+        return {"bank_size": len(ckpt.bank), "heldout_metric": result.report["final"]["heldout_metric"],
+                "heldout_imitation": result.report["final"]["heldout_imitation"],
+                "pearson": result.report["heldout_latent_dphys_pearson"]}
+    if task.kind == "refine":
+        from ..refine import refine
+
+        rcfg = replace(cfg.refine, episodes=task.episodes or cfg.refine.episodes, use_rphys=task.rphys,
+                       save_every=min(cfg.refine.save_every, task.episodes or cfg.refine.episodes))
+        episodes = refine(task.source, rcfg, out, progress=False)
+        return {"episodes": len(episodes), "bank_size": episodes[-1]["bank_size"] if episodes else None}
+    if task.kind == "bc":
+        from ..train.bc import save_bc, train_bc
+
+        policy, history = train_bc(dataset.load(task.source), replace(cfg.bc, fraction=task.fraction), progress=False)
+        save_bc(policy, history, out)
+        return {"pairs": policy.meta["pairs"], "heldout_loss": history[-1]["heldout_loss"]}
+    if task.kind == "ppo":
+        from ..train.ppo import train_ppo
+
+        result = train_ppo(cfg.ppo, out, progress=False)
+        return {"timesteps": cfg.ppo.timesteps, **{k: v for k, v in result.items() if isinstance(v, (int, float, str))}}
+    raise InputError(f"training task kind: {task.kind!r}")
+
+
+def _safe_training(task: TrainTask) -> dict[str, Any]:
+    """:func:`run_training` that reports a failure instead of raising, so the runs that finished
+    beside it are still recorded."""
+    try:
+        return {"ok": True, "result": run_training(task)}
+    except Exception as e:  # noqa: BLE001 - reported with the stage named by the caller
+        return {"ok": False, "error": f"{type(e).__name__}: {e}"}
+
+
+def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress: bool) -> None:
+    """Run the unfinished runs of ``group`` (independent of each other): one after another
+    locally (each uses the threads its config gives it), as parallel tasks on Ray."""
+    todo = [(name, t) for name, t in group if not store.done(name)]
+    store.skipped += [name for name, _ in group if store.done(name)]
+    for _, t in todo:
+        if t.kind != "refine":  # refinement resumes from its own checkpoints; the others start clean
+            shutil.rmtree(t.out, ignore_errors=True)
+    if current_backend() == "local":
+        for name, t in todo:
+            store.run(name, lambda t=t: run_training(t))
+        return
+    outcomes = parallel_map(_safe_training, [t for _, t in todo], progress=progress, single_threaded=False,
+                            desc="training runs")
+    for (name, _), outcome in zip(todo, outcomes):
+        def record(outcome=outcome):
+            if not outcome["ok"]:
+                raise RuntimeError(outcome["error"])
+            return outcome["result"]
+
+        store.run(name, record)
+
+
+# -- the run ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ReproduceResult:
+    out: Path
+    ran: list[str]
+    skipped: list[str]
+    report: Path | None
+    wall_s: float
+
+
+def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "local", address: str | None = None,
+              only: tuple[str, ...] | None = None, progress: bool = True) -> ReproduceResult:
+    """Run (or resume) the reproduction into ``out``; see the module docstring."""
+    for name in only or ():
+        if name not in EXPERIMENTS:
+            raise InputError(f"--only: unknown experiment {name!r}; expected some of {', '.join(EXPERIMENTS)}")
+    tic = time.perf_counter()
+    store = StageStore.open(out, cfg)
+    lay = Layout(Path(out))
+    wanted = [e for e in EXPERIMENTS if e in (only or EXPERIMENTS) or
+              any(e in AFTER.get(o, ()) for o in (only or ()))]
+    needs = {n for e in wanted for n in NEEDS[e]}
+    with use_backend(backend, address):
+        _prepare(store, lay, cfg, needs, progress)
+        from . import experiments
+
+        for name in wanted:
+            store.run(name, lambda name=name: experiments.EXPERIMENT_FUNCS[name](lay, cfg, progress))
+        report = None
+        if not only:
+            from .report import write_report
+
+            wall = _total_wall(store)
+            report = write_report(lay, cfg, store, wall_s=wall)
+    return ReproduceResult(Path(out), store.ran, store.skipped, report, time.perf_counter() - tic)
+
+
+def _total_wall(store: StageStore) -> dict[str, float]:
+    walls = {}
+    for path in sorted((store.out / "stages").glob("*.json")):
+        info = json.loads(path.read_text())
+        walls[info["stage"]] = float(info["wall_s"])
+    return walls
+
+
+def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[str], progress: bool) -> None:
+    from .. import dataset
+
+    def make_data() -> dict[str, Any]:
+        ds = dataset.generate(cfg.dataset, workers=cfg.bench.workers, progress=progress)
+        dataset.save(ds, lay.data)
+        return {"pairs": len(ds), "engaged_pairs": int((ds.counts > 0).sum()),
+                "episodes_kept": int(ds.episode_kept.sum()), "episodes": int(len(ds.episode_kept))}
+
+    store.run("data", make_data)
+    data = str(lay.data)
+    _train_group(store, [("pretrain", TrainTask("pretrain", str(lay.era0), cfg, data))], progress)
+    era0 = str(lay.era0)
+    group: list[tuple[str, TrainTask]] = []
+    if "main" in needs:
+        group.append(("refine", TrainTask("refine", str(lay.main_run), cfg, era0)))
+    if "ablations" in needs:
+        group.append(("refine-norphys", TrainTask("refine", str(lay.norphys_run), cfg, era0, rphys=False,
+                                                  episodes=cfg.ablation_episodes)))
+    if "fractions" in needs:
+        group += [(f"pretrain-{pct(f)}", TrainTask("pretrain", str(lay.era0_fraction(f)), cfg, data, fraction=f))
+                  for f in cfg.fractions]
+    if "baselines" in needs or "fractions" in needs:
+        fr = (1.0, *cfg.fractions) if "fractions" in needs else (1.0,)
+        group += [(lay.bc(f).name, TrainTask("bc", str(lay.bc(f)), cfg, data, fraction=f)) for f in fr]
+    if "baselines" in needs:
+        group.append(("ppo", TrainTask("ppo", str(lay.ppo), cfg)))
+    _train_group(store, group, progress)
+    if "fractions" in needs:  # refinement of the subset models needs them pretrained
+        _train_group(store, [(f"refine-{pct(f)}", TrainTask("refine", str(lay.fraction_run(f)), cfg,
+                                                            str(lay.era0_fraction(f)), episodes=cfg.ablation_episodes))
+                             for f in cfg.fractions], progress)
+    if "baselines" in needs:
+        store.run("mpc-solver", _build_mpc)
+
+
+def _build_mpc() -> dict[str, Any]:
+    """Build (or find in the cache) the acados solver once, so no benchmark episode times a build."""
+    from ..controllers.mpc import AcadosUnavailable, MPCController
+
+    tic = time.perf_counter()
+    try:
+        MPCController()
+    except AcadosUnavailable as e:
+        return {"available": False, "reason": str(e)}
+    return {"available": True, "build_s": time.perf_counter() - tic}

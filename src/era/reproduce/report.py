@@ -1,0 +1,274 @@
+"""``report.md`` and ``report.html``: our numbers beside the paper's, generated from the run's files.
+
+The report is a list of blocks (headings, paragraphs, tables, figures, lists, preformatted
+text) rendered twice, to Markdown and to HTML, so both always say the same. Numbers come
+from the experiments' JSON files; nothing is typed in by hand except the paper's values
+(:mod:`era.reproduce.paper`).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+from ..config import ReproduceConfig
+from ..io import write_text
+from . import paper
+from .experiments import load_table2, refinement_checkpoints, selected_label
+from .findings import Finding, evaluate_findings
+from .pipeline import Layout, checkpoint_name
+
+Block = tuple  # ("h1"|"h2"|"h3"|"p"|"pre"|"ul"|"table"|"img", ...)
+
+
+def _f(x: Any, digits: int = 4) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int):
+        return f"{x:,}"
+    if isinstance(x, float):
+        return f"{x:.{digits}f}" if abs(x) < 100 else f"{x:,.1f}"
+    return str(x)
+
+
+def _paper_label(label: str, cfg: ReproduceConfig) -> str | None:
+    """The paper's row for one of ours: same checkpoint, or the paper's Ep. 100 for the deployed
+    checkpoint's variants (ablations, data fractions)."""
+    if label.startswith("era@ep"):
+        ep = int(label[6:])
+        if ep == cfg.ablation_episodes and f"era@ep{ep}" not in paper.TABLE2["medium"]:
+            return "era@ep100"
+        return label
+    return label
+
+
+def _table2_blocks(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> list[Block]:
+    cols = [("success_rate", "Success"), ("collision_rate", "Collision"), ("warning_rate", "Warning"),
+            ("goal_reach_rate", "Goal reach"), ("avg_steps", "Avg steps"), ("reaction_time_ms", "React. ms"),
+            ("bank_size", "Bank")]
+    out: list[Block] = []
+    for block in dict.fromkeys(r["difficulty"] for r in rows):
+        head = ["Method", "Ep."] + [f"{h} (ours / paper)" for _, h in cols]
+        body = []
+        for r in (r for r in rows if r["difficulty"] == block):
+            p = paper.TABLE2.get(block, {}).get(_paper_label(r["method"], cfg) or "", {})
+            body.append([r["method"], _f(r["episodes"])] +
+                        [f"{_f(r[k], 1 if k == 'avg_steps' else 4)} / {_f(p.get(k), 1 if k == 'avg_steps' else 4)}"
+                         for k, _ in cols])
+        out += [("h3", f"{block} block"), ("table", head, body)]
+    return out
+
+
+def _table3_blocks(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> list[Block]:
+    out: list[Block] = []
+    for block in dict.fromkeys(r["difficulty"] for r in rows):
+        head = ["Method", "Ep.", "Goal-reached episodes", "Success (ours / paper)", "Collision (ours / paper)",
+                "Warning (ours / paper)", "Avg steps (ours / paper)"]
+        body = []
+        for r in (r for r in rows if r["difficulty"] == block):
+            p = paper.TABLE3.get(block, {}).get(_paper_label(r["method"], cfg) or "", {})
+            body.append([r["method"], _f(r["episodes"]), f"{r['cond_episodes']}/{r['n_episodes']}"] +
+                        [f"{_f(r[k], 1 if 'steps' in k else 4)} / {_f(p.get(k), 1 if 'steps' in k else 4)}"
+                         for k in paper.TABLE3_COLUMNS])
+        out += [("h3", f"{block} block, goal-reached episodes only"), ("table", head, body)]
+    return out
+
+
+def _findings_blocks(findings: list[Finding]) -> list[Block]:
+    holds = [f for f in findings if f.ours is True]
+    fails = [f for f in findings if f.ours is False]
+    untested = [f for f in findings if f.ours is None]
+    out: list[Block] = [("p", f"Of the paper's {len(findings)} checked findings, {len(holds)} hold on our simulator, "
+                              f"{len(fails)} do not, {len(untested)} cannot be tested in this profile.")]
+    for title, group in (("Hold here", holds), ("Do not hold here", fails), ("Not testable in this profile", untested)):
+        if group:
+            out += [("h3", title), ("ul", [f"**{f.claim}** Paper: {f.paper_evidence}. Ours: {f.evidence}." for f in group])]
+    return out
+
+
+def _latency_blocks(lay: Layout) -> list[Block]:
+    path = lay.experiments / "table4" / "latency.json"
+    if not path.exists():
+        return []
+    rep = json.loads(path.read_text())
+    res = rep["results"]
+    f32, f16 = res.get("float32/batch1", {}), res.get("float16/batch1", {})
+    body = [[stage.replace("_", " "), _f(f32.get(stage, {}).get("mean_ms")), _f(f32.get(stage, {}).get("p99_ms")),
+             _f(f16.get(stage, {}).get("mean_ms")), _f(fp32), _f(fp16)]
+            for stage, (fp32, fp16) in paper.TABLE4.items()]
+    fp = rep["footprint"]
+    lines = [f"Backend {rep['backend']}, {rep['threads']} thread(s) at batch 1, {rep['batch_threads']} for larger "
+             f"batches, {rep['warmup']} warm-up + {rep['iterations']} timed calls. Parameters {fp['parameters_mb']:.3f} MB "
+             f"(paper {paper.FOOTPRINT['parameters_mb']} MB), bank payload {fp['bank_payload_mb']:.2f} MB for "
+             f"{fp['bank_size']:,} entries (paper {paper.FOOTPRINT['bank_payload_mb']} MB for 30,650)."]
+    for key, rate in rep.get("decisions_per_s", {}).items():
+        lines.append(f"Decisions per second at {key}: {rate:,.0f}.")
+    if rep.get("mpc_batch1"):
+        lines.append(f"acados MPC on the same observation: {rep['mpc_batch1']['mean_ms']:.3f} ms mean; ERA is "
+                     f"{rep['era_speedup_over_mpc']:.1f}x faster (paper: 1.46 vs 29.08 ms, about 20x).")
+    return [("table", ["Stage", "ours FP32 mean ms", "ours FP32 p99 ms", "ours FP16 mean ms", "paper FP32 (Jetson)",
+                       "paper FP16 (Jetson)"], body), ("p", " ".join(lines))]
+
+
+def _scale_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
+    path = lay.experiments / "table5" / "scale.json"
+    if not path.exists():
+        return []
+    rows = json.loads(path.read_text())["rows"]
+    labels = list(dict.fromkeys(r["label"] for r in rows))
+    backends = list(dict.fromkeys(r["backend"] for r in rows))
+    head = ["Bank", "Entries", "Payload MB"] + [f"{b} mean / p95 ms, recall@5" for b in backends] + \
+        ["paper (entries, MB, mean / p95 ms)"]
+    body = []
+    for label in labels:
+        rs = {r["backend"]: r for r in rows if r["label"] == label}
+        any_r = next(iter(rs.values()))
+        ep = int(label[2:]) if label.startswith("ep") else None
+        p = paper.TABLE5.get(ep) if ep is not None else None
+        body.append([label, _f(any_r["bank_size"]), _f(any_r["payload_mb"], 2)] +
+                    [f"{_f(rs[b]['mean_ms'], 3)} / {_f(rs[b]['p95_ms'], 3)}, {_f(rs[b]['recall_at_5'], 3)}" if b in rs else "–"
+                     for b in backends] +
+                    [f"{p[0]:,}, {p[1]}, {p[2]} / {p[3]}" if p else "–"])
+    return [("table", head, body), ("img", "experiments/table5/fig9_scale.png", "Fig. 9: latency and memory against bank size")]
+
+
+def _validation_blocks(lay: Layout) -> list[Block]:
+    body, imgs = [], []
+    for d in sorted((lay.experiments / "fig3").glob("ep*")):
+        v = json.loads((d / "validate.json").read_text())
+        body.append([d.name, _f(v["transitions"]), _f(v["mse"]), _f(v["latent_variance"]), _f(v["explained_variance"]),
+                     _f(v["negative_delta_v_fraction"])])
+        imgs.append(("img", f"experiments/fig3/{d.name}/validate.png", f"Fig. 3 for {d.name}"))
+    body.append(["paper (Ep. 100)", "–", _f(paper.FIG3["mse"]), _f(paper.FIG3["latent_variance"]),
+                 _f(paper.FIG3["explained_variance"]), "–"])
+    return [("table", ["Checkpoint", "Transitions", "One-step MSE", "Latent variance", "Explained variance",
+                       "ΔV < 0 fraction"], body),
+            ("p", "Our MSE is per latent dimension, as is the variance it is compared with; the paper's σ² = 4.03 "
+                  "belongs to its own latent scale, so compare explained variances."), *imgs]
+
+
+def _wall_blocks(wall: dict[str, float], cfg: ReproduceConfig) -> list[Block]:
+    body = [[name, f"{s:,.1f}"] for name, s in wall.items()]
+    total = sum(wall.values())
+    body.append(["**total**", f"{total:,.1f} ({total / 60:.1f} min)"])
+    return [("table", ["Stage", "Wall time (s) on this machine"], body),
+            ("p", f"Profile {cfg.profile!r}. Stage times are those of the run that performed each stage "
+                  "(a resumed run keeps the times of the stages it skipped).")]
+
+
+def build_report(lay: Layout, cfg: ReproduceConfig, wall_s: dict[str, float]) -> list[Block]:
+    table = load_table2(lay)
+    rows = table["rows"]
+    fig_info = json.loads((lay.experiments / "figures" / "figures.json").read_text())
+    findings = evaluate_findings(rows, cfg, lay)
+    sel = selected_label(cfg)
+    eps = refinement_checkpoints(cfg)
+    blocks: list[Block] = [
+        ("h1", f"ERA reproduction report (profile {cfg.profile})"),
+        ("p", f"Every number below was produced by `era reproduce --profile {cfg.profile}` on this machine, from the "
+              f"files under this folder; the paper's values (Isaac Sim, their hardware) stand beside ours. Our simulator "
+              f"is not Isaac Sim, so absolute numbers differ; orderings and effects are what we compare. Refinement "
+              f"checkpoints: {', '.join(checkpoint_name(e) for e in eps)}; the deployed checkpoint (ablations, data "
+              f"fractions, figures) is {sel} (the paper's Ep. 100). Benchmark: {cfg.bench.episodes} episodes per block, "
+              f"{cfg.bench.max_steps}-step limit (paper: 10 episodes, 2000 steps)."),
+        ("h2", "Findings"), *_findings_blocks(findings),
+        ("h2", "Table II: unified metrics"), *_table2_blocks(rows, cfg),
+        ("img", "experiments/table2/results.png", "safe / warning / collision fractions per method"),
+        ("h2", "Table III: goal-reached episodes only"), *_table3_blocks(rows, cfg),
+        ("h2", "Fig. 3: latent-model validation"), *_validation_blocks(lay),
+        ("h2", "Fig. 4: knowledge-bank scaling"), ("img", "experiments/fig4/fig4.png", "Fig. 4"),
+        ("h2", "Fig. 5: ablation"),
+        ("p", f"Extreme episode {fig_info['fig5_episode']}; ERA and ERA w/o R_phys fly "
+              f"{'identical' if fig_info['fig5_norphys_identical_path'] else 'different'} paths "
+              "(the paper: point-for-point identical)."),
+        ("img", "experiments/figures/fig5_ablation_trajectories.png", "Fig. 5 trajectories"),
+        ("img", "experiments/figures/fig5_ablation_quality.png", "Fig. 5 quality"),
+        ("h2", "Fig. 6: distance to intruders"), ("p", f"Medium episode {fig_info['fig6_episode']}."),
+        ("img", "experiments/figures/fig6_distances.png", "Fig. 6"),
+        ("h2", "Fig. 7: 3D trajectories"), ("img", "experiments/figures/fig7_trajectories.png", "Fig. 7"),
+        ("h2", "Fig. 8: trajectory quality across methods (extreme, goal-reached)"),
+        ("img", "experiments/figures/fig8_quality.png", "Fig. 8"),
+        ("h2", "Table IV: latency breakdown"), *_latency_blocks(lay),
+        ("h2", "Table V and Fig. 9: knowledge-bank scalability"), *_scale_blocks(lay, cfg),
+        ("h2", "Wall time"), *_wall_blocks(wall_s, cfg),
+    ]
+    return blocks
+
+
+# -- rendering --------------------------------------------------------------------------------------
+
+def to_markdown(blocks: list[Block]) -> str:
+    out = []
+    for b in blocks:
+        kind = b[0]
+        if kind in ("h1", "h2", "h3"):
+            out.append("#" * int(kind[1]) + " " + b[1])
+        elif kind == "p":
+            out.append(b[1])
+        elif kind == "pre":
+            out.append("```\n" + b[1].rstrip() + "\n```")
+        elif kind == "ul":
+            out.append("\n".join(f"- {item}" for item in b[1]))
+        elif kind == "img":
+            out.append(f"![{b[2]}]({b[1]})")
+        elif kind == "table":
+            head, body = b[1], b[2]
+            lines = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
+            lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in body]
+            out.append("\n".join(lines))
+    return "\n\n".join(out) + "\n"
+
+
+def _inline(text: str) -> str:
+    """HTML of a paragraph: escaped, with **bold** and `code`."""
+    import re
+
+    t = html.escape(text)
+    t = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", t)
+    return re.sub(r"`(.+?)`", r"<code>\1</code>", t)
+
+
+def to_html(blocks: list[Block], title: str) -> str:
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>"
+             "body{font-family:sans-serif;max-width:1200px;margin:2em auto;line-height:1.4}"
+             "table{border-collapse:collapse;font-size:12px;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 6px}"
+             "th{background:#f4f4f4}img{max-width:100%}</style></head><body>"]
+    for b in blocks:
+        kind = b[0]
+        if kind in ("h1", "h2", "h3"):
+            parts.append(f"<{kind}>{_inline(b[1])}</{kind}>")
+        elif kind == "p":
+            parts.append(f"<p>{_inline(b[1])}</p>")
+        elif kind == "pre":
+            parts.append(f"<pre>{html.escape(b[1])}</pre>")
+        elif kind == "ul":
+            parts.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in b[1]) + "</ul>")
+        elif kind == "img":
+            parts.append(f"<figure><img src='{html.escape(b[1])}' alt='{html.escape(b[2])}'>"
+                         f"<figcaption>{html.escape(b[2])}</figcaption></figure>")
+        elif kind == "table":
+            head, body = b[1], b[2]
+            parts.append("<table><tr>" + "".join(f"<th>{_inline(h)}</th>" for h in head) + "</tr>" +
+                         "".join("<tr>" + "".join(f"<td>{_inline(str(c))}</td>" for c in row) + "</tr>" for row in body) +
+                         "</table>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def report_images(blocks: list[Block]) -> list[str]:
+    """Every figure file the report shows (relative to the run folder)."""
+    return [b[1] for b in blocks if b[0] == "img"]
+
+
+def write_report(lay: Layout, cfg: ReproduceConfig, store: Any, wall_s: dict[str, float]) -> Path:
+    blocks = build_report(lay, cfg, wall_s)
+    missing = [p for p in report_images(blocks) if not (lay.out / p).is_file()]
+    if missing:
+        raise FileNotFoundError(f"report: figures missing: {missing}")
+    write_text(lay.out / "report.md", to_markdown(blocks))
+    write_text(lay.out / "report.html", to_html(blocks, f"ERA reproduction ({cfg.profile})"))
+    return lay.out / "report.md"

@@ -1,0 +1,100 @@
+"""The stage cache of ``era reproduce``: each finished stage leaves a marker, so a re-run skips it.
+
+``OUT/manifest.json`` records the run's config and its fingerprint (SHA-256 of the config);
+a folder that holds another config's run is refused, never mixed. ``OUT/stages/NAME.json`` is
+written (atomically) only after the stage's artefacts are complete, so an interrupted stage
+simply runs again. A failing stage stops the run with its name; finished stages stay.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from ..config import ReproduceConfig, to_dict
+from ..errors import DataFormatError, EraError, InputError
+from ..io import read_manifest, write_json
+
+FORMAT = "era-reproduce"
+VERSION = 1
+
+
+class StageError(EraError, RuntimeError):
+    """A stage failed; the message names it and the run's finished stages are kept."""
+
+
+def fingerprint(cfg: ReproduceConfig) -> str:
+    return hashlib.sha256(json.dumps(to_dict(cfg), sort_keys=True).encode()).hexdigest()
+
+
+@dataclass
+class StageStore:
+    """The stage markers of one output folder."""
+
+    out: Path
+    config: ReproduceConfig
+    ran: list[str] = field(default_factory=list)
+    """Stages executed (not skipped) by this process, in order."""
+    skipped: list[str] = field(default_factory=list)
+
+    @classmethod
+    def open(cls, out: str | os.PathLike, cfg: ReproduceConfig) -> "StageStore":
+        """Open ``out`` for ``cfg``: a new folder, or one holding a run of exactly this config."""
+        out = Path(out)
+        fp = fingerprint(cfg)
+        manifest = out / "manifest.json"
+        if manifest.exists():
+            data = read_manifest(out, FORMAT, VERSION, "reproduce run")
+            if data.get("fingerprint") != fp:
+                raise InputError(f"--out {out}: holds a run of another config (profile {data.get('profile')!r}, "
+                                 f"fingerprint {str(data.get('fingerprint'))[:12]}, this one {fp[:12]}); "
+                                 "use a new folder")
+        elif out.exists() and any(out.iterdir()):
+            raise InputError(f"--out {out}: not empty and not an era reproduce run; use a new folder")
+        else:
+            out.mkdir(parents=True, exist_ok=True)
+            write_json(manifest, {"format": FORMAT, "version": VERSION, "profile": cfg.profile,
+                                  "fingerprint": fp, "config": to_dict(cfg)})
+        (out / "stages").mkdir(exist_ok=True)
+        return cls(out, cfg)
+
+    def _marker(self, name: str) -> Path:
+        return self.out / "stages" / f"{name}.json"
+
+    def done(self, name: str) -> bool:
+        path = self._marker(name)
+        if not path.exists():
+            return False
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise DataFormatError(f"{path}: unreadable stage marker ({e}); delete it to re-run the stage") from e
+        return data.get("fingerprint") == fingerprint(self.config)
+
+    def info(self, name: str) -> dict[str, Any]:
+        """What a finished stage recorded (its result summary and wall time)."""
+        return json.loads(self._marker(name).read_text())
+
+    def run(self, name: str, fn: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
+        """Run stage ``name`` unless it is done; returns its recorded info."""
+        if self.done(name):
+            self.skipped.append(name)
+            return self.info(name)
+        print(f"[reproduce] stage {name} ...", flush=True)
+        tic = time.perf_counter()
+        try:
+            result = fn() or {}
+        except Exception as e:  # noqa: BLE001 - re-raised with the stage named
+            raise StageError(f"stage {name!r} failed: {type(e).__name__}: {e} "
+                             f"(finished stages are kept in {self.out}/stages)") from e
+        info = {"stage": name, "fingerprint": fingerprint(self.config), "wall_s": time.perf_counter() - tic,
+                "result": result}
+        write_json(self._marker(name), info)
+        self.ran.append(name)
+        print(f"[reproduce] stage {name} done in {info['wall_s']:.1f} s", flush=True)
+        return info

@@ -1,0 +1,76 @@
+"""`era reproduce` end to end on the tiny profile: every stage, every file the report names,
+resumption without repeating a stage, refusal to mix runs, and a failing stage named."""
+
+import json
+
+import pytest
+
+from era.config import reproduce_profile
+from era.errors import InputError
+from era.reproduce import experiments, pipeline
+from era.reproduce.pipeline import EXPERIMENTS, reproduce
+from era.reproduce.report import build_report, report_images
+from era.reproduce.stages import StageError, StageStore
+
+TRAINING = ["data", "pretrain", "refine", "refine-norphys", "pretrain-25pct", "pretrain-50pct", "bc", "bc-25pct",
+            "bc-50pct", "ppo", "refine-25pct", "refine-50pct", "mpc-solver"]
+
+
+def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path, monkeypatch):
+    cfg = reproduce_profile("tiny")
+    out = tmp_path / "run"
+
+    # a stage that fails stops the run with its name and keeps what finished before it
+    def broken(lay, cfg, progress):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setitem(experiments.EXPERIMENT_FUNCS, "table4", broken)
+    with pytest.raises(StageError, match="table4.*disk on fire"):
+        reproduce(cfg, out, progress=False)
+    done = {p.stem for p in (out / "stages").glob("*.json")}
+    assert done == set(TRAINING) | {"table2", "fig3", "fig4", "figures"}
+    assert not (out / "report.md").exists()
+
+    # the re-run performs only what is left
+    monkeypatch.undo()
+    result = reproduce(cfg, out, progress=False)
+    assert result.ran == ["table4", "table5"]
+    assert set(result.skipped) >= set(TRAINING) | {"table2", "fig3", "fig4", "figures"}
+
+    # every table and figure the report names exists, in both renderings
+    md, html = (out / "report.md").read_text(), (out / "report.html").read_text()
+    for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
+                    "Table V", "Findings", "Wall time"):
+        assert heading in md and heading in html
+    images = report_images(build_report(pipeline.Layout(out), cfg, {}))
+    assert len(images) >= 10 and all((out / p).is_file() and (out / p).stat().st_size > 1000 for p in images)
+    assert all(p in md and p in html for p in images)
+    rows = json.loads((out / "experiments" / "table2" / "results.json").read_text())["rows"]
+    labels = {r["method"] for r in rows}
+    assert labels == {"era@ep0", "era@ep1", "era@ep2", "era-norphys", "era-nocws", "vpf", "bc", "ppo", "mpc",
+                      "era-25pct", "bc-25pct", "era-50pct", "bc-50pct"}
+    assert {r["difficulty"] for r in rows} == {"medium", "extreme"}
+    assert "0.5323" in md  # the paper's ERA-100 medium success stands beside ours
+
+    # a third run has nothing to do
+    again = reproduce(cfg, out, progress=False)
+    assert again.ran == []
+
+
+def test_a_folder_of_another_run_or_of_anything_else_is_refused(tmp_path):
+    tiny = reproduce_profile("tiny")
+    StageStore.open(tmp_path / "a", tiny)
+    other = reproduce_profile("quick")
+    with pytest.raises(InputError, match="another config"):
+        StageStore.open(tmp_path / "a", other)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "precious.txt").write_text("not ours")
+    with pytest.raises(InputError, match="not empty"):
+        StageStore.open(tmp_path / "b", tiny)
+
+
+def test_unknown_experiments_are_refused_before_anything_runs(tmp_path):
+    with pytest.raises(InputError, match="bogus"):
+        reproduce(reproduce_profile("tiny"), tmp_path / "x", only=("bogus",), progress=False)
+    assert not (tmp_path / "x").exists()
+    assert set(EXPERIMENTS) == set(experiments.EXPERIMENT_FUNCS)

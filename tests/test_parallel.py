@@ -1,0 +1,44 @@
+"""Where tasks run does not change what they compute."""
+
+import pytest
+
+from era.bench.protocol import MethodSpec, run_methods
+from era.config import BenchConfig
+from era.errors import InputError
+from era.parallel import current_backend, parallel_map, use_backend
+
+TIMING = {"reaction_time_ms"}
+
+
+def without_timing(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def test_local_pool_and_in_process_runs_agree(tiny_checkpoint):
+    specs = [MethodSpec("era", "era", {"checkpoint": str(tiny_checkpoint[0])}), MethodSpec("vpf", "vpf")]
+    one = run_methods(specs, BenchConfig(episodes=2, max_steps=80, workers=1), progress=False)
+    two = run_methods(specs, BenchConfig(episodes=2, max_steps=80, workers=2), progress=False)
+    assert without_timing(one.rows) == without_timing(two.rows)
+
+
+def test_ray_gives_the_same_rows_as_the_local_pool(tiny_checkpoint):
+    pytest.importorskip("ray")
+    specs = [MethodSpec("era@ep0", "era", {"checkpoint": str(tiny_checkpoint[0])}), MethodSpec("vpf", "vpf")]
+    cfg = BenchConfig(episodes=2, max_steps=80)
+    local = run_methods(specs, cfg, progress=False)
+    with use_backend("ray"):  # starts Ray locally for the block and stops it after
+        assert current_backend() == "ray"
+        assert parallel_map(abs, [-1, 2, -3], progress=False) == [1, 2, 3]  # workers import only the library
+        remote = run_methods(specs, cfg, progress=False)
+    assert current_backend() == "local"
+    import ray
+
+    assert not ray.is_initialized()
+    assert without_timing(remote.rows) == without_timing(local.rows)
+    assert [e["steps"] for e in remote.episodes] == [e["steps"] for e in local.episodes]
+
+
+def test_unknown_backends_are_refused():
+    with pytest.raises(InputError, match="backend"):
+        with use_backend("dask"):
+            pass

@@ -55,6 +55,11 @@ def test_policy_of_another_width_is_refused(tiny_models, tmp_path):
     shutil.copytree(tiny_models["bc"], bad)
     m = json.loads((bad / "manifest.json").read_text())
     (bad / "manifest.json").write_text(json.dumps({**m, "nearest": 3, "width": 3 * 14 + 6}))
+    with pytest.raises(DataFormatError, match="content hash"):  # edited by hand
+        load_policy(bad)
+    from era.io import write_json
+
+    write_json(bad / "manifest.json", {**m, "nearest": 3, "width": 3 * 14 + 6})  # consistent, but wrong weights
     with pytest.raises(DataFormatError, match="input width"):
         load_policy(bad)
 
@@ -67,16 +72,14 @@ def test_ppo_timesteps_must_be_positive():
             PPOConfig(timesteps=t)
 
 
-def test_ppo_export_acts_like_the_sb3_model(tiny_models):
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+def test_ppo_export_acts_like_the_sb3_model(tmp_path):
+    from conftest import TINY_PPO
+    from era.config import PPOConfig
+    from era.train.ppo import train_ppo
 
-    from era.world.env import UAVAvoidEnv
-
-    path = tiny_models["ppo"]
+    path = tmp_path / "ppo"
+    _, model, venv = train_ppo(PPOConfig(**TINY_PPO), path, progress=False, return_model=True)
     policy = load_policy(path, "ppo")
-    model = PPO.load(path / "sb3_model", device="cpu")
-    venv = VecNormalize.load(str(path / "vecnormalize.pkl"), DummyVecEnv([lambda: UAVAvoidEnv(observation="nearest")]))
     venv.training = False
     world = World(WorldConfig(), 4, CurriculumSpawner())
     world.reset(np.random.default_rng(1))
@@ -87,6 +90,9 @@ def test_ppo_export_acts_like_the_sb3_model(tiny_models):
     sb3, _ = model.predict(venv.normalize_obs(x), deterministic=True)
     np.testing.assert_allclose(policy.forward(x), np.clip(sb3, -1, 1) * 5.0, rtol=1e-4, atol=1e-4)
     assert (path / "learning_curve.png").is_file() and (path / "learning_curve.csv").is_file()
+    written = [p.name for p in path.rglob("*") if p.is_file()]
+    assert not [n for n in written if n.endswith((".pkl", ".zip"))], written  # nothing pickle-based on disk
+    assert load_policy(next((path / "checkpoints").iterdir()), "ppo").nearest == policy.nearest
 
 
 def test_mpc_steers_around_a_static_sphere_on_the_straight_path():

@@ -93,13 +93,19 @@ def test_corrupted_or_foreign_checkpoints_are_refused(tiny_checkpoint, tmp_path)
     (c / "bank.npz").write_bytes(bytes(raw))
     with pytest.raises(DataFormatError, match="bank.npz does not match its hash"):
         checkpoint.load(c)
-    c = copy("version")
+    from era.io import write_json
+
+    c = copy("edited")  # a hand edit (or a flipped bit) in the manifest itself
     m = json.loads((c / "manifest.json").read_text())
-    (c / "manifest.json").write_text(json.dumps({**m, "version": 2}))
-    with pytest.raises(DataFormatError, match="checkpoint version 2"):
+    (c / "manifest.json").write_text(json.dumps({**m, "tau": 0.5}))
+    with pytest.raises(DataFormatError, match="content hash"):
+        checkpoint.load(c)
+    c = copy("version")
+    write_json(c / "manifest.json", {**m, "version": 99})
+    with pytest.raises(DataFormatError, match="checkpoint version 99"):
         checkpoint.load(c)
     c = copy("dim")
-    (c / "manifest.json").write_text(json.dumps({**m, "latent_dim": 128}))
+    write_json(c / "manifest.json", {**m, "latent_dim": 128})
     with pytest.raises(DataFormatError, match="latent dimension"):
         checkpoint.load(c)
     c = copy("missing")

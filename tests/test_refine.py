@@ -162,7 +162,7 @@ def _log_rows(path):
     tr = db.execute("SELECT * FROM transitions ORDER BY episode, step").fetchall()
     ep = db.execute("SELECT * FROM episodes ORDER BY episode").fetchall()
     db.close()
-    return tr, [row[:-1] for row in ep]  # wall_s (last column) is a timing
+    return tr, [row[:-2] for row in ep]  # wall_s is a timing (and the content hash covers it)
 
 
 def test_killed_refine_resumes_to_the_uninterrupted_result(tiny_checkpoint, tmp_path):

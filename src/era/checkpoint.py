@@ -32,7 +32,7 @@ from .errors import ConfigError, DataFormatError, InputError
 from .io import file_sha256, load_arrays, read_manifest, save_arrays, write_json
 
 FORMAT = "era-checkpoint"
-VERSION = 1
+VERSION = 2  # 2: the manifest carries the hash of its own content
 FILES = ("encoder.safetensors", "bank.npz", "dynamics.npz", "config.json")
 INDEX_FILE = "index.npz"  # present when the bank uses a FAISS index
 
@@ -65,7 +65,9 @@ def save(ckpt: Checkpoint, out: str | os.PathLike,
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
         save_file(ckpt.encoder.as_dict(), str(tmp / "encoder.safetensors"),
-                  metadata={"format": FORMAT, "version": str(VERSION)})
+                  # one key: safetensors writes a metadata map in arbitrary order, and the file's
+                  # bytes (hashed in the manifest) must not depend on it
+                  metadata={"era": f"{FORMAT}/{VERSION}"})
         ckpt.bank.save(tmp / "bank.npz")
         save_arrays(tmp / "dynamics.npz", "latent-dynamics", 1, {"psi": ckpt.dynamics.psi, "gamma": ckpt.dynamics.gamma})
         write_json(tmp / "config.json", {"era": to_dict(ckpt.era), "pretrain": to_dict(ckpt.pretrain), "meta": ckpt.meta})

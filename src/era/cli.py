@@ -340,6 +340,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    from .soak import format_soak, soak
+
+    result = soak(args.checkpoint, args.episodes, args.out, capacity=args.capacity, seed=args.seed,
+                  max_steps=args.max_steps, progress=not args.quiet)
+    print(format_soak(result))
+    print(f"-> {args.out}/soak.json, soak.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="era", description="ERA: Event-Retrieve-Action for interpretable UAV avoidance.")
     p.add_argument("--version", action="version", version=f"era {__version__}")
@@ -476,6 +486,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--workers", type=_non_negative_int, help="local worker processes (0: every core)")
     rp.add_argument("--quiet", action="store_true", help="no progress bars")
     rp.set_defaults(func=cmd_reproduce)
+
+    so = sub.add_parser("soak", help="refinement at bank capacity for a long stretch: memory and latency over time")
+    so.add_argument("--checkpoint", required=True)
+    so.add_argument("--episodes", type=_positive_int, default=200)
+    so.add_argument("--capacity", type=_positive_int, help="bank capacity (default: the checkpoint's bank size)")
+    so.add_argument("--seed", type=_non_negative_int, default=0)
+    so.add_argument("--max-steps", type=_positive_int, default=RefineConfig.max_steps)
+    so.add_argument("--out", required=True)
+    so.add_argument("--quiet", action="store_true", help="no progress bar")
+    so.set_defaults(func=cmd_soak)
     return p
 
 

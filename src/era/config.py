@@ -24,6 +24,10 @@ INTRUDER_CAP = 25
 
 EVENT_DIM = 13
 
+#: Largest magnitude an observation may hold (m, m/s). Anything beyond is not a physical scene
+#: and is refused: it would also overflow float32 inside the encoder.
+MAX_MAGNITUDE = 1e6
+
 
 def _positive(cfg: Any, *names: str) -> None:
     for name in names:

@@ -13,7 +13,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .config import EVENT_DIM, EventConfig
+from .config import EVENT_DIM, MAX_MAGNITUDE, EventConfig
 from .errors import InputError
 
 #: Column slices of an event vector.
@@ -73,9 +73,15 @@ def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
             raise InputError(f"{name}: expected shape {[B, 3]}, got {list(a.shape)}")
         if not np.isfinite(a).all():
             raise InputError(f"{name}: contains NaN or inf")
+        if np.abs(a).max(initial=0.0) > MAX_MAGNITUDE:
+            raise InputError(f"{name}: |value| {np.abs(a).max():.3g} exceeds {MAX_MAGNITUDE:g} (not a physical scene)")
     if not np.isfinite(ev).all():
         b, k, j = np.argwhere(~np.isfinite(ev))[0]
         raise InputError(f"events: non-finite value at [env {b}, event {k}, column {j}]")
+    if np.abs(ev).max(initial=0.0) > MAX_MAGNITUDE:
+        b, k, j = np.argwhere(np.abs(ev) > MAX_MAGNITUDE)[0]
+        raise InputError(f"events: |value| {abs(ev[b, k, j]):.3g} at [env {b}, event {k}, column {j}] exceeds "
+                         f"{MAX_MAGNITUDE:g} (not a physical scene)")
     if K:
         if np.any(ev[~mk] != 0.0):
             b, k = np.argwhere(~mk & np.any(ev != 0.0, axis=2))[0]

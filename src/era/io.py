@@ -46,9 +46,41 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text), mode="w")
 
 
+def json_digest(data: dict[str, Any]) -> str:
+    """SHA-256 of a JSON object's canonical text, its own ``sha256`` field left out."""
+    body = {k: v for k, v in data.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, allow_nan=False, separators=(",", ":")).encode()).hexdigest()
+
+
 def write_json(path: str | os.PathLike, data: Any) -> Path:
-    """Atomically write JSON (NaN refused: undefined values must be ``null``)."""
+    """Atomically write JSON (NaN refused: undefined values must be ``null``).
+
+    An artefact (an object with a ``format`` field) also carries the SHA-256 of its own
+    content, which :func:`read_json` verifies.
+    """
+    if isinstance(data, dict) and "format" in data:
+        data = {**data, "sha256": json_digest(data)}
     return write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def read_json(path: str | os.PathLike, fmt: str, version: int, what: str) -> dict[str, Any]:
+    """A JSON artefact written by :func:`write_json`, refusing another format or version, and
+    any file whose content no longer matches its hash (truncated, edited, bit-flipped)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"{path}: no such file")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{path}: unreadable {what} ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        found = data.get("format") if isinstance(data, dict) else None
+        raise DataFormatError(f"{path}: not an ERA {what} (format {found!r}, expected {fmt!r})")
+    if data.get("version") != version:
+        raise DataFormatError(f"{path}: {what} version {data.get('version')!r}, this ERA reads version {version}")
+    if data.get("sha256") != json_digest(data):
+        raise DataFormatError(f"{path}: {what} does not match its content hash (corrupted or edited)")
+    return data
 
 
 def content_hash(arrays: dict[str, np.ndarray]) -> str:
@@ -119,21 +151,11 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 
 def read_manifest(path: str | os.PathLike, fmt: str, version: int, what: str) -> dict[str, Any]:
-    """``path/manifest.json`` of a directory artefact, refusing another format or version."""
+    """``path/manifest.json`` of a directory artefact (see :func:`read_json`)."""
     path = Path(path)
-    mpath = path / "manifest.json"
-    if not mpath.is_file():
+    if not (path / "manifest.json").is_file():
         raise DataFormatError(f"{path}: not an ERA {what} (no manifest.json)")
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataFormatError(f"{mpath}: unreadable manifest ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != fmt:
-        found = manifest.get("format") if isinstance(manifest, dict) else None
-        raise DataFormatError(f"{path}: not an ERA {what} (format {found!r})")
-    if manifest.get("version") != version:
-        raise DataFormatError(f"{path}: {what} version {manifest.get('version')!r}, this ERA reads version {version}")
-    return manifest
+    return read_json(path / "manifest.json", fmt, version, what)
 
 
 def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:

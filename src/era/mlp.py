@@ -25,7 +25,7 @@ from .errors import DataFormatError, InputError
 from .events import Observation, fixed_width, fixed_width_size, validate
 from .io import file_sha256, read_manifest, write_json
 
-FORMAT, VERSION = "era-mlp-policy", 1
+FORMAT, VERSION = "era-mlp-policy", 2  # 2: self-hashed manifest
 
 
 @dataclass(frozen=True)

@@ -306,4 +306,4 @@ def write_loss_curves(history: list[dict[str, float]], out_dir: str | os.PathLik
 
 
 def write_report(report: dict[str, Any], out_dir: str | os.PathLike) -> Path:
-    return write_json(Path(out_dir) / "pretrain_report.json", report)
+    return write_json(Path(out_dir) / "pretrain_report.json", {"format": "era-pretrain-report", "version": 1, **report})

@@ -43,7 +43,7 @@ from .config import (
 from .dynamics import update_psi
 from .errors import InputError
 from .events import observe
-from .io import load_arrays, read_manifest, save_arrays, save_figure, write_json, write_text
+from .io import load_arrays, read_json, read_manifest, save_arrays, save_figure, write_json, write_text
 from .policy import ERAController, used_entries
 from .rewards import step_reward
 from .rollout import run_episode
@@ -54,6 +54,7 @@ from .world.spawners import CurriculumSpawner
 
 STATE_FILE = "refine_state.npz"
 STATE_KIND, STATE_VERSION = "refine-state", 1
+RUN_FORMAT, RUN_VERSION = "era-refine-run", 2  # 2: run.json carries its content hash
 
 
 # -- curriculum schedule ---------------------------------------------------------------------
@@ -223,6 +224,8 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
         "mean_reliability": float(ckpt.bank.reliability.mean()),
         "psi_max_singular_value": float(np.linalg.svd(ckpt.dynamics.psi.astype(np.float64), compute_uv=False).max()),
         "wall_s": time.perf_counter() - tic,
+        "decision_ms_p50": float(np.percentile(rec.decision_s, 50) * 1e3) if rec.steps else None,
+        "decision_ms_p99": float(np.percentile(rec.decision_s, 99) * 1e3) if rec.steps else None,
     }
     log.write_episode(summary, learner.obs, final, np.array(learner.a), rewards, outcomes)
     state.episodes_done += 1
@@ -260,11 +263,12 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
     for stale in run.glob(".ep*"):  # temporaries of a checkpoint write that was killed
         shutil.rmtree(stale, ignore_errors=True)
     source_manifest = read_manifest(source, ckpt_io.FORMAT, ckpt_io.VERSION, "checkpoint")
-    identity = {"format": "era-refine-run", "version": 1, "config": to_dict(cfg),
+    identity = {"format": RUN_FORMAT, "version": RUN_VERSION, "config": to_dict(cfg),
                 "source_files": source_manifest["files"]}
     run_json = run / "run.json"
     if run_json.is_file():
-        existing = json.loads(run_json.read_text())
+        existing = read_json(run_json, RUN_FORMAT, RUN_VERSION, "refinement run")
+        existing.pop("sha256")
         if existing != json.loads(json.dumps(identity)):
             raise InputError(f"{run}: holds a refinement run with another configuration or source checkpoint; "
                              "use a new --out directory")
@@ -283,6 +287,7 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
             ckpt = ckpt_io.load(latest)
             state = RefineState.load(latest / STATE_FILE)
             log.truncate(state.episodes_done)
+            log.verify()  # the episodes the resumed run keeps must be intact
         bar = tqdm(total=cfg.episodes, initial=state.episodes_done, desc="refine", unit="episode",
                    disable=not progress, dynamic_ncols=True)
         while state.episodes_done < cfg.episodes:

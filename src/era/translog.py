@@ -18,6 +18,7 @@ view ``transition_tuples`` pairs every transition with its successor list ``E_{t
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sqlite3
 from pathlib import Path
@@ -28,7 +29,7 @@ import numpy as np
 from .errors import DataFormatError
 from .events import EVENT_DIM, Observation
 
-FORMAT, VERSION = "era-transition-log", 1
+FORMAT, VERSION = "era-transition-log", 2  # 2: every episode row carries the hash of its content
 
 EPISODE_COLUMNS = (
     ("episode", "INTEGER PRIMARY KEY"), ("seed", "INTEGER"), ("profile", "TEXT"), ("difficulty", "REAL"),
@@ -36,8 +37,27 @@ EPISODE_COLUMNS = (
     ("collision_rate", "REAL"), ("warning_rate", "REAL"), ("r_phys", "REAL"), ("j_perf", "REAL"),
     ("bank_size", "INTEGER"), ("appended", "INTEGER"), ("merged", "INTEGER"), ("replaced", "INTEGER"),
     ("downweighted", "INTEGER"), ("mean_reliability", "REAL"), ("psi_max_singular_value", "REAL"),
-    ("wall_s", "REAL"),
+    ("wall_s", "REAL"), ("content_sha256", "TEXT"),
 )
+#: The summary columns an episode's hash covers (all but the hash itself).
+_HASHED = tuple(c for c, _ in EPISODE_COLUMNS if c != "content_sha256")
+
+
+def _plain(v: Any) -> Any:
+    """A value as SQLite gives it back (numpy scalars and bools as plain numbers)."""
+    if isinstance(v, np.generic):
+        v = v.item()
+    return int(v) if isinstance(v, bool) else v
+
+
+def _episode_digest(rows: list[tuple], final: tuple, summary: list[Any]) -> str:
+    """SHA-256 over an episode's transition rows, final list and summary, as stored."""
+    h = hashlib.sha256()
+    for row in rows:
+        h.update(repr(tuple(row)).encode())
+    h.update(repr(tuple(final)).encode())
+    h.update(repr(tuple(summary)).encode())
+    return h.hexdigest()
 
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -110,18 +130,34 @@ class TransitionLog:
             a = actions[t]
             rows.append((ep, t, n, ev, ctx, float(a[0]), float(a[1]), float(a[2]), float(rewards[t]), int(outcomes[t])))
         fn, fev, fctx = _pack(final)
-        cols = [c for c, _ in EPISODE_COLUMNS]
+        values = [_plain(summary.get(c)) for c in _HASHED]
+        digest = _episode_digest(rows, (ep, fn, fev, fctx), values)
+        cols = [*_HASHED, "content_sha256"]
         cur = self.db.cursor()
         cur.execute("BEGIN IMMEDIATE")
         try:
             cur.executemany("INSERT INTO transitions VALUES (?,?,?,?,?,?,?,?,?,?)", rows)
             cur.execute("INSERT INTO final_events VALUES (?,?,?,?)", (ep, fn, fev, fctx))
             cur.execute(f"INSERT INTO episodes({','.join(cols)}) VALUES ({','.join('?' * len(cols))})",
-                        [summary.get(c) for c in cols])
+                        [*values, digest])
             cur.execute("COMMIT")
         except BaseException:
             cur.execute("ROLLBACK")
             raise
+
+    def verify(self, episodes: list[int] | None = None) -> int:
+        """Recompute the hash of every (or the given) episode; a mismatch raises DataFormatError
+        naming the episode. Returns how many episodes were checked."""
+        cols = ",".join([*_HASHED, "content_sha256"])
+        where = "" if episodes is None else f" WHERE episode IN ({','.join(str(int(e)) for e in episodes)})"
+        summaries = self.db.execute(f"SELECT {cols} FROM episodes{where} ORDER BY episode").fetchall()
+        for row in summaries:
+            ep = row[0]
+            rows = self.db.execute("SELECT * FROM transitions WHERE episode = ? ORDER BY step", (ep,)).fetchall()
+            final = self.db.execute("SELECT * FROM final_events WHERE episode = ?", (ep,)).fetchone()
+            if final is None or _episode_digest(rows, final, list(row[:-1])) != row[-1]:
+                raise DataFormatError(f"{self.path}: episode {ep} does not match its content hash (corrupted log)")
+        return len(summaries)
 
     def truncate(self, first_episode: int) -> int:
         """Delete every episode ``>= first_episode`` (resume from a checkpoint); returns how many."""
@@ -135,12 +171,14 @@ class TransitionLog:
 
     def episodes(self) -> list[dict[str, Any]]:
         """Every finished episode's summary, in order."""
-        cur = self.db.execute("SELECT * FROM episodes ORDER BY episode")
+        cur = self.db.execute(f"SELECT {','.join(_HASHED)} FROM episodes ORDER BY episode")
         names = [d[0] for d in cur.description]
         return [dict(zip(names, row)) for row in cur.fetchall()]
 
     def transitions(self, episode: int) -> dict[str, Any]:
-        """One episode's tuples: ``events`` / ``next_events`` lists of [n,13] arrays, actions, rewards, outcomes."""
+        """One episode's tuples: ``events`` / ``next_events`` lists of [n,13] arrays, actions, rewards, outcomes
+        (verified against the episode's hash first)."""
+        self.verify([episode])
         rows = self.db.execute(
             "SELECT n_events, events, action_x, action_y, action_z, reward, outcome, next_n_events, next_events "
             "FROM transition_tuples WHERE episode = ? ORDER BY step", (episode,)).fetchall()

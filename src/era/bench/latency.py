@@ -27,6 +27,7 @@ from ..world.sim import World
 from ..world.spawners import CurriculumSpawner
 
 WARMUP, ITERS = 30, 200
+FORMAT, VERSION = "era-latency", 1
 
 
 def timings(fn: Callable[[], Any], warmup: int = WARMUP, iters: int = ITERS) -> dict[str, float]:
@@ -108,7 +109,8 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threa
     from threadpoolctl import threadpool_limits
 
     batch_threads = batch_threads or threads
-    out: dict[str, Any] = {"footprint": footprint(ckpt), "backend": ckpt.bank.backend, "threads": threads,
+    out: dict[str, Any] = {"format": FORMAT, "version": VERSION, "footprint": footprint(ckpt),
+                           "backend": ckpt.bank.backend, "threads": threads,
                            "batch_threads": batch_threads, "warmup": warmup, "iterations": iters, "results": {},
                            "thread_info": {}}
     models = {"float32": ckpt}

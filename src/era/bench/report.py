@@ -8,9 +8,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..io import save_figure, write_json, write_text
+from ..io import file_sha256, read_json, save_figure, write_json, write_text
 from .metrics import ROW_COLUMNS
 from .protocol import BenchResult
+
+RESULTS_FORMAT, RESULTS_VERSION = "era-bench-results", 2  # 2: self-hashed, with the renderings' hashes
 
 #: The paper's Table II columns, as printed.
 TABLE_COLUMNS = (
@@ -88,8 +90,15 @@ def write_results(result: BenchResult, out_dir: str | os.PathLike, meta: dict[st
     """Write ``results.json`` (``{"rows": [...], "episodes": [...]}``), ``results.csv`` and ``results.png``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "results.json", {"format": "era-bench-results", "version": 1, "meta": meta or {},
-                                      "rows": result.rows, "episodes": result.episodes})
     write_text(out / "results.csv", rows_to_csv(result.rows))
     plot_rates(result.rows, out / "results.png")
+    # the JSON is written last: it carries the hashes of the renderings beside it, and its own
+    write_json(out / "results.json", {"format": RESULTS_FORMAT, "version": RESULTS_VERSION, "meta": meta or {},
+                                      "files": {n: file_sha256(out / n) for n in ("results.csv", "results.png")},
+                                      "rows": result.rows, "episodes": result.episodes})
     return out
+
+
+def read_results(path: str | os.PathLike) -> dict[str, Any]:
+    """A ``results.json`` (verified: format, version, content hash)."""
+    return read_json(path, RESULTS_FORMAT, RESULTS_VERSION, "benchmark results")

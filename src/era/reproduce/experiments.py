@@ -6,15 +6,16 @@ stage marker; the report reads the files, never the summaries' numbers by hand.
 
 from __future__ import annotations
 
-import json
 from typing import Any, Callable
 
 from ..bench.protocol import EpisodeTask, MethodSpec, run_methods, run_record
-from ..bench.report import format_table, write_results
+from ..bench.report import format_table, read_results, write_results
 from ..config import ReproduceConfig
-from ..io import write_json, write_text
+from ..io import read_json, write_json, write_text
 from ..parallel import parallel_map
 from .pipeline import Layout, checkpoint_name, pct
+
+FIGURES_FORMAT = "era-reproduce-figures"
 
 #: The five methods of the paper's Figs. 6–8, by row label.
 MAIN_METHODS = ("era", "vpf", "bc", "ppo", "mpc")
@@ -55,7 +56,11 @@ def main_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
 
 
 def load_table2(lay: Layout) -> dict[str, Any]:
-    return json.loads((lay.experiments / "table2" / "results.json").read_text())
+    return read_results(lay.experiments / "table2" / "results.json")
+
+
+def load_figures(lay: Layout) -> dict[str, Any]:
+    return read_json(lay.experiments / "figures" / "figures.json", FIGURES_FORMAT, 1, "figure record")
 
 
 # -- Table II / III -----------------------------------------------------------------------------------
@@ -140,7 +145,7 @@ def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]
     plot_quality_boxes(eps, main, "extreme", out / "fig8_quality.png")
     same = bool((rec5[sel].positions.shape == rec5["era-norphys"].positions.shape)
                 and (rec5[sel].positions == rec5["era-norphys"].positions).all())
-    write_json(out / "figures.json", {"fig5_episode": i5, "fig6_episode": i6,
+    write_json(out / "figures.json", {"format": FIGURES_FORMAT, "version": 1, "fig5_episode": i5, "fig6_episode": i6,
                                       "fig5_norphys_identical_path": same,
                                       "fig6_min_clearance": {k: float(r.min_surface.min()) if len(r.min_surface) else None
                                                              for k, r in rec6.items()},

@@ -8,13 +8,13 @@ checkpoints).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..config import ReproduceConfig
+from ..io import read_json
 from . import paper
-from .experiments import refinement_checkpoints, selected_label
+from .experiments import load_figures, refinement_checkpoints, selected_label
 from .pipeline import Layout, pct
 
 #: Differences below this count as "unchanged" for rates.
@@ -221,14 +221,14 @@ def _file_findings(lay: Layout) -> list[Finding]:
     out = []
     fig3 = sorted((lay.experiments / "fig3").glob("ep*/validate.json"))
     if fig3:
-        v = json.loads(fig3[-1].read_text())
+        v = read_json(fig3[-1], "era-validate", 1, "validation")
         ev = v.get("explained_variance")
         out.append(Finding("The local linear latent model explains over 80 % of the latent variance on a held-out "
                            "episode (Fig. 3).", True, None if ev is None else ev > 0.8,
                            f"{paper.FIG3['explained_variance']:.1%}", f"{fig3[-1].parent.name}: {_fmt(ev)}"))
     figs = lay.experiments / "figures" / "figures.json"
     if figs.exists():
-        same = json.loads(figs.read_text())["fig5_norphys_identical_path"]
+        same = load_figures(lay)["fig5_norphys_identical_path"]
         out.append(Finding("ERA and ERA w/o R_phys fly point-for-point identical paths on the Fig. 5 episode.", True,
                            bool(same), "identical", "identical" if same else "different"))
     return out

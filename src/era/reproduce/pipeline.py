@@ -12,7 +12,6 @@ run goes to a local process pool or, inside :func:`era.parallel.use_backend`, to
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import time
@@ -196,7 +195,7 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
 def _total_wall(store: StageStore) -> dict[str, float]:
     walls = {}
     for path in sorted((store.out / "stages").glob("*.json")):
-        info = json.loads(path.read_text())
+        info = store.info(path.stem)
         walls[info["stage"]] = float(info["wall_s"])
     return walls
 

@@ -9,14 +9,13 @@ from the experiments' JSON files; nothing is typed in by hand except the paper's
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 from typing import Any
 
 from ..config import ReproduceConfig
-from ..io import write_text
+from ..io import file_sha256, read_json, write_json, write_text
 from . import paper
-from .experiments import load_table2, refinement_checkpoints, selected_label
+from .experiments import load_figures, load_table2, refinement_checkpoints, selected_label
 from .findings import Finding, evaluate_findings
 from .pipeline import Layout, checkpoint_name
 
@@ -94,7 +93,7 @@ def _latency_blocks(lay: Layout) -> list[Block]:
     path = lay.experiments / "table4" / "latency.json"
     if not path.exists():
         return []
-    rep = json.loads(path.read_text())
+    rep = read_json(path, "era-latency", 1, "latency report")
     res = rep["results"]
     f32, f16 = res.get("float32/batch1", {}), res.get("float16/batch1", {})
     body = [[stage.replace("_", " "), _f(f32.get(stage, {}).get("mean_ms")), _f(f32.get(stage, {}).get("p99_ms")),
@@ -118,7 +117,7 @@ def _scale_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
     path = lay.experiments / "table5" / "scale.json"
     if not path.exists():
         return []
-    rows = json.loads(path.read_text())["rows"]
+    rows = read_json(path, "era-scale", 1, "scalability report")["rows"]
     labels = list(dict.fromkeys(r["label"] for r in rows))
     backends = list(dict.fromkeys(r["backend"] for r in rows))
     head = ["Bank", "Entries", "Payload MB"] + [f"{b} mean / p95 ms, recall@5" for b in backends] + \
@@ -139,7 +138,7 @@ def _scale_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
 def _validation_blocks(lay: Layout) -> list[Block]:
     body, imgs = [], []
     for d in sorted((lay.experiments / "fig3").glob("ep*")):
-        v = json.loads((d / "validate.json").read_text())
+        v = read_json(d / "validate.json", "era-validate", 1, "validation")
         body.append([d.name, _f(v["transitions"]), _f(v["mse"]), _f(v["latent_variance"]), _f(v["explained_variance"]),
                      _f(v["negative_delta_v_fraction"])])
         imgs.append(("img", f"experiments/fig3/{d.name}/validate.png", f"Fig. 3 for {d.name}"))
@@ -163,7 +162,7 @@ def _wall_blocks(wall: dict[str, float], cfg: ReproduceConfig) -> list[Block]:
 def build_report(lay: Layout, cfg: ReproduceConfig, wall_s: dict[str, float]) -> list[Block]:
     table = load_table2(lay)
     rows = table["rows"]
-    fig_info = json.loads((lay.experiments / "figures" / "figures.json").read_text())
+    fig_info = load_figures(lay)
     findings = evaluate_findings(rows, cfg, lay)
     sel = selected_label(cfg)
     eps = refinement_checkpoints(cfg)
@@ -271,4 +270,7 @@ def write_report(lay: Layout, cfg: ReproduceConfig, store: Any, wall_s: dict[str
         raise FileNotFoundError(f"report: figures missing: {missing}")
     write_text(lay.out / "report.md", to_markdown(blocks))
     write_text(lay.out / "report.html", to_html(blocks, f"ERA reproduction ({cfg.profile})"))
+    shown = ["report.md", "report.html", *report_images(blocks)]
+    write_json(lay.out / "report.json", {"format": "era-reproduce-report", "version": 1, "profile": cfg.profile,
+                                         "files": {p: file_sha256(lay.out / p) for p in shown}})
     return lay.out / "report.md"

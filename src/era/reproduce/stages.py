@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..config import ReproduceConfig, to_dict
-from ..errors import DataFormatError, EraError, InputError
-from ..io import read_manifest, write_json
+from ..errors import EraError, InputError
+from ..io import read_json, read_manifest, write_json
 
-FORMAT = "era-reproduce"
+FORMAT, STAGE_FORMAT = "era-reproduce", "era-reproduce-stage"
 VERSION = 1
 
 
@@ -30,6 +30,18 @@ class StageError(EraError, RuntimeError):
 
 def fingerprint(cfg: ReproduceConfig) -> str:
     return hashlib.sha256(json.dumps(to_dict(cfg), sort_keys=True).encode()).hexdigest()
+
+
+def _sweep_temporaries(out: Path) -> None:
+    """Remove what killed writes left behind: temporaries are never read, only renamed into place."""
+    import shutil
+
+    leftovers = [*out.rglob(".*.tmp"), *out.rglob(".*.old-*")]
+    for p in sorted(leftovers, key=lambda p: len(p.parts), reverse=True):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
 
 
 @dataclass
@@ -61,6 +73,7 @@ class StageStore:
             write_json(manifest, {"format": FORMAT, "version": VERSION, "profile": cfg.profile,
                                   "fingerprint": fp, "config": to_dict(cfg)})
         (out / "stages").mkdir(exist_ok=True)
+        _sweep_temporaries(out)
         return cls(out, cfg)
 
     def _marker(self, name: str) -> Path:
@@ -70,15 +83,12 @@ class StageStore:
         path = self._marker(name)
         if not path.exists():
             return False
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise DataFormatError(f"{path}: unreadable stage marker ({e}); delete it to re-run the stage") from e
-        return data.get("fingerprint") == fingerprint(self.config)
+        return self.info(name).get("fingerprint") == fingerprint(self.config)
 
     def info(self, name: str) -> dict[str, Any]:
-        """What a finished stage recorded (its result summary and wall time)."""
-        return json.loads(self._marker(name).read_text())
+        """What a finished stage recorded (its result summary and wall time); a marker that does
+        not match its hash is refused (delete it to run the stage again)."""
+        return read_json(self._marker(name), STAGE_FORMAT, VERSION, f"stage marker of {name!r}")
 
     def run(self, name: str, fn: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
         """Run stage ``name`` unless it is done; returns its recorded info."""
@@ -92,7 +102,8 @@ class StageStore:
         except Exception as e:  # noqa: BLE001 - re-raised with the stage named
             raise StageError(f"stage {name!r} failed: {type(e).__name__}: {e} "
                              f"(finished stages are kept in {self.out}/stages)") from e
-        info = {"stage": name, "fingerprint": fingerprint(self.config), "wall_s": time.perf_counter() - tic,
+        info = {"format": STAGE_FORMAT, "version": VERSION, "stage": name, "fingerprint": fingerprint(self.config),
+                "wall_s": time.perf_counter() - tic,
                 "result": result}
         write_json(self._marker(name), info)
         self.ran.append(name)

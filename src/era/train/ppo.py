@@ -5,8 +5,8 @@ outputs a normalised residual in [-1, 1]³ (times v_max, on the nominal velocity
 nothing is in range), is rewarded by DESIGN §5's shaping, and trains under the curriculum:
 every rollout, each environment's profile and difficulty follow the refinement schedule over
 the training budget (ramp over the first half), nudged by recent success. Observations are
-normalised by ``VecNormalize``; periodic evaluation on the medium profile, SB3 checkpoints,
-and a learning curve are written. The deployable export is an :class:`~era.mlp.MLPPolicy`
+normalised by ``VecNormalize``; periodic evaluation on the medium profile, policy snapshots
+and a learning curve are written (no SB3 zip or pickle files). The deployable export is an :class:`~era.mlp.MLPPolicy`
 (the deterministic actor with the observation statistics), so acting never needs SB3.
 """
 
@@ -40,8 +40,12 @@ def _env_factory(cfg: PPOConfig, spawner: str, difficulty: float | None, seed: i
     return make
 
 
-def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True) -> dict[str, Any]:
-    """Train PPO and write ``OUT/`` (policy export, SB3 model, VecNormalize stats, curves)."""
+def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, return_model: bool = False) -> Any:
+    """Train PPO and write ``OUT/`` (the policy export, snapshots in the same format, curves).
+
+    Returns the run's summary, or ``(summary, sb3_model, vec_normalize)`` with ``return_model``
+    (to compare the export against SB3 in memory; neither is written to disk).
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -97,8 +101,9 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True) -> 
                 curve.append(self._evaluate())
             if self.num_timesteps >= self.next_ckpt:
                 self.next_ckpt += cfg.checkpoint_every
-                self.model.save(out / "checkpoints" / f"ppo_{self.num_timesteps}")
-                venv.save(str(out / "checkpoints" / f"vecnormalize_{self.num_timesteps}.pkl"))
+                # snapshots in ERA's own policy format (safetensors + hashed manifest); SB3's zip and
+                # VecNormalize's pickle are never written, so nothing here is ever loaded with pickle
+                save_policy(export_policy(self.model, venv, cfg), out / "checkpoints" / f"ppo_{self.num_timesteps}")
             return True
 
         def _evaluate(self) -> dict[str, Any]:
@@ -132,12 +137,11 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True) -> 
                 policy_kwargs={"net_arch": list(cfg.hidden)}, seed=cfg.seed, device="cpu", verbose=0)
     callback = Curriculum()
     model.learn(total_timesteps=cfg.timesteps, callback=callback)
-    model.save(out / "sb3_model")
-    venv.save(str(out / "vecnormalize.pkl"))
     policy = export_policy(model, venv, cfg)
     save_policy(policy, out)
     write_learning_curve(curve, out)
-    return {"timesteps": cfg.timesteps, "curve": curve}
+    summary = {"timesteps": cfg.timesteps, "curve": curve}
+    return (summary, model, venv) if return_model else summary
 
 
 def export_policy(model, venv, cfg: PPOConfig) -> MLPPolicy:

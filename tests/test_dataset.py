@@ -58,7 +58,7 @@ def test_truncated_corrupted_foreign_and_versioned_files_are_refused(small, tmp_
     at = raw.find(needle)
     flipped[at] ^= 0xFF
     (tmp_path / "flip.npz").write_bytes(bytes(flipped))
-    with pytest.raises(DataFormatError, match="hash mismatch|not a readable"):
+    with pytest.raises(DataFormatError, match="content hash|not a readable"):
         dataset.load(tmp_path / "flip.npz")
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
     with pytest.raises(DataFormatError, match="not an ERA file"):
@@ -67,7 +67,7 @@ def test_truncated_corrupted_foreign_and_versioned_files_are_refused(small, tmp_
     with pytest.raises(DataFormatError, match="format version 99"):
         dataset.load(tmp_path / "v99.npz")
     save_arrays(tmp_path / "other.npz", "checkpoint", 1, {"x": np.zeros(1)})
-    with pytest.raises(DataFormatError, match="expected an ERA 'expert-dataset' file"):
+    with pytest.raises(DataFormatError, match="not an ERA .*expected 'expert-dataset'"):
         dataset.load(tmp_path / "other.npz")
     (tmp_path / "text.npz").write_text("hello")
     with pytest.raises(DataFormatError):

@@ -102,7 +102,7 @@ def test_corrupted_or_foreign_checkpoints_are_refused(tiny_checkpoint, tmp_path)
         checkpoint.load(c)
     c = copy("version")
     write_json(c / "manifest.json", {**m, "version": 99})
-    with pytest.raises(DataFormatError, match="checkpoint version 99"):
+    with pytest.raises(DataFormatError, match="checkpoint format version 99"):
         checkpoint.load(c)
     c = copy("dim")
     write_json(c / "manifest.json", {**m, "latent_dim": 128})

@@ -73,14 +73,21 @@ def read_json(path: str | os.PathLike, fmt: str, version: int, what: str) -> dic
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DataFormatError(f"{path}: unreadable {what} ({type(exc).__name__}: {exc})") from None
-    if not isinstance(data, dict) or data.get("format") != fmt:
-        found = data.get("format") if isinstance(data, dict) else None
-        raise DataFormatError(f"{path}: not an ERA {what} (format {found!r}, expected {fmt!r})")
-    if data.get("version") != version:
-        raise DataFormatError(f"{path}: {what} version {data.get('version')!r}, this ERA reads version {version}")
-    if data.get("sha256") != json_digest(data):
-        raise DataFormatError(f"{path}: {what} does not match its content hash (corrupted or edited)")
+    check_identity(path, what, data, "format", fmt, version, lambda: data.get("sha256") == json_digest(data))
     return data
+
+
+def check_identity(path: Path, what: str, header: Any, key: str, fmt: str, version: int,
+                   hash_ok: Callable[[], bool]) -> None:
+    """Refuse a file that is not ``fmt`` (under ``header[key]``), of another version, or whose
+    content no longer matches its hash: the checks every ERA file goes through."""
+    if not isinstance(header, dict) or header.get(key) != fmt:
+        found = header.get(key) if isinstance(header, dict) else None
+        raise DataFormatError(f"{path}: not an ERA {what} ({key} {found!r}, expected {fmt!r})")
+    if header.get("version") != version:
+        raise DataFormatError(f"{path}: {what} format version {header.get('version')!r}, this ERA reads version {version}")
+    if not hash_ok():
+        raise DataFormatError(f"{path}: {what} does not match its content hash (corrupted or edited)")
 
 
 def content_hash(arrays: dict[str, np.ndarray]) -> str:
@@ -131,13 +138,8 @@ def load_arrays(path: str | os.PathLike, kind: str, version: int) -> tuple[dict[
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError,
             json.JSONDecodeError, zipfile.LargeZipFile) as exc:
         raise DataFormatError(f"{path}: not a readable ERA file ({type(exc).__name__}: {exc})") from None
-    if not isinstance(header, dict) or header.get("kind") != kind:
-        found = header.get("kind") if isinstance(header, dict) else None
-        raise DataFormatError(f"{path}: expected an ERA {kind!r} file, found {found!r}")
-    if header.get("version") != version:
-        raise DataFormatError(f"{path}: format version {header.get('version')!r}, this ERA reads version {version}")
-    if header.get("sha256") != content_hash(arrays):
-        raise DataFormatError(f"{path}: content hash mismatch (the file is corrupted)")
+    check_identity(path, f"{kind!r} file", header, "kind", kind, version,
+                   lambda: header.get("sha256") == content_hash(arrays))
     return arrays, header.get("meta", {})
 
 

@@ -73,19 +73,23 @@ def soak(checkpoint: str | os.PathLike, episodes: int, out: str | os.PathLike, c
 
 
 def summarise(rows: list[dict[str, Any]], window: int = 10) -> dict[str, Any]:
-    """Memory and p99 latency at the start and the end (means over ``window`` episodes), and
-    their least-squares slopes per 100 episodes."""
+    """Start and end values (medians over ``window`` episodes) and the least-squares slope per
+    100 episodes, after a warm-up of the first fifth of the run (allocator, caches and the Ψ
+    window filling up), for memory, latency and bank size."""
     n = len(rows)
-    w = max(1, min(window, n // 2 or 1))
-    ep = np.array([r["episode"] for r in rows], float)
+    warm = n // 5
+    body = rows[warm:]
+    w = max(1, min(window, len(body) // 2 or 1))
+    ep = np.array([r["episode"] for r in body], float)
 
     def stat(key: str) -> dict[str, float]:
-        v = np.array([r[key] for r in rows], float)
-        slope = float(np.polyfit(ep, v, 1)[0] * 100) if n > 1 else 0.0
-        return {"start": float(v[:w].mean()), "end": float(v[-w:].mean()), "slope_per_100_episodes": slope}
+        v = np.array([np.nan if r[key] is None else r[key] for r in body], float)
+        ok = np.isfinite(v)
+        slope = float(np.polyfit(ep[ok], v[ok], 1)[0] * 100) if ok.sum() > 1 else 0.0
+        return {"start": float(np.nanmedian(v[:w])), "end": float(np.nanmedian(v[-w:])), "slope_per_100_episodes": slope}
 
-    return {"rss_mb": stat("rss_mb"), "decision_ms_p99": stat("decision_ms_p99"),
-            "decision_ms_p50": stat("decision_ms_p50"), "bank_size": stat("bank_size"), "window": w}
+    return {"warmup_episodes": warm, "window": w, "rss_mb": stat("rss_mb"), "decision_ms_p99": stat("decision_ms_p99"),
+            "decision_ms_p50": stat("decision_ms_p50"), "bank_size": stat("bank_size")}
 
 
 def plot_soak(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
@@ -115,7 +119,8 @@ def plot_soak(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
 
 def format_soak(result: dict[str, Any]) -> str:
     s = result["summary"]
-    lines = [f"soak: {result['episodes']} episodes at capacity {result['capacity']:,}",
+    lines = [f"soak: {result['episodes']} episodes at capacity {result['capacity']:,} (medians over "
+             f"{s['window']} episodes, after {s['warmup_episodes']} warm-up episodes)",
              f"{'':<22}{'start':>10}{'end':>10}{'slope/100 ep':>14}"]
     for key, name in (("rss_mb", "resident memory (MB)"), ("decision_ms_p50", "decision p50 (ms)"),
                       ("decision_ms_p99", "decision p99 (ms)"), ("bank_size", "bank entries")):

@@ -194,7 +194,7 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
 
 def _total_wall(store: StageStore) -> dict[str, float]:
     walls = {}
-    for path in sorted((store.out / "stages").glob("*.json")):
+    for path in sorted((store.out / "stages").glob("*.json"), key=lambda p: p.stat().st_mtime_ns):  # run order
         info = store.info(path.stem)
         walls[info["stage"]] = float(info["wall_s"])
     return walls

@@ -56,6 +56,21 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     again = reproduce(cfg, out, progress=False)
     assert again.ran == []
 
+    # the same run on Ray (started locally, training runs and episodes as Ray tasks) gives the
+    # same checkpoints and the same rows
+    pytest.importorskip("ray")
+    on_ray = tmp_path / "ray"
+    reproduce(cfg, on_ray, backend="ray", progress=False)
+    import ray
+
+    assert not ray.is_initialized()
+    ray_rows = json.loads((on_ray / "experiments" / "table2" / "results.json").read_text())["rows"]
+    drop = lambda rs: [{k: v for k, v in r.items() if k != "reaction_time_ms"} for r in rs]  # noqa: E731
+    assert drop(ray_rows) == drop(rows)
+    for ckpt in ("models/era0", "runs/main/ep002", "runs/norphys/ep001", "runs/25pct/ep001", "models/bc", "models/ppo"):
+        assert (json.loads((on_ray / ckpt / "manifest.json").read_text())["files"] ==
+                json.loads((out / ckpt / "manifest.json").read_text())["files"]), ckpt
+
 
 def test_a_folder_of_another_run_or_of_anything_else_is_refused(tmp_path):
     tiny = reproduce_profile("tiny")

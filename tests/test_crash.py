@@ -44,9 +44,9 @@ def test_killed_dataset_leaves_nothing_half_written_and_a_rerun_matches(tmp_path
     rng = random.Random(0)
     for i in range(3):
         out = tmp_path / f"killed{i}.npz"
-        killed = kill_after(start(*args, "--out", str(out)), rng.uniform(0.5, 4.0))
-        if killed:
-            assert not out.exists()  # written only by an atomic rename at the very end
+        kill_after(start(*args, "--out", str(out)), rng.uniform(0.5, 4.0))
+        if out.exists():  # it appears only by an atomic rename at the very end: whole or not at all
+            np.testing.assert_array_equal(dataset.load(out).action, expected.action)
         run(*args, "--out", str(out))
         got = dataset.load(out)
         np.testing.assert_array_equal(got.action, expected.action)

@@ -89,12 +89,14 @@ def current_backend() -> str:
 
 
 def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, desc: str = "",
-                 progress: bool = True, single_threaded: bool = True) -> list[R]:
+                 progress: bool = True, single_threaded: bool = True, start_method: str = "fork") -> list[R]:
     """``[fn(t) for t in tasks]``, spread over processes or Ray workers; results keep the task order.
 
     ``fn`` and the tasks must be picklable (module-level functions, dataclasses). ``workers``
     bounds the local pool (0: every core); on Ray the cluster decides. ``single_threaded=False``
     is for tasks that set their own thread counts (training runs); on Ray they get two CPUs.
+    ``start_method="spawn"`` gives local workers a fresh interpreter (for tasks that use PyTorch
+    after the parent has: forking a process whose OpenMP pool is running can hang the child).
     """
     items = list(tasks)
     bar = tqdm(total=len(items), desc=desc, unit="task", disable=not progress, dynamic_ncols=True)
@@ -109,7 +111,7 @@ def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, des
                 bar.update()
             return out
         init = _single_threaded if single_threaded else None
-        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("fork"), initializer=init) as pool:
+        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context(start_method), initializer=init) as pool:
             futures = [pool.submit(fn, t) for t in items]
             for f in futures:
                 f.add_done_callback(lambda _: bar.update())

@@ -124,34 +124,45 @@ def run_training(task: TrainTask) -> dict[str, Any]:
 
 def _safe_training(task: TrainTask) -> dict[str, Any]:
     """:func:`run_training` that reports a failure instead of raising, so the runs that finished
-    beside it are still recorded."""
+    beside it are still recorded; with its own wall time."""
+    tic = time.perf_counter()
     try:
-        return {"ok": True, "result": run_training(task)}
+        return {"ok": True, "result": run_training(task), "wall_s": time.perf_counter() - tic}
     except Exception as e:  # noqa: BLE001 - reported with the stage named by the caller
-        return {"ok": False, "error": f"{type(e).__name__}: {e}"}
+        return {"ok": False, "error": f"{type(e).__name__}: {e}", "wall_s": time.perf_counter() - tic}
 
 
 def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress: bool) -> None:
-    """Run the unfinished runs of ``group`` (independent of each other): one after another
-    locally (each uses the threads its config gives it), as parallel tasks on Ray."""
+    """Run the unfinished runs of ``group`` (independent of each other) as parallel tasks: in a
+    local pool of fresh processes, one per core, or on Ray. Each run sets its own thread counts,
+    so where it runs does not change what it computes."""
     todo = [(name, t) for name, t in group if not store.done(name)]
     store.skipped += [name for name, _ in group if store.done(name)]
     for _, t in todo:
         if t.kind != "refine":  # refinement resumes from its own checkpoints; the others start clean
             shutil.rmtree(t.out, ignore_errors=True)
-    if current_backend() == "local":
-        for name, t in todo:
-            store.run(name, lambda t=t: run_training(t))
+    if not todo:
         return
+    if len(todo) == 1 and current_backend() == "local":
+        name, t = todo[0]
+        store.run(name, lambda: run_training(t))
+        return
+    print(f"[reproduce] training in parallel: {', '.join(n for n, _ in todo)}", flush=True)
     outcomes = parallel_map(_safe_training, [t for _, t in todo], progress=progress, single_threaded=False,
-                            desc="training runs")
+                            desc="training runs", start_method="spawn")
+    failed = []
     for (name, _), outcome in zip(todo, outcomes):
-        def record(outcome=outcome):
-            if not outcome["ok"]:
-                raise RuntimeError(outcome["error"])
-            return outcome["result"]
+        if outcome["ok"]:
+            store.run(name, lambda outcome=outcome: outcome["result"], wall_s=outcome["wall_s"])
+        else:
+            failed.append((name, outcome["error"]))
+    if failed:  # the finished runs above are recorded; name the first that failed
+        name, error = failed[0]
+        store.run(name, lambda: _fail(error))
 
-        store.run(name, record)
+
+def _fail(error: str) -> dict[str, Any]:
+    raise RuntimeError(error)
 
 
 # -- the run ------------------------------------------------------------------------------------------
@@ -216,6 +227,8 @@ def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[st
     group: list[tuple[str, TrainTask]] = []
     if "main" in needs:
         group.append(("refine", TrainTask("refine", str(lay.main_run), cfg, era0)))
+    if "baselines" in needs:  # the two longest runs first, so that they overlap
+        group.append(("ppo", TrainTask("ppo", str(lay.ppo), cfg)))
     if "ablations" in needs:
         group.append(("refine-norphys", TrainTask("refine", str(lay.norphys_run), cfg, era0, rphys=False,
                                                   episodes=cfg.ablation_episodes)))
@@ -225,8 +238,6 @@ def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[st
     if "baselines" in needs or "fractions" in needs:
         fr = (1.0, *cfg.fractions) if "fractions" in needs else (1.0,)
         group += [(lay.bc(f).name, TrainTask("bc", str(lay.bc(f)), cfg, data, fraction=f)) for f in fr]
-    if "baselines" in needs:
-        group.append(("ppo", TrainTask("ppo", str(lay.ppo), cfg)))
     _train_group(store, group, progress)
     if "fractions" in needs:  # refinement of the subset models needs them pretrained
         _train_group(store, [(f"refine-{pct(f)}", TrainTask("refine", str(lay.fraction_run(f)), cfg,

@@ -90,8 +90,9 @@ class StageStore:
         not match its hash is refused (delete it to run the stage again)."""
         return read_json(self._marker(name), STAGE_FORMAT, VERSION, f"stage marker of {name!r}")
 
-    def run(self, name: str, fn: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
-        """Run stage ``name`` unless it is done; returns its recorded info."""
+    def run(self, name: str, fn: Callable[[], dict[str, Any] | None], wall_s: float | None = None) -> dict[str, Any]:
+        """Run stage ``name`` unless it is done; returns its recorded info. ``wall_s`` records the
+        time of work done elsewhere (a parallel task) instead of the time ``fn`` takes."""
         if self.done(name):
             self.skipped.append(name)
             return self.info(name)
@@ -103,7 +104,7 @@ class StageStore:
             raise StageError(f"stage {name!r} failed: {type(e).__name__}: {e} "
                              f"(finished stages are kept in {self.out}/stages)") from e
         info = {"format": STAGE_FORMAT, "version": VERSION, "stage": name, "fingerprint": fingerprint(self.config),
-                "wall_s": time.perf_counter() - tic,
+                "wall_s": time.perf_counter() - tic if wall_s is None else wall_s,
                 "result": result}
         write_json(self._marker(name), info)
         self.ran.append(name)

@@ -42,3 +42,10 @@ def test_unknown_backends_are_refused():
     with pytest.raises(InputError, match="backend"):
         with use_backend("dask"):
             pass
+
+
+def test_each_result_is_reported_as_its_task_finishes():
+    for workers in (1, 2):
+        got = []
+        out = parallel_map(abs, [-3, 1, -2], workers=workers, progress=False, on_done=lambda i, r: got.append((i, r)))
+        assert out == [3, 1, 2] and sorted(got) == [(0, 3), (1, 1), (2, 2)]

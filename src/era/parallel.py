@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable, Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
@@ -89,7 +89,8 @@ def current_backend() -> str:
 
 
 def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, desc: str = "",
-                 progress: bool = True, single_threaded: bool = True, start_method: str = "fork") -> list[R]:
+                 progress: bool = True, single_threaded: bool = True, start_method: str = "fork",
+                 on_done: Callable[[int, R], None] | None = None) -> list[R]:
     """``[fn(t) for t in tasks]``, spread over processes or Ray workers; results keep the task order.
 
     ``fn`` and the tasks must be picklable (module-level functions, dataclasses). ``workers``
@@ -97,24 +98,30 @@ def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, des
     is for tasks that set their own thread counts (training runs); on Ray they get two CPUs.
     ``start_method="spawn"`` gives local workers a fresh interpreter (for tasks that use PyTorch
     after the parent has: forking a process whose OpenMP pool is running can hang the child).
+    ``on_done(i, result)`` is called in this process as each task finishes, in finishing order
+    (e.g. to record a long run's finished parts before the slowest one ends).
     """
+    done = on_done or (lambda i, r: None)
     items = list(tasks)
     bar = tqdm(total=len(items), desc=desc, unit="task", disable=not progress, dynamic_ncols=True)
     try:
         if _backend["name"] == "ray":
-            return _ray_map(fn, items, bar, single_threaded)
+            return _ray_map(fn, items, bar, single_threaded, done)
         n = resolve_workers(workers, len(items))
         if n == 1:
             out = []
-            for t in items:
+            for i, t in enumerate(items):
                 out.append(_call_single_threaded(fn, t) if single_threaded else fn(t))
+                done(i, out[-1])
                 bar.update()
             return out
         init = _single_threaded if single_threaded else None
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context(start_method), initializer=init) as pool:
             futures = [pool.submit(fn, t) for t in items]
-            for f in futures:
-                f.add_done_callback(lambda _: bar.update())
+            index = {f: i for i, f in enumerate(futures)}
+            for f in as_completed(futures):
+                done(index[f], f.result())
+                bar.update()
             return [f.result() for f in futures]
     finally:
         bar.close()
@@ -124,7 +131,8 @@ def _call(fn: Callable[[T], R], task: T) -> R:
     return fn(task)
 
 
-def _ray_map(fn: Callable[[T], R], items: list[T], bar: tqdm, single_threaded: bool) -> list[R]:
+def _ray_map(fn: Callable[[T], R], items: list[T], bar: tqdm, single_threaded: bool,
+             done: Callable[[int, R], None]) -> list[R]:
     import ray
 
     if single_threaded:
@@ -132,8 +140,11 @@ def _ray_map(fn: Callable[[T], R], items: list[T], bar: tqdm, single_threaded: b
     else:
         remote = ray.remote(num_cpus=min(2, os.cpu_count() or 1), max_retries=0)(_call)
     refs = [remote.remote(fn, t) for t in items]
+    index = {ref: i for i, ref in enumerate(refs)}
     pending = list(refs)
     while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        bar.update(len(done))
+        finished, pending = ray.wait(pending, num_returns=1)
+        for ref in finished:
+            done(index[ref], ray.get(ref))
+        bar.update(len(finished))
     return ray.get(refs)

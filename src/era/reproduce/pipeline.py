@@ -148,14 +148,17 @@ def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress
         store.run(name, lambda: run_training(t))
         return
     print(f"[reproduce] training in parallel: {', '.join(n for n, _ in todo)}", flush=True)
-    outcomes = parallel_map(_safe_training, [t for _, t in todo], progress=progress, single_threaded=False,
-                            desc="training runs", start_method="spawn")
     failed = []
-    for (name, _), outcome in zip(todo, outcomes):
+
+    def record(i: int, outcome: dict[str, Any]) -> None:  # as each run ends, so a kill keeps the finished ones
+        name = todo[i][0]
         if outcome["ok"]:
-            store.run(name, lambda outcome=outcome: outcome["result"], wall_s=outcome["wall_s"])
+            store.run(name, lambda: outcome["result"], wall_s=outcome["wall_s"])
         else:
             failed.append((name, outcome["error"]))
+
+    parallel_map(_safe_training, [t for _, t in todo], progress=progress, single_threaded=False,
+                 desc="training runs", start_method="spawn", on_done=record)
     if failed:  # the finished runs above are recorded; name the first that failed
         name, error = failed[0]
         store.run(name, lambda: _fail(error))

@@ -238,23 +238,21 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_latency(args: argparse.Namespace) -> int:
-    from .bench.latency import format_latency, measure_latency
+    from .bench.latency import format_latency, measure_latency, write_latency
     from .checkpoint import load
-    from .io import write_json
 
     ckpt = load(args.checkpoint, backend=args.backend)
     report = measure_latency(ckpt, tuple(args.batch), args.threads, batch_threads=args.batch_threads)
     report["checkpoint"] = args.checkpoint
-    write_json(Path(args.out) / "latency.json", report)
+    write_latency(report, args.out)
     print(format_latency(report))
     print(f"-> {args.out}/latency.json")
     return 0
 
 
 def cmd_scale(args: argparse.Namespace) -> int:
-    from .bench.scale import format_scale, measure_scale, plot_scale
+    from .bench.scale import format_scale, measure_scale, write_scale
     from .checkpoint import load
-    from .io import write_json
 
     ckpt = Path(args.checkpoint)
     siblings = sorted((p for p in ckpt.parent.glob("ep[0-9][0-9][0-9]*") if (p / "manifest.json").is_file()),
@@ -262,9 +260,7 @@ def cmd_scale(args: argparse.Namespace) -> int:
     paths = siblings if ckpt in siblings else [ckpt]
     banks = [(p.name, load(p).bank) for p in paths]
     rows = measure_scale(banks, tuple(args.sizes), tuple(args.backends), progress=not args.quiet)
-    write_json(Path(args.out) / "scale.json", {"format": "era-scale", "version": 1, "checkpoints": [str(p) for p in paths],
-                                               "queries": 256, "k": 5, "rows": rows})
-    plot_scale(rows, Path(args.out) / "scale.png")
+    write_scale(rows, paths, args.out)
     print(format_scale(rows))
     print(f"-> {args.out}/scale.json, scale.png")
     return 0

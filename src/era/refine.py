@@ -237,13 +237,14 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
 # -- the run ----------------------------------------------------------------------------------
 
 
-def _ckpt_name(ep: int) -> str:
+def checkpoint_name(ep: int) -> str:
+    """``RUN/ep000``, ``RUN/ep100``, …: a run's checkpoint after ``ep`` episodes."""
     return f"ep{ep:03d}"
 
 
 def save_run_checkpoint(run: Path, ckpt: Checkpoint, state: RefineState) -> Path:
     ckpt.meta = {**ckpt.meta, "refinement_episodes": state.episodes_done}
-    return ckpt_io.save(ckpt, run / _ckpt_name(state.episodes_done), extras={STATE_FILE: state.save})
+    return ckpt_io.save(ckpt, run / checkpoint_name(state.episodes_done), extras={STATE_FILE: state.save})
 
 
 def _latest_checkpoint(run: Path) -> Path | None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -148,6 +149,20 @@ def mpc_latency(obs: Observation, warmup: int = WARMUP, iters: int = ITERS) -> d
         return None
     mpc.reset(0, obs.batch_size)
     return timings(lambda: mpc.act(obs), warmup, iters)
+
+
+def write_latency(report: dict[str, Any], out: str | os.PathLike) -> None:
+    """``latency.json`` and ``latency.txt`` (the printed table) under ``out``."""
+    from ..io import write_json, write_text
+
+    write_json(Path(out) / "latency.json", report)
+    write_text(Path(out) / "latency.txt", format_latency(report))
+
+
+def read_latency(path: str | os.PathLike) -> dict[str, Any]:
+    from ..io import read_json
+
+    return read_json(path, FORMAT, VERSION, "latency report")
 
 
 def format_latency(report: dict[str, Any]) -> str:

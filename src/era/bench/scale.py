@@ -22,6 +22,7 @@ from ..config import IndexConfig
 from ..io import save_figure
 
 QUERIES, K = 256, 5
+FORMAT, VERSION = "era-scale", 1
 
 
 def queries_from(bank: KnowledgeBank, n: int = QUERIES, seed: int = 0) -> np.ndarray:
@@ -123,6 +124,24 @@ def _measure_scale(checkpoints, sizes, backends, index, progress) -> list[dict[s
         bar.update()
     bar.close()
     return rows
+
+
+def write_scale(rows: list[dict[str, Any]], checkpoints: list[Path], out: str | os.PathLike,
+                figure: str = "scale.png") -> None:
+    """``scale.json``, the Fig. 9 figure and ``scale.txt`` (the printed table) under ``out``."""
+    from ..io import write_json, write_text
+
+    out = Path(out)
+    write_json(out / "scale.json", {"format": FORMAT, "version": VERSION, "checkpoints": [str(p) for p in checkpoints],
+                                    "queries": QUERIES, "k": K, "rows": rows})
+    plot_scale(rows, out / figure)
+    write_text(out / "scale.txt", format_scale(rows))
+
+
+def read_scale(path: str | os.PathLike) -> dict[str, Any]:
+    from ..io import read_json
+
+    return read_json(path, FORMAT, VERSION, "scalability report")
 
 
 def format_scale(rows: list[dict[str, Any]]) -> str:

@@ -13,7 +13,8 @@ from ..bench.report import format_table, read_results, write_results
 from ..config import ReproduceConfig
 from ..io import read_json, write_json, write_text
 from ..parallel import parallel_map
-from .pipeline import Layout, checkpoint_name, pct
+from ..refine import checkpoint_name
+from .pipeline import Layout, pct
 
 FIGURES_FORMAT = "era-reproduce-figures"
 
@@ -158,33 +159,27 @@ def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]
 
 def table4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """The latency breakdown of the deployed checkpoint (HNSW retrieval), as ``era latency``."""
-    from ..bench.latency import format_latency, measure_latency
+    from ..bench.latency import measure_latency, write_latency
     from ..checkpoint import load
 
     path = lay.main_run / checkpoint_name(cfg.ablation_episodes)
     report = measure_latency(load(path, backend="hnsw"), cfg.latency_batches, 1, cfg.latency_precisions,
                              batch_threads=None, warmup=cfg.latency_warmup, iters=cfg.latency_iterations)
     report["checkpoint"] = str(path)
-    out = lay.experiments / "table4"
-    write_json(out / "latency.json", report)
-    write_text(out / "latency.txt", format_latency(report))
+    write_latency(report, lay.experiments / "table4")
     e2e = report["results"]["float32/batch1"]["end_to_end"]
     return {"end_to_end_mean_ms": e2e["mean_ms"], "speedup_over_mpc": report.get("era_speedup_over_mpc")}
 
 
 def table5(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """Bank size against memory, retrieval latency and recall, as ``era scale``."""
-    from ..bench.scale import format_scale, measure_scale, plot_scale
+    from ..bench.scale import measure_scale, write_scale
     from ..checkpoint import load
 
     paths = [lay.main_run / checkpoint_name(ep) for ep in refinement_checkpoints(cfg)]
     rows = measure_scale([(p.name, load(p).bank) for p in paths], cfg.scale_sizes, cfg.scale_backends,
                          progress=progress)
-    out = lay.experiments / "table5"
-    write_json(out / "scale.json", {"format": "era-scale", "version": 1, "checkpoints": [str(p) for p in paths],
-                                    "queries": 256, "k": 5, "rows": rows})
-    plot_scale(rows, out / "fig9_scale.png")
-    write_text(out / "scale.txt", format_scale(rows))
+    write_scale(rows, paths, lay.experiments / "table5", figure="fig9_scale.png")
     return {"rows": len(rows)}
 
 

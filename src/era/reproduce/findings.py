@@ -66,6 +66,21 @@ def _fmt(x: float | None) -> str:
 Check = Callable[[Rows], tuple[bool | None, str]]
 
 
+def _get(r: Rows, block: str, labels: list[str], key: str) -> list[Any] | None:
+    """``key`` of each labelled row in ``block``; None if any row or value is missing."""
+    vals = [_v(r, block, lab, key) for lab in labels]
+    return None if any(v is None for v in vals) else vals
+
+
+def _each(items: Any, judge: Callable[[Any], tuple[bool, str] | None]) -> tuple[bool | None, str]:
+    """A finding that must hold for every item (block, fraction, ...): all verdicts and their texts,
+    or None if a row is missing for any."""
+    verdicts = [judge(i) for i in items]
+    if any(v is None for v in verdicts):
+        return None, "missing rows"
+    return all(ok for ok, _ in verdicts), "; ".join(text for _, text in verdicts)
+
+
 def _all(*vals: bool | None) -> bool | None:
     return None if any(v is None for v in vals) else all(vals)
 
@@ -88,59 +103,47 @@ def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Lay
         return check
 
     def lowest(key: str, a: str, others: list[str]) -> Check:
-        def check(r: Rows) -> tuple[bool | None, str]:
-            parts, oks = [], []
-            for b in blocks:
-                va = _v(r, b, a, key)
-                vs = [_v(r, b, o, key) for o in others]
-                if va is None or any(v is None for v in vs):
-                    return None, "missing rows"
-                oks.append(all(va <= v for v in vs))
-                parts.append(f"{b}: {a} {_fmt(va)}, others ≥ {_fmt(min(vs))}" if oks[-1] else
-                             f"{b}: {a} {_fmt(va)}, lowest other {_fmt(min(vs))} "
-                             f"({_name(others[vs.index(min(vs))], sel)})")
-            return all(oks), "; ".join(parts)
-        return check
+        def judge(r: Rows, b: str) -> tuple[bool, str] | None:
+            vals = _get(r, b, [a, *others], key)
+            if vals is None:
+                return None
+            va, vs = vals[0], vals[1:]
+            if all(va <= v for v in vs):
+                return True, f"{b}: {a} {_fmt(va)}, others ≥ {_fmt(min(vs))}"
+            return False, f"{b}: {a} {_fmt(va)}, lowest other {_fmt(min(vs))} ({_name(others[vs.index(min(vs))], sel)})"
+        return lambda r: _each(blocks, lambda b: judge(r, b))
 
     def vpf_goal(r: Rows) -> tuple[bool | None, str]:
         g = [_v(r, b, "vpf", "goal_reach_rate") for b in blocks]
         return _all(*[None if x is None else x == 1.0 for x in g]), ", ".join(f"{b} {_fmt(x)}" for b, x in zip(blocks, g))
 
     def ablation_cws(r: Rows) -> tuple[bool | None, str]:
-        oks, parts = [], []
-        for b in blocks:
-            s0, s1 = _v(r, b, sel, "success_rate"), _v(r, b, "era-nocws", "success_rate")
-            w0, w1 = _v(r, b, sel, "warning_rate"), _v(r, b, "era-nocws", "warning_rate")
-            if None in (s0, s1, w0, w1):
-                return None, "missing rows"
-            oks.append(s1 < s0 and w1 > w0)
-            parts.append(f"{b}: success {_fmt(s0)} → {_fmt(s1)}, warning {_fmt(w0)} → {_fmt(w1)} without CWS")
-        return all(oks), "; ".join(parts)
+        def judge(b: str) -> tuple[bool, str] | None:
+            succ, warn = _get(r, b, [sel, "era-nocws"], "success_rate"), _get(r, b, [sel, "era-nocws"], "warning_rate")
+            if succ is None or warn is None:
+                return None
+            (s0, s1), (w0, w1) = succ, warn
+            return s1 < s0 and w1 > w0, f"{b}: success {_fmt(s0)} → {_fmt(s1)}, warning {_fmt(w0)} → {_fmt(w1)} without CWS"
+        return _each(blocks, judge)
 
     def ablation_rphys(r: Rows) -> tuple[bool | None, str]:
-        oks, parts = [], []
-        for b in blocks:
-            diffs = []
-            for k in ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate"):
-                a, c = _v(r, b, sel, k), _v(r, b, "era-norphys", k)
-                if a is None or c is None:
-                    return None, "missing rows"
-                diffs.append(abs(a - c))
-            oks.append(max(diffs) < SAME)
-            parts.append(f"{b}: largest change {max(diffs):.4f}")
-        return all(oks), "; ".join(parts)
+        def judge(b: str) -> tuple[bool, str] | None:
+            pairs = [_get(r, b, [sel, "era-norphys"], k)
+                     for k in ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate")]
+            if any(p is None for p in pairs):
+                return None
+            change = max(abs(x - y) for x, y in pairs)
+            return change < SAME, f"{b}: largest change {change:.4f}"
+        return _each(blocks, judge)
 
     def early_gain(r: Rows) -> tuple[bool | None, str]:
         if sel == "era@ep0":
             return None, "no refined checkpoint"
-        oks, parts = [], []
-        for b in blocks:
-            a, c = _v(r, b, "era@ep0", "success_rate"), _v(r, b, sel, "success_rate")
-            if a is None or c is None:
-                return None, "missing rows"
-            oks.append(c > a)
-            parts.append(f"{b}: {_fmt(a)} → {_fmt(c)}")
-        return all(oks), "; ".join(parts)
+
+        def judge(b: str) -> tuple[bool, str] | None:
+            vals = _get(r, b, ["era@ep0", sel], "success_rate")
+            return None if vals is None else (vals[1] > vals[0], f"{b}: {_fmt(vals[0])} → {_fmt(vals[1])}")
+        return _each(blocks, judge)
 
     def saturation(r: Rows, later_labels: list[str]) -> tuple[bool | None, str]:
         if not later_labels:
@@ -152,29 +155,21 @@ def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Lay
         return all(v <= a for v in vs), f"deployed checkpoint {_fmt(a)}, best later one {_fmt(max(vs))}"
 
     def faster(a: str, others: list[str], slower: bool) -> Check:
-        def check(r: Rows) -> tuple[bool | None, str]:
-            oks, parts = [], []
-            for b in blocks:
-                ta = _v(r, b, a, "reaction_time_ms")
-                ts = [_v(r, b, o, "reaction_time_ms") for o in others]
-                if ta is None or any(t is None for t in ts):
-                    return None, "missing rows"
-                oks.append(all((ta > t) if slower else (ta < t) for t in ts))
-                parts.append(f"{b}: {_name(a, sel)} {_fmt(ta)} ms vs " +
-                             ", ".join(f"{o} {_fmt(t)}" for o, t in zip(others, ts)))
-            return all(oks), "; ".join(parts)
-        return check
+        def judge(r: Rows, b: str) -> tuple[bool, str] | None:
+            vals = _get(r, b, [a, *others], "reaction_time_ms")
+            if vals is None:
+                return None
+            ta, ts = vals[0], vals[1:]
+            return (all((ta > t) if slower else (ta < t) for t in ts),
+                    f"{b}: {_name(a, sel)} {_fmt(ta)} ms vs " + ", ".join(f"{o} {_fmt(t)}" for o, t in zip(others, ts)))
+        return lambda r: _each(blocks, lambda b: judge(r, b))
 
     def fractions(r: Rows) -> tuple[bool | None, str]:
-        oks, parts = [], []
-        for f in cfg.fractions:
-            for b in blocks:
-                e, c = _v(r, b, f"era-{pct(f)}", "success_rate"), _v(r, b, f"bc-{pct(f)}", "success_rate")
-                if e is None or c is None:
-                    return None, "missing rows"
-                oks.append(c > e)
-                parts.append(f"{pct(f)} {b}: BC {_fmt(c)} vs ERA {_fmt(e)}")
-        return all(oks), "; ".join(parts)
+        def judge(fb: tuple[float, str]) -> tuple[bool, str] | None:
+            f, b = fb
+            vals = _get(r, b, [f"era-{pct(f)}", f"bc-{pct(f)}"], "success_rate")
+            return None if vals is None else (vals[1] > vals[0], f"{pct(f)} {b}: BC {_fmt(vals[1])} vs ERA {_fmt(vals[0])}")
+        return _each([(f, b) for f in cfg.fractions for b in blocks], judge)
 
     def bank_grows(r: Rows, labels: list[str]) -> tuple[bool | None, str]:
         sizes = [_v(r, "medium", lab, "bank_size") for lab in labels]

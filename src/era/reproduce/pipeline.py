@@ -66,10 +66,6 @@ class Layout:
         return self.out / "models" / ("bc" if f == 1.0 else f"bc-{pct(f)}")
 
 
-def checkpoint_name(ep: int) -> str:
-    return f"ep{ep:03d}"
-
-
 # -- training tasks (module level: they travel to worker processes or Ray) ------------------------
 
 @dataclass(frozen=True)

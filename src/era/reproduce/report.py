@@ -12,12 +12,15 @@ import html
 from pathlib import Path
 from typing import Any
 
+from ..bench.latency import read_latency
+from ..bench.scale import read_scale
 from ..config import ReproduceConfig
 from ..io import file_sha256, read_json, write_json, write_text
+from ..refine import checkpoint_name
 from . import paper
 from .experiments import load_figures, load_table2, refinement_checkpoints, selected_label
 from .findings import Finding, evaluate_findings
-from .pipeline import Layout, checkpoint_name
+from .pipeline import Layout
 
 Block = tuple  # ("h1"|"h2"|"h3"|"p"|"pre"|"ul"|"table"|"img", ...)
 
@@ -93,7 +96,7 @@ def _latency_blocks(lay: Layout) -> list[Block]:
     path = lay.experiments / "table4" / "latency.json"
     if not path.exists():
         return []
-    rep = read_json(path, "era-latency", 1, "latency report")
+    rep = read_latency(path)
     res = rep["results"]
     f32, f16 = res.get("float32/batch1", {}), res.get("float16/batch1", {})
     body = [[stage.replace("_", " "), _f(f32.get(stage, {}).get("mean_ms")), _f(f32.get(stage, {}).get("p99_ms")),
@@ -117,7 +120,7 @@ def _scale_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
     path = lay.experiments / "table5" / "scale.json"
     if not path.exists():
         return []
-    rows = read_json(path, "era-scale", 1, "scalability report")["rows"]
+    rows = read_scale(path)["rows"]
     labels = list(dict.fromkeys(r["label"] for r in rows))
     backends = list(dict.fromkeys(r["backend"] for r in rows))
     head = ["Bank", "Entries", "Payload MB"] + [f"{b} mean / p95 ms, recall@5" for b in backends] + \

@@ -49,3 +49,31 @@ def test_each_result_is_reported_as_its_task_finishes():
         got = []
         out = parallel_map(abs, [-3, 1, -2], workers=workers, progress=False, on_done=lambda i, r: got.append((i, r)))
         assert out == [3, 1, 2] and sorted(got) == [(0, 3), (1, 1), (2, 2)]
+
+
+def _write_after_reading(task):
+    """Wait ``delay`` s, refuse to run if ``reads`` is missing, then write ``writes``."""
+    import time
+    from pathlib import Path
+
+    reads, writes, delay = task
+    time.sleep(delay)
+    if reads and not Path(reads).exists():
+        raise FileNotFoundError(reads)
+    Path(writes).write_text("done")
+    return writes
+
+
+def test_a_task_starts_only_after_the_tasks_it_needs(tmp_path):
+    a, b, c = (str(tmp_path / n) for n in "abc")
+    # c reads a; on two workers, b frees a worker long before a finishes
+    tasks = [(None, a, 0.6), (None, b, 0.0), (a, c, 0.0)]
+    finished = []
+    out = parallel_map(_write_after_reading, tasks, workers=2, progress=False, after=[(), (), (0,)],
+                       on_done=lambda i, r: finished.append(i))
+    assert out == [a, b, c] and finished.index(0) < finished.index(2)
+    assert parallel_map(_write_after_reading, tasks, workers=1, progress=False, after=[(), (), (0,)]) == [a, b, c]
+    with pytest.raises(InputError, match="earlier tasks"):
+        parallel_map(abs, [1, 2], progress=False, after=[(1,), ()])
+    with pytest.raises(InputError, match="2 entries for 3 tasks"):
+        parallel_map(abs, [1, 2, 3], progress=False, after=[(), ()])

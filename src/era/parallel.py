@@ -1,4 +1,4 @@
-"""Run independent tasks in worker processes or on a Ray cluster, in order, with a progress bar.
+"""Run tasks in worker processes or on a Ray cluster, with a progress bar; a task may wait for earlier ones.
 
 Every task is self-contained and seeded, and every worker runs with one BLAS / OpenMP thread
 (the in-process path too), so results do not depend on the backend, the number of workers or
@@ -11,8 +11,8 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Callable, Iterable, Iterator, TypeVar
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Callable, Iterable, Iterator, Sequence, TypeVar
 
 from tqdm import tqdm
 
@@ -90,7 +90,8 @@ def current_backend() -> str:
 
 def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, desc: str = "",
                  progress: bool = True, single_threaded: bool = True, start_method: str = "fork",
-                 on_done: Callable[[int, R], None] | None = None) -> list[R]:
+                 on_done: Callable[[int, R], None] | None = None,
+                 after: Sequence[Sequence[int]] | None = None) -> list[R]:
     """``[fn(t) for t in tasks]``, spread over processes or Ray workers; results keep the task order.
 
     ``fn`` and the tasks must be picklable (module-level functions, dataclasses). ``workers``
@@ -99,16 +100,19 @@ def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, des
     ``start_method="spawn"`` gives local workers a fresh interpreter (for tasks that use PyTorch
     after the parent has: forking a process whose OpenMP pool is running can hang the child).
     ``on_done(i, result)`` is called in this process as each task finishes, in finishing order
-    (e.g. to record a long run's finished parts before the slowest one ends).
+    (e.g. to record a long run's finished parts before the slowest one ends). ``after[i]`` lists
+    earlier tasks that must finish before task ``i`` starts (it reads what they write); tasks
+    start in list order as soon as what they need is done.
     """
     done = on_done or (lambda i, r: None)
     items = list(tasks)
+    needs = _check_after(after, len(items))
     bar = tqdm(total=len(items), desc=desc, unit="task", disable=not progress, dynamic_ncols=True)
     try:
         if _backend["name"] == "ray":
-            return _ray_map(fn, items, bar, single_threaded, done)
+            return _ray_map(fn, items, needs, bar, single_threaded, done)
         n = resolve_workers(workers, len(items))
-        if n == 1:
+        if n == 1:  # list order satisfies every ``after``
             out = []
             for i, t in enumerate(items):
                 out.append(_call_single_threaded(fn, t) if single_threaded else fn(t))
@@ -117,21 +121,53 @@ def parallel_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int = 0, des
             return out
         init = _single_threaded if single_threaded else None
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context(start_method), initializer=init) as pool:
-            futures = [pool.submit(fn, t) for t in items]
-            index = {f: i for i, f in enumerate(futures)}
-            for f in as_completed(futures):
-                done(index[f], f.result())
-                bar.update()
-            return [f.result() for f in futures]
+            return _run_when_ready(lambda i: pool.submit(fn, items[i]), needs, _wait_futures, bar, done)
     finally:
         bar.close()
+
+
+def _check_after(after: Sequence[Sequence[int]] | None, n: int) -> list[tuple[int, ...]]:
+    if after is None:
+        return [()] * n
+    if len(after) != n:
+        raise InputError(f"after: {len(after)} entries for {n} tasks")
+    for i, deps in enumerate(after):
+        if any(not 0 <= j < i for j in deps):
+            raise InputError(f"after[{i}]: {list(deps)}; a task can only wait for earlier tasks")
+    return [tuple(deps) for deps in after]
+
+
+def _run_when_ready(submit: Callable[[int], object], needs: list[tuple[int, ...]],
+                    wait_any: Callable[[list[object]], tuple[list[object], Callable[[object], R]]],
+                    bar: tqdm, done: Callable[[int, R], None]) -> list[R]:
+    """Submit each task once what it needs has finished; collect results as they come."""
+    results: dict[int, R] = {}
+    running: dict[object, int] = {}
+    waiting = list(range(len(needs)))
+    while waiting or running:
+        ready = [i for i in waiting if all(j in results for j in needs[i])]
+        waiting = [i for i in waiting if i not in ready]
+        for i in ready:
+            running[submit(i)] = i
+        finished, get = wait_any(list(running))
+        for handle in finished:
+            i = running.pop(handle)
+            results[i] = get(handle)
+            done(i, results[i])
+            bar.update()
+    return [results[i] for i in range(len(needs))]
+
+
+def _wait_futures(futures: list[Future]) -> tuple[list[Future], Callable[[Future], R]]:
+    finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+    return sorted(finished, key=futures.index), Future.result
 
 
 def _call(fn: Callable[[T], R], task: T) -> R:
     return fn(task)
 
 
-def _ray_map(fn: Callable[[T], R], items: list[T], bar: tqdm, single_threaded: bool,
+def _ray_map(fn: Callable[[T], R], items: list[T], needs: list[tuple[int, ...]], bar: tqdm, single_threaded: bool,
              done: Callable[[int, R], None]) -> list[R]:
     import ray
 
@@ -139,12 +175,9 @@ def _ray_map(fn: Callable[[T], R], items: list[T], bar: tqdm, single_threaded: b
         remote = ray.remote(num_cpus=1, max_retries=0)(_call_single_threaded)
     else:
         remote = ray.remote(num_cpus=min(2, os.cpu_count() or 1), max_retries=0)(_call)
-    refs = [remote.remote(fn, t) for t in items]
-    index = {ref: i for i, ref in enumerate(refs)}
-    pending = list(refs)
-    while pending:
-        finished, pending = ray.wait(pending, num_returns=1)
-        for ref in finished:
-            done(index[ref], ray.get(ref))
-        bar.update(len(finished))
-    return ray.get(refs)
+
+    def wait_any(refs: list) -> tuple[list, Callable]:
+        finished, _ = ray.wait(refs, num_returns=1)
+        return finished, ray.get
+
+    return _run_when_ready(lambda i: remote.remote(fn, items[i]), needs, wait_any, bar, done)

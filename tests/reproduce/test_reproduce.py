@@ -42,7 +42,10 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
                     "Table V", "Findings", "Wall time"):
         assert heading in md and heading in html
-    images = report_images(build_report(pipeline.Layout(out), cfg, {}))
+    spans = StageStore.open(out, cfg).timings()
+    assert set(spans) == set(TRAINING) | set(EXPERIMENTS) and all(end >= start for start, end in spans.values())
+    assert "wall time of the run" in md
+    images = report_images(build_report(pipeline.Layout(out), cfg, spans))
     assert len(images) >= 10 and all((out / p).is_file() and (out / p).stat().st_size > 1000 for p in images)
     assert all(p in md and p in html for p in images)
     rows = json.loads((out / "experiments" / "table2" / "results.json").read_text())["rows"]

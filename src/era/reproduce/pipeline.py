@@ -128,10 +128,13 @@ def _safe_training(task: TrainTask) -> dict[str, Any]:
         return {"ok": False, "error": f"{type(e).__name__}: {e}", "wall_s": time.perf_counter() - tic}
 
 
-def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress: bool) -> None:
-    """Run the unfinished runs of ``group`` (independent of each other) as parallel tasks: in a
-    local pool of fresh processes, one per core, or on Ray. Each run sets its own thread counts,
-    so where it runs does not change what it computes."""
+def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress: bool,
+                 needs: dict[str, tuple[str, ...]] | None = None) -> None:
+    """Run the unfinished runs of ``group`` as parallel tasks: in a local pool of fresh processes,
+    one per core, or on Ray. ``needs[name]`` names runs of the group that must finish before
+    ``name`` starts (it reads their models); the others are independent. Each run sets its own
+    thread counts, so where it runs does not change what it computes."""
+    needs = needs or {}
     todo = [(name, t) for name, t in group if not store.done(name)]
     store.skipped += [name for name, _ in group if store.done(name)]
     for _, t in todo:
@@ -144,6 +147,8 @@ def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress
         store.run(name, lambda: run_training(t))
         return
     print(f"[reproduce] training in parallel: {', '.join(n for n, _ in todo)}", flush=True)
+    position = {name: i for i, (name, _) in enumerate(todo)}
+    after = [tuple(position[n] for n in needs.get(name, ()) if n in position) for name, _ in todo]
     failed = []
 
     def record(i: int, outcome: dict[str, Any]) -> None:  # as each run ends, so a kill keeps the finished ones
@@ -154,7 +159,7 @@ def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress
             failed.append((name, outcome["error"]))
 
     parallel_map(_safe_training, [t for _, t in todo], progress=progress, single_threaded=False,
-                 desc="training runs", start_method="spawn", on_done=record)
+                 desc="training runs", start_method="spawn", on_done=record, after=after)
     if failed:  # the finished runs above are recorded; name the first that failed
         name, error = failed[0]
         store.run(name, lambda: _fail(error))
@@ -197,17 +202,8 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
         if not only:
             from .report import write_report
 
-            wall = _total_wall(store)
-            report = write_report(lay, cfg, store, wall_s=wall)
+            report = write_report(lay, cfg, store, spans=store.timings())
     return ReproduceResult(Path(out), store.ran, store.skipped, report, time.perf_counter() - tic)
-
-
-def _total_wall(store: StageStore) -> dict[str, float]:
-    walls = {}
-    for path in sorted((store.out / "stages").glob("*.json"), key=lambda p: p.stat().st_mtime_ns):  # run order
-        info = store.info(path.stem)
-        walls[info["stage"]] = float(info["wall_s"])
-    return walls
 
 
 def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[str], progress: bool) -> None:
@@ -237,11 +233,13 @@ def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[st
     if "baselines" in needs or "fractions" in needs:
         fr = (1.0, *cfg.fractions) if "fractions" in needs else (1.0,)
         group += [(lay.bc(f).name, TrainTask("bc", str(lay.bc(f)), cfg, data, fraction=f)) for f in fr]
-    _train_group(store, group, progress)
-    if "fractions" in needs:  # refinement of the subset models needs them pretrained
-        _train_group(store, [(f"refine-{pct(f)}", TrainTask("refine", str(lay.fraction_run(f)), cfg,
-                                                            str(lay.era0_fraction(f)), episodes=cfg.ablation_episodes))
-                             for f in cfg.fractions], progress)
+    after: dict[str, tuple[str, ...]] = {}
+    if "fractions" in needs:  # refining a subset model starts once it is pretrained
+        for f in cfg.fractions:
+            group.append((f"refine-{pct(f)}", TrainTask("refine", str(lay.fraction_run(f)), cfg,
+                                                        str(lay.era0_fraction(f)), episodes=cfg.ablation_episodes)))
+            after[f"refine-{pct(f)}"] = (f"pretrain-{pct(f)}",)
+    _train_group(store, group, progress, after)
     if "baselines" in needs:
         store.run("mpc-solver", _build_mpc)
 

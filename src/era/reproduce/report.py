@@ -153,16 +153,29 @@ def _validation_blocks(lay: Layout) -> list[Block]:
                   "belongs to its own latent scale, so compare explained variances."), *imgs]
 
 
-def _wall_blocks(wall: dict[str, float], cfg: ReproduceConfig) -> list[Block]:
-    body = [[name, f"{s:,.1f}"] for name, s in wall.items()]
-    total = sum(wall.values())
-    body.append(["**total**", f"{total:,.1f} ({total / 60:.1f} min)"])
+def elapsed_s(spans: dict[str, tuple[float, float]]) -> float:
+    """The time during which at least one stage was running: parallel runs count once, and the
+    pauses between an interrupted run and its resumption not at all."""
+    total, reach = 0.0, float("-inf")
+    for start, end in sorted(spans.values()):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
+def _wall_blocks(spans: dict[str, tuple[float, float]], cfg: ReproduceConfig) -> list[Block]:
+    body = [[name, f"{end - start:,.1f}"] for name, (start, end) in spans.items()]
+    busy, elapsed = sum(end - start for start, end in spans.values()), elapsed_s(spans)
+    body.append(["sum of the stages", f"{busy:,.1f} ({busy / 60:.1f} min)"])
+    body.append(["**wall time of the run**", f"**{elapsed:,.1f} ({elapsed / 60:.1f} min)**"])
     return [("table", ["Stage", "Wall time (s) on this machine"], body),
-            ("p", f"Profile {cfg.profile!r}. Stage times are those of the run that performed each stage "
-                  "(a resumed run keeps the times of the stages it skipped).")]
+            ("p", f"Profile {cfg.profile!r}. The training runs run in parallel, so their times overlap: the "
+                  "run's wall time counts each moment once (and not the pauses of an interrupted run). Stage "
+                  "times are those of the process that performed each stage.")]
 
 
-def build_report(lay: Layout, cfg: ReproduceConfig, wall_s: dict[str, float]) -> list[Block]:
+def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float, float]]) -> list[Block]:
     table = load_table2(lay)
     rows = table["rows"]
     fig_info = load_figures(lay)
@@ -196,7 +209,7 @@ def build_report(lay: Layout, cfg: ReproduceConfig, wall_s: dict[str, float]) ->
         ("img", "experiments/figures/fig8_quality.png", "Fig. 8"),
         ("h2", "Table IV: latency breakdown"), *_latency_blocks(lay),
         ("h2", "Table V and Fig. 9: knowledge-bank scalability"), *_scale_blocks(lay, cfg),
-        ("h2", "Wall time"), *_wall_blocks(wall_s, cfg),
+        ("h2", "Wall time"), *_wall_blocks(spans, cfg),
     ]
     return blocks
 
@@ -266,8 +279,9 @@ def report_images(blocks: list[Block]) -> list[str]:
     return [b[1] for b in blocks if b[0] == "img"]
 
 
-def write_report(lay: Layout, cfg: ReproduceConfig, store: Any, wall_s: dict[str, float]) -> Path:
-    blocks = build_report(lay, cfg, wall_s)
+def write_report(lay: Layout, cfg: ReproduceConfig, store: Any, spans: dict[str, tuple[float, float]]) -> Path:
+    """Write ``report.md``, ``report.html`` and ``report.json``; ``spans`` are the stages' (start, end)."""
+    blocks = build_report(lay, cfg, spans)
     missing = [p for p in report_images(blocks) if not (lay.out / p).is_file()]
     if missing:
         raise FileNotFoundError(f"report: figures missing: {missing}")

@@ -90,6 +90,16 @@ class StageStore:
         not match its hash is refused (delete it to run the stage again)."""
         return read_json(self._marker(name), STAGE_FORMAT, VERSION, f"stage marker of {name!r}")
 
+    def timings(self) -> dict[str, tuple[float, float]]:
+        """Every finished stage's (start, end) in Unix seconds, in the order they finished. The end
+        is the marker's ``finished_at`` (its file time for markers written before that field)."""
+        spans = {}
+        for path in (self.out / "stages").glob("*.json"):
+            info = self.info(path.stem)
+            end = float(info.get("finished_at", path.stat().st_mtime))
+            spans[info["stage"]] = (end - float(info["wall_s"]), end)
+        return dict(sorted(spans.items(), key=lambda kv: kv[1][1]))
+
     def run(self, name: str, fn: Callable[[], dict[str, Any] | None], wall_s: float | None = None) -> dict[str, Any]:
         """Run stage ``name`` unless it is done; returns its recorded info. ``wall_s`` records the
         time of work done elsewhere (a parallel task) instead of the time ``fn`` takes."""
@@ -105,7 +115,7 @@ class StageStore:
                              f"(finished stages are kept in {self.out}/stages)") from e
         info = {"format": STAGE_FORMAT, "version": VERSION, "stage": name, "fingerprint": fingerprint(self.config),
                 "wall_s": time.perf_counter() - tic if wall_s is None else wall_s,
-                "result": result}
+                "finished_at": time.time(), "result": result}
         write_json(self._marker(name), info)
         self.ran.append(name)
         print(f"[reproduce] stage {name} done in {info['wall_s']:.1f} s", flush=True)

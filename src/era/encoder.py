@@ -111,7 +111,9 @@ def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.
         return np.zeros((B, p.latent_dim), dtype=dtype)
     if B < COMPACT_FROM:
         pooled = np.einsum("bkh,bk->bh", _phi(p, events), mask.astype(dtype))
-        return _rho(p, pooled) - p.rho_of_empty
+        z = _rho(p, pooled) - p.rho_of_empty
+        z[~mask.any(axis=1)] = 0.0  # exactly: a B-row product need not round like the 1-row ρ(0)
+        return z
     mask = mask.astype(bool, copy=False)
     counts = mask.sum(axis=1)
     z = np.zeros((B, p.latent_dim), dtype=dtype)

@@ -81,8 +81,20 @@ class TrainTask:
     episodes: int = 0
 
 
+#: BLAS threads of every training run, wherever it runs: float results depend on the count, so it
+#: is fixed (in-process, pool workers and Ray workers would otherwise each pick their own).
+TRAINING_BLAS_THREADS = 2
+
+
 def run_training(task: TrainTask) -> dict[str, Any]:
     """Run one training task into ``task.out``; a summary for the stage marker."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(TRAINING_BLAS_THREADS, user_api="blas"):
+        return _run_training(task)
+
+
+def _run_training(task: TrainTask) -> dict[str, Any]:
     from .. import checkpoint, dataset
 
     cfg, out = task.cfg, Path(task.out)

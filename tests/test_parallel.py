@@ -72,7 +72,9 @@ def test_a_task_starts_only_after_the_tasks_it_needs(tmp_path):
     out = parallel_map(_write_after_reading, tasks, workers=2, progress=False, after=[(), (), (0,)],
                        on_done=lambda i, r: finished.append(i))
     assert out == [a, b, c] and finished.index(0) < finished.index(2)
-    assert parallel_map(_write_after_reading, tasks, workers=1, progress=False, after=[(), (), (0,)]) == [a, b, c]
+    a1, b1, c1 = (str(tmp_path / f"{n}1") for n in "abc")  # fresh files: c1 must find a1 written by then
+    in_order = [(None, a1, 0.0), (None, b1, 0.0), (a1, c1, 0.0)]
+    assert parallel_map(_write_after_reading, in_order, workers=1, progress=False, after=[(), (), (0,)]) == [a1, b1, c1]
     with pytest.raises(InputError, match="earlier tasks"):
         parallel_map(abs, [1, 2], progress=False, after=[(1,), ()])
     with pytest.raises(InputError, match="2 entries for 3 tasks"):

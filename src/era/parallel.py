@@ -145,10 +145,13 @@ def _run_when_ready(submit: Callable[[int], object], needs: list[tuple[int, ...]
     running: dict[object, int] = {}
     waiting = list(range(len(needs)))
     while waiting or running:
-        ready = [i for i in waiting if all(j in results for j in needs[i])]
-        waiting = [i for i in waiting if i not in ready]
-        for i in ready:
-            running[submit(i)] = i
+        still = []
+        for i in waiting:
+            if all(j in results for j in needs[i]):
+                running[submit(i)] = i
+            else:
+                still.append(i)
+        waiting = still
         finished, get = wait_any(list(running))
         for handle in finished:
             i = running.pop(handle)

@@ -22,11 +22,11 @@ def private_cache(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def tiny_dataset():
-    """Four expert episodes: enough to train and hold out."""
+    """Four expert episodes of the paper's set: enough to train and hold out."""
     from era import dataset
     from era.config import DatasetConfig
 
-    return dataset.generate(DatasetConfig(episodes=4, seed=2), workers=1, progress=False)
+    return dataset.generate(DatasetConfig.paper(episodes=4, seed=2), workers=1, progress=False)
 
 
 TINY_PRETRAIN = dict(epochs=2, hidden=32, latent_dim=16, batch_size=128)
@@ -71,3 +71,35 @@ def controller_options(tiny_checkpoint, tiny_models):
         return opts
 
     return options
+
+
+CHROMIUM = "/usr/bin/chromium"
+BROWSER_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """The system Chromium for the browser tests (driven by playwright, which cannot download
+    its own browser here). Where it is missing and we are root, Debian's ``chromium`` is
+    installed (``apt-get``, about a minute, once); only where no browser can be had do the
+    browser tests skip, saying why."""
+    import os
+    import shutil
+    import subprocess
+
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        pytest.skip("playwright is not installed: pip install -e '.[test]'")
+    path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
+    if path is None:
+        if os.geteuid() != 0 or shutil.which("apt-get") is None:
+            pytest.skip(f"no Chromium at {CHROMIUM}, and no root apt-get to install it")
+        print("\ninstalling Debian's chromium for the browser tests (about a minute) ...", flush=True)
+        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+        r = subprocess.run("apt-get update -qq && apt-get install -y -qq chromium", shell=True, env=env,
+                           capture_output=True, text=True, timeout=1200)
+        path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
+        if r.returncode or path is None:
+            pytest.skip(f"could not install chromium (apt-get exit {r.returncode}): {r.stderr.strip()[-300:]}")
+    return path

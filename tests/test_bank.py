@@ -75,7 +75,7 @@ def test_round_trip_and_provenance(tmp_path):
     bank.save(tmp_path / "bank.npz")
     back = KnowledgeBank.load(tmp_path / "bank.npz", "faiss-flat")
     np.testing.assert_array_equal(back.z, bank.z)
-    assert back.provenance(50).source == "online" and back.provenance(50).episode == 7
+    assert back.provenance(50).source == "online-self" and back.provenance(50).episode == 7
     assert back.payload_bytes == 51 * (16 + 3 + 1) * 4
     with pytest.raises(DataFormatError, match="dimension"):
         KnowledgeBank.load(tmp_path / "bank.npz", dim=128)

@@ -107,6 +107,22 @@ def test_mpc_steers_around_a_static_sphere_on_the_straight_path():
     assert ctrl.stats()["failures"] == 0
 
 
+def test_mpc_keeps_above_the_ground_and_below_a_ceiling():
+    from era.controllers.mpc import MPCController
+
+    ctrl = MPCController()
+    # a goal under the ground pulls it down: the ground constraint holds it up (centre >= r + margin)
+    rec = run_episode(World(WorldConfig(), 1, None), ctrl, 0, 300, start=np.array([0.0, 0, 1.5]),
+                      goal=np.array([30.0, 0, -3.0]))
+    z = rec.positions[:, 2]
+    assert (z - 0.25 > 0).all() and z[-100:].min() > 0.4 and z[-1] < 1.0  # pressed against its bound, not through
+    rec = run_episode(World(WorldConfig(ceiling=4.0), 1, None), ctrl, 0, 300, start=np.array([0.0, 0, 1.5]),
+                      goal=np.array([30.0, 0, 9.0]))
+    z = rec.positions[:, 2]
+    assert (z + 0.25 < 4.0).all() and z[-1] > 3.0
+    assert ctrl.stats()["failures"] == 0
+
+
 def test_mpc_solver_is_cached_and_reused_by_another_process():
     from era.controllers.mpc import MPCController
 

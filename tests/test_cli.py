@@ -27,7 +27,7 @@ def test_dataset_and_bench_commands(tmp_path):
     assert main(["bench", "--methods", "vpf", "--blocks", "medium", "--episodes", "1", "--max-steps", "100",
                  "--out", str(out), "--quiet", "--workers", "1"]) == 0
     rows = json.loads((out / "results.json").read_text())["rows"]
-    assert rows[0]["method"] == "vpf" and rows[0]["difficulty"] == "medium"
+    assert rows[0]["method"] == "vpf" and rows[0]["block"] == "medium"
     assert (out / "results.csv").is_file() and (out / "results.png").is_file()
 
 
@@ -70,7 +70,7 @@ def test_pretrain_bench_and_explain_an_era_checkpoint(tmp_path, tiny_dataset):
                  "--episodes", "1", "--max-steps", "80", "--out", str(out), "--quiet", "--workers", "1"]) == 0
     rows = json.loads((out / "results.json").read_text())["rows"]
     era_row = rows[0]
-    assert era_row["method"] == "era" and era_row["episodes"] == 0 and era_row["bank_size"] > 0
+    assert era_row["method"] == "era" and era_row["refinement_episodes"] == 0 and era_row["bank_size"] > 0
     assert 0 <= era_row["filter_rejection_rate"] <= 1 and rows[2]["filter_rejection_rate"] is None
     exp = tmp_path / "explain"
     assert main(["explain", "--checkpoint", str(ckpt), "--out", str(exp), "--max-steps", "80"]) == 0
@@ -87,16 +87,17 @@ def test_bad_checkpoint_is_one_line(tmp_path):
 def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     path = str(tiny_checkpoint[0])
     assert main(["latency", "--checkpoint", path, "--out", str(tmp_path / "lat"), "--batch", "1,4",
-                 "--backend", "hnsw"]) == 0
+                 "--index", "hnsw"]) == 0
     rep = json.loads((tmp_path / "lat" / "latency.json").read_text())
-    assert set(rep["results"]) == {"float32/batch1", "float16/batch1", "float32/batch4", "float16/batch4"}
+    assert set(rep["results"]) == {"float32/batch1", "float32/batch4"}
     stages = rep["results"]["float32/batch1"]
-    assert set(stages) == {"encoder", "knowledge_bank", "stabilizer", "action_fusion", "end_to_end"}
+    assert set(stages) >= {"validation", "encoder", "knowledge_bank", "stabilizer", "action_fusion", "glue",
+                           "instrumented_total", "end_to_end"}
     assert all(0 < s["p50_ms"] <= s["p99_ms"] for s in stages.values())
     assert rep["footprint"]["parameters_mb"] > 0 and rep["threads"] == 1
-    assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "3000",
-                 "--backends", "exact,hnsw", "--quiet"]) == 0
+    assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "5000",
+                 "--index", "exact,hnsw", "--quiet"]) == 0  # a synthetic bank larger than the tiny one
     rows = json.loads((tmp_path / "scale" / "scale.json").read_text())["rows"]
-    assert [r["bank_size"] for r in rows][-1] == 3000 and {r["backend"] for r in rows} == {"exact", "hnsw"}
+    assert [r["bank_size"] for r in rows][-1] == 5000 and {r["backend"] for r in rows} == {"exact", "hnsw"}
     assert all(0 <= r["recall_at_5"] <= 1 and r["mean_ms"] > 0 for r in rows)
     assert (tmp_path / "scale" / "scale.png").is_file()

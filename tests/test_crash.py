@@ -45,9 +45,11 @@ def test_killed_dataset_leaves_nothing_half_written_and_a_rerun_matches(tmp_path
     for i in range(3):
         out = tmp_path / f"killed{i}.npz"
         kill_after(start(*args, "--out", str(out)), rng.uniform(0.5, 4.0))
+        force = []
         if out.exists():  # it appears only by an atomic rename at the very end: whole or not at all
             np.testing.assert_array_equal(dataset.load(out).action, expected.action)
-        run(*args, "--out", str(out))
+            force = ["--force"]  # the killed run had finished its file: replacing it takes --force
+        run(*args, "--out", str(out), *force)
         got = dataset.load(out)
         np.testing.assert_array_equal(got.action, expected.action)
         np.testing.assert_array_equal(got.events, expected.events)

@@ -10,7 +10,7 @@ import pytest
 from era import dataset
 from era.cli import main
 
-TIMING = {"reaction_time_ms", "wall_s", "decision_ms_p50", "decision_ms_p99", "elapsed_s", "rss_mb", "log_mb"}
+TIMING = {"reaction_time_ms", "wall_s", "decision_ms_p50", "decision_ms_p99", "elapsed_s", "rss_mb", "log_mb", "load_1min"}
 
 
 def twice(tmp_path, name, args):
@@ -100,7 +100,7 @@ def test_validate_and_explain(ckpts, tmp_path):
 
 
 def test_scale_and_latency_agree_on_everything_but_time(ckpts, tmp_path):
-    outs = twice(tmp_path, "scale", ["scale", "--checkpoint", str(ckpts[0]), "--sizes", "3000", "--backends",
+    outs = twice(tmp_path, "scale", ["scale", "--checkpoint", str(ckpts[0]), "--sizes", "3000", "--index",
                                      "exact,hnsw", "--quiet"])
     rows = [json.loads((o / "scale.json").read_text())["rows"] for o in outs]
     keep = ("label", "bank_size", "payload_mb", "backend", "recall_at_5")

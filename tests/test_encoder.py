@@ -23,12 +23,10 @@ def test_permutation_invariance_and_padding(tiny_checkpoint):
 
 
 def test_large_batches_encode_like_single_lists(tiny_checkpoint):
-    """Batches from COMPACT_FROM lists on skip the padding; each row must match its own encoding."""
-    from era.encoder import COMPACT_FROM
-
+    """Batches skip the padding; each row must match its own encoding."""
     _, ckpt, _ = tiny_checkpoint
     rng = np.random.default_rng(1)
-    B, K = 2 * COMPACT_FROM, 7
+    B, K = 16, 7
     events = rng.normal(size=(B, K, 13))
     mask = rng.random((B, K)) < 0.5
     mask[3] = False  # an empty list inside the batch

@@ -32,7 +32,7 @@ def busy_state(seed=0, batch=3):
 def test_event_vector_layout():
     s = busy_state()
     obs = observe(s, EventConfig())
-    b, k = np.argwhere(obs.mask)[0]
+    b, k = np.argwhere(obs.intruder_mask)[0]  # the first intruder event (the ground's is checked below)
     e = obs.events[b, k]
     rel = s.intr_pos[b] - s.ego_pos[b]
     m = int(np.argmin(np.abs(np.linalg.norm(rel, axis=1) - np.linalg.norm(e[REL_POS]))))
@@ -60,7 +60,7 @@ def test_events_are_invariant_to_intruder_order():
 
 def test_empty_event_list_is_legal():
     world = World(WorldConfig(), 2, None)
-    world.reset(np.random.default_rng(0))
+    world.reset(np.random.default_rng(0), start=[0, 0, 6])  # no intruder, and the ground out of range
     obs = observe(world.state)
     assert obs.events.shape == (2, 0, 13) and obs.mask.shape == (2, 0)
     assert obs.counts.tolist() == [0, 0]
@@ -71,8 +71,8 @@ def test_empty_event_list_is_legal():
 
 def test_semantic_trigger_sees_a_fast_intruder_beyond_the_sensing_radius():
     world = World(WorldConfig(), 1, None)
-    world.reset(np.random.default_rng(0), start=[0, 0, 0], goal=[50, 0, 0])
-    world.spawn(np.zeros(2, int), np.arange(2), np.array([[9.0, 0, 0], [9.0, 6.0, 0]]),
+    world.reset(np.random.default_rng(0), start=[0, 0, 6], goal=[50, 0, 6])  # above the ground's 5 m trigger
+    world.spawn(np.zeros(2, int), np.arange(2), np.array([[9.0, 0, 6], [9.0, 6.0, 6]]),
                 np.array([[-8.0, 0, 0], [0, 0, 0]]), np.zeros(2, np.int8))
     assert observe(world.state, EventConfig()).mask.sum() == 0
     obs = observe(world.state, EventConfig(semantic_trigger="closing"))
@@ -109,3 +109,67 @@ def test_malformed_ego_terms_are_refused():
         make_observation(np.zeros((1, 0, 13)), np.zeros((1, 0), bool), np.zeros((1, 3)), [[np.inf, 0, 0]])
     with pytest.raises(InputError, match="ego_velocity"):
         make_observation(np.zeros((2, 0, 13)), np.zeros((2, 0), bool), np.zeros((1, 3)), np.zeros((2, 3)))
+
+
+def test_the_ground_is_an_event_straight_below_exactly_within_the_sensing_radius():
+    from era.config import GROUND
+
+    world = World(WorldConfig(), 5, None)
+    z = np.array([0.5, 4.99, 5.0, 7.0, -1.0])
+    world.reset(np.random.default_rng(0), start=np.stack([np.zeros(5), np.zeros(5), z], 1), goal=[30, 5, 4])
+    v = np.array([[1.0, 2.0, -0.5]] * 5)
+    world.state.ego_vel[:] = v
+    obs = observe(world.state, EventConfig())
+    assert obs.mask.sum(axis=1).tolist() == [1, 1, 0, 0, 1]  # altitude below 5 m (through the ground too)
+    for b in (0, 1, 4):
+        e = obs.events[b, 0]
+        assert e[TYPE] == GROUND
+        np.testing.assert_allclose(e[REL_POS], [0, 0, -z[b]])  # the nearest ground point
+        np.testing.assert_allclose(e[REL_VEL], -v[b])  # the ground is at rest
+        np.testing.assert_allclose(e[EGO_VEL], v[b])
+        np.testing.assert_allclose(e[GOAL], [30, 5, 4 - z[b]])
+    assert obs.intruder_mask.sum() == 0
+    small = observe(world.state, EventConfig(sensing_radius=2.0))
+    assert small.mask.sum(axis=1).tolist() == [1, 0, 0, 0, 1]
+    none = World(WorldConfig(ground=False), 1, None)
+    none.reset(np.random.default_rng(0), start=[0, 0, 0.5])
+    assert observe(none.state).mask.shape == (1, 0)
+
+
+def test_a_ceiling_is_an_event_straight_above_and_planes_sort_with_intruders():
+    from era.config import CEILING, GROUND
+
+    world = World(WorldConfig(ceiling=6.0), 1, None)
+    world.reset(np.random.default_rng(0), start=[0, 0, 2.0], goal=[30, 0, 2])
+    world.spawn(np.zeros(2, int), np.arange(2), np.array([[1.5, 0, 2.0], [0, 3.0, 2.0]]), np.zeros((2, 3)),
+                np.array([0, 1], np.int8))
+    obs = observe(world.state)
+    assert obs.events[0, :, TYPE].tolist() == [0, GROUND, 1, CEILING]  # nearest first: 1.5, 2, 3, 4 m
+    np.testing.assert_allclose(obs.events[0, 3, REL_POS], [0, 0, 4.0])
+    assert obs.intruder_mask.tolist() == [[True, False, True, False]]
+    flat = fixed_width(obs, 2)
+    assert flat[0, 0] == 0 and flat[0, 13] == GROUND  # the fixed-width layout keeps the nearest, planes too
+
+
+def test_kinematic_successor_keeps_the_ground_below_the_ego():
+    from era.events import kinematic_successor
+
+    world = World(WorldConfig(), 2, None)
+    world.reset(np.random.default_rng(0), start=np.array([[0, 0, 1.0], [0, 0, 4.98]]), goal=[30, 5, 4])
+    world.state.ego_vel[:] = [[2.0, 1.0, -1.0], [0.0, 0.0, 1.0]]
+    obs = observe(world.state)
+    cmd = np.array([[3.0, 1.0, -2.0], [0.0, 0.0, 1.0]])
+    predicted = kinematic_successor(obs, cmd, 0.05, 10.0, 5.0)
+    world.step(cmd)
+    actual = observe(world.state)
+    assert predicted.mask.tolist() == [[True], [False]]  # the second climbs out of range
+    np.testing.assert_allclose(predicted.events[0, 0], actual.events[0, 0], atol=1e-12)  # exact: the ground is at rest
+
+
+def test_plane_type_codes_are_valid_and_others_are_not():
+    ev = np.zeros((1, 2, 13))
+    ev[0, 0, 0], ev[0, 1, 0] = 3, 4
+    assert make_observation(ev, np.ones((1, 2), bool), np.zeros((1, 3)), np.zeros((1, 3))).counts.tolist() == [2]
+    ev[0, 1, 0] = 5
+    with pytest.raises(InputError, match="type code"):
+        make_observation(ev, np.ones((1, 2), bool), np.zeros((1, 3)), np.zeros((1, 3)))

@@ -55,13 +55,55 @@ def test_incremental_updates_match_a_rebuilt_index(backend):
     np.testing.assert_array_equal(grown.search(q, 5)[1], bank_of(z).search(q, 5)[1])
 
 
-def test_auto_switches_from_exact_to_hnsw_at_the_threshold():
+def test_auto_measures_from_the_threshold_and_picks_an_index_at_the_recall_floor():
+    from era.index_choice import LADDERS, RECALL_FLOOR
+
     z = clustered(120)
     b = bank_of(z[:99], "auto", replace(EXHAUSTIVE, auto_threshold=100))
-    assert b.backend == "exact"
+    assert b.backend == "exact" and b.auto_choice is None  # below the threshold: nothing measured
     b.add(z[99:], np.ones((21, 3)), z[99:], SOURCE_ONLINE)
-    assert b.backend == "hnsw"
+    choice, m = b.auto_choice, b.auto_measurement
+    assert choice["backend"] == b.backend and choice["size"] == 120 and choice["recall_at_5"] >= RECALL_FLOOR
+    assert set(m) >= {"exact", "hnsw"} and all(v["p50_ms"] > 0 for v in m.values() if "p50_ms" in v)
+    if b.backend != "exact":
+        field, ladder = LADDERS[b.backend]
+        assert choice["setting"] == field and choice["value"] in ladder
+        assert getattr(b.index_config, field) == choice["value"]
     np.testing.assert_array_equal(b.search(z[:10], 5)[1], bank_of(z).search(z[:10], 5)[1])
+    b.add(z[:100], np.ones((100, 3)), z[:100], SOURCE_ONLINE)  # not yet doubled: no new measurement
+    assert b.auto_choice == choice
+
+
+def test_recall_counts_an_entry_as_near_as_the_kth_as_found():
+    from era.bank import recall_at_k
+
+    z = np.repeat(clustered(50), 2, axis=0)  # every latent twice: the order among equals is arbitrary
+    q = z[::2] + 1e-3
+    exact_d, exact_i = bank_of(z).search(q, 1)
+    swapped = exact_i ^ 1  # the other copy of each nearest entry
+    assert recall_at_k(swapped, q, z, exact_d) == 1.0
+    assert recall_at_k(np.full_like(exact_i, -1), q, z, exact_d) == 0.0
+
+
+def test_an_auto_choice_is_cached_in_the_checkpoint(tiny_checkpoint, tmp_path, monkeypatch):
+    from dataclasses import replace as dc_replace
+
+    import era.index_choice
+
+    _, ckpt, _ = tiny_checkpoint
+    cfg = replace(ckpt.era, backend="auto", index=replace(ckpt.era.index, auto_threshold=100))
+    bank = ckpt.bank.with_backend("auto", cfg.index)
+    assert bank.auto_choice is not None
+    checkpoint.save(dc_replace(ckpt, bank=bank, era=cfg), tmp_path / "ck")
+
+    def refuse(_):
+        raise AssertionError("a cached choice must not be measured again")
+
+    monkeypatch.setattr(era.index_choice, "choose_index", refuse)
+    back = checkpoint.load(tmp_path / "ck")
+    assert back.bank.backend == bank.backend and back.bank.auto_choice == bank.auto_choice
+    q = bank.z[:20] + 1e-3
+    np.testing.assert_array_equal(back.bank.search(q, 5)[1], bank.search(q, 5)[1])
 
 
 def test_indexes_persist_with_the_checkpoint_and_compressed_codes_round_trip(tiny_checkpoint, tmp_path):

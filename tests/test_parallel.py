@@ -79,3 +79,12 @@ def test_a_task_starts_only_after_the_tasks_it_needs(tmp_path):
         parallel_map(abs, [1, 2], progress=False, after=[(1,), ()])
     with pytest.raises(InputError, match="2 entries for 3 tasks"):
         parallel_map(abs, [1, 2, 3], progress=False, after=[(), ()])
+
+
+def test_derived_seeds_depend_on_every_byte_of_a_key():
+    from era.seeding import derive_seed
+
+    assert derive_seed(0, "era@ep0") != derive_seed(0, "era@ep100")
+    assert derive_seed(0, "dataset/medium", 3) != derive_seed(0, "dataset/extreme", 3)
+    assert derive_seed(0, "fork", 1) != derive_seed(0, "fork-dense", 1)
+    assert derive_seed(5, "medium", 2) == derive_seed(5, "medium", 2)

@@ -1,4 +1,5 @@
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -40,6 +41,7 @@ def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint
     ctrl.reset(0, obs.batch_size)
     cmd, traces = ctrl.act_with_trace(obs)
     assert np.isfinite(cmd).all() and np.all(np.linalg.norm(cmd, axis=1) <= ckpt.era.v_max + 1e-9)
+    retrieved = decide(ckpt, replace(ckpt.era, confidence_fallback=False), obs)
     for b, t in enumerate(traces):
         assert t["engaged"] and len(t["candidates"]) == ckpt.era.k
         w = [c["weight"] for c in t["candidates"]]
@@ -48,10 +50,19 @@ def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint
         assert d == sorted(d)
         for c in t["candidates"]:
             assert c["source"] == "expert" and c["accepted"] == (c["delta_v"] < 0 or t["fallback"])
+            assert not c["gated"]  # ERA-0: every reliability is 1
             np.testing.assert_allclose(c["action"], ckpt.bank.action[c["index"]])
         acc = [c for c in t["candidates"] if c["accepted"] and c["cluster"] == t["chosen_cluster"]]
         fused = sum(np.array(c["action"]) * c["weight"] for c in acc) / sum(c["weight"] for c in acc)
-        np.testing.assert_allclose(t["residual"], fused, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(retrieved.residual[b], fused, rtol=1e-5, atol=1e-6)
+        assert 0.0 <= t["confidence"] <= 1.0
+        if t["fallback_reason"] is None:  # the retrieved action flies
+            assert t["confidence"] >= ckpt.calibration.threshold and t["fallback_command"] is None
+            np.testing.assert_allclose(t["residual"], fused, rtol=1e-5, atol=1e-6)
+            assert sum(c["used_weight"] for c in t["candidates"]) == pytest.approx(1.0)
+        else:  # the coverage fallback flies instead, and says so
+            assert t["fallback_reason"] == "low-confidence" and t["confidence"] < ckpt.calibration.threshold
+            assert t["fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
         np.testing.assert_allclose(t["command"], cmd[b])
     json.dumps(traces)  # traces are plain JSON
 
@@ -131,3 +142,7 @@ def test_pretraining_is_reproducible(tiny_dataset):
     r = ra.report
     assert r["bank_size"] == int((tiny_dataset.counts > 0).sum()) and r["psi_max_singular_value"] <= 0.99 + 1e-6
     assert -1 <= r["heldout_latent_dphys_pearson"] <= 1
+    # the confidence calibration is made with the bank, seeded
+    np.testing.assert_array_equal(a.calibration.nn_distances, b.calibration.nn_distances)
+    assert a.calibration.threshold == b.calibration.threshold == r["confidence_calibration"]["threshold"]
+    assert a.calibration.bank_size == len(a.bank)

@@ -46,7 +46,7 @@ def test_batched_rows_are_independent():
 
 
 def test_single_decisions_and_batches_fuse_alike():
-    """Small batches take a plain-Python path; it must agree with the vectorised one."""
+    """A batch fuses row by row: each row alone must give what it gives inside the batch."""
     rng = np.random.default_rng(3)
     B, k = 64, 5
     actions = rng.normal(size=(B, k, 3)) * rng.choice([0.0, 1.0], size=(B, k, 1), p=[0.1, 0.9])

@@ -7,6 +7,9 @@ Layout::
     CKPT/bank.npz             the knowledge bank
     CKPT/dynamics.npz         Ψ, Γ
     CKPT/config.json          the ERA and pretraining configs
+    CKPT/scenes.npz           the event list behind every expert entry (era.scenes; optional)
+    CKPT/confidence.npz       the bank's confidence calibration (era.confidence; optional: older
+                              checkpoints have none, and their decisions carry no confidence)
 
 The directory is written under a temporary name and renamed into place.
 """
@@ -16,24 +19,27 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from . import __version__
-from .bank import KnowledgeBank
-from .config import ERAConfig, PretrainConfig, from_dict, to_dict
+from .bank import KnowledgeBank, read_index_file
+from .config import ERAConfig, IndexConfig, PretrainConfig, from_dict, to_dict
 from .dynamics import LatentDynamics
 from .encoder import EncoderParams
 from .errors import ConfigError, DataFormatError, InputError
-from .io import file_sha256, load_arrays, read_manifest, save_arrays, write_json
+from .io import file_sha256, load_arrays, make_temp_dir, read_manifest, save_arrays, write_json
+from .outputs import check_output
 
 FORMAT = "era-checkpoint"
 VERSION = 2  # 2: the manifest carries the hash of its own content
 FILES = ("encoder.safetensors", "bank.npz", "dynamics.npz", "config.json")
+#: ``auto_threshold`` stored by checkpoints of the fixed switch (exact below it, HNSW above); read
+#: as today's default, from which ``auto`` measures (era.index_choice)
+LEGACY_AUTO_THRESHOLD = 50000
 INDEX_FILE = "index.npz"  # present when the bank uses a FAISS index
 
 
@@ -49,20 +55,26 @@ class Checkpoint:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     meta: dict[str, Any] = field(default_factory=dict)
     """Provenance: e.g. refinement episodes, data set, training report."""
+    scenes: Any = field(default=None, repr=False, compare=False)
+    """The stored scenes of the bank's entries (an :class:`era.scenes.SceneStore`, read lazily;
+    written as ``scenes.npz`` when it has any)."""
+    calibration: Any = field(default=None, repr=False, compare=False)
+    """The bank's confidence calibration (an :class:`era.confidence.Calibration`; None: none, so no
+    confidence and no coverage fallback). Recomputed on save when the bank, Ψ, Γ or τ changed."""
 
 
 def save(ckpt: Checkpoint, out: str | os.PathLike,
          extras: dict[str, Callable[[Path], Any]] | None = None) -> Path:
-    """Write ``ckpt`` as a directory, atomically replacing any previous one at ``out``.
+    """Write ``ckpt`` as a directory, atomically replacing any previous checkpoint at ``out``
+    (anything else there is refused: see :func:`era.outputs.check_output`).
 
     ``extras`` maps further file names to writers ``write(path)``; they are hashed in the
     manifest and verified on load like the rest (e.g. refinement state).
     """
     from safetensors.numpy import save_file
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    out = check_output(out, "pretrain", force=True, flag="checkpoint folder")
+    tmp = make_temp_dir(out)
     try:
         save_file(ckpt.encoder.as_dict(), str(tmp / "encoder.safetensors"),
                   # one key: safetensors writes a metadata map in arbitrary order, and the file's
@@ -72,6 +84,15 @@ def save(ckpt: Checkpoint, out: str | os.PathLike,
         save_arrays(tmp / "dynamics.npz", "latent-dynamics", 1, {"psi": ckpt.dynamics.psi, "gamma": ckpt.dynamics.gamma})
         write_json(tmp / "config.json", {"era": to_dict(ckpt.era), "pretrain": to_dict(ckpt.pretrain), "meta": ckpt.meta})
         extras = dict(extras or {})
+        if ckpt.calibration is not None:
+            from .confidence import CAL_FILE, refreshed
+
+            ckpt.calibration = refreshed(ckpt.calibration, ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era)
+            extras.setdefault(CAL_FILE, ckpt.calibration.save)
+        if ckpt.scenes is not None and ckpt.scenes.has_file:
+            from .scenes import SCENES_FILE
+
+            extras.setdefault(SCENES_FILE, ckpt.scenes.save)
         if ckpt.bank.save_index(tmp / INDEX_FILE) is not None:
             extras[INDEX_FILE] = lambda path: None  # written above; hashed with the rest
         for name, write in extras.items():
@@ -118,12 +139,14 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
         era = from_dict(ERAConfig, cfg["era"])
         if backend is not None:
             era = from_dict(ERAConfig, {**cfg["era"], "backend": backend})
+        if era.index.auto_threshold == LEGACY_AUTO_THRESHOLD:  # the former default: "HNSW from 50,000"
+            era = replace(era, index=replace(era.index, auto_threshold=IndexConfig().auto_threshold))
         pretrain = from_dict(PretrainConfig, cfg["pretrain"])
-        bank = KnowledgeBank.load(path / "bank.npz", era.backend, dim=dim, index=era.index)
-        if (path / INDEX_FILE).is_file() and INDEX_FILE in files:
-            meta_backend = load_arrays(path / INDEX_FILE, "bank-index", 1)[1].get("backend")
-            if meta_backend == bank.backend:
-                bank.load_index(path / INDEX_FILE)
+        index_meta = read_index_file(path / INDEX_FILE)[1] if INDEX_FILE in files else {}
+        bank = KnowledgeBank.load(path / "bank.npz", era.backend, dim=dim, index=era.index,
+                                  auto_choice=index_meta.get("auto"))  # auto: the cached choice, no measuring
+        if index_meta.get("backend") == bank.backend:
+            bank.load_index(path / INDEX_FILE)
         dyn, _ = load_arrays(path / "dynamics.npz", "latent-dynamics", 1)
         dynamics = LatentDynamics(dyn["psi"].astype(np.float32), dyn["gamma"].astype(np.float32))
     except (SafetensorError, KeyError, InputError, ConfigError, json.JSONDecodeError) as exc:
@@ -135,4 +158,10 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
     tau = manifest.get("tau")
     if not (isinstance(tau, (int, float)) and tau > 0):
         raise DataFormatError(f"{path}: tau {tau!r} is not a positive number")
-    return Checkpoint(encoder, bank, dynamics, era, float(tau), pretrain, cfg.get("meta", {}))
+    from .scenes import SceneStore
+
+    from .confidence import CAL_FILE, Calibration
+
+    calibration = Calibration.load(path / CAL_FILE) if CAL_FILE in files else None
+    return Checkpoint(encoder, bank, dynamics, era, float(tau), pretrain, cfg.get("meta", {}), SceneStore.attach(path),
+                      calibration)

@@ -76,7 +76,8 @@ def update_psi(dyn: LatentDynamics, z: np.ndarray, actions: np.ndarray, z_next: 
 
 
 def stability_mask(delta_v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Accept candidates with ``ΔV < 0``; where none passes, accept the nearest (column 0) alone.
+    """Accept valid candidates with ``ΔV < 0``; where none passes, accept the nearest valid one alone
+    (column 0 unless it is invalid, e.g. gated out by the reliability floor; column 0 where none is valid).
 
     Returns:
         accepted [B,k] bool, fallback [B] bool.
@@ -85,5 +86,6 @@ def stability_mask(delta_v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, 
         raise InputError(f"delta_v {delta_v.shape} and valid {valid.shape} disagree")
     accepted = valid & (delta_v < 0)
     fallback = ~accepted.any(axis=1)
-    accepted[fallback, 0] = True
+    nearest = np.argmax(valid, axis=1) if valid.shape[1] else np.zeros(len(valid), np.int64)  # first valid, else 0
+    accepted[np.flatnonzero(fallback), nearest[fallback]] = True
     return accepted, fallback

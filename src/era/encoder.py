@@ -88,11 +88,6 @@ def encode(p: EncoderParams, obs: Observation) -> np.ndarray:
     return encode_arrays(p, obs.events, obs.mask)
 
 
-#: Up to this many lists, the padded batch goes through ``φ`` as is (fewest array calls);
-#: above it only the real events do (no work on padding).
-COMPACT_FROM = 8
-
-
 def _phi(p: EncoderParams, events: np.ndarray) -> np.ndarray:
     x = (events.astype(p.phi_w1.dtype, copy=False) - p.norm_mean) / p.norm_std
     h = np.maximum(x @ p.phi_w1 + p.phi_b1, 0.0)
@@ -102,27 +97,23 @@ def _phi(p: EncoderParams, events: np.ndarray) -> np.ndarray:
 def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """:func:`encode` on raw padded arrays ``events [B,K,13]``, ``mask [B,K]``.
 
-    Large batches send only the real events through ``φ`` (one 2-D product per layer) and sum
-    them per list with ``reduceat``; lists with no events are 0 by construction.
+    One path for every batch size: only the real events go through ``φ`` (one 2-D product per
+    layer, no work on padding) and are summed per list with ``reduceat``; lists with no events
+    are exactly 0 by construction. (At batch 1 this is as fast as a padded ``einsum`` pooling,
+    at batch 256 ~3x faster; ``era latency`` measures it.)
     """
     B, K = mask.shape
-    dtype = p.phi_w1.dtype
+    z = np.zeros((B, p.latent_dim), dtype=p.phi_w1.dtype)
     if K == 0:
-        return np.zeros((B, p.latent_dim), dtype=dtype)
-    if B < COMPACT_FROM:
-        pooled = np.einsum("bkh,bk->bh", _phi(p, events), mask.astype(dtype))
-        z = _rho(p, pooled) - p.rho_of_empty
-        z[~mask.any(axis=1)] = 0.0  # exactly: a B-row product need not round like the 1-row ρ(0)
         return z
     mask = mask.astype(bool, copy=False)
     counts = mask.sum(axis=1)
-    z = np.zeros((B, p.latent_dim), dtype=dtype)
     live = counts > 0
-    if not live.any():
+    c = counts[live]
+    if not len(c):
         return z
     h = _phi(p, events[mask])  # [N,H], the real events, list by list
-    starts = np.concatenate(([0], np.cumsum(counts[live])[:-1]))
-    z[live] = _rho(p, np.add.reduceat(h, starts, axis=0)) - p.rho_of_empty
+    z[live] = _rho(p, np.add.reduceat(h, np.cumsum(c) - c, axis=0)) - p.rho_of_empty
     return z
 
 

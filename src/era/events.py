@@ -1,19 +1,27 @@
 """Event lists: what a controller sees of the world (DESIGN §2).
 
 An event ``e_i = [c_i, Δp_i (3), Δv_i (3), v_ego (3), Δg (3)]`` describes one intruder that a
-trigger fired on. A batch of lists is padded into ``events [B,K,13]`` with ``mask [B,K]``,
-nearest first; ``K = 0`` (nothing in range anywhere) is a legal, empty batch. Nothing
-downstream may depend on the order of the valid events.
+trigger fired on, or one plane of the world: the ground (``c = GROUND = 3``) enters as its point
+nearest the ego, straight below it, at rest: ``Δp = (0, 0, −z_ego)``, ``Δv = −v_ego``, once the ego
+centre's altitude is below the sensing radius (a ceiling at height ``H``: ``c = CEILING = 4``,
+``Δp = (0, 0, H − z_ego)``, once ``H − z_ego`` is below it). Through a plane, ``Δp`` keeps its
+sign convention (the ground's ``Δp`` points up while the ego is below z = 0), and the event
+stays in the list. The semantic trigger looks at intruders only.
+
+A batch of lists is padded into ``events [B,K,13]`` with ``mask [B,K]``, nearest first (a
+plane's distance: the ego centre's distance to it); ``K = 0`` (nothing in range anywhere) is a
+legal, empty batch. Nothing downstream may depend on the order of the valid events.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
 
-from .config import EVENT_DIM, MAX_MAGNITUDE, EventConfig
+from .config import CEILING, EVENT_DIM, EVENT_TYPES, GROUND, MAX_MAGNITUDE, EventConfig
 from .errors import InputError
 
 #: Column slices of an event vector.
@@ -44,6 +52,11 @@ class Observation:
     def counts(self) -> np.ndarray:
         """[B] number of events in each list."""
         return self.mask.sum(axis=1)
+
+    @property
+    def intruder_mask(self) -> np.ndarray:
+        """[B,K] bool, true for real events of intruders (not the ground or a ceiling)."""
+        return intruder_mask(self.events, self.mask)
 
     def row(self, b: int) -> "Observation":
         """The observation of environment ``b`` alone, as a batch of one, trimmed of padding."""
@@ -87,16 +100,59 @@ def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
             b, k = np.argwhere(~mk & np.any(ev != 0.0, axis=2))[0]
             raise InputError(f"mask: event [env {b}, row {k}] is masked out but holds non-zero data")
         codes = ev[..., TYPE][mk]
-        if codes.size and not np.isin(codes, (0.0, 1.0, 2.0)).all():
-            raise InputError(f"events: type code (column 0) must be 0, 1 or 2, got {sorted(set(codes.tolist()))[:5]}")
+        if codes.size and not np.isin(codes, EVENT_TYPES).all():
+            raise InputError(f"events: type code (column 0) must be one of {', '.join(map(str, EVENT_TYPES))} "
+                             f"(drone, bird, static, ground, ceiling), got {sorted(set(codes.tolist()))[:5]}")
     return Observation(ev, mk, ego, goal)
 
 
-def validate(obs: Observation) -> Observation:
-    """Re-check an Observation built by hand (controllers call this before acting)."""
-    if not isinstance(obs, Observation):
-        raise InputError(f"observation: expected an era.events.Observation, got {type(obs).__name__}")
+def intruder_mask(events: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """[B,K] bool: the real events that are intruders (type below GROUND), not planes."""
+    return np.asarray(mask, dtype=bool) & (np.asarray(events)[..., TYPE] < GROUND)
+
+
+def plane_mask(events: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """[B,K] bool: the real events that are the ground or a ceiling."""
+    return np.asarray(mask, dtype=bool) & (np.asarray(events)[..., TYPE] >= GROUND)
+
+
+def validate(obs: Observation | Mapping) -> Observation:
+    """Re-check an Observation built by hand (controllers call this before acting); the
+    Gymnasium environment's observation dict is converted first (:func:`as_observation`)."""
+    obs = as_observation(obs)
     return make_observation(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta)
+
+
+#: The keys of ``era/UAVAvoid-v0``'s ``observation="events"`` dict.
+OBSERVATION_KEYS = ("events", "mask", "ego_velocity", "goal_delta")
+
+
+def as_observation(obs: Observation | Mapping) -> Observation:
+    """An :class:`Observation` from what a caller holds: an Observation as it is, or the
+    environment's observation dict (``events [K,13]``, ``mask [K]`` 0/1, ``ego_velocity [3]``,
+    ``goal_delta [3]``; or a batch of them, each with a leading B axis) as a validated batch.
+    Anything else raises InputError naming the field."""
+    if isinstance(obs, Observation):
+        return obs
+    if not isinstance(obs, Mapping):
+        raise InputError(f"observation: expected an era.events.Observation or the environment's observation dict, "
+                         f"got {type(obs).__name__}")
+    missing = [k for k in OBSERVATION_KEYS if k not in obs]
+    if missing:
+        raise InputError(f"observation: the dict lacks {', '.join(missing)} (use the environment's "
+                         f"observation='events', not 'nearest')")
+    events = np.asarray(obs["events"], dtype=np.float64)
+    single = events.ndim == 2
+    parts = [np.asarray(obs[k]) for k in OBSERVATION_KEYS]
+    if single:
+        parts = [p[None] for p in parts]
+    events, mask, ego, goal = parts
+    if mask.dtype != bool:
+        mask = np.asarray(mask, dtype=np.float64)
+        if not np.isin(mask, (0.0, 1.0)).all():
+            raise InputError("mask: expected booleans (or 0/1)")
+        mask = mask.astype(bool)
+    return make_observation(events, mask, ego, goal)
 
 
 def from_lists(lists: list[np.ndarray], ego_velocity, goal_delta) -> Observation:
@@ -173,6 +229,34 @@ class _StateLike(Protocol):
     intr_vel: np.ndarray
     intr_type: np.ndarray
     active: np.ndarray
+    # optional (read with defaults False / None): ground: bool, ceiling: float | None
+
+
+def plane_bodies(state: _StateLike, radius: float) -> tuple[np.ndarray, ...]:
+    """The world's planes as pseudo-bodies beside the intruders: ``(rel_pos [B,P,3], rel_vel [B,P,3],
+    type [B,P], distance [B,P], fired [B,P])`` for P = 0, 1 or 2 planes (ground, then ceiling).
+
+    ``distance`` is the ego centre's distance to the plane (0 once through it), the sort key of
+    the nearest-first padding; ``fired``: that distance (signed) is below ``radius``.
+    """
+    ground, ceiling = bool(getattr(state, "ground", False)), getattr(state, "ceiling", None)
+    z = state.ego_pos[:, 2]
+    B = len(z)
+    gaps, codes = [], []
+    if ground:
+        gaps.append(-z)  # Δp_z of the ground's nearest point
+        codes.append(GROUND)
+    if ceiling is not None:
+        gaps.append(float(ceiling) - z)
+        codes.append(CEILING)
+    P = len(codes)
+    rel_pos = np.zeros((B, P, 3))
+    if P:
+        rel_pos[..., 2] = np.stack(gaps, axis=1)
+    signed = rel_pos[..., 2] * np.where(np.array(codes) == GROUND, -1.0, 1.0)  # ego-to-plane clearance
+    rel_vel = np.broadcast_to(-state.ego_vel[:, None, :], (B, P, 3))
+    kind = np.broadcast_to(np.array(codes, dtype=np.int8), (B, P))
+    return rel_pos, rel_vel, kind, np.maximum(signed, 0.0), signed < radius
 
 
 def observe(state: _StateLike, config: EventConfig | None = None,
@@ -180,11 +264,13 @@ def observe(state: _StateLike, config: EventConfig | None = None,
     """Extract the padded event batch of a world state (any object with the state's arrays).
 
     Args:
-        state: ego and intruder arrays ([B,3] and [B,M,...]).
-        config: event settings; used for the default triggers.
-        triggers: override the triggers; an intruder enters if any trigger fires.
+        state: ego and intruder arrays ([B,3] and [B,M,...]); its ``ground`` / ``ceiling`` (a
+            WorldState's, from the WorldConfig) add the planes' events.
+        config: event settings: the default triggers, and the sensing radius the planes use.
+        triggers: override the intruder triggers; an intruder enters if any trigger fires.
     """
-    trig = triggers if triggers is not None else triggers_from_config(config or EventConfig())
+    config = config or EventConfig()
+    trig = triggers if triggers is not None else triggers_from_config(config)
     rel_pos = state.intr_pos - state.ego_pos[:, None, :]
     rel_vel = state.intr_vel - state.ego_vel[:, None, :]
     dist = np.sqrt(np.einsum("bmk,bmk->bm", rel_pos, rel_pos))
@@ -192,6 +278,14 @@ def observe(state: _StateLike, config: EventConfig | None = None,
     fired = trig[0](ctx)
     for t in trig[1:]:
         fired = fired | t(ctx)
+    kind = state.intr_type
+    p_pos, p_vel, p_kind, p_dist, p_fired = plane_bodies(state, config.sensing_radius)
+    if p_kind.shape[1]:  # the planes join the intruders, sorted with them by distance
+        rel_pos = np.concatenate([rel_pos, p_pos], axis=1)
+        rel_vel = np.concatenate([rel_vel, p_vel], axis=1)
+        kind = np.concatenate([kind, p_kind], axis=1)
+        dist = np.concatenate([dist, p_dist], axis=1)
+        fired = np.concatenate([fired, p_fired], axis=1)
     goal_delta = state.goal - state.ego_pos
     B, M = fired.shape
     K = int(fired.sum(axis=1).max()) if M else 0
@@ -201,7 +295,7 @@ def observe(state: _StateLike, config: EventConfig | None = None,
     order = np.argsort(np.where(fired, dist, np.inf), axis=1, kind="stable")[:, :K]
     mask = np.take_along_axis(fired, order, axis=1)
     events = np.empty((B, K, EVENT_DIM))
-    events[..., TYPE] = np.take_along_axis(state.intr_type, order, axis=1)
+    events[..., TYPE] = np.take_along_axis(kind, order, axis=1)
     events[..., REL_POS] = np.take_along_axis(rel_pos, order[..., None], axis=1)
     events[..., REL_VEL] = np.take_along_axis(rel_vel, order[..., None], axis=1)
     events[..., EGO_VEL] = state.ego_vel[:, None, :]
@@ -250,7 +344,9 @@ def kinematic_successor(obs: Observation, command: np.ndarray, dt: float, a_max:
     """The event lists one step later, predicted from the events alone (DESIGN §4.4).
 
     The ego tracks ``command`` [B,3] (already clipped to v_max) under the acceleration limit;
-    each intruder keeps its velocity; events that leave the sensing radius drop out.
+    each intruder keeps its velocity; events that leave the sensing radius drop out. A plane's
+    event stays straight below (above) the ego: only its ``Δp_z`` moves, by ``−v_z·dt``, and it
+    drops out once the ego is ``sensing_radius`` away from the plane, as :func:`observe` decides.
     """
     from .actions import speed_clip
 
@@ -263,6 +359,10 @@ def kinematic_successor(obs: Observation, command: np.ndarray, dt: float, a_max:
     goal = obs.goal_delta - v_new * dt
     ev[..., EGO_VEL] = v_new[:, None, :]
     ev[..., GOAL] = goal[:, None, :]
-    keep = obs.mask & (np.linalg.norm(ev[..., REL_POS], axis=-1) < sensing_radius)
+    plane = plane_mask(ev, obs.mask)
+    ev[..., 1:3] *= ~plane[..., None]  # a plane's nearest point follows the ego sideways
+    clearance = np.where(ev[..., TYPE] == GROUND, -ev[..., 3], ev[..., 3])
+    in_range = np.where(plane, clearance, np.linalg.norm(ev[..., REL_POS], axis=-1)) < sensing_radius
+    keep = obs.mask & in_range
     ev *= keep[..., None]
     return Observation(ev, keep, v_new, goal)

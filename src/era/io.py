@@ -23,12 +23,36 @@ from .errors import DataFormatError
 HEADER = "__era_header__"
 
 
+def _umask() -> int:
+    """The process's umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def follow_umask(path: str | os.PathLike, directory: bool = False) -> None:
+    """Give a file made by ``mkstemp`` / ``mkdtemp`` (mode 0600 / 0700) the mode a plain
+    ``open`` / ``mkdir`` would have given it under the user's umask."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+
+
+def make_temp_dir(final: Path) -> Path:
+    """A hidden temporary directory beside ``final`` (renamed into place when complete), with
+    the mode the user's umask gives new directories."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    follow_umask(tmp, directory=True)
+    return tmp
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], mode: str = "wb") -> Path:
-    """Write a file through ``write(fileobj)`` to a temporary name, fsync, then rename over ``path``."""
+    """Write a file through ``write(fileobj)`` to a temporary name, fsync, then rename over ``path``
+    (the file gets the mode the user's umask gives new files)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        follow_umask(tmp)
         with os.fdopen(fd, mode) as f:
             write(f)
             f.flush()
@@ -77,15 +101,18 @@ def read_json(path: str | os.PathLike, fmt: str, version: int, what: str) -> dic
     return data
 
 
-def check_identity(path: Path, what: str, header: Any, key: str, fmt: str, version: int,
+def check_identity(path: Path, what: str, header: Any, key: str, fmt: str, version: int | tuple[int, ...],
                    hash_ok: Callable[[], bool]) -> None:
-    """Refuse a file that is not ``fmt`` (under ``header[key]``), of another version, or whose
-    content no longer matches its hash: the checks every ERA file goes through."""
+    """Refuse a file that is not ``fmt`` (under ``header[key]``), of another version (``version``
+    may list several a reader accepts), or whose content no longer matches its hash: the checks
+    every ERA file goes through."""
     if not isinstance(header, dict) or header.get(key) != fmt:
         found = header.get(key) if isinstance(header, dict) else None
         raise DataFormatError(f"{path}: not an ERA {what} ({key} {found!r}, expected {fmt!r})")
-    if header.get("version") != version:
-        raise DataFormatError(f"{path}: {what} format version {header.get('version')!r}, this ERA reads version {version}")
+    versions = version if isinstance(version, tuple) else (version,)
+    if header.get("version") not in versions:
+        raise DataFormatError(f"{path}: {what} format version {header.get('version')!r}, this ERA reads version "
+                              f"{' or '.join(map(str, versions))}")
     if not hash_ok():
         raise DataFormatError(f"{path}: {what} does not match its content hash (corrupted or edited)")
 
@@ -103,8 +130,9 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
 
 
 def save_arrays(path: str | os.PathLike, kind: str, version: int, arrays: dict[str, np.ndarray],
-                meta: dict[str, Any] | None = None) -> Path:
-    """Atomically write ``arrays`` with a header naming ``kind`` and ``version``."""
+                meta: dict[str, Any] | None = None, compress: bool = False) -> Path:
+    """Atomically write ``arrays`` with a header naming ``kind`` and ``version`` (``compress``:
+    deflate the entries, as ``np.savez_compressed``; :func:`load_arrays` reads either)."""
     if HEADER in arrays:
         raise ValueError(f"array name {HEADER!r} is reserved")
     header = {"kind": kind, "version": version, "sha256": content_hash(arrays), "meta": meta or {}}
@@ -112,14 +140,16 @@ def save_arrays(path: str | os.PathLike, kind: str, version: int, arrays: dict[s
 
     def write(f):
         buf = io.BytesIO()
-        np.savez(buf, **{HEADER: blob}, **arrays)
+        (np.savez_compressed if compress else np.savez)(buf, **{HEADER: blob}, **arrays)
         f.write(buf.getvalue())
 
     return atomic_write(path, write)
 
 
-def load_arrays(path: str | os.PathLike, kind: str, version: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read a file written by :func:`save_arrays`, verifying kind, version and content hash.
+def load_arrays(path: str | os.PathLike, kind: str,
+                version: int | tuple[int, ...]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a file written by :func:`save_arrays`, verifying kind, version (or one of a tuple of
+    versions) and content hash.
 
     Returns:
         (arrays, meta).

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ from .config import NominalConfig
 from .controllers.base import Controller
 from .errors import DataFormatError, InputError
 from .events import Observation, fixed_width, fixed_width_size, validate
-from .io import file_sha256, read_manifest, write_json
+from .io import file_sha256, make_temp_dir, read_manifest, write_json
 
 FORMAT, VERSION = "era-mlp-policy", 2  # 2: self-hashed manifest
 
@@ -65,8 +64,9 @@ def save_policy(policy: MLPPolicy, out: str | os.PathLike) -> Path:
     from safetensors.numpy import save_file
 
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    if out.exists() and not out.is_dir():
+        raise InputError(f"model folder {out} is a file; choose another path")
+    tmp = make_temp_dir(out)
     try:
         tensors = {"obs_mean": policy.obs_mean.astype(np.float32), "obs_std": policy.obs_std.astype(np.float32)}
         for i, (w, b) in enumerate(zip(policy.weights, policy.biases)):

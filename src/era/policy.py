@@ -1,7 +1,12 @@
-"""The ERA controller: encode → retrieve → filter → fuse, batched, with a trace of every decision.
+"""The ERA controller: encode → retrieve (reliability gate) → filter → fuse → confidence, batched,
+with a trace of every decision.
 
-:func:`decide` is the one pipeline that the benchmark, ``era explain`` and (later) refinement
-all call. Empty event lists fly the nominal velocity and retrieve nothing.
+:func:`decide` is the one pipeline that refinement, the benchmark, ``era latency``, ``era explain``
+and deployment all call. Empty event lists fly the nominal velocity and retrieve nothing.
+Candidates below ``ERAConfig.reliability_floor`` are gated out before the softmax; a decision whose
+confidence (:mod:`era.confidence`) is below the checkpoint's calibrated threshold, or that has no
+candidate left, flies the coverage fallback (the on-board VPF teacher, or a brake) instead, flagged
+in the decision and its trace.
 """
 
 from __future__ import annotations
@@ -14,6 +19,10 @@ import numpy as np
 from .actions import nominal_velocity, speed_clip
 from .bank import retrieval_weights
 from .checkpoint import Checkpoint
+from .confidence import ACTION_BRAKE, ACTION_TEACHER, ACTIONS, REASON_LOW_CONFIDENCE, REASON_NO_RELIABLE, REASONS
+from .confidence import confidence as decision_confidence
+from .confidence import fallback_commands
+from .confidence import used_weights as fused_weights
 from .config import ERAConfig
 from .controllers.base import Controller
 from .dynamics import stability_mask
@@ -36,9 +45,20 @@ class Decision:
     weights: np.ndarray  # [n,k] softmax(−d²/τ + log ρ)
     delta_v: np.ndarray  # [n,k]
     accepted: np.ndarray  # [n,k]
-    fallback: np.ndarray  # [n]
+    fallback: np.ndarray  # [n] the stability filter accepted none: the nearest candidate alone is used
     cluster: np.ndarray  # [n,k] (-1: rejected, or CWS off)
     chosen: np.ndarray  # [n] chosen cluster (-1 with CWS off)
+    gated: np.ndarray | None = None  # [n,k] below the reliability floor (left out of the softmax)
+    confidence: np.ndarray | None = None  # [n] (None: the checkpoint has no calibration)
+    fallback_reason: np.ndarray | None = None  # [n] int8 code of era.confidence.REASONS (0: none)
+    fallback_action: np.ndarray | None = None  # [n] int8 code of era.confidence.ACTIONS (0: retrieved)
+
+    @property
+    def coverage_fallback(self) -> np.ndarray:
+        """[n] bool: the coverage fallback flew this row (the retrieved action was not used)."""
+        if self.fallback_action is None:
+            return np.zeros(len(self.rows), dtype=bool)
+        return self.fallback_action != 0
 
 
 # The four stages, each a leaf that only decide() joins (and era latency times one by one).
@@ -51,23 +71,39 @@ def stage_encode(ckpt: Checkpoint, obs: Observation, rows: np.ndarray) -> np.nda
     return encode_arrays(ckpt.encoder, obs.events[rows], obs.mask[rows])
 
 
+def gate(ckpt: Checkpoint, cfg: ERAConfig, idx: np.ndarray) -> np.ndarray | None:
+    """[n,k] candidates below the reliability floor (None: the gate is off or nothing is below it)."""
+    if cfg.reliability_floor <= 0:
+        return None
+    low = (ckpt.bank.reliability[np.maximum(idx, 0)] < cfg.reliability_floor) & (idx >= 0)
+    return low if low.any() else None
+
+
 def stage_retrieve(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Top-k neighbours and their weights: (distances, indices, weights, actions [n,k,3])."""
+    """Top-k neighbours and their weights: (distances, indices, weights, actions [n,k,3]); gated
+    candidates (below the reliability floor) get weight 0, outside the softmax."""
     d, idx = ckpt.bank.search(z, min(cfg.k, len(ckpt.bank)))
     safe_idx = np.maximum(idx, 0)
-    w = retrieval_weights(d, ckpt.bank.reliability[safe_idx], ckpt.tau)
+    gated = gate(ckpt, cfg, idx)
+    w = retrieval_weights(d if gated is None else np.where(gated, np.inf, d), ckpt.bank.reliability[safe_idx], ckpt.tau)
     return d, idx, w, ckpt.bank.action[safe_idx]
 
 
 def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, idx: np.ndarray,
                  actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ΔV of every candidate and the accept / fallback masks."""
+    """ΔV of every candidate and the accept / fallback masks (gated candidates are never accepted;
+    a row with no candidate left accepts its nearest, flagged as a fallback, for the fusion to run:
+    :func:`decide` replaces it by the coverage fallback)."""
     dv = ckpt.dynamics.energy_change(z, actions)
     valid = idx >= 0
+    gated = gate(ckpt, cfg, idx)
+    if gated is not None:
+        valid = valid & ~gated
     if cfg.stability_filter:
         accepted, fallback = stability_mask(dv, valid)
     else:
-        accepted, fallback = valid.copy(), np.zeros(len(z), dtype=bool)
+        accepted, fallback = valid.copy(), ~valid.any(axis=1)
+        accepted[fallback, 0] = True
     return dv, accepted, fallback
 
 
@@ -78,12 +114,37 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
     residual = np.zeros((B, 3))
     rows = np.nonzero(obs.mask.any(axis=1))[0] if obs.mask.shape[1] else np.zeros(0, np.int64)
     n, k = len(rows), min(cfg.k, len(ckpt.bank))
+    conf = gated = None
+    reason, action = np.zeros(n, np.int8), np.zeros(n, np.int8)
     if n:
         z = stage_encode(ckpt, obs, rows)
         d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
         dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
         fused, cluster, chosen = fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
         residual[rows] = fused
+        gated = gate(ckpt, cfg, idx)
+        none_left = None
+        if gated is not None:
+            none_left = ~((idx >= 0) & ~gated).any(axis=1)
+            if none_left.any():  # nothing was reliable enough: no candidate is used
+                accepted[none_left] = False
+                fallback = fallback & ~none_left
+                cluster[none_left] = -1
+                chosen = np.where(none_left, -1, chosen)
+        cal = ckpt.calibration
+        if cal is not None:
+            conf = decision_confidence(d, ckpt.bank.reliability[np.maximum(idx, 0)], w, accepted, cluster, chosen,
+                                       idx >= 0, cal)
+            low = conf < cal.threshold
+            if cfg.confidence_fallback and low.any():
+                reason = np.where(low, REASON_LOW_CONFIDENCE, 0).astype(np.int8)
+        if none_left is not None and none_left.any():
+            reason = np.where(none_left, REASON_NO_RELIABLE, reason).astype(np.int8)
+        if reason.any():
+            fb = np.nonzero(reason)[0]
+            cmd, brake = fallback_commands(_take(obs, rows[fb]), cfg)
+            residual[rows[fb]] = cmd - nominal[rows[fb]]
+            action[fb] = np.where(brake, ACTION_BRAKE, ACTION_TEACHER)
     else:
         z = np.zeros((0, ckpt.encoder.latent_dim), np.float32)
         d = w = dv = np.zeros((0, k))
@@ -91,8 +152,15 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
         accepted = np.zeros((0, k), bool)
         fallback = np.zeros(0, bool)
         chosen = np.zeros(0, np.int64)
+        conf = None if ckpt.calibration is None else np.zeros(0)
     command = speed_clip(nominal + residual, cfg.v_max)
-    return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, fallback, cluster, chosen)
+    return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, fallback, cluster, chosen,
+                    gated, conf, reason, action)
+
+
+def _take(obs: Observation, rows: np.ndarray) -> Observation:
+    """Rows of an already validated observation."""
+    return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
 
 
 class ERAController(Controller):
@@ -100,22 +168,24 @@ class ERAController(Controller):
 
     Args:
         checkpoint: the deployed model.
-        cws, stability_filter: override the checkpoint's settings (ablations).
+        cws, stability_filter, confidence_fallback: override the checkpoint's settings (ablations).
         name: the method name rows carry.
     """
 
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
-                 name: str = "era"):
+                 name: str = "era", confidence_fallback: bool | None = None):
         self.checkpoint = checkpoint
         cfg = checkpoint.era
         if cws is not None:
             cfg = replace(cfg, cws=cws)
         if stability_filter is not None:
             cfg = replace(cfg, stability_filter=stability_filter)
+        if confidence_fallback is not None:
+            cfg = replace(cfg, confidence_fallback=confidence_fallback)
         self.config = cfg
         self.name = name
         self.v_max = cfg.v_max
-        self._counts = dict.fromkeys(("decisions", "retrievals", "candidates", "rejected", "fallbacks"), 0)
+        self._counts = dict.fromkeys(_COUNTERS, 0)
         self.last_decision: Decision | None = None
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
@@ -123,14 +193,27 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        dec = decide(self.checkpoint, self.config, validate(obs))
+        obs = validate(obs)  # an Observation, or the environment's observation dict
+        dec = decide(self.checkpoint, self.config, obs)
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size
         c["retrievals"] += len(dec.rows)
         c["candidates"] += int(dec.accepted.size)
-        c["rejected"] += int((~dec.accepted).sum() + dec.fallback.sum()) if self.config.stability_filter else 0
+        gated = 0 if dec.gated is None else int(dec.gated.sum())
+        c["gated"] += gated
+        c["rejected"] += int((~dec.accepted).sum() - gated + dec.fallback.sum()) if self.config.stability_filter else 0
         c["fallbacks"] += int(dec.fallback.sum())
+        if len(dec.rows):
+            cover = dec.coverage_fallback
+            engaged = obs.intruder_mask[dec.rows].any(axis=1)  # as the benchmark counts engaged steps
+            c["coverage_fallbacks"] += int(cover.sum())
+            c["brakes"] += int((dec.fallback_action == ACTION_BRAKE).sum())
+            c["engaged_decisions"] += int(engaged.sum())
+            c["engaged_coverage_fallbacks"] += int((cover & engaged).sum())
+            if dec.confidence is not None:
+                c["confidence_decisions"] += int(engaged.sum())
+                c["confidence_sum"] += float(dec.confidence[engaged].sum())
         return dec
 
     def act(self, obs: Observation) -> np.ndarray:
@@ -139,7 +222,7 @@ class ERAController(Controller):
 
     def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         dec = self._decide(obs)
-        return dec.command, traces(self.checkpoint, dec, obs.batch_size, self.name)
+        return dec.command, traces(self.checkpoint, dec, len(dec.command), self.name)
 
     @property
     def bank_size(self) -> int:
@@ -151,21 +234,38 @@ class ERAController(Controller):
         return self.checkpoint.meta.get("refinement_episodes")
 
     def stats(self) -> dict[str, int]:
-        """Counts since reset: decisions, retrievals, candidates, filter rejections, fallbacks."""
+        """Counts since reset: decisions, retrievals, candidates, filter rejections, (filter) fallbacks,
+        gated candidates, coverage fallbacks (and brakes among them), engaged decisions (an intruder in
+        the list) and the coverage fallbacks among them, and the summed confidence of engaged decisions."""
         return dict(self._counts)
+
+
+#: ERAController's counters (see :meth:`ERAController.stats`).
+_COUNTERS = ("decisions", "retrievals", "candidates", "rejected", "fallbacks", "gated", "coverage_fallbacks",
+             "brakes", "engaged_decisions", "engaged_coverage_fallbacks", "confidence_decisions", "confidence_sum")
 
 
 def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") -> list[dict[str, Any]]:
     """Per-environment explanations of a decision: the retrieved entries with provenance,
-    distance, weight, ΔV, accept flag and cluster, the chosen cluster and the fallback flag."""
+    distance, weight, ΔV, accept flag, reliability gate and cluster, the chosen cluster, the
+    filter's fallback flag, the decision's ``confidence`` and, when the coverage fallback flew,
+    ``fallback_reason`` (``low-confidence`` / ``no-reliable-candidate``) and ``fallback_command``
+    (``vpf`` / ``brake``; None otherwise).
+
+    ``weight`` is the retrieval softmax over the top k; ``used`` marks the candidates the fused
+    action averages (:func:`used_entries`) and ``used_weight`` their weights renormalised over
+    them (summing to 1; 0 for the others), so ``residual = Σ used_weight · action`` unless the
+    coverage fallback flew (then nothing is used and the residual is the fallback's)."""
     out: list[dict[str, Any]] = []
     where = {int(b): j for j, b in enumerate(dec.rows)}
+    used, used_w = used_weights(dec)
     for b in range(batch_size):
         t: dict[str, Any] = {"controller": name, "nominal": dec.nominal[b].tolist(),
                              "residual": dec.residual[b].tolist(), "command": dec.command[b].tolist()}
         j = where.get(b)
         if j is None:
-            t.update(engaged=False, candidates=[], chosen_cluster=None, fallback=False)
+            t.update(engaged=False, candidates=[], chosen_cluster=None, fallback=False, confidence=None,
+                     fallback_reason=None, fallback_command=None)
         else:
             cands = []
             for r, i in enumerate(dec.indices[j]):
@@ -177,16 +277,34 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
                     "distance": float(dec.distances[j, r]), "reliability": float(ckpt.bank.reliability[i]),
                     "weight": float(dec.weights[j, r]), "delta_v": float(dec.delta_v[j, r]),
                     "accepted": bool(dec.accepted[j, r]), "cluster": int(dec.cluster[j, r]),
+                    "gated": bool(dec.gated is not None and dec.gated[j, r]),
+                    "used": bool(used[j, r]), "used_weight": float(used_w[j, r]),
                     "action": ckpt.bank.action[i].tolist(),
                 })
             t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,
-                     chosen_cluster=int(dec.chosen[j]), fallback=bool(dec.fallback[j]))
+                     chosen_cluster=int(dec.chosen[j]), fallback=bool(dec.fallback[j]),
+                     confidence=None if dec.confidence is None else float(dec.confidence[j]),
+                     fallback_reason=REASONS[int(dec.fallback_reason[j])] if dec.fallback_reason is not None else None,
+                     fallback_command=ACTIONS[int(dec.fallback_action[j])] if dec.fallback_action is not None else None)
         out.append(t)
     return out
 
 
 def used_entries(dec: Decision, j: int) -> np.ndarray:
     """Bank indices that shaped decision row ``j``: the chosen cluster's members (all accepted
-    candidates without CWS; the nearest one on a fallback)."""
+    candidates without CWS; the nearest one on a filter fallback; none when the coverage fallback flew)."""
+    if dec.coverage_fallback[j]:
+        return np.zeros(0, dtype=dec.indices.dtype)
     member = dec.accepted[j] & ((dec.cluster[j] == dec.chosen[j]) if dec.chosen[j] >= 0 else True)
     return dec.indices[j][member & (dec.indices[j] >= 0)]
+
+
+def used_weights(dec: Decision) -> tuple[np.ndarray, np.ndarray]:
+    """Which candidates the fused action averages, and their weights renormalised over them:
+    ``(used [n,k] bool, weight [n,k])``, each used row summing to 1 (the fusion's own rule:
+    members of zero total weight count equally)."""
+    if not len(dec.rows):
+        return np.zeros(dec.accepted.shape, bool), np.zeros(dec.accepted.shape)
+    valid = (dec.indices >= 0) & ~dec.coverage_fallback[:, None]
+    member = dec.accepted & valid & np.where(dec.chosen[:, None] >= 0, dec.cluster == dec.chosen[:, None], True)
+    return member, fused_weights(dec.weights, dec.accepted, dec.cluster, dec.chosen, valid)

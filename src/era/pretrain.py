@@ -7,7 +7,8 @@ The encoder is trained with ``λ_m L_metric + λ_i L_imitation`` (DESIGN §4.3):
   against the empty list (``z(∅) = 0``), so that ``‖z‖`` tracks how threatening a scene is.
 
 ``D_phys`` is permutation-invariant: each list is described by its ``dphys_nearest`` nearest
-intruders, sorted by centre distance, each as ``[π, π·unit(Δp), π·Δv/σ_v]`` with proximity
+events (intruders, and the ground or a ceiling alike, whose ``|Δp|`` is the ego's distance to
+the plane), sorted by ``|Δp|``, each as ``[π, π·unit(Δp), π·Δv/σ_v]`` with proximity
 ``π = max(0, 1 − d/R)`` (an absent intruder is all zeros, exactly an intruder at the sensing
 edge), plus a context ``w·[v_ego/σ_v, unit(Δg)]``; ``D_phys`` is the Euclidean distance of these
 descriptors (the context is left out against the empty list).
@@ -256,15 +257,23 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     dv = dyn.energy_change(bank.z, bank.action[:, None, :])[:, 0]
     psi_sv = np.linalg.svd(dyn.psi.astype(np.float64), compute_uv=False)
     fit_res = bank.z_next - (bank.z @ dyn.psi.T + bank.action @ dyn.gamma.T)
+    from .confidence import calibrate
+
+    calibration = calibrate(bank, dyn, tau, cfg.era, cfg.seed) if len(bank) >= 2 else None
     report = {
         **result.report, "bank_size": len(bank), "tau": tau, "fraction": fraction,
         "psi_max_singular_value": float(psi_sv.max()),
         "dynamics_one_step_mse": float((fit_res ** 2).sum(1).mean()),
         "latent_variance": float(bank.z.var(axis=0).sum()),
         "bank_own_action_rejected_fraction": float((dv >= 0).mean()),
+        "confidence_calibration": None if calibration is None else calibration.summary(),
     }
+    from .scenes import SceneStore
+
     ckpt = Checkpoint(result.encoder, bank, dyn, cfg.era, tau, cfg,
-                      {"refinement_episodes": 0, "pretrain": report})
+                      {"refinement_episodes": 0, "pretrain": report},
+                      scenes=SceneStore.from_dataset(ds, np.nonzero(ds.counts > 0)[0]),  # the bank's pairs
+                      calibration=calibration)
     return ckpt, PretrainResult(result.encoder, result.history, report)
 
 
@@ -291,9 +300,11 @@ def write_curves(history: list[dict[str, float]], out_dir: str | os.PathLike, st
         ax.plot(epochs, [h[f"train_{key}"] for h in history], label="train")
         ax.plot(epochs, [h[f"heldout_{key}"] for h in history], label="held-out")
         ax.set_title(title)
-        ax.set_xlabel("epoch")
+        ax.set_xlabel("epoch (passes over the training pairs)")
+        ax.set_ylabel(f"{title} (log scale)")
         ax.set_yscale("log")
         ax.legend()
+    fig.suptitle(f"{stem.replace('_', ' ')}: train and held-out", fontsize=10)
     fig.tight_layout()
     png_path = save_figure(fig, out / f"{stem}.png", dpi=110)
     return csv_path, png_path

@@ -9,6 +9,23 @@ transitions and summary are committed to the SQLite log in one transaction. The 
 changes. Every ``save_every`` episodes a full checkpoint (``RUN/ep100`` …) is written
 atomically, with the refinement state inside, so a killed run resumes from the last one and
 reproduces the uninterrupted run exactly.
+
+That is the paper's algorithm (``RefineConfig.paper()``, the field defaults). Our levers (issue
+#15, ``RefineConfig.improved()``), each a field that is off in the paper's mode:
+
+* **Corrected growth** (``label``): a settled engaged decision whose window was unsafe (or every
+  one, ``relabel = all``) grows an entry labelled by a better actor at the visited state: the VPF
+  teacher on ``E_t`` (``online-teacher``, DAgger), or the sensing-limited oracle on the world's true
+  state at that step (``online-oracle``, hindsight; the refine loop keeps the last ``H`` truth
+  snapshots in a ring). Its ``z_next`` is the one-step kinematic successor under the label, as for
+  expert entries. Safe windows grow ERA's own action (``online-self``).
+* **Progress-aware growth** (``min_growth_speed``, ``min_growth_progress``): no entry whose command
+  is near zero, nor an own-action entry whose window made no goal progress (the hover entries
+  behind the goal-side deadlock); **stalls** (``stall_steps``): a safe engaged step after which the
+  ego gained less than ``stall_progress`` on the goal over ``stall_steps`` steps costs the entries
+  that shaped it ``stall_factor`` of their reliability.
+* **Absolute reliability** (``reliability_gate``): written into the refined checkpoint's ERA config,
+  so candidates below it are gated out before the softmax (:mod:`era.policy`).
 """
 
 from __future__ import annotations
@@ -20,14 +37,16 @@ import math
 import os
 import shutil
 import time
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import checkpoint as ckpt_io
-from .bank import SOURCE_ONLINE
+from .actions import nominal_velocity, speed_clip
+from .bank import SOURCE_ONLINE_ORACLE, SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER
 from .bench.protocol import sample_goal
 from .checkpoint import Checkpoint
 from .config import (
@@ -37,12 +56,15 @@ from .config import (
     WARNING,
     BenchConfig,
     CurriculumConfig,
+    REFINE_LEVERS,
     RefineConfig,
     to_dict,
 )
+from .controllers.base import Controller
 from .dynamics import update_psi
 from .errors import InputError
-from .events import observe
+from .events import kinematic_successor, observe
+from .outputs import check_output
 from .io import load_arrays, read_json, read_manifest, save_arrays, save_figure, write_json, write_text
 from .policy import ERAController, used_entries
 from .rewards import step_reward
@@ -106,13 +128,56 @@ class RefineState:
 
 # -- one episode ------------------------------------------------------------------------------
 
+#: Per-episode lever counters (the log's episode extras; none in the paper's mode).
+LEVER_COUNTERS = ("grown_self", "grown_teacher", "grown_oracle", "relabelled", "skipped_slow", "skipped_no_progress",
+                  "stalled")
+_GROWN = {SOURCE_ONLINE_SELF: "grown_self", SOURCE_ONLINE_TEACHER: "grown_teacher", SOURCE_ONLINE_ORACLE: "grown_oracle"}
+
+
+class _TruthTap(Controller):
+    """ERA flying as ever, under a controller the episode runner takes for privileged: the true
+    state it hands over before each decision goes into ``ring`` (hindsight labels), never to ERA."""
+
+    privileged = True
+
+    def __init__(self, controller: ERAController, ring: deque):
+        self.controller, self.ring = controller, ring
+        self.name, self.v_max = controller.name, controller.v_max
+
+    def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
+        self.controller.reset(seed, batch_size)
+        self.ring.clear()
+
+    def see(self, truth: Any) -> None:
+        self.ring.append(truth)
+
+    def act(self, obs):
+        return self.controller.act(obs)
+
+    def stats(self) -> dict[str, int]:
+        return self.controller.stats()
+
 
 class _EpisodeLearner:
     """The per-step online updates of one episode (reliability, growth) and its records."""
 
     def __init__(self, ckpt: Checkpoint, cfg: RefineConfig, controller: ERAController, episode: int, goal_distance: float):
         self.ckpt, self.cfg, self.ctrl, self.episode = ckpt, cfg, controller, episode
-        self.prev_goal = goal_distance
+        self.prev_goal = self.start_goal = goal_distance
+        self.goal_after: list[float] = []  # goal distance after each step (m)
+        self.speed: list[float] = []  # executed command speed of each step (m/s)
+        self.truths: deque = deque(maxlen=cfg.growth_horizon)  # the true states of the last H decisions
+        self.counts = dict.fromkeys(LEVER_COUNTERS, 0)
+        self.relabel_s = 0.0
+        self._labeller: Any = None
+        if cfg.label == "teacher":
+            from .controllers.vpf import VPFController
+
+            self._labeller = VPFController(cfg.teacher)
+        elif cfg.label == "hindsight":
+            from .controllers.oracle import OracleController
+
+            self._labeller = OracleController(cfg.oracle, v_max=ckpt.era.v_max)
         dim = ckpt.encoder.latent_dim
         self.obs: list = []
         self.z: list[np.ndarray] = []
@@ -136,12 +201,14 @@ class _EpisodeLearner:
         self.used.append(used_entries(dec, 0) if on else np.zeros(0, np.int64))
         o = int(out.outcome[0])
         self.outcome.append(o)
-        engaged = bool(obs.mask.any()) or o != SAFE
+        engaged = bool(obs.intruder_mask.any()) or o != SAFE  # as the benchmark counts (the ground alone: no)
         self.engaged.append(engaged)
         gd = float(out.goal_distance[0])
         r = step_reward(out.outcome, out.min_surface_distance, np.array([self.prev_goal - gd]), np.array([engaged]),
                         out.newly_reached, cfg.reward)
         self.prev_goal = gd
+        self.goal_after.append(gd)
+        self.speed.append(float(np.sqrt(np.dot(cmd[0], cmd[0]))))
         self.reward.append(float(r[0]))
         # reliability: the entries that shaped this (and optionally the previous) decisions
         if o in (WARNING, COLLISION):
@@ -150,14 +217,69 @@ class _EpisodeLearner:
             if blamed.size:
                 bank.downweight(blamed, factor, cfg.rho_min)
                 self.downweighted += int(blamed.size)
+        # stall: a safe engaged step that ends stall_steps steps of (almost) no goal progress
+        n = cfg.stall_steps
+        if n and o == SAFE and on and t + 1 >= n:
+            before = self.goal_after[t - n] if t >= n else self.start_goal
+            if before - gd < cfg.stall_progress and self.used[t].size:
+                bank.downweight(self.used[t], cfg.stall_factor, cfg.rho_min)
+                self.counts["stalled"] += 1
         # growth: decision c = t − H + 1 is settled once its H outcomes are in
         c = t - cfg.growth_horizon + 1
-        if c >= 0 and self.engaged_dec[c] and all(x == SAFE for x in self.outcome[c: t + 1]):
-            self._grow(c)
+        if c >= 0 and self.engaged_dec[c]:
+            self._settle(c, t)
 
-    def _grow(self, c: int) -> None:
+    def _settle(self, c: int, t: int) -> None:
+        """Grow (or not) the entry of settled decision ``c`` (its window: steps ``c … t``)."""
+        cfg = self.cfg
+        safe = all(x == SAFE for x in self.outcome[c: t + 1])
+        if cfg.label != "self" and (cfg.relabel == "all" or not safe):
+            tic = time.perf_counter()
+            a, source, speed = self._relabel(c)
+            self.counts["relabelled"] += 1
+            if cfg.min_growth_speed and speed < cfg.min_growth_speed:
+                self.counts["skipped_slow"] += 1
+            else:
+                self._grow(c, a, self._successor(c, a), source)
+            self.relabel_s += time.perf_counter() - tic
+            return
+        if not safe:
+            return
+        if cfg.min_growth_speed and self.speed[c] < cfg.min_growth_speed:
+            self.counts["skipped_slow"] += 1
+            return
+        if cfg.min_growth_progress is not None:
+            before = self.goal_after[c - 1] if c else self.start_goal
+            if before - self.goal_after[t] < cfg.min_growth_progress:
+                self.counts["skipped_no_progress"] += 1
+                return
+        self._grow(c, self.a[c], self.z[c + 1], SOURCE_ONLINE_SELF)
+
+    def _relabel(self, c: int) -> tuple[np.ndarray, int, float]:
+        """The label's residual at decision ``c``'s state, its source code and its command's speed."""
+        obs = self.obs[c]
+        if self.cfg.label == "teacher":
+            cmd, source = self._labeller.act(obs), SOURCE_ONLINE_TEACHER
+        else:  # the ring holds the true states of decisions c … t, oldest first
+            cmd, source = self._labeller.plan(self.truths[0])[0], SOURCE_ONLINE_ORACLE
+        era = self.ckpt.era
+        nominal = nominal_velocity(obs.goal_delta, era.nominal)
+        command = speed_clip(cmd, era.v_max)
+        return (command - nominal)[0].astype(np.float32), source, float(np.sqrt(np.dot(command[0], command[0])))
+
+    def _successor(self, c: int, a: np.ndarray) -> np.ndarray:
+        """``z_next`` of a relabelled entry: the one-step kinematic successor of ``E_c`` under the
+        label's command, encoded (as expert entries get theirs)."""
+        from .encoder import encode
+
+        obs, era, w = self.obs[c], self.ckpt.era, self.cfg.world
+        command = speed_clip(nominal_velocity(obs.goal_delta, era.nominal) + a[None].astype(np.float64), era.v_max)
+        nxt = kinematic_successor(obs, command, w.dt, w.a_max, self.cfg.events.sensing_radius)
+        return encode(self.ckpt.encoder, nxt)[0] if nxt.mask.any() else self.zero
+
+    def _grow(self, c: int, a: np.ndarray, z_next: np.ndarray, source: int) -> None:
         cfg, bank = self.cfg, self.ckpt.bank
-        z, a, z_next = self.z[c], self.a[c], self.z[c + 1]
+        z = self.z[c]
         d, i = bank.search(z[None], 1)
         if d[0, 0] < cfg.merge_distance2 and np.linalg.norm(bank.action[i[0, 0]] - a) < cfg.merge_action:
             self.merged += 1
@@ -165,11 +287,12 @@ class _EpisodeLearner:
         if cfg.capacity is not None and len(bank) >= cfg.capacity:
             # "nearest": the new experience supersedes the entry it makes most redundant
             j = int(i[0, 0]) if cfg.replacement == "nearest" else bank.eviction_candidate(cfg.replacement)
-            bank.replace(j, z, a, z_next, SOURCE_ONLINE, self.episode, c)
+            bank.replace(j, z, a, z_next, source, self.episode, c)
             self.replaced += 1
-            return
-        bank.add(z[None], a[None], z_next[None], SOURCE_ONLINE, self.episode, c)
-        self.appended += 1
+        else:
+            bank.add(z[None], a[None], z_next[None], source, self.episode, c)
+            self.appended += 1
+        self.counts[_GROWN[source]] += 1
 
 
 def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log: TransitionLog) -> dict[str, Any]:
@@ -184,7 +307,8 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
     ctrl = ERAController(ckpt)
     start_goal = float(np.linalg.norm(goal - np.asarray(cfg.world.start)))
     learner = _EpisodeLearner(ckpt, cfg, ctrl, ep, start_goal)
-    rec = run_episode(world, ctrl, seed, cfg.max_steps, cfg.events, goal=goal, on_step=learner)
+    actor = _TruthTap(ctrl, learner.truths) if cfg.label == "hindsight" else ctrl
+    rec = run_episode(world, actor, seed, cfg.max_steps, cfg.events, goal=goal, on_step=learner)
     final = observe(world.state, cfg.events)
     z_final = np.zeros(ckpt.encoder.latent_dim, np.float32)
     if final.mask.any():
@@ -227,7 +351,8 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
         "decision_ms_p50": float(np.percentile(rec.decision_s, 50) * 1e3) if rec.steps else None,
         "decision_ms_p99": float(np.percentile(rec.decision_s, 99) * 1e3) if rec.steps else None,
     }
-    log.write_episode(summary, learner.obs, final, np.array(learner.a), rewards, outcomes)
+    extras = None if cfg.mode == "paper" else {**learner.counts, "relabel_s": learner.relabel_s}
+    log.write_episode(summary, learner.obs, final, np.array(learner.a), rewards, outcomes, extras)
     state.episodes_done += 1
     state.total_steps += rec.steps
     state.recent.append(summary["success_rate"] or 0.0)
@@ -235,6 +360,12 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
 
 
 # -- the run ----------------------------------------------------------------------------------
+
+
+def with_reliability_gate(ckpt: Checkpoint, cfg: RefineConfig) -> Checkpoint:
+    """``ckpt`` whose ERA gates out candidates below ``cfg.reliability_gate`` (0: none, the paper's)."""
+    ckpt.era = replace(ckpt.era, reliability_floor=float(cfg.reliability_gate))
+    return ckpt
 
 
 def checkpoint_name(ep: int) -> str:
@@ -259,7 +390,7 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
     from the run's last checkpoint if it has one. Returns every episode's summary."""
     from tqdm import tqdm
 
-    run = Path(run_dir)
+    run = check_output(run_dir, "refine")  # a new folder, or this kind of run (whose identity is checked below)
     run.mkdir(parents=True, exist_ok=True)
     for stale in run.glob(".ep*"):  # temporaries of a checkpoint write that was killed
         shutil.rmtree(stale, ignore_errors=True)
@@ -270,6 +401,9 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
     if run_json.is_file():
         existing = read_json(run_json, RUN_FORMAT, RUN_VERSION, "refinement run")
         existing.pop("sha256")
+        # a run written before the levers existed ran the paper's algorithm: their fields at paper values
+        paper = json.loads(json.dumps(to_dict(RefineConfig.paper())))
+        existing["config"] = {**{f: paper[f] for f in REFINE_LEVERS}, **existing.get("config", {})}
         if existing != json.loads(json.dumps(identity)):
             raise InputError(f"{run}: holds a refinement run with another configuration or source checkpoint; "
                              "use a new --out directory")
@@ -279,7 +413,7 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
     log = TransitionLog(run / "transitions.sqlite")
     try:
         if latest is None:
-            ckpt = ckpt_io.load(source)
+            ckpt = with_reliability_gate(ckpt_io.load(source), cfg)
             state = RefineState(window_z=np.zeros((0, ckpt.encoder.latent_dim), np.float32),
                                 window_zn=np.zeros((0, ckpt.encoder.latent_dim), np.float32))
             log.truncate(0)
@@ -291,16 +425,20 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
             log.verify()  # the episodes the resumed run keeps must be intact
         bar = tqdm(total=cfg.episodes, initial=state.episodes_done, desc="refine", unit="episode",
                    disable=not progress, dynamic_ncols=True)
+        written = False  # the training outputs of the finished episodes (written at every checkpoint)
         while state.episodes_done < cfg.episodes:
             s = refine_episode(ckpt, cfg, state, log)
             bar.update()
             bar.set_postfix(d=f"{s['difficulty']:.2f}", success=f"{s['success_rate'] or 0:.2f}", bank=s["bank_size"])
+            written = False
             if state.episodes_done % cfg.save_every == 0 or state.episodes_done == cfg.episodes:
                 save_run_checkpoint(run, ckpt, state)
                 write_training_outputs(log.episodes(), run)
+                written = True
         bar.close()
         episodes = log.episodes()
-        write_training_outputs(episodes, run)
+        if not written:
+            write_training_outputs(episodes, run)
         return episodes
     finally:
         log.close()
@@ -316,7 +454,8 @@ TRAINING_COLUMNS = ("episode", "profile", "difficulty", "steps", "reached", "eng
 def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
     """``training.csv`` and the paper's Fig. 2 (``training_dynamics.png``)."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(TRAINING_COLUMNS), extrasaction="ignore", lineterminator="\n")
+    levers = [c for c in LEVER_COUNTERS if any(c in e for e in episodes)]  # none in paper mode (timings: the log)
+    w = csv.DictWriter(buf, fieldnames=[*TRAINING_COLUMNS, *levers], extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     w.writerows(episodes)
     write_text(run / "training.csv", buf.getvalue())
@@ -330,19 +469,22 @@ def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
     ep = [e["episode"] for e in episodes]
     val = lambda k: [np.nan if e[k] is None else e[k] for e in episodes]  # noqa: E731
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 3.8))
-    a1.plot(ep, val("r_phys"), label="R_phys")
-    a1.set_xlabel("episode")
-    a1.set_ylabel("R_phys")
+    lines = a1.plot(ep, val("r_phys"), label="R_phys")
+    a1.set_xlabel("refinement episode (count)")
+    a1.set_ylabel("R_phys: one-step latent error (latent units²)")
     a1b = a1.twinx()
-    a1b.plot(ep, val("j_perf"), color="tab:orange", label="J_perf")
-    a1b.set_ylabel("J_perf")
+    lines += a1b.plot(ep, val("j_perf"), color="tab:orange", label="J_perf")
+    a1b.set_ylabel("J_perf: mean reward per retrieving step (reward units)")
+    a1.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper right")
     a1.set_title("online refinement terms")
     for k, c in (("success_rate", "tab:green"), ("collision_rate", "tab:red"), ("warning_rate", "tab:orange")):
         a2.plot(ep, val(k), color=c, label=k.replace("_rate", ""))
     a2.plot(ep, val("difficulty"), color="gray", ls="--", label="difficulty")
-    a2.set_xlabel("episode")
+    a2.set_xlabel("refinement episode (count)")
+    a2.set_ylabel("share of engaged steps; difficulty (0–1)")
     a2.set_ylim(0, 1)
     a2.legend(fontsize=8, loc="upper right")
     a2.set_title("episode rates under the curriculum")
+    fig.suptitle("online refinement: training dynamics", fontsize=10)
     fig.tight_layout()
     save_figure(fig, run / "training_dynamics.png", dpi=110)

@@ -1,10 +1,15 @@
 """Fusing accepted candidates: clustered weighted selection (CWS) or the plain weighted mean
-(the paper's "w/o CWS" ablation), DESIGN §4.8."""
+(the paper's "w/o CWS" ablation), DESIGN §4.8.
+
+One implementation for every batch size: a compiled (numba) loop over the rows and, inside a
+row, over the k candidates in float64. A single decision costs a few microseconds there; the
+former split (plain Python for small batches, NumPy arrays for large ones) cost ~19 µs and
+~120 µs at batch 1 respectively, almost all per-call overhead (``era latency`` measures it).
+"""
 
 from __future__ import annotations
 
-import math
-
+import numba
 import numpy as np
 
 from .errors import InputError
@@ -13,95 +18,123 @@ from .errors import InputError
 NULL_ACTION = 1e-6
 
 
-#: Up to this many rows, :func:`fuse` runs in plain Python: a flight loop's single decision
-#: costs a few microseconds there instead of dozens of small array calls.
-SMALL_BATCH = 8
-
-
-def _cosine(u: list[float], v: list[float], nu: float, nv: float) -> float:
-    """Cosine similarity of two 3-vectors with the null-action convention of :func:`cluster_actions`."""
-    if nu < NULL_ACTION or nv < NULL_ACTION:
-        return 1.0 if (nu < NULL_ACTION and nv < NULL_ACTION) else 0.0
-    return (u[0] * v[0] + u[1] * v[1] + u[2] * v[2]) / (nu * nv)
-
-
-def _fuse_row(acts: list, w: list[float], acc: list[bool], use_cws: bool,
-              threshold: float) -> tuple[list[float], list[int], int]:
-    """:func:`fuse` for one row of k candidates, in plain Python (same rules, float64)."""
-    k = len(acts)
-    w = [wi if ai else 0.0 for wi, ai in zip(w, acc)]
-    ids = [-1] * k
-    chosen = -1
-    if use_cws:
-        norms = [math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) for a in acts]
-        order = sorted((c for c in range(k) if acc[c]), key=lambda c: -w[c])  # stable: ties by index
-        leaders: list[int] = []
-        for c in order:
-            for cid, lead in enumerate(leaders):
-                if _cosine(acts[c], acts[lead], norms[c], norms[lead]) >= threshold:
-                    ids[c] = cid
-                    break
-            else:
-                ids[c] = len(leaders)
-                leaders.append(c)
-        mass = [0.0] * len(leaders)
-        size = [0] * len(leaders)
+@numba.njit(cache=True, nogil=True)
+def _fuse_rows(actions, weights, accepted, use_cws, threshold, out, cluster, chosen):  # pragma: no cover - compiled
+    """The rows of :func:`fuse` (float64 throughout, candidates summed in index order).
+    Returns the first row with no accepted candidate, or -1."""
+    B, k = weights.shape
+    w = np.empty(k)
+    norms = np.empty(k)
+    order = np.empty(k, np.int64)
+    leaders = np.empty(k, np.int64)
+    mass = np.empty(k)
+    size = np.empty(k, np.int64)
+    wm = np.empty(k)
+    for b in range(B):
+        n_acc = 0
         for c in range(k):
-            if ids[c] >= 0:
-                mass[ids[c]] += w[c]
-                size[ids[c]] += 1
-        # the heaviest cluster; all-zero weights (tiny reliabilities) fall back to size, then the lower id
-        chosen = max(range(len(leaders)), key=lambda c: (mass[c] + 1e-12 * size[c], -c))
-        member = [i == chosen for i in ids]
-    else:
-        member = list(acc)
-    wm = [wi if m else 0.0 for wi, m in zip(w, member)]
-    total = sum(wm)
-    if total <= 0:  # members with zero total weight: plain mean of the members
-        wm = [1.0 if m else 0.0 for m in member]
-        total = sum(wm)
-    out = [sum(wm[c] * acts[c][d] for c in range(k)) / total for d in range(3)]
-    return out, ids, chosen
+            w[c] = weights[b, c] if accepted[b, c] else 0.0
+            cluster[b, c] = -1
+            if accepted[b, c]:
+                order[n_acc] = c  # accepted candidates in index order ...
+                n_acc += 1
+        if n_acc == 0:
+            return b
+        chosen[b] = -1
+        if use_cws:
+            # ... sorted by decreasing weight, ties by index (a stable insertion sort)
+            for i in range(1, n_acc):
+                c = order[i]
+                j = i - 1
+                while j >= 0 and w[order[j]] < w[c]:
+                    order[j + 1] = order[j]
+                    j -= 1
+                order[j + 1] = c
+            for c in range(k):
+                a0, a1, a2 = actions[b, c, 0], actions[b, c, 1], actions[b, c, 2]
+                norms[c] = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            n_lead = 0
+            for i in range(n_acc):
+                c = order[i]
+                cid = -1
+                for lid in range(n_lead):
+                    lead = leaders[lid]
+                    nu, nv = norms[c], norms[lead]
+                    if nu < NULL_ACTION or nv < NULL_ACTION:
+                        cos = 1.0 if (nu < NULL_ACTION and nv < NULL_ACTION) else 0.0
+                    else:
+                        cos = (actions[b, c, 0] * actions[b, lead, 0] + actions[b, c, 1] * actions[b, lead, 1]
+                               + actions[b, c, 2] * actions[b, lead, 2]) / (nu * nv)
+                    if cos >= threshold:
+                        cid = lid
+                        break
+                if cid < 0:
+                    cid = n_lead
+                    leaders[n_lead] = c
+                    n_lead += 1
+                cluster[b, c] = cid
+            for lid in range(n_lead):
+                mass[lid] = 0.0
+                size[lid] = 0
+            for c in range(k):
+                if cluster[b, c] >= 0:
+                    mass[cluster[b, c]] += w[c]
+                    size[cluster[b, c]] += 1
+            # the heaviest cluster; all-zero weights (tiny reliabilities) fall back to size, then the lower id
+            best, best_mass = 0, mass[0] + 1e-12 * size[0]
+            for lid in range(1, n_lead):
+                m = mass[lid] + 1e-12 * size[lid]
+                if m > best_mass:
+                    best, best_mass = lid, m
+            chosen[b] = best
+        total = 0.0
+        for c in range(k):
+            member = (cluster[b, c] == chosen[b]) if use_cws else accepted[b, c]
+            wm[c] = w[c] if member else 0.0
+            total += wm[c]
+        if total <= 0.0:  # members with zero total weight: plain mean of the members
+            total = 0.0
+            for c in range(k):
+                member = (cluster[b, c] == chosen[b]) if use_cws else accepted[b, c]
+                wm[c] = 1.0 if member else 0.0
+                total += wm[c]
+        for d in range(3):
+            s = 0.0
+            for c in range(k):
+                s += wm[c] * actions[b, c, d]
+            out[b, d] = s / total
+    return -1
+
+
+def _run(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray, use_cws: bool,
+         threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    B, k = np.shape(weights)
+    out = np.empty((B, 3))
+    cluster = np.empty((B, k), np.int64)
+    chosen = np.empty(B, np.int64)
+    bad = _fuse_rows(np.ascontiguousarray(actions, np.float64), np.ascontiguousarray(weights, np.float64),
+                     np.ascontiguousarray(accepted, np.bool_), bool(use_cws), float(threshold), out, cluster, chosen)
+    if bad >= 0:
+        rows = np.nonzero(~np.asarray(accepted, bool).any(axis=1))[0].tolist()
+        raise InputError(f"accepted: rows {rows} have no accepted candidate")
+    return out, cluster, chosen
 
 
 def cluster_actions(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray,
                     threshold: float = 0.8) -> np.ndarray:
     """Leader clustering by cosine similarity, heaviest candidate first.
 
-    Each accepted candidate, in order of decreasing weight, joins the first cluster whose
-    leader has cosine similarity ≥ ``threshold`` with it, or leads a new one. Vectorised over
-    the batch; the loop runs over the k candidates only.
+    Each accepted candidate, in order of decreasing weight (ties by index), joins the first
+    cluster whose leader has cosine similarity ≥ ``threshold`` with it, or leads a new one.
+    Actions shorter than ``NULL_ACTION`` cluster only with each other.
 
     Returns:
         cluster ids [B,k] (0, 1, ... in order of creation; -1 for rejected candidates).
     """
-    B, k, _ = actions.shape
-    norm = np.sqrt(np.einsum("bkd,bkd->bk", actions, actions))
-    null = norm < NULL_ACTION
-    unit = actions / np.maximum(norm, NULL_ACTION)[..., None]
-    cos = np.einsum("bid,bjd->bij", unit, unit)
-    both_null = null[:, :, None] & null[:, None, :]
-    cos = np.where(both_null, 1.0, np.where(null[:, :, None] | null[:, None, :], 0.0, cos))
-    order = np.argsort(np.where(accepted, -weights, np.inf), axis=1, kind="stable")
-    cluster = np.full((B, k), -1, dtype=np.int64)
-    leaders = np.full((B, k), -1, dtype=np.int64)  # leader candidate index of each cluster
-    n_clusters = np.zeros(B, dtype=np.int64)
-    rows = np.arange(B)
-    for r in range(k):
-        c = order[:, r]
-        live = accepted[rows, c]
-        lead_ok = leaders >= 0
-        sim = np.where(lead_ok, cos[rows[:, None], c[:, None], np.maximum(leaders, 0)], -np.inf)
-        joins = sim >= threshold
-        first = np.argmax(joins, axis=1)
-        has = joins.any(axis=1)
-        new_id = n_clusters
-        cid = np.where(has, first, new_id)
-        cluster[rows[live], c[live]] = cid[live]
-        opens = live & ~has
-        leaders[rows[opens], new_id[opens]] = c[opens]
-        n_clusters = n_clusters + opens
-    return cluster
+    acc = np.asarray(accepted, bool).copy()
+    acc[:, 0] |= ~acc.any(axis=1)  # a row with nothing accepted: clustered as if its nearest were
+    cluster = _run(actions, weights, acc, True, threshold)[1]
+    return np.where(np.asarray(accepted, bool), cluster, -1)
 
 
 def fuse(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray, use_cws: bool = True,
@@ -111,35 +144,10 @@ def fuse(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray, use_cws
     With CWS, the cluster with the largest summed weight wins and its members are averaged by
     weight; without, all accepted candidates are. Every row needs one accepted candidate.
 
+    Args:
+        actions: [B,k,3] candidate actions; weights: [B,k]; accepted: [B,k] bool.
+
     Returns:
-        (action [B,3], cluster ids [B,k], chosen cluster [B]; -1 everywhere without CWS).
+        (action [B,3] float64, cluster ids [B,k], chosen cluster [B]; -1 everywhere without CWS).
     """
-    B, k = weights.shape
-    if not accepted.any(axis=1).all():
-        raise InputError(f"accepted: rows {np.nonzero(~accepted.any(axis=1))[0].tolist()} have no accepted candidate")
-    if B <= SMALL_BATCH:
-        rows = [_fuse_row(a, w, acc, use_cws, threshold)
-                for a, w, acc in zip(actions.tolist(), weights.tolist(), accepted.tolist())]
-        return (np.array([r[0] for r in rows], dtype=np.float64).reshape(B, 3),
-                np.array([r[1] for r in rows], dtype=np.int64).reshape(B, k),
-                np.array([r[2] for r in rows], dtype=np.int64))
-    w = np.where(accepted, weights, 0.0)
-    if use_cws:
-        cluster = cluster_actions(actions, weights, accepted, threshold)
-        onehot = cluster[..., None] == np.arange(k)[None, None, :]
-        mass = np.einsum("bk,bkc->bc", w, onehot)
-        # a cluster of all-zero weights (tiny reliabilities) still has members: break ties by size
-        mass = mass + 1e-12 * onehot.sum(axis=1)
-        chosen = np.argmax(mass, axis=1)
-        member = cluster == chosen[:, None]
-    else:
-        cluster = np.full((B, k), -1, dtype=np.int64)
-        chosen = np.full(B, -1, dtype=np.int64)
-        member = accepted
-    wm = np.where(member, w, 0.0)
-    total = wm.sum(axis=1, keepdims=True)
-    # members with zero total weight: plain mean of the members
-    wm = np.where(total > 0, wm, member.astype(float))
-    total = wm.sum(axis=1, keepdims=True)
-    action = np.einsum("bk,bkd->bd", wm / total, actions)
-    return action, cluster, chosen
+    return _run(actions, weights, accepted, use_cws, threshold)

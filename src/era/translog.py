@@ -11,6 +11,8 @@ Tables::
     episodes(episode, ..., summary columns)  one row per finished episode
     transitions(episode, step, n_events, events, context, action_x/y/z, reward, outcome)
     final_events(episode, n_events, events, context)   the list after the last step
+    episode_extras(episode, data)            optional per-episode counters as JSON (refinement
+                                             levers, issue #15); covered by the episode's hash
 
 ``events`` is float32 ``[n,13]`` bytes, ``context`` float32 ``[ego velocity, goal delta]``. The
 view ``transition_tuples`` pairs every transition with its successor list ``E_{t+1}``.
@@ -19,6 +21,7 @@ view ``transition_tuples`` pairs every transition with its successor list ``E_{t
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import sqlite3
 from pathlib import Path
@@ -50,15 +53,19 @@ def _plain(v: Any) -> Any:
     return int(v) if isinstance(v, bool) else v
 
 
-def _episode_digest(rows: list[tuple], final: tuple, summary: list[Any]) -> str:
-    """SHA-256 over an episode's transition rows, final list and summary, as stored."""
+def _episode_digest(rows: list[tuple], final: tuple, summary: list[Any], extras: str | None = None) -> str:
+    """SHA-256 over an episode's transition rows, final list, summary and extras (if any), as stored."""
     h = hashlib.sha256()
     for row in rows:
         h.update(repr(tuple(row)).encode())
     h.update(repr(tuple(final)).encode())
     h.update(repr(tuple(summary)).encode())
+    if extras is not None:  # episodes without extras hash as before
+        h.update(extras.encode())
     return h.hexdigest()
 
+
+_EXTRAS = "CREATE TABLE IF NOT EXISTS episode_extras(episode INTEGER PRIMARY KEY, data TEXT NOT NULL)"
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS episodes({", ".join(f"{n} {t}" for n, t in EPISODE_COLUMNS)});
@@ -68,6 +75,7 @@ CREATE TABLE IF NOT EXISTS transitions(
     PRIMARY KEY(episode, step));
 CREATE TABLE IF NOT EXISTS final_events(
     episode INTEGER PRIMARY KEY, n_events INTEGER NOT NULL, events BLOB NOT NULL, context BLOB NOT NULL);
+{_EXTRAS};
 CREATE VIEW IF NOT EXISTS transition_tuples AS
     SELECT t.episode, t.step, t.n_events, t.events, t.context, t.action_x, t.action_y, t.action_z, t.reward,
            t.outcome, COALESCE(n.n_events, f.n_events) AS next_n_events, COALESCE(n.events, f.events) AS next_events,
@@ -104,6 +112,8 @@ class TransitionLog:
                 self.db.executescript(_SCHEMA)
                 self.db.executemany("INSERT INTO meta VALUES (?, ?)", [("format", FORMAT), ("version", str(VERSION))])
             meta = dict(self.db.execute("SELECT key, value FROM meta").fetchall())
+            if meta.get("format") == FORMAT:
+                self.db.execute(_EXTRAS)  # logs written before the extras table get an empty one
         except sqlite3.DatabaseError as exc:
             raise DataFormatError(f"{self.path}: not an ERA transition log ({exc})") from None
         if meta.get("format") != FORMAT:
@@ -121,8 +131,10 @@ class TransitionLog:
         self.close()
 
     def write_episode(self, summary: dict[str, Any], observations: list[Observation], final: Observation,
-                      actions: np.ndarray, rewards: np.ndarray, outcomes: np.ndarray) -> None:
-        """Commit one finished episode (its transitions, final list and summary) atomically."""
+                      actions: np.ndarray, rewards: np.ndarray, outcomes: np.ndarray,
+                      extras: dict[str, Any] | None = None) -> None:
+        """Commit one finished episode (its transitions, final list, summary and optional ``extras``,
+        plain JSON values that :meth:`episodes` merges into the summary) atomically."""
         ep = int(summary["episode"])
         rows = []
         for t, obs in enumerate(observations):
@@ -131,7 +143,8 @@ class TransitionLog:
             rows.append((ep, t, n, ev, ctx, float(a[0]), float(a[1]), float(a[2]), float(rewards[t]), int(outcomes[t])))
         fn, fev, fctx = _pack(final)
         values = [_plain(summary.get(c)) for c in _HASHED]
-        digest = _episode_digest(rows, (ep, fn, fev, fctx), values)
+        data = None if extras is None else json.dumps(extras, sort_keys=True)
+        digest = _episode_digest(rows, (ep, fn, fev, fctx), values, data)
         cols = [*_HASHED, "content_sha256"]
         cur = self.db.cursor()
         cur.execute("BEGIN IMMEDIATE")
@@ -140,6 +153,8 @@ class TransitionLog:
             cur.execute("INSERT INTO final_events VALUES (?,?,?,?)", (ep, fn, fev, fctx))
             cur.execute(f"INSERT INTO episodes({','.join(cols)}) VALUES ({','.join('?' * len(cols))})",
                         [*values, digest])
+            if data is not None:
+                cur.execute("INSERT INTO episode_extras VALUES (?, ?)", (ep, data))
             cur.execute("COMMIT")
         except BaseException:
             cur.execute("ROLLBACK")
@@ -155,7 +170,8 @@ class TransitionLog:
             ep = row[0]
             rows = self.db.execute("SELECT * FROM transitions WHERE episode = ? ORDER BY step", (ep,)).fetchall()
             final = self.db.execute("SELECT * FROM final_events WHERE episode = ?", (ep,)).fetchone()
-            if final is None or _episode_digest(rows, final, list(row[:-1])) != row[-1]:
+            extras = self.db.execute("SELECT data FROM episode_extras WHERE episode = ?", (ep,)).fetchone()
+            if final is None or _episode_digest(rows, final, list(row[:-1]), extras and extras[0]) != row[-1]:
                 raise DataFormatError(f"{self.path}: episode {ep} does not match its content hash (corrupted log)")
         return len(summaries)
 
@@ -164,16 +180,18 @@ class TransitionLog:
         cur = self.db.cursor()
         cur.execute("BEGIN IMMEDIATE")
         n = cur.execute("SELECT COUNT(*) FROM episodes WHERE episode >= ?", (first_episode,)).fetchone()[0]
-        for table in ("transitions", "final_events", "episodes"):
+        for table in ("transitions", "final_events", "episode_extras", "episodes"):
             cur.execute(f"DELETE FROM {table} WHERE episode >= ?", (first_episode,))
         cur.execute("COMMIT")
         return int(n)
 
     def episodes(self) -> list[dict[str, Any]]:
-        """Every finished episode's summary, in order."""
+        """Every finished episode's summary, in order (its extras merged in)."""
         cur = self.db.execute(f"SELECT {','.join(_HASHED)} FROM episodes ORDER BY episode")
         names = [d[0] for d in cur.description]
-        return [dict(zip(names, row)) for row in cur.fetchall()]
+        summaries = [dict(zip(names, row)) for row in cur.fetchall()]
+        extras = dict(self.db.execute("SELECT episode, data FROM episode_extras").fetchall())
+        return [{**s, **json.loads(extras[s["episode"]])} if s["episode"] in extras else s for s in summaries]
 
     def transitions(self, episode: int) -> dict[str, Any]:
         """One episode's tuples: ``events`` / ``next_events`` lists of [n,13] arrays, actions, rewards, outcomes

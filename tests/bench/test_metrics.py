@@ -1,8 +1,11 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from era.bench.metrics import block_row, episode_metrics, trajectory_quality
-from era.config import COLLISION, SAFE, WARNING
+from era.bench.metrics import (INTERVAL_RATES, ROW_COLUMNS, EpisodeMetrics, block_row, episode_metrics, rate_terms,
+                               trajectory_quality)
+from era.config import COLLISION, SAFE, WARNING, BenchConfig
 from era.rollout import EpisodeRecord
 
 
@@ -54,3 +57,40 @@ def test_nothing_to_average_gives_none_not_nan():
     a = episode_metrics(record([SAFE, SAFE], [False, False], reached=False), 0.05)
     row = block_row("vpf", "medium", [a])
     assert row["success_rate"] is None and row["cond_avg_steps"] is None and row["mean_jerk"] is None
+
+
+def test_per_flight_columns():
+    crash = episode_metrics(record([SAFE, COLLISION, SAFE], [True, True, True], reached=True), 0.05)
+    clean = episode_metrics(record([SAFE, WARNING], [True, True], reached=True, seed=1), 0.05)
+    # ran out of steps: 4 m from the goal is a deadlock, 8 m is not (5 m radius)
+    near = replace(episode_metrics(record([SAFE, SAFE], [True, True], reached=False, seed=2), 0.05),
+                   final_distance=4.0, min_clearance=0.5)
+    far = replace(episode_metrics(record([SAFE, SAFE], [True, True], reached=False, seed=3), 0.05),
+                  final_distance=8.0, min_clearance=3.0)
+    row = block_row("vpf", "medium", [crash, clean, near, far], checkpoint_episodes=100)
+    assert row["block"] == "medium" and row["refinement_episodes"] == 100 and row["n_episodes"] == 4
+    assert "difficulty" not in row and "episodes" not in row
+    assert row["crash_free_rate"] == 0.75 and row["deadlock_rate"] == 0.25 and row["goal_reach_rate"] == 0.5
+    assert row["min_clearance_median"] == pytest.approx(2.0)
+    assert row["min_clearance_p5"] == pytest.approx(np.percentile([2.0, 2.0, 0.5, 3.0], 5))
+    wide = block_row("vpf", "medium", [crash, clean, near, far], bench=BenchConfig(deadlock_radius=10.0))
+    assert wide["deadlock_rate"] == 0.5
+    assert set(ROW_COLUMNS) <= set(row)
+    for k in INTERVAL_RATES:
+        assert f"{k}_ci95" in ROW_COLUMNS and f"{k}_ci95" in row
+
+
+def test_no_intruder_ever_gives_no_clearance():
+    a = replace(episode_metrics(record([SAFE, SAFE], [False, False]), 0.05), min_clearance=None)
+    row = block_row("vpf", "medium", [a, replace(a, seed=1)])
+    assert row["min_clearance_median"] is None and row["min_clearance_p5"] is None
+    assert row["success_rate_ci95"] is None and row["crash_free_rate"] == 1.0 and row["crash_free_rate_ci95"] is None
+
+
+def test_rate_terms_give_the_row_values():
+    a = episode_metrics(record([SAFE, WARNING, SAFE, COLLISION, SAFE], [True, True, False, True, False]), 0.05)
+    b = episode_metrics(record([WARNING, SAFE], [True, True], reached=False, seed=1), 0.05)
+    row = block_row("vpf", "medium", [a, b])
+    for k, (num, den) in rate_terms([a, b]).items():
+        assert num.sum() / den.sum() == pytest.approx(row[k]), k
+    assert EpisodeMetrics.from_dict({"method": "vpf", "block": "medium", "index": 0, **a.to_dict()}) == a

@@ -19,7 +19,7 @@ def tiny_result():
 
 def test_rows_carry_the_columns_and_rates_sum_to_one(tiny_result):
     rows = tiny_result.rows
-    assert [r["difficulty"] for r in rows] == ["medium", "extreme"]
+    assert [r["block"] for r in rows] == ["medium", "extreme"]
     for r in rows:
         assert r["method"] == "vpf" and r["n_episodes"] == 2 and r["bank_size"] is None
         assert r["success_rate"] + r["warning_rate"] + r["collision_rate"] == pytest.approx(1.0)
@@ -52,8 +52,10 @@ def test_results_files(tiny_result, tmp_path):
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["rows"][0]["method"] == "vpf"
     header = (tmp_path / "results.csv").read_text().splitlines()[0].split(",")
-    assert header[:11] == ["method", "episodes", "difficulty", "success_rate", "collision_rate", "warning_rate",
-                           "goal_reach_rate", "avg_steps", "avg_final_distance", "reaction_time_ms", "bank_size"]
+    assert header[:16] == ["method", "refinement_episodes", "block", "n_episodes", "success_rate", "success_rate_ci95",
+                           "collision_rate", "collision_rate_ci95", "warning_rate", "warning_rate_ci95",
+                           "goal_reach_rate", "goal_reach_rate_ci95", "avg_steps", "avg_final_distance",
+                           "reaction_time_ms", "bank_size"]
     assert (tmp_path / "results.png").read_bytes()[:4] == b"\x89PNG"
     assert "== medium ==" in format_table(tiny_result.rows)
 
@@ -66,7 +68,7 @@ def test_scenario_runs_a_user_encounter(tmp_path):
         {"type": "static", "position": [10, -2, 1.5]}]}))
     result = run_benchmark(["vpf"], BenchConfig(episodes=1, workers=1), scenario=load_scenario(path), progress=False)
     (row,) = result.rows
-    assert row["difficulty"] == "scenario:headon" and row["goal_reach_rate"] == 1.0
+    assert row["block"] == "scenario:headon" and row["goal_reach_rate"] == 1.0
     assert row["min_clearance"][0] > 0
 
 

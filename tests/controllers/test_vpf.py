@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from era.actions import nominal_velocity
 from era.config import NominalConfig, WorldConfig
@@ -55,3 +56,46 @@ def test_coincident_intruder_gives_a_finite_bounded_command():
     obs = from_lists([ev], np.zeros((1, 3)), np.array([[10.0, 0, 0]]))
     cmd = VPFController().act(obs)
     assert np.isfinite(cmd).all() and np.linalg.norm(cmd) <= 5.0 + 1e-9
+
+
+def ground_event(z, v=(0.0, 0.0, 0.0), goal=(10.0, 0.0, 0.0)):
+    return np.array([[3, 0, 0, -z, *(-np.asarray(v)), *v, *goal]], dtype=float)
+
+
+def test_ground_repulsion_pushes_up_and_the_paper_variant_ignores_it():
+    from era.config import VPFConfig
+
+    goal = np.array([[10.0, 0, 0]])
+    for z in (0.5, 1.5, 3.0, -1.0):  # -1: through the ground, still pushed up
+        obs = from_lists([ground_event(z)], np.zeros((1, 3)), goal)
+        cmd, (trace,) = VPFController().act_with_trace(obs)
+        up = VPFConfig().ground_gain / max(z, 0.05) ** 2
+        np.testing.assert_allclose(trace["plane_repulsion"], [0, 0, up])
+        np.testing.assert_allclose(cmd[0], np.array([3.0, 0, up]) * min(1.0, 5.0 / np.hypot(3.0, up)))
+        paper = VPFController(VPFConfig.paper()).act(obs)
+        np.testing.assert_allclose(paper, VPFController().act(from_lists([np.zeros((0, 13))], np.zeros((1, 3)), goal)))
+    far = from_lists([ground_event(5.5)], np.zeros((1, 3)), goal)  # beyond the VPF's range
+    np.testing.assert_allclose(VPFController().act(far), [[3.0, 0, 0]])
+    ceiling = np.array([[4, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 10, 0, 0]], dtype=float)
+    assert VPFController().act(from_lists([ceiling], np.zeros((1, 3)), goal))[0, 2] < -1.0  # pushed down
+
+
+def test_the_deadlock_push_considers_intruders_only():
+    # the goal straight below: attraction and ground repulsion cancel along the vertical, no push
+    obs = from_lists([ground_event(1.5, goal=(0, 0, -1.5))], np.zeros((1, 3)), np.array([[0.0, 0, -1.5]]))
+    cmd, (trace,) = VPFController().act_with_trace(obs)
+    assert not trace["deadlock"] and np.allclose(trace["tangential_push"], 0)
+    np.testing.assert_allclose(cmd[0, :2], 0)
+
+
+def test_vpf_climbs_away_from_the_ground_and_never_touches_it():
+    from era.config import VPFConfig
+
+    start, goal = np.array([0.0, 0, 0.4]), np.array([40.0, 0, 0.4])  # a goal inside the warning band
+    rec = run_episode(World(WorldConfig(), 1, None), VPFController(), 0, 1000, start=start, goal=goal)
+    z = rec.positions[:, 2]
+    assert (z - 0.25 > 0).all()  # never through it
+    assert z[20] > 1.25 and z.max() < 6.0  # out of the warning band within a second, not shoved absurdly high
+    paper = run_episode(World(WorldConfig(), 1, None), VPFController(VPFConfig.paper()), 0, 1000, start=start,
+                        goal=goal)
+    assert paper.positions[:, 2].max() == pytest.approx(0.4) and (paper.outcome == 1).all()  # it stays in the band

@@ -12,8 +12,8 @@ from era.reproduce.pipeline import EXPERIMENTS, reproduce
 from era.reproduce.report import build_report, report_images
 from era.reproduce.stages import StageError, StageStore
 
-TRAINING = ["data", "pretrain", "refine", "refine-norphys", "pretrain-25pct", "pretrain-50pct", "bc", "bc-25pct",
-            "bc-50pct", "ppo", "refine-25pct", "refine-50pct", "mpc-solver"]
+TRAINING = ["data", "pretrain", "refine", "refine-improved", "refine-norphys", "pretrain-25pct", "pretrain-50pct", "bc",
+            "bc-25pct", "bc-50pct", "ppo", "refine-25pct", "refine-50pct", "mpc-solver"]
 
 
 def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path, monkeypatch):
@@ -28,19 +28,19 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     with pytest.raises(StageError, match="table4.*disk on fire"):
         reproduce(cfg, out, progress=False)
     done = {p.stem for p in (out / "stages").glob("*.json")}
-    assert done == set(TRAINING) | {"table2", "fig3", "fig4", "figures"}
+    assert done == set(TRAINING) | {"table2", "powered", "fig3", "fig4", "figures"}
     assert not (out / "report.md").exists()
 
     # the re-run performs only what is left
     monkeypatch.undo()
     result = reproduce(cfg, out, progress=False)
-    assert result.ran == ["table4", "table5"]
-    assert set(result.skipped) >= set(TRAINING) | {"table2", "fig3", "fig4", "figures"}
+    assert result.ran == ["table4", "table5", "robustness"]
+    assert set(result.skipped) >= set(TRAINING) | {"table2", "powered", "fig3", "fig4", "figures"}
 
     # every table and figure the report names exists, in both renderings
     md, html = (out / "report.md").read_text(), (out / "report.html").read_text()
     for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
-                    "Table V", "Findings", "Wall time"):
+                    "Table V", "Findings", "Wall time", "powered"):
         assert heading in md and heading in html
     spans = StageStore.open(out, cfg).timings()
     assert set(spans) == set(TRAINING) | set(EXPERIMENTS) and all(end >= start for start, end in spans.values())
@@ -50,9 +50,12 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     assert all(p in md and p in html for p in images)
     rows = json.loads((out / "experiments" / "table2" / "results.json").read_text())["rows"]
     labels = {r["method"] for r in rows}
-    assert labels == {"era@ep0", "era@ep1", "era@ep2", "era-norphys", "era-nocws", "vpf", "bc", "ppo", "mpc",
-                      "era-25pct", "bc-25pct", "era-50pct", "bc-50pct"}
-    assert {r["difficulty"] for r in rows} == {"medium", "extreme"}
+    assert labels == {"era@ep0", "era@ep1", "era@ep2", "era+@ep1", "era-norphys", "era-nocws", "vpf", "bc", "ppo",
+                      "mpc", "oracle", "era-25pct", "bc-25pct", "era-50pct", "bc-50pct"}
+    powered = json.loads((out / "experiments" / "powered" / "results.json").read_text())["rows"]
+    assert {r["method"] for r in powered} == labels and all(r["n_episodes"] == cfg.powered.episodes for r in powered)
+    assert "judged on the powered table" in md and "success_rate_ci95" in powered[0]
+    assert {r["block"] for r in rows} == {"medium", "extreme"}
     assert "0.5323" in md  # the paper's ERA-100 medium success stands beside ours
 
     # a third run has nothing to do

@@ -39,14 +39,16 @@ def test_outcome_classification_matches_definition():
 
 def test_step_classifies_each_environment():
     world = empty_world(3)
-    world.reset(np.random.default_rng(0), start=[0, 0, 0], goal=[100, 0, 0])
+    world.reset(np.random.default_rng(0), start=[0, 0, 5], goal=[100, 0, 5])  # 4.75 m clear of the ground
     # env 0: overlapping, env 1: 0.5 m apart (surfaces), env 2: far
     gaps = [0.4, 0.25 + 0.3 + 0.5, 10.0]
-    world.spawn(np.arange(3), np.zeros(3, int), np.array([[g, 0, 0] for g in gaps]), np.zeros((3, 3)),
+    world.spawn(np.arange(3), np.zeros(3, int), np.array([[g, 0, 5] for g in gaps]), np.zeros((3, 3)),
                 np.zeros(3, np.int8))
     out = world.step(np.zeros((3, 3)))
     assert out.outcome.tolist() == [COLLISION, WARNING, SAFE]
-    np.testing.assert_allclose(out.min_surface_distance, np.array(gaps) - 0.55)
+    np.testing.assert_allclose(out.intruder_surface_distance, np.array(gaps) - 0.55)
+    np.testing.assert_allclose(out.plane_distance, 5 - 0.25)
+    np.testing.assert_allclose(out.min_surface_distance, np.minimum(np.array(gaps) - 0.55, 5 - 0.25))  # the ground too
 
 
 def test_ego_tracks_command_within_acceleration_limit():
@@ -64,16 +66,16 @@ def test_ego_tracks_command_within_acceleration_limit():
 
 def test_static_drone_and_bird_motion_models():
     world = empty_world(1)
-    world.reset(np.random.default_rng(0), start=[0, 0, 0])
-    world.spawn(np.zeros(3, int), np.arange(3), np.array([[10, 0, 0], [20, 0, 0], [30, 0, 0]]),
+    world.reset(np.random.default_rng(0), start=[0, 0, 5])
+    world.spawn(np.zeros(3, int), np.arange(3), np.array([[10, 0, 5], [20, 0, 5], [30, 0, 5]]),
                 np.array([[1, 0, 0], [0, 1, 0], [0, 0, 0]]), np.array([0, 1, 2], np.int8),
                 amp=np.array([0, 0.5, 0]), freq=np.array([0, 1.0, 0]), lat=np.array([[0, 0, 1.0]] * 3))
     for _ in range(10):  # 0.5 s
         world.step(np.zeros((1, 3)))
     p = world.state.intr_pos[0]
-    np.testing.assert_allclose(p[0], [10.5, 0, 0])  # drone: constant velocity
-    np.testing.assert_allclose(p[1], [20, 0.5, 0.5 * math.sin(2 * math.pi * 0.5)], atol=1e-9)  # bird
-    np.testing.assert_allclose(p[2], [30, 0, 0])  # static
+    np.testing.assert_allclose(p[0], [10.5, 0, 5])  # drone: constant velocity
+    np.testing.assert_allclose(p[1], [20, 0.5, 5 + 0.5 * math.sin(2 * math.pi * 0.5)], atol=1e-9)  # bird
+    np.testing.assert_allclose(p[2], [30, 0, 5])  # static
     np.testing.assert_allclose(world.state.intr_radius[0, :3], [0.30, 0.15, 0.30])
 
 

@@ -1,34 +1,44 @@
-"""``era latency`` (the paper's Table IV): per-stage timing of the deployed pipeline.
+"""``era latency`` (the paper's Table IV): the deployed decision's latency, stage by stage.
 
-Protocol (the paper's): for each stage, 30 warm-up calls, then 200 timed calls on the same
-inputs; mean, p50, p95, p99 in ms. Stages: encoder, bank retrieval (search + weights),
-stability filter, fusion (CWS + command), and the whole decision. Measured at batch 1 and
-batch 256, in float32 and in float16 (NumPy float16 weights and inputs, FAISS fp16 codes for
-retrieval; CPUs without float16 arithmetic emulate it, so it may well be slower — reported as
-measured), with the thread counts printed.
+One definition of a decision's latency: ``ERAController.act`` on one observation batch, what a
+user's control loop pays (validation of the observation, then :func:`era.policy.decide`); the
+benchmark's reaction time times the same call. Protocol: 30 warm-up calls, then 200 timed calls
+on the same inputs (real non-empty event lists from the extreme block); mean, p50, p95, p99 in ms.
+
+``end_to_end`` is ``act()`` as deployed, uninstrumented. The stages are measured *inside the
+same kind of calls*: a second run of ``act()`` with the stage functions of :mod:`era.policy`
+wrapped by timers (validation; encoder; knowledge bank: search + weights; stabilizer: ΔV +
+accept; action fusion: CWS + mean; confidence: the coverage confidence and its fallback, where
+the checkpoint has one), and ``glue`` is that call's time outside those stages (decide's joins,
+the nominal command, the controller's counters). The stages sum to the instrumented call, which
+is reported beside ``end_to_end`` (the timers' own cost is their difference).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from ..checkpoint import Checkpoint
 from ..config import CurriculumConfig, WorldConfig
-from ..encoder import EncoderParams
 from ..events import Observation, observe
-from ..policy import decide, stage_encode, stage_filter, stage_retrieve
-from ..selection import fuse
 from ..world.sim import World
 from ..world.spawners import CurriculumSpawner
 
 WARMUP, ITERS = 30, 200
-FORMAT, VERSION = "era-latency", 1
+FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
+
+
+def summary(t_s: np.ndarray) -> dict[str, float]:
+    """Mean / p50 / p95 / p99 in ms of times in seconds."""
+    t = np.asarray(t_s) * 1e3
+    return {"mean_ms": float(t.mean()), "p50_ms": float(np.percentile(t, 50)), "p95_ms": float(np.percentile(t, 95)),
+            "p99_ms": float(np.percentile(t, 99))}
 
 
 def timings(fn: Callable[[], Any], warmup: int = WARMUP, iters: int = ITERS) -> dict[str, float]:
@@ -40,9 +50,70 @@ def timings(fn: Callable[[], Any], warmup: int = WARMUP, iters: int = ITERS) -> 
         tic = time.perf_counter()
         fn()
         t[i] = time.perf_counter() - tic
-    t *= 1e3
-    return {"mean_ms": float(t.mean()), "p50_ms": float(np.percentile(t, 50)), "p95_ms": float(np.percentile(t, 95)),
-            "p99_ms": float(np.percentile(t, 99))}
+    return summary(t)
+
+
+#: Table IV's stages: the :mod:`era.policy` functions each one times (``confidence``: every
+#: function policy takes from :mod:`era.confidence`).
+STAGES = {"validation": ("validate",), "encoder": ("stage_encode",), "knowledge_bank": ("stage_retrieve",),
+          "stabilizer": ("stage_filter",), "action_fusion": ("fuse",), "confidence": ()}
+
+
+@contextlib.contextmanager
+def stage_timers(acc: dict[str, float]) -> Iterator[None]:
+    """Wrap the stage functions of :mod:`era.policy` so each call adds its time to ``acc[stage]``
+    (seconds); restored on exit."""
+    from .. import confidence, policy
+
+    names = {n: stage for stage, fns in STAGES.items() for n in fns}
+    names.update({n: "confidence" for n, f in vars(policy).items()
+                  if callable(f) and getattr(f, "__module__", None) == confidence.__name__})
+    saved = {n: getattr(policy, n) for n in names}
+
+    def timed(fn: Callable, stage: str) -> Callable:
+        def wrapper(*args, **kwargs):
+            tic = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                acc[stage] += time.perf_counter() - tic
+        return wrapper
+
+    try:
+        for n, stage in names.items():
+            setattr(policy, n, timed(saved[n], stage))
+        yield
+    finally:
+        for n, f in saved.items():
+            setattr(policy, n, f)
+
+
+def act_table(ckpt: Checkpoint, obs: Observation, warmup: int = WARMUP, iters: int = ITERS
+              ) -> dict[str, dict[str, float]]:
+    """``ERAController.act(obs)``: uninstrumented (``end_to_end``), then with stage timers
+    (each stage, ``glue`` = the rest of the same call, ``instrumented_total``)."""
+    from ..policy import ERAController
+
+    controller = ERAController(ckpt)
+    controller.reset(0, obs.batch_size)
+    out = {"end_to_end": timings(lambda: controller.act(obs), warmup, iters)}
+    acc = dict.fromkeys(STAGES, 0.0)
+    per = {stage: np.empty(iters) for stage in (*STAGES, "glue", "instrumented_total")}
+    with stage_timers(acc):
+        for i in range(warmup + iters):
+            for stage in acc:
+                acc[stage] = 0.0
+            tic = time.perf_counter()
+            controller.act(obs)
+            total = time.perf_counter() - tic
+            if i >= warmup:
+                j = i - warmup
+                for stage, v in acc.items():
+                    per[stage][j] = v
+                per["glue"][j] = total - sum(acc.values())
+                per["instrumented_total"][j] = total
+    out.update({stage: summary(t) for stage, t in per.items() if stage != "confidence" or t.any()})
+    return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
 
 
 def engaged_observations(batch: int, seed: int = 0, block: str = "extreme", steps: int = 40) -> Observation:
@@ -58,32 +129,17 @@ def engaged_observations(batch: int, seed: int = 0, block: str = "extreme", step
     return obs
 
 
-def half_precision(ckpt: Checkpoint) -> Checkpoint:
-    """The same model with float16 encoder weights and float16 (FAISS SQ) retrieval codes."""
-    enc = EncoderParams(**{k: v.astype(np.float16) for k, v in ckpt.encoder.as_dict().items()})
-    bank = ckpt.bank.with_backend("sq-fp16")
-    return replace(ckpt, encoder=enc, bank=bank, era=replace(ckpt.era, backend="sq-fp16"))
+#: Precisions ``era latency`` measures: ``float32`` is the checkpoint as deployed.
+PRECISIONS = ("float32",)
 
 
-def stage_table(ckpt: Checkpoint, obs: Observation, warmup: int = WARMUP, iters: int = ITERS
-                ) -> dict[str, dict[str, float]]:
-    """Per-stage and end-to-end timings on one observation batch."""
-    cfg = ckpt.era
+def deployed(ckpt: Checkpoint, precision: str) -> Checkpoint:
+    """The checkpoint in one of :data:`PRECISIONS`."""
+    from ..errors import InputError
 
-    def timed(fn: Callable[[], Any]) -> dict[str, float]:
-        return timings(fn, warmup, iters)
-
-    rows = np.nonzero(obs.mask.any(axis=1))[0]
-    z = stage_encode(ckpt, obs, rows)
-    d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
-    dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
-    return {
-        "encoder": timed(lambda: stage_encode(ckpt, obs, rows)),
-        "knowledge_bank": timed(lambda: stage_retrieve(ckpt, cfg, z)),
-        "stabilizer": timed(lambda: stage_filter(ckpt, cfg, z, idx, actions)),
-        "action_fusion": timed(lambda: fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)),
-        "end_to_end": timed(lambda: decide(ckpt, cfg, obs)),
-    }
+    if precision not in PRECISIONS:
+        raise InputError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
+    return ckpt
 
 
 def thread_info() -> dict[str, Any]:
@@ -102,21 +158,24 @@ def footprint(ckpt: Checkpoint) -> dict[str, float]:
 
 
 def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threads: int = 1,
-                    precisions: tuple[str, ...] = ("float32", "float16"), compare_mpc: bool = True,
-                    batch_threads: int | None = None, warmup: int = WARMUP, iters: int = ITERS) -> dict[str, Any]:
+                    precisions: tuple[str, ...] = ("float32",), compare_mpc: bool = True,
+                    batch_threads: int | None = None, warmup: int = WARMUP, iters: int = ITERS,
+                    progress: bool = False) -> dict[str, Any]:
     """Table IV for ``ckpt`` on this machine: batch 1 on ``threads`` threads, larger batches on
     ``batch_threads`` (default: the same)."""
     import faiss
     from threadpoolctl import threadpool_limits
+    from tqdm import tqdm
 
     batch_threads = batch_threads or threads
     out: dict[str, Any] = {"format": FORMAT, "version": VERSION, "footprint": footprint(ckpt),
                            "backend": ckpt.bank.backend, "threads": threads,
                            "batch_threads": batch_threads, "warmup": warmup, "iterations": iters, "results": {},
-                           "thread_info": {}}
-    models = {"float32": ckpt}
-    if "float16" in precisions:
-        models["float16"] = half_precision(ckpt)
+                           "thread_info": {}, "load_average": list(os.getloadavg()),
+                           "recall_at_5": index_recall(ckpt)}
+    models = {name: deployed(ckpt, name) for name in precisions}
+    bar = tqdm(total=len(batches) * len(models) + int(compare_mpc), desc="latency", unit="table",
+               disable=not progress, dynamic_ncols=True)
     for b in batches:
         # retrieval (FAISS, OpenMP) gets the threads; the small matrix products stay on one BLAS
         # thread, whose idle spinning would otherwise compete with FAISS for the same cores
@@ -126,17 +185,31 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threa
             out["thread_info"][f"batch{b}"] = thread_info()
             obs = engaged_observations(b)
             for name, model in models.items():
-                out["results"][f"{name}/batch{b}"] = stage_table(model, obs, warmup, iters)
+                out["results"][f"{name}/batch{b}"] = act_table(model, obs, warmup, iters)
+                bar.update()
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
     if compare_mpc:
         with threadpool_limits(threads, user_api="blas"):
             out["mpc_batch1"] = mpc_latency(engaged_observations(1), warmup, iters)
+        bar.update()
         if out["mpc_batch1"] is not None and "float32/batch1" in out["results"]:
             out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
                 out["results"]["float32/batch1"]["end_to_end"]["mean_ms"]
+    bar.close()
+    out["load_average_after"] = list(os.getloadavg())
     return out
+
+
+def index_recall(ckpt: Checkpoint) -> float:
+    """recall@5 of the checkpoint's index against exact search (1.0 for exact search) on the
+    queries ``era scale`` uses: 256 bank latents with a small jitter."""
+    from .scale import queries_from
+
+    if ckpt.bank.backend == "exact" or len(ckpt.bank) < 5:
+        return 1.0
+    return float(ckpt.bank.recall(queries_from(ckpt.bank), 5))
 
 
 def mpc_latency(obs: Observation, warmup: int = WARMUP, iters: int = ITERS) -> dict[str, float] | None:
@@ -169,12 +242,16 @@ def format_latency(report: dict[str, Any]) -> str:
     lines = [f"backend {report['backend']}, {report['threads']} thread(s) at batch 1, {report['batch_threads']} for "
              f"larger batches; parameters "
              f"{report['footprint']['parameters_mb']:.3f} MB, bank payload {report['footprint']['bank_payload_mb']:.2f} MB "
-             f"({report['footprint']['bank_size']} entries)"]
+             f"({report['footprint']['bank_size']} entries), recall@5 {report['recall_at_5']:.3f}; load average "
+             f"{report['load_average'][0]:.2f} before, {report['load_average_after'][0]:.2f} after"]
     for key, stages in report["results"].items():
-        lines.append(f"{key}:")
-        lines.append(f"  {'stage':<16}{'mean':>9}{'p50':>9}{'p95':>9}{'p99':>9}  (ms)")
+        lines.append(f"{key}: ERAController.act, end to end and stage by stage inside the same calls")
+        lines.append(f"  {'stage':<20}{'mean':>9}{'p50':>9}{'p95':>9}{'p99':>9}  (ms)")
         for stage, t in stages.items():
-            lines.append(f"  {stage:<16}{t['mean_ms']:>9.4f}{t['p50_ms']:>9.4f}{t['p95_ms']:>9.4f}{t['p99_ms']:>9.4f}")
+            lines.append(f"  {stage:<20}{t['mean_ms']:>9.4f}{t['p50_ms']:>9.4f}{t['p95_ms']:>9.4f}{t['p99_ms']:>9.4f}")
+        inst, e2e = stages["instrumented_total"]["mean_ms"], stages["end_to_end"]["mean_ms"]
+        lines.append(f"  the stages sum to the instrumented call ({inst:.4f} ms mean), {inst / e2e:.2f}x the "
+                     f"uninstrumented end to end")
     for key, rate in report.get("decisions_per_s", {}).items():
         lines.append(f"decisions/s at {key} (float32): {rate:,.0f}")
     mpc = report.get("mpc_batch1")

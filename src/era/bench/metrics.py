@@ -4,28 +4,45 @@ Per-step rates are taken over *engaged* steps (the event list was not empty, or 
 not safe), pooled across the episodes of a block, so ``success + warning + collision = 1``.
 Conditional metrics use goal-reached episodes only. A metric with nothing to average over
 is ``None``, never NaN.
+
+Per-flight figures count episodes: the crash-free rate (no collision step), the deadlock rate
+(the step limit hit, so the goal not reached, within ``BenchConfig.deadlock_radius`` of the goal)
+and the median and 5th percentile of the episodes' minimum surface clearance. Every rate of
+:data:`INTERVAL_RATES` carries ``<rate>_ci95``, its 95 % bootstrap interval over episodes
+(:mod:`era.bench.stats`), ``[lo, hi]`` or None. Every pooled metric is ``Σ num / Σ den`` over
+episodes, with the terms of :func:`rate_terms`: the row, its intervals and the paired
+comparisons (:func:`compare_methods`) all read them there.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
-from ..config import COLLISION, SAFE, WARNING
+from ..config import COLLISION, SAFE, WARNING, BenchConfig
+from ..errors import InputError, UnknownNameError
 from ..rollout import EpisodeRecord
+from .stats import PairedComparison, Terms, bootstrap_seed, paired_comparison, pooled, rate_interval
 
 #: Result-row columns, in the order of the paper's Table II, then the extras.
 ROW_COLUMNS = (
-    "method", "episodes", "difficulty", "success_rate", "collision_rate", "warning_rate",
-    "goal_reach_rate", "avg_steps", "avg_final_distance", "reaction_time_ms", "bank_size",
-    "n_episodes", "engaged_steps",
+    "method", "refinement_episodes", "block", "n_episodes",
+    "success_rate", "success_rate_ci95", "collision_rate", "collision_rate_ci95", "warning_rate", "warning_rate_ci95",
+    "goal_reach_rate", "goal_reach_rate_ci95", "avg_steps", "avg_final_distance", "reaction_time_ms", "bank_size",
+    "engaged_steps", "crash_free_rate", "crash_free_rate_ci95", "deadlock_rate", "deadlock_rate_ci95",
+    "min_clearance_median", "min_clearance_p5",
     "cond_success_rate", "cond_collision_rate", "cond_warning_rate", "cond_avg_steps",
     "cond_avg_final_distance", "cond_episodes",
     "goal_projection_efficiency", "excess_path_ratio", "mean_jerk", "mean_abs_curvature",
-    "min_clearance", "filter_rejection_rate", "fallback_rate", "solver_failure_rate",
+    "min_clearance", "filter_rejection_rate", "fallback_rate", "coverage_fallback_rate", "mean_confidence",
+    "solver_failure_rate", "failsafe_rate",
 )
+
+#: The rates that carry a 95 % bootstrap interval (``<rate>_ci95``): per engaged step, then per flight.
+INTERVAL_RATES = ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate", "crash_free_rate",
+                  "deadlock_rate")
 
 #: Below this speed (m/s) curvature is not defined and the step is left out.
 CURVATURE_MIN_SPEED = 0.1
@@ -54,6 +71,15 @@ class EpisodeMetrics:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "EpisodeMetrics":
+        """An episode back from ``results.json``'s ``episodes`` list (its other keys are ignored)."""
+        missing = [f.name for f in fields(cls) if f.name not in data
+                   and f.default is MISSING and f.default_factory is MISSING]
+        if missing:
+            raise InputError(f"episode metrics: missing {', '.join(missing)}")
+        return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
 
 def trajectory_quality(positions: np.ndarray, velocities: np.ndarray, goal: np.ndarray,
@@ -115,29 +141,77 @@ def _rates(eps: list[EpisodeMetrics]) -> tuple[float | None, float | None, float
             sum(e.warning_steps for e in eps) / engaged, engaged)
 
 
-def block_row(method: str, difficulty: str, eps: list[EpisodeMetrics], bank_size: int | None = None,
-              checkpoint_episodes: int | None = None) -> dict[str, Any]:
-    """One result row (the §6 columns) for a method on a block of episodes."""
+def rate_terms(eps: list[EpisodeMetrics], deadlock_radius: float = BenchConfig.deadlock_radius) -> dict[str, Terms]:
+    """Every pooled metric's per-episode terms ``(num, den)`` (each of shape [n]): the metric is ``Σ num / Σ den``.
+
+    * per engaged step: ``success_rate`` (safe / engaged steps), ``collision_rate``, ``warning_rate``;
+    * per flight (``den = 1``): ``goal_reach_rate``, ``crash_free_rate`` (no collision step),
+      ``deadlock_rate`` (the goal not reached, so the step limit hit, and the episode ended within
+      ``deadlock_radius`` m of the goal), ``avg_steps``, ``avg_final_distance`` (m);
+    * per step: ``reaction_time_ms`` (each episode's mean decision time weighted by its steps).
+    """
+    def col(value: Any) -> np.ndarray:
+        return np.array([value(e) for e in eps], dtype=np.float64)
+
+    engaged, steps, one = col(lambda e: e.engaged_steps), col(lambda e: e.steps), np.ones(len(eps))
+    return {
+        "success_rate": (col(lambda e: e.safe_steps), engaged),
+        "collision_rate": (col(lambda e: e.collision_steps), engaged),
+        "warning_rate": (col(lambda e: e.warning_steps), engaged),
+        "goal_reach_rate": (col(lambda e: e.reached), one),
+        "crash_free_rate": (col(lambda e: e.collision_steps == 0), one),
+        "deadlock_rate": (col(lambda e: not e.reached and e.final_distance <= deadlock_radius), one),
+        "avg_steps": (steps, one),
+        "avg_final_distance": (col(lambda e: e.final_distance), one),
+        "reaction_time_ms": (col(lambda e: e.reaction_time_ms) * steps, steps),
+    }
+
+
+def block_row(method: str, block: str, eps: list[EpisodeMetrics], bank_size: int | None = None,
+              checkpoint_episodes: int | None = None, bench: BenchConfig | None = None) -> dict[str, Any]:
+    """One result row (the §6 columns) for a method on a block of episodes.
+
+    ``checkpoint_episodes`` goes under ``refinement_episodes`` (the checkpoint's refinement
+    episode; None for a method without one); ``n_episodes`` is the number of episodes pooled.
+    ``bench`` gives the bootstrap's seed and resamples and the deadlock radius (default: ``BenchConfig()``).
+    """
     if not eps:
         raise ValueError("block_row needs at least one episode")
-    success, collision, warning, engaged = _rates(eps)
+    cfg = bench or BenchConfig()
+    terms = rate_terms(eps, cfg.deadlock_radius)
+    v = {k: pooled(*t) for k, t in terms.items()}
+    seed = bootstrap_seed(cfg.seed, method, block)
+    ci = {}
+    for k in INTERVAL_RATES:
+        interval = rate_interval(*terms[k], seed=seed, resamples=cfg.bootstrap_resamples)
+        ci[k] = None if interval is None else list(interval)
     reached = [e for e in eps if e.reached]
     c_success, c_collision, c_warning, _ = _rates(reached)
-    steps = sum(e.steps for e in eps)
+    clear = np.array([e.min_clearance for e in eps if e.min_clearance is not None], dtype=np.float64)
     return {
         "method": method,
-        "episodes": checkpoint_episodes,
-        "difficulty": difficulty,
-        "success_rate": success,
-        "collision_rate": collision,
-        "warning_rate": warning,
-        "goal_reach_rate": len(reached) / len(eps),
-        "avg_steps": steps / len(eps),
-        "avg_final_distance": float(np.mean([e.final_distance for e in eps])),
-        "reaction_time_ms": sum(e.reaction_time_ms * e.steps for e in eps) / steps if steps else 0.0,
-        "bank_size": bank_size,
+        "refinement_episodes": checkpoint_episodes,
+        "block": block,
         "n_episodes": len(eps),
-        "engaged_steps": engaged,
+        "success_rate": v["success_rate"],
+        "success_rate_ci95": ci["success_rate"],
+        "collision_rate": v["collision_rate"],
+        "collision_rate_ci95": ci["collision_rate"],
+        "warning_rate": v["warning_rate"],
+        "warning_rate_ci95": ci["warning_rate"],
+        "goal_reach_rate": v["goal_reach_rate"],
+        "goal_reach_rate_ci95": ci["goal_reach_rate"],
+        "avg_steps": v["avg_steps"],
+        "avg_final_distance": v["avg_final_distance"],
+        "reaction_time_ms": v["reaction_time_ms"],
+        "bank_size": bank_size,
+        "engaged_steps": int(terms["success_rate"][1].sum()),
+        "crash_free_rate": v["crash_free_rate"],
+        "crash_free_rate_ci95": ci["crash_free_rate"],
+        "deadlock_rate": v["deadlock_rate"],
+        "deadlock_rate_ci95": ci["deadlock_rate"],
+        "min_clearance_median": float(np.median(clear)) if len(clear) else None,
+        "min_clearance_p5": float(np.percentile(clear, 5)) if len(clear) else None,
         "cond_success_rate": c_success,
         "cond_collision_rate": c_collision,
         "cond_warning_rate": c_warning,
@@ -151,7 +225,12 @@ def block_row(method: str, difficulty: str, eps: list[EpisodeMetrics], bank_size
         "min_clearance": [e.min_clearance for e in eps],
         "filter_rejection_rate": _ratio(eps, "rejected", "candidates"),
         "fallback_rate": _ratio(eps, "fallbacks", "retrievals"),
+        # ERA's coverage fallback (era.confidence): share of engaged decisions (an intruder in the list) it
+        # flew, and their mean confidence; fallback_rate stays the stability filter's all-rejected fallback
+        "coverage_fallback_rate": _ratio(eps, "engaged_coverage_fallbacks", "engaged_decisions"),
+        "mean_confidence": _ratio(eps, "confidence_sum", "confidence_decisions"),
         "solver_failure_rate": _ratio(eps, "failures", "solves"),
+        "failsafe_rate": _ratio(eps, "failsafe_steps", "failsafe_decisions"),
     }
 
 
@@ -159,3 +238,46 @@ def _ratio(eps: list[EpisodeMetrics], num: str, den: str) -> float | None:
     """Pooled ratio of two controller counters (None if the controller has no such counters)."""
     d = sum(e.controller_stats.get(den, 0) for e in eps)
     return sum(e.controller_stats.get(num, 0) for e in eps) / d if d else None
+
+
+def episodes_of(episodes: list[dict[str, Any]], method: str, block: str) -> tuple[list[int], list[EpisodeMetrics]]:
+    """One method's episodes of one block from ``results.json``'s ``episodes`` list, in index order:
+    their indices and metrics."""
+    picked = sorted((e for e in episodes if e["method"] == method and e["block"] == block), key=lambda e: e["index"])
+    return [e["index"] for e in picked], [EpisodeMetrics.from_dict(e) for e in picked]
+
+
+def compare_methods(episodes: list[dict[str, Any]], block: str, a: str, b: str, metric: str = "success_rate",
+                    claim: str = ">", bench: BenchConfig | None = None) -> PairedComparison:
+    """The paired comparison of ``metric`` between methods ``a`` and ``b`` on ``block``'s episodes.
+
+    Args:
+        episodes: ``results.json``'s ``episodes`` list (:func:`era.bench.report.read_results`).
+        block: the block both methods ran (same seeds, same indices).
+        a, b: row labels.
+        metric: a pooled metric of :func:`rate_terms` (the rates, ``avg_steps``, ``reaction_time_ms``, ...).
+        claim: ``">"`` judges "a's metric is higher than b's", ``"<"`` "lower".
+        bench: the run's protocol (its seed, bootstrap resamples and deadlock radius; default ``BenchConfig()``).
+
+    Returns:
+        :class:`era.bench.stats.PairedComparison`: both values, the difference ``a − b``, its 95 %
+        interval and the verdict (``holds`` / ``does not hold`` / ``inconclusive``).
+
+    Example::
+
+        eps = read_results("out/results.json")["episodes"]
+        cmp = compare_methods(eps, "extreme", "era", "vpf", "success_rate", ">", bench)
+        cmp.verdict        # "holds", "does not hold" or "inconclusive"
+        cmp.describe("era", "vpf", "success_rate")
+    """
+    cfg = bench or BenchConfig()
+    (ia, ea), (ib, eb) = episodes_of(episodes, a, block), episodes_of(episodes, b, block)
+    if not ea or not eb:
+        raise InputError(f"paired comparison: no {block} episodes of {a if not ea else b!r}")
+    if ia != ib:
+        raise InputError(f"paired comparison: {a!r} and {b!r} did not run the same {block} episodes")
+    ta, tb = rate_terms(ea, cfg.deadlock_radius), rate_terms(eb, cfg.deadlock_radius)
+    if metric not in ta:
+        raise UnknownNameError("pooled metric", metric, list(ta))
+    return paired_comparison(ta[metric], tb[metric], claim, seed=bootstrap_seed(cfg.seed, "paired", block, a, b, metric),
+                             resamples=cfg.bootstrap_resamples)

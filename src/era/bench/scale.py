@@ -3,7 +3,8 @@
 For every refinement checkpoint of a run and for synthetic banks grown from a real one (its
 latents replicated with Gaussian jitter of a tenth of the typical nearest-neighbour gap, so the
 growth stays clustered like real experience), retrieval is timed per query over N = 256 sampled
-query latents — top-5 search plus the weighted aggregation of the retrieved actions — and every
+query latents (bank latents jittered from near to far off the bank, as ``auto`` measures) — top-5
+search plus the weighted aggregation of the retrieved actions — and every
 approximate index reports its recall@5 against exact search on the same queries. A memory scan
 of the same latents (one pass, ``z @ q``) gives the bandwidth bound the exact mode is held to.
 """
@@ -26,11 +27,11 @@ FORMAT, VERSION = "era-scale", 1
 
 
 def queries_from(bank: KnowledgeBank, n: int = QUERIES, seed: int = 0) -> np.ndarray:
-    """Sampled query latents: bank latents with a small perturbation (never an exact hit)."""
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(bank), min(n, len(bank)), replace=False)
-    scale = float(np.sqrt(np.median(bank.z.var(axis=0)))) * 0.05
-    return (bank.z[pick] + rng.normal(0.0, scale, (len(pick), bank.dim))).astype(np.float32)
+    """Sampled query latents: bank latents jittered from near to far off the bank, as ``auto``
+    measures (:func:`era.index_choice.jittered_queries`)."""
+    from ..index_choice import jittered_queries
+
+    return jittered_queries(bank.z, n, seed)
 
 
 def time_retrieval(bank: KnowledgeBank, q: np.ndarray, tau: float = 0.1) -> dict[str, float]:

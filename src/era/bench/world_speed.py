@@ -10,6 +10,7 @@ import numpy as np
 from ..actions import nominal_velocity
 from ..config import CurriculumConfig, EventConfig, NominalConfig, WorldConfig
 from ..events import observe
+from ..perception import make_perception
 from ..world.sim import World
 from ..world.spawners import CurriculumSpawner
 
@@ -22,14 +23,24 @@ class WorldSpeed:
     world_steps_per_s: float
     """Env-steps/s of world + spawner alone."""
     with_events_steps_per_s: float
-    """Env-steps/s including event extraction every step."""
+    """Env-steps/s including event extraction every step (through the perception model, if any)."""
+    dynamics: str = "point"
+    """The ego's motion model (``WorldConfig.dynamics``)."""
+    perception: str = "clean"
+    """The perception preset the events went through (``PERCEPTION_PRESETS``)."""
 
 
-def measure(batch_size: int, intruders: int = 22, steps: int = 400, seed: int = 0) -> WorldSpeed:
+def measure(batch_size: int, intruders: int = 22, steps: int = 400, seed: int = 0, dynamics: str = "point",
+            perception: str = "clean") -> WorldSpeed:
     """Time ``steps`` steps of B environments under the curriculum spawner with ``intruders`` active,
-    flying their nominal velocity (no controller in the loop)."""
-    world = World(WorldConfig(), batch_size, CurriculumSpawner(CurriculumConfig(profile="extreme", active=intruders)))
+    flying their nominal velocity (no controller in the loop), with the ego's ``dynamics`` and, in
+    the event-extraction run, the events seen through the ``perception`` preset."""
+    world = World(WorldConfig(dynamics=dynamics), batch_size,
+                  CurriculumSpawner(CurriculumConfig(profile="extreme", active=intruders)))
     nominal, events = NominalConfig(), EventConfig()
+    sensor = make_perception(perception)
+    if sensor is not None:
+        sensor.reset(seed)
     rates = []
     for with_events in (False, True):
         world.reset(np.random.default_rng(seed))
@@ -39,7 +50,7 @@ def measure(batch_size: int, intruders: int = 22, steps: int = 400, seed: int = 
         for _ in range(steps):
             s = world.state
             if with_events:
-                observe(s, events)
+                observe(s if sensor is None else sensor.perceive(s), events)
             world.step(nominal_velocity(s.goal - s.ego_pos, nominal))
         rates.append(batch_size * steps / (time.perf_counter() - tic))
-    return WorldSpeed(batch_size, intruders, steps, rates[0], rates[1])
+    return WorldSpeed(batch_size, intruders, steps, rates[0], rates[1], dynamics, perception)

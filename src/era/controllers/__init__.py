@@ -1,7 +1,8 @@
 """Controllers behind one contract, found by name.
 
 ``CONTROLLERS`` maps every method name ``era bench --methods`` accepts to a factory taking
-keyword options (``checkpoint`` for ERA methods, ``model`` for BC and PPO); the contract test
+keyword options (``checkpoint`` for ERA methods, ``model`` for BC and PPO, an optional
+``sensing_radius`` for the privileged ``oracle``); the contract test
 runs over all of them.
 """
 
@@ -10,8 +11,10 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any, Callable
 
+from ..config import VPFConfig
 from ..errors import InputError, UnknownNameError
 from .base import Controller
+from .failsafe import Failsafe
 from .vpf import VPFController
 
 
@@ -51,6 +54,12 @@ def _mlp(name: str) -> Callable[..., Controller]:
     return factory
 
 
+def _oracle(sensing_radius: float | None = None, oracle_config: Any = None, **_: Any) -> Controller:
+    from .oracle import OracleController
+
+    return OracleController(oracle_config, sensing_radius=sensing_radius)
+
+
 def _mpc(**options: Any) -> Controller:
     from .mpc import MPCController
 
@@ -59,12 +68,14 @@ def _mpc(**options: Any) -> Controller:
 
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "vpf": lambda **options: VPFController(options.get("vpf_config")),
+    "vpf-paper": lambda **options: VPFController(VPFConfig.paper(), name="vpf-paper"),  # blind to the ground
     "era": _era("era"),
     "era-nocws": _era("era-nocws", cws=False),
     "era-nofilter": _era("era-nofilter", stability_filter=False),
     "bc": _mlp("bc"),
     "ppo": _mlp("ppo"),
     "mpc": _mpc,
+    "oracle": _oracle,  # privileged (sees the true state): the ceiling, never deployable
 }
 
 
@@ -77,4 +88,4 @@ def make_controller(name: str, **options: Any) -> Controller:
     return factory(**options)
 
 
-__all__ = ["CONTROLLERS", "Controller", "VPFController", "make_controller"]
+__all__ = ["CONTROLLERS", "Controller", "Failsafe", "VPFController", "make_controller"]

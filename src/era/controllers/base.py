@@ -1,7 +1,9 @@
 """The one Controller contract shared by ERA and every baseline.
 
 A controller sees observations only (never the world): ``act`` maps a batch of
-:class:`~era.events.Observation` to velocity commands [B,3] in m/s with ``‖v‖ ≤ v_max``.
+:class:`~era.events.Observation` to velocity commands [B,3] in m/s with ``‖v‖ ≤ v_max``. The
+Gymnasium environment's observation dict is accepted too, converted at this boundary by
+:func:`era.events.as_observation` (every controller validates its input through it).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..events import Observation
+from ..events import Observation, as_observation
 
 
 class Controller(abc.ABC):
@@ -21,6 +23,13 @@ class Controller(abc.ABC):
     name: str = "controller"
     #: The speed limit every command respects (m/s).
     v_max: float = 5.0
+    #: A privileged planner (the ``oracle``): the episode runner hands it the world's true state
+    #: through :meth:`see` before every decision. Deployable controllers leave this false.
+    privileged: bool = False
+
+    def see(self, truth: Any) -> None:
+        """Receive the true state (an ``era.world.sim.Truth``) for the next decision; privileged only."""
+        raise NotImplementedError(f"{self.name} is not a privileged controller")
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         """Start a new episode for ``batch_size`` environments; stochastic controllers seed here."""
@@ -36,6 +45,7 @@ class Controller(abc.ABC):
 
         The default trace only names the controller; controllers with more to say override it.
         """
+        obs = as_observation(obs)
         return self.act(obs), [{"controller": self.name} for _ in range(obs.batch_size)]
 
     @property

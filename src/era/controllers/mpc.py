@@ -3,9 +3,12 @@
 The OCP, in the ego's frame at the current position (state ``[p (3), v (3), t]``, control the
 acceleration ``u``): ``ṗ = v, v̇ = u, ṫ = 1`` with ``|u_i| ≤ a_max`` (the world's velocity
 tracking with an acceleration limit is exactly a double integrator with bounded acceleration),
-``‖v‖² ≤ v_max²`` and one clearance constraint per intruder slot,
+``‖v‖² ≤ v_max²``, one clearance constraint per intruder slot,
 ``‖p − (c_i + w_i t)‖² ≥ (r_i + r_ego + margin)²`` (intruders predicted at constant velocity,
-passed as runtime parameters), all soft (slacked, L1 + L2 penalties). The cost follows the
+passed as runtime parameters), and the planes as half-spaces: ``p_z + h_g ≥ r_ego + margin``
+for the ground at altitude ``h_g = −Δp_z`` of its event, ``h_c − p_z ≥ r_ego + margin`` for a
+ceiling ``h_c = Δp_z`` above (parked far away while the plane's event is absent, i.e. the ego
+is more than the sensing radius from it), all soft (slacked, L1 + L2 penalties). The cost follows the
 nominal goal-directed flight ``v_ref = v_nominal(Δg)``: ``w_p‖p − v_ref t‖² + w_v‖v − v_ref‖² +
 w_u‖u‖²`` (goal and effort). SQP_RTI with the exact Hessian (projected), HPIPM, ERK; horizon
 1 s (20 × 0.05 s). The command sent is the velocity reached after one step, ``v + u₀·dt``.
@@ -32,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..actions import nominal_velocity, speed_clip
-from ..config import MPCConfig, NominalConfig
+from ..config import CEILING, GROUND, MPCConfig, NominalConfig
 from ..errors import EraError
 from ..events import REL_POS, REL_VEL, TYPE, Observation, validate
 from .base import Controller
@@ -73,7 +76,7 @@ def cache_root() -> Path:
 
 def settings_key(cfg: MPCConfig) -> str:
     """Hash of everything that shapes the generated solver."""
-    blob = json.dumps({"cfg": asdict(cfg), "python": sys.version_info[:2], "format": 1}, sort_keys=True)
+    blob = json.dumps({"cfg": asdict(cfg), "python": sys.version_info[:2], "format": 2}, sort_keys=True)  # 2: planes
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -85,7 +88,7 @@ def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
     p, v, t = ca.SX.sym("p", 3), ca.SX.sym("v", 3), ca.SX.sym("t", 1)
     u = ca.SX.sym("u", 3)
     x = ca.vertcat(p, v, t)
-    par = ca.SX.sym("par", 3 + 7 * M)
+    par = ca.SX.sym("par", 3 + 7 * M + 2)  # v_ref, M obstacle slots, ground altitude, ceiling gap
     v_ref = par[0:3]
     model = AcadosModel()
     model.name = name
@@ -100,6 +103,8 @@ def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
         o = par[3 + 7 * i: 3 + 7 * (i + 1)]
         centre = o[0:3] + o[3:6] * t
         h.append(ca.sumsqr(p - centre) - o[6] ** 2)
+    h.append(p[2] + par[3 + 7 * M])  # height above the ground
+    h.append(par[3 + 7 * M + 1] - p[2])  # depth below a ceiling
     h.append(ca.sumsqr(v))
     model.con_h_expr = ca.vertcat(*h)
 
@@ -112,15 +117,16 @@ def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
     ocp.constraints.lbu = -cfg.a_max * np.ones(3)
     ocp.constraints.ubu = cfg.a_max * np.ones(3)
     ocp.constraints.idxbu = np.arange(3)
-    ocp.constraints.lh = np.zeros(M + 1)
-    ocp.constraints.uh = np.concatenate([np.full(M, H_UPPER), [cfg.v_max ** 2]])
-    ocp.constraints.idxsh = np.arange(M + 1)
-    ns = M + 1
+    plane_clear = cfg.ego_radius + cfg.margin
+    ocp.constraints.lh = np.concatenate([np.zeros(M), [plane_clear, plane_clear, 0.0]])
+    ocp.constraints.uh = np.concatenate([np.full(M + 2, H_UPPER), [cfg.v_max ** 2]])
+    ocp.constraints.idxsh = np.arange(M + 3)
+    ns = M + 3
     ocp.cost.zl = cfg.slack_l1 * np.ones(ns)
     ocp.cost.zu = cfg.slack_l1 * np.ones(ns)
     ocp.cost.Zl = cfg.slack_l2 * np.ones(ns)
     ocp.cost.Zu = cfg.slack_l2 * np.ones(ns)
-    ocp.parameter_values = np.zeros(3 + 7 * M)
+    ocp.parameter_values = np.concatenate([np.zeros(3 + 7 * M), [PARKED, PARKED]])
     so = ocp.solver_options
     so.tf = cfg.horizon_steps * cfg.dt
     so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
@@ -199,6 +205,12 @@ class MPCController(Controller):
         cfg = self.config
         M = cfg.max_obstacles
         ev = obs.events[b][obs.mask[b]]
+        planes = [PARKED, PARKED]  # ground altitude, ceiling gap: far away unless their event is in
+        for code, slot, sign in ((GROUND, 0, -1.0), (CEILING, 1, 1.0)):
+            hit = ev[ev[:, TYPE] == code]
+            if len(hit):
+                planes[slot] = sign * float(hit[0, 3])
+        ev = ev[ev[:, TYPE] < GROUND]  # the spheres
         if len(ev) > M:
             ev = ev[np.argsort(np.linalg.norm(ev[:, REL_POS], axis=1), kind="stable")[:M]]
         slots = np.zeros((M, 7))
@@ -208,7 +220,7 @@ class MPCController(Controller):
             slots[:n, 0:3] = ev[:, REL_POS]
             slots[:n, 3:6] = ev[:, REL_VEL] + obs.ego_velocity[b]
             slots[:n, 6] = self._radius[ev[:, TYPE].astype(int)] + cfg.ego_radius + cfg.margin
-        return np.concatenate([v_ref, slots.ravel()])
+        return np.concatenate([v_ref, slots.ravel(), planes])
 
     def act(self, obs: Observation) -> np.ndarray:
         obs = validate(obs)

@@ -27,6 +27,12 @@ def selected_label(cfg: ReproduceConfig) -> str:
     return f"era@ep{cfg.ablation_episodes}"
 
 
+def improved_label(cfg: ReproduceConfig) -> str:
+    """The row label of our refinement's checkpoint (``era refine --mode improved``, issue #15), after
+    as many episodes as the deployed one."""
+    return f"era+@ep{cfg.ablation_episodes}"
+
+
 def refinement_checkpoints(cfg: ReproduceConfig) -> list[int]:
     return list(range(0, cfg.refine.episodes + 1, cfg.refine.save_every))
 
@@ -37,12 +43,14 @@ def method_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
     specs = [MethodSpec(f"era@ep{ep}", "era", {"checkpoint": str(lay.main_run / checkpoint_name(ep))})
              for ep in refinement_checkpoints(cfg)]
     specs += [
+        MethodSpec(improved_label(cfg), "era", {"checkpoint": str(lay.improved_run / ab)}),
         MethodSpec("era-norphys", "era", {"checkpoint": str(lay.norphys_run / ab)}),
         MethodSpec("era-nocws", "era-nocws", {"checkpoint": str(lay.main_run / ab)}),
         MethodSpec("vpf", "vpf"),
         MethodSpec("bc", "bc", {"model": str(lay.bc())}),
         MethodSpec("ppo", "ppo", {"model": str(lay.ppo)}),
         MethodSpec("mpc", "mpc"),
+        MethodSpec("oracle", "oracle"),  # the privileged ceiling, never deployable
     ]
     for f in cfg.fractions:
         specs += [MethodSpec(f"era-{pct(f)}", "era", {"checkpoint": str(lay.fraction_run(f) / ab)}),
@@ -76,6 +84,22 @@ def table2(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     return {"rows": len(result.rows), "episodes": len(result.episodes)}
 
 
+def table2_powered(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """Table II's methods on the powered protocol (``cfg.powered``), which decides the findings."""
+    if cfg.powered is None:
+        return {"skipped": "this profile has no powered protocol"}
+    result = run_methods(method_specs(lay, cfg), cfg.powered, progress=progress)
+    out = lay.experiments / "powered"
+    write_results(result, out, {"profile": cfg.profile, "episodes": cfg.powered.episodes, "seed": cfg.powered.seed})
+    write_text(out / "table.txt", format_table(result.rows))
+    return {"rows": len(result.rows), "episodes": len(result.episodes)}
+
+
+def load_powered(lay: Layout) -> dict[str, Any] | None:
+    path = lay.experiments / "powered" / "results.json"
+    return read_results(path) if path.is_file() else None
+
+
 # -- Fig. 3 -----------------------------------------------------------------------------------------
 
 def fig3(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
@@ -107,7 +131,7 @@ def fig4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
 
 def _common_reached(episodes: list[dict[str, Any]], labels: list[str], block: str, n: int) -> int:
     """The first episode index that every method in ``labels`` completed (0 if none)."""
-    reached = {(e["method"], e["index"]) for e in episodes if e["difficulty"] == block and e["reached"]}
+    reached = {(e["method"], e["index"]) for e in episodes if e["block"] == block and e["reached"]}
     for i in range(n):
         if all((m, i) in reached for m in labels):
             return i
@@ -158,12 +182,12 @@ def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]
 # -- Tables IV and V --------------------------------------------------------------------------------
 
 def table4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
-    """The latency breakdown of the deployed checkpoint (HNSW retrieval), as ``era latency``."""
+    """The latency breakdown of the deployed checkpoint (its own ``auto`` index), as ``era latency``."""
     from ..bench.latency import measure_latency, write_latency
     from ..checkpoint import load
 
     path = lay.main_run / checkpoint_name(cfg.ablation_episodes)
-    report = measure_latency(load(path, backend="hnsw"), cfg.latency_batches, 1, cfg.latency_precisions,
+    report = measure_latency(load(path), cfg.latency_batches, 1, cfg.latency_precisions,
                              batch_threads=None, warmup=cfg.latency_warmup, iters=cfg.latency_iterations)
     report["checkpoint"] = str(path)
     write_latency(report, lay.experiments / "table4")
@@ -183,6 +207,24 @@ def table5(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     return {"rows": len(rows)}
 
 
+def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """The limitations as benchmark blocks, as ``era robustness``: the five main methods, ERA without
+    CWS and the oracle on the fork blocks under imperfect perception and quadrotor dynamics."""
+    from dataclasses import replace
+
+    from ..robustness import run_robustness, write_robustness
+
+    if cfg.robustness is None:
+        return {"skipped": f"profile {cfg.profile} has no robustness experiment"}
+    by_label = {s.label: s for s in method_specs(lay, cfg)}
+    specs = main_specs(lay, cfg) + [by_label["era-nocws"], by_label["oracle"]]
+    rob = replace(cfg.robustness, workers=cfg.bench.workers)
+    data = run_robustness(specs, rob, progress=progress, checkpoint=specs[0].options["checkpoint"])
+    write_robustness(data, lay.experiments / "robustness")
+    return {"rows": len(data["rows"])}
+
+
 EXPERIMENT_FUNCS: dict[str, Callable[[Layout, ReproduceConfig, bool], dict[str, Any]]] = {
-    "table2": table2, "fig3": fig3, "fig4": fig4, "figures": figures, "table4": table4, "table5": table5,
+    "table2": table2, "powered": table2_powered, "fig3": fig3, "fig4": fig4, "figures": figures, "table4": table4, "table5": table5,
+    "robustness": robustness,
 }

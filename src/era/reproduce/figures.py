@@ -32,18 +32,21 @@ def plot_bank_scaling(rows: list[dict[str, Any]], path: str | os.PathLike) -> Pa
     """Fig. 4: success rate, average steps and reaction time against bank size, per block."""
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for block in dict.fromkeys(r["difficulty"] for r in rows):
-        br = sorted((r for r in rows if r["difficulty"] == block), key=lambda r: r["bank_size"] or 0)
+    for block in dict.fromkeys(r["block"] for r in rows):
+        br = sorted((r for r in rows if r["block"] == block), key=lambda r: r["bank_size"] or 0)
         size = [r["bank_size"] for r in br]
         for ax, key in zip(axes, ("success_rate", "avg_steps", "reaction_time_ms")):
             ax.plot(size, [np.nan if r[key] is None else r[key] for r in br], marker="o", label=block)
         for r in br:
-            axes[0].annotate(f"ep{r['episodes']}", (r["bank_size"], r["success_rate"] or 0), fontsize=7,
+            axes[0].annotate(f"ep{r['refinement_episodes']}", (r["bank_size"], r["success_rate"] or 0), fontsize=7,
                              textcoords="offset points", xytext=(2, 3))
-    for ax, title in zip(axes, ("(A) success rate (safe engaged steps)", "(B) average steps", "(C) reaction time (ms)")):
+    for ax, title, unit in zip(axes, ("(A) success rate (safe engaged steps)", "(B) average steps", "(C) reaction time (ms)"),
+                               ("success rate (0–1)", "steps per episode (count)", "decision time (ms)")):
         ax.set_title(title)
-        ax.set_xlabel("knowledge-bank size")
+        ax.set_xlabel("knowledge-bank size (entries)")
+        ax.set_ylabel(unit)
         ax.legend(fontsize=8)
+    fig.suptitle("bank scaling over refinement", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -84,7 +87,7 @@ def plot_distances(records: dict[str, EpisodeRecord], path: str | os.PathLike, t
         ax.set_ylim(-0.5, 12)
     axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[0, 0].set_title(f"distance to the nearest intruder, {title} (0 m: collision, 1 m: warning)", fontsize=9)
-    axes[-1, 0].set_xlabel("step")
+    axes[-1, 0].set_xlabel("step (dt = 0.05 s)")
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -94,12 +97,16 @@ def plot_quality_boxes(episodes: list[dict[str, Any]], labels: list[str], block:
     plt = _plt()
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.6))
     for ax, (key, name) in zip(axes, QUALITY):
-        data = [[e[key] for e in episodes if e["method"] == m and e["difficulty"] == block and e["reached"]
+        data = [[e[key] for e in episodes if e["method"] == m and e["block"] == block and e["reached"]
                  and e[key] is not None] for m in labels]
         ax.boxplot([d if d else [np.nan] for d in data], tick_labels=labels, showfliers=True)
         for i, d in enumerate(data):
             ax.text(i + 1, ax.get_ylim()[1], f"n={len(d)}", ha="center", va="top", fontsize=7)
         ax.set_title(name, fontsize=9)
+        ax.set_xlabel("method")
+        ax.set_ylabel({"goal_projection_efficiency": "efficiency (dimensionless, ≤ 1)",
+                       "excess_path_ratio": "excess path (dimensionless)", "mean_jerk": "jerk (m/s³)",
+                       "mean_abs_curvature": "curvature (1/m)"}.get(key, name))
         ax.tick_params(axis="x", labelrotation=30, labelsize=7)
     fig.suptitle(f"trajectory quality, {block} block, goal-reached episodes only", fontsize=10)
     fig.tight_layout()

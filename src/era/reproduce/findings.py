@@ -1,9 +1,11 @@
 """The paper's findings as checks: each is evaluated on the paper's own numbers and on ours.
 
 A finding is a claim about orderings or effects (which method wins, what an ablation
-changes), never about absolute values, since our simulator is not the paper's. Each check
-returns True / False, or None when this run cannot test it (e.g. a profile without later
-checkpoints).
+changes), never about absolute values, since our simulator is not the paper's. Each verdict is
+``holds``, ``does not hold`` or ``inconclusive`` (or None when this run cannot test it, e.g. a
+profile without later checkpoints). On our runs every ordering is judged from a paired bootstrap
+comparison over the same seeded episodes (:func:`era.bench.metrics.compare_methods`), never from
+point estimates alone; the paper published point values only, so its verdicts are read off them.
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ..config import ReproduceConfig
+from ..bench.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
+from ..config import BenchConfig, ReproduceConfig
 from ..io import read_json
 from . import paper
 from .experiments import load_figures, refinement_checkpoints, selected_label
@@ -20,12 +23,14 @@ from .pipeline import Layout, pct
 #: Differences below this count as "unchanged" for rates.
 SAME = 0.01
 
+Verdict = str | None  # HOLDS, DOES_NOT_HOLD, INCONCLUSIVE, or None (not testable here)
+
 
 @dataclass(frozen=True)
 class Finding:
     claim: str
-    paper: bool | None
-    ours: bool | None
+    paper: Verdict
+    ours: Verdict
     paper_evidence: str
     evidence: str
 
@@ -36,7 +41,7 @@ Rows = dict[str, dict[str, dict[str, Any]]]  # block -> label -> row
 def _index(rows: list[dict[str, Any]]) -> Rows:
     out: Rows = {}
     for r in rows:
-        out.setdefault(r["difficulty"], {})[r["method"]] = r
+        out.setdefault(r["block"], {})[r["method"]] = r
     return out
 
 
@@ -50,132 +55,162 @@ def _paper_rows(cfg: ReproduceConfig) -> Rows:
     return out
 
 
-def _v(rows: Rows, block: str, label: str, key: str) -> float | None:
-    r = rows.get(block, {}).get(label)
-    return None if r is None else r.get(key)
-
-
-def _name(label: str, sel: str) -> str:
-    return "ERA" if label == sel else label
-
-
 def _fmt(x: float | None) -> str:
     return "–" if x is None else f"{x:.4g}"
 
 
-Check = Callable[[Rows], tuple[bool | None, str]]
-
-
-def _get(r: Rows, block: str, labels: list[str], key: str) -> list[Any] | None:
-    """``key`` of each labelled row in ``block``; None if any row or value is missing."""
-    vals = [_v(r, block, lab, key) for lab in labels]
-    return None if any(v is None for v in vals) else vals
-
-
-def _each(items: Any, judge: Callable[[Any], tuple[bool, str] | None]) -> tuple[bool | None, str]:
-    """A finding that must hold for every item (block, fraction, ...): all verdicts and their texts,
-    or None if a row is missing for any."""
-    verdicts = [judge(i) for i in items]
+def combine(verdicts: list[Verdict]) -> Verdict:
+    """A finding that must hold for every part: None if a part cannot be tested, ``does not hold``
+    if any part does not, ``inconclusive`` if any part is, else ``holds``."""
     if any(v is None for v in verdicts):
-        return None, "missing rows"
-    return all(ok for ok, _ in verdicts), "; ".join(text for _, text in verdicts)
+        return None
+    for v in (DOES_NOT_HOLD, INCONCLUSIVE):
+        if v in verdicts:
+            return v
+    return HOLDS
 
 
-def _all(*vals: bool | None) -> bool | None:
-    return None if any(v is None for v in vals) else all(vals)
+def _fact(ok: bool) -> str:
+    return HOLDS if ok else DOES_NOT_HOLD
 
 
-def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Layout | None = None) -> list[Finding]:
-    """Every finding, on the paper's rows and on ours."""
+class Judge:
+    """Orderings between labelled rows of one run: paired bootstrap comparisons over the run's
+    episodes when it has them, else (the paper's numbers) the point values."""
+
+    def __init__(self, rows: Rows, episodes: list[dict[str, Any]] | None = None, bench: BenchConfig | None = None,
+                 selected: str = ""):
+        self.rows, self.episodes, self.bench, self.selected = rows, episodes, bench, selected
+
+    def name(self, label: str) -> str:
+        return "ERA" if label == self.selected else label
+
+    def value(self, block: str, label: str, key: str) -> float | None:
+        r = self.rows.get(block, {}).get(label)
+        return None if r is None else r.get(key)
+
+    def has(self, block: str, *labels: str) -> bool:
+        return all(label in self.rows.get(block, {}) for label in labels)
+
+    def difference(self, block: str, a: str, b: str, key: str) -> tuple[float, tuple[float, float] | None] | None:
+        """``a − b`` on ``key`` and its paired 95 % interval (None without episodes)."""
+        va, vb = self.value(block, a, key), self.value(block, b, key)
+        if va is None or vb is None:
+            return None
+        if self.episodes is None:
+            return va - vb, None
+        from ..bench.metrics import compare_methods
+
+        c = compare_methods(self.episodes, block, a, b, key, ">", self.bench)
+        return (va - vb if c.difference is None else c.difference), c.ci95
+
+    def order(self, block: str, a: str, b: str, key: str, claim: str = ">") -> tuple[Verdict, str]:
+        """Is ``a``'s ``key`` higher (``>``) or lower (``<``) than ``b``'s in ``block``?"""
+        d = self.difference(block, a, b, key)
+        if d is None:
+            return None, f"{block}: missing rows"
+        diff, ci = d
+        text = f"{block}: {self.name(a)} {_fmt(self.value(block, a, key))} vs {self.name(b)} {_fmt(self.value(block, b, key))}"
+        if self.episodes is None:
+            return _fact(diff > 0 if claim == ">" else diff < 0), text
+        lo, hi = ci if ci is not None else (None, None)
+        if ci is None:
+            verdict = INCONCLUSIVE
+        elif (lo > 0 and claim == ">") or (hi < 0 and claim == "<"):
+            verdict = HOLDS
+        elif (hi < 0 and claim == ">") or (lo > 0 and claim == "<"):
+            verdict = DOES_NOT_HOLD
+        else:
+            verdict = INCONCLUSIVE
+        return verdict, text + (f" (Δ {diff:+.4g} [{lo:+.4g}, {hi:+.4g}])" if ci is not None else f" (Δ {diff:+.4g}, no interval)")
+
+    def within(self, block: str, a: str, b: str, key: str, margin: float) -> tuple[Verdict, str]:
+        """Is ``|a − b| < margin`` on ``key`` (an effect too small to matter)?"""
+        d = self.difference(block, a, b, key)
+        if d is None:
+            return None, f"{block}: missing rows"
+        diff, ci = d
+        text = f"{block} {key}: Δ {diff:+.4g}" + (f" [{ci[0]:+.4g}, {ci[1]:+.4g}]" if ci is not None else "")
+        if self.episodes is None:
+            return _fact(abs(diff) < margin), text
+        if ci is None:
+            return INCONCLUSIVE, text
+        if -margin < ci[0] and ci[1] < margin:
+            return HOLDS, text
+        if ci[0] >= margin or ci[1] <= -margin:
+            return DOES_NOT_HOLD, text
+        return INCONCLUSIVE, text
+
+
+Check = Callable[[Judge], tuple[Verdict, str]]
+
+
+def _all(parts: list[tuple[Verdict, str]]) -> tuple[Verdict, str]:
+    return combine([v for v, _ in parts]), "; ".join(t for _, t in parts)
+
+
+def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Layout | None = None,
+                      episodes: list[dict[str, Any]] | None = None, bench: BenchConfig | None = None) -> list[Finding]:
+    """Every finding, on the paper's rows and on ours (judged from ``episodes``, the same run's
+    per-episode records, when given; ``bench`` is that run's protocol)."""
     sel = selected_label(cfg)
-    ours, theirs = _index(rows), _paper_rows(cfg)
+    ours = Judge(_index(rows), episodes, bench or cfg.bench, sel)
+    theirs = Judge(_paper_rows(cfg), selected=sel)
     later = [f"era@ep{e}" for e in refinement_checkpoints(cfg) if e > cfg.ablation_episodes]
     blocks = ("medium", "extreme")
 
     def beats(block: str, a: str, others: list[str], key: str = "success_rate") -> Check:
-        def check(r: Rows) -> tuple[bool | None, str]:
-            va = _v(r, block, a, key)
-            vs = {o: _v(r, block, o, key) for o in others}
-            if va is None or any(v is None for v in vs.values()):
-                return None, "missing rows"
-            ok = all(va > v for v in vs.values())
-            return ok, f"{_name(a, sel)} {_fmt(va)} vs " + ", ".join(f"{o} {_fmt(v)}" for o, v in vs.items())
-        return check
+        return lambda j: _all([j.order(block, a, o, key, ">") for o in others])
 
     def lowest(key: str, a: str, others: list[str]) -> Check:
-        def judge(r: Rows, b: str) -> tuple[bool, str] | None:
-            vals = _get(r, b, [a, *others], key)
-            if vals is None:
-                return None
-            va, vs = vals[0], vals[1:]
-            if all(va <= v for v in vs):
-                return True, f"{b}: {a} {_fmt(va)}, others ≥ {_fmt(min(vs))}"
-            return False, f"{b}: {a} {_fmt(va)}, lowest other {_fmt(min(vs))} ({_name(others[vs.index(min(vs))], sel)})"
-        return lambda r: _each(blocks, lambda b: judge(r, b))
+        return lambda j: _all([j.order(b, a, o, key, "<") for b in blocks for o in others])
 
-    def vpf_goal(r: Rows) -> tuple[bool | None, str]:
-        g = [_v(r, b, "vpf", "goal_reach_rate") for b in blocks]
-        return _all(*[None if x is None else x == 1.0 for x in g]), ", ".join(f"{b} {_fmt(x)}" for b, x in zip(blocks, g))
+    def vpf_goal(j: Judge) -> tuple[Verdict, str]:
+        g = [j.value(b, "vpf", "goal_reach_rate") for b in blocks]
+        verdict = None if any(x is None for x in g) else _fact(all(x == 1.0 for x in g))
+        return verdict, ", ".join(f"{b} {_fmt(x)}" for b, x in zip(blocks, g))
 
-    def ablation_cws(r: Rows) -> tuple[bool | None, str]:
-        def judge(b: str) -> tuple[bool, str] | None:
-            succ, warn = _get(r, b, [sel, "era-nocws"], "success_rate"), _get(r, b, [sel, "era-nocws"], "warning_rate")
-            if succ is None or warn is None:
-                return None
-            (s0, s1), (w0, w1) = succ, warn
-            return s1 < s0 and w1 > w0, f"{b}: success {_fmt(s0)} → {_fmt(s1)}, warning {_fmt(w0)} → {_fmt(w1)} without CWS"
-        return _each(blocks, judge)
+    def ablation_cws(j: Judge) -> tuple[Verdict, str]:
+        return _all([p for b in blocks for p in (j.order(b, sel, "era-nocws", "success_rate", ">"),
+                                                  j.order(b, "era-nocws", sel, "warning_rate", ">"))])
 
-    def ablation_rphys(r: Rows) -> tuple[bool | None, str]:
-        def judge(b: str) -> tuple[bool, str] | None:
-            pairs = [_get(r, b, [sel, "era-norphys"], k)
-                     for k in ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate")]
-            if any(p is None for p in pairs):
-                return None
-            change = max(abs(x - y) for x, y in pairs)
-            return change < SAME, f"{b}: largest change {change:.4f}"
-        return _each(blocks, judge)
+    def ablation_rphys(j: Judge) -> tuple[Verdict, str]:
+        return _all([j.within(b, sel, "era-norphys", k, SAME) for b in blocks
+                     for k in ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate")])
 
-    def early_gain(r: Rows) -> tuple[bool | None, str]:
+    def early_gain(j: Judge) -> tuple[Verdict, str]:
         if sel == "era@ep0":
             return None, "no refined checkpoint"
+        return _all([j.order(b, sel, "era@ep0", "success_rate", ">") for b in blocks])
 
-        def judge(b: str) -> tuple[bool, str] | None:
-            vals = _get(r, b, ["era@ep0", sel], "success_rate")
-            return None if vals is None else (vals[1] > vals[0], f"{b}: {_fmt(vals[0])} → {_fmt(vals[1])}")
-        return _each(blocks, judge)
-
-    def saturation(r: Rows, later_labels: list[str]) -> tuple[bool | None, str]:
+    def saturation(j: Judge, later_labels: list[str]) -> tuple[Verdict, str]:
+        """No later checkpoint beats the deployed one on extreme success by SAME or more."""
         if not later_labels:
             return None, "no checkpoint after the deployed one in this profile"
-        a = _v(r, "extreme", sel, "success_rate")
-        vs = [_v(r, "extreme", lab, "success_rate") for lab in later_labels]
-        if a is None or any(v is None for v in vs):
-            return None, "missing rows"
-        return all(v <= a for v in vs), f"deployed checkpoint {_fmt(a)}, best later one {_fmt(max(vs))}"
+        parts = []
+        for lab in later_labels:
+            d = j.difference("extreme", lab, sel, "success_rate")
+            if d is None:
+                return None, "missing rows"
+            diff, ci = d
+            if j.episodes is None or ci is None:
+                verdict = _fact(diff <= 0) if j.episodes is None else INCONCLUSIVE
+            else:
+                verdict = DOES_NOT_HOLD if ci[0] > 0 else (HOLDS if ci[1] < SAME else INCONCLUSIVE)
+            parts.append((verdict, f"{lab} − deployed {diff:+.4g}" + (f" [{ci[0]:+.4g}, {ci[1]:+.4g}]" if ci else "")))
+        return _all(parts)
 
     def faster(a: str, others: list[str], slower: bool) -> Check:
-        def judge(r: Rows, b: str) -> tuple[bool, str] | None:
-            vals = _get(r, b, [a, *others], "reaction_time_ms")
-            if vals is None:
-                return None
-            ta, ts = vals[0], vals[1:]
-            return (all((ta > t) if slower else (ta < t) for t in ts),
-                    f"{b}: {_name(a, sel)} {_fmt(ta)} ms vs " + ", ".join(f"{o} {_fmt(t)}" for o, t in zip(others, ts)))
-        return lambda r: _each(blocks, lambda b: judge(r, b))
+        return lambda j: _all([j.order(b, a, o, "reaction_time_ms", ">" if slower else "<") for b in blocks for o in others])
 
-    def fractions(r: Rows) -> tuple[bool | None, str]:
-        def judge(fb: tuple[float, str]) -> tuple[bool, str] | None:
-            f, b = fb
-            vals = _get(r, b, [f"era-{pct(f)}", f"bc-{pct(f)}"], "success_rate")
-            return None if vals is None else (vals[1] > vals[0], f"{pct(f)} {b}: BC {_fmt(vals[1])} vs ERA {_fmt(vals[0])}")
-        return _each([(f, b) for f in cfg.fractions for b in blocks], judge)
+    def fractions(j: Judge) -> tuple[Verdict, str]:
+        return _all([j.order(b, f"bc-{pct(f)}", f"era-{pct(f)}", "success_rate", ">") for f in cfg.fractions for b in blocks])
 
-    def bank_grows(r: Rows, labels: list[str]) -> tuple[bool | None, str]:
-        sizes = [_v(r, "medium", lab, "bank_size") for lab in labels]
+    def bank_grows(j: Judge, labels: list[str]) -> tuple[Verdict, str]:
+        sizes = [j.value("medium", lab, "bank_size") for lab in labels]
         if len(sizes) < 2 or any(s is None for s in sizes):
             return None, "fewer than two checkpoints"
-        return all(b > a for a, b in zip(sizes, sizes[1:])), " → ".join(f"{s:,}" for s in sizes)
+        return _fact(all(b > a for a, b in zip(sizes, sizes[1:]))), " → ".join(f"{s:,}" for s in sizes)
 
     medium_others, main_others = ["bc", "ppo", "mpc"], ["vpf", "bc", "ppo", "mpc"]
     checks: list[tuple[str, Check, Check | None]] = [
@@ -193,13 +228,14 @@ def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Lay
          ablation_rphys, None),
         ("Refinement's early bank growth raises the success rate over ERA-0 in both blocks.", early_gain, None),
         ("Later checkpoints do not beat the deployed one on extreme success (saturation).",
-         lambda r: saturation(r, later), lambda r: saturation(r, [f"era@ep{e}" for e in range(200, 701, 100)])),
+         lambda j: saturation(j, later), lambda j: saturation(j, [f"era@ep{e}" for e in paper.CHECKPOINTS
+                                                                 if e > paper.DEPLOYED_EPISODE])),
         ("ERA decides faster than the MPC.", faster(sel, ["mpc"], slower=False), None),
         ("ERA decides slower than VPF and BC-IL.", faster(sel, ["vpf", "bc"], slower=True), None),
         ("With 25 % and 50 % of the expert data, BC-IL's success rate exceeds ERA's in both blocks.", fractions, None),
         ("The knowledge bank grows at every checkpoint.",
-         lambda r: bank_grows(r, [f"era@ep{e}" for e in refinement_checkpoints(cfg)]),
-         lambda r: bank_grows(r, [f"era@ep{e}" for e in range(0, 701, 100)])),
+         lambda j: bank_grows(j, [f"era@ep{e}" for e in refinement_checkpoints(cfg)]),
+         lambda j: bank_grows(j, [f"era@ep{e}" for e in paper.CHECKPOINTS])),
     ]
     out = []
     for claim, check, paper_check in checks:
@@ -219,11 +255,11 @@ def _file_findings(lay: Layout) -> list[Finding]:
         v = read_json(fig3[-1], "era-validate", 1, "validation")
         ev = v.get("explained_variance")
         out.append(Finding("The local linear latent model explains over 80 % of the latent variance on a held-out "
-                           "episode (Fig. 3).", True, None if ev is None else ev > 0.8,
+                           "episode (Fig. 3).", HOLDS, None if ev is None else _fact(ev > 0.8),
                            f"{paper.FIG3['explained_variance']:.1%}", f"{fig3[-1].parent.name}: {_fmt(ev)}"))
     figs = lay.experiments / "figures" / "figures.json"
     if figs.exists():
         same = load_figures(lay)["fig5_norphys_identical_path"]
-        out.append(Finding("ERA and ERA w/o R_phys fly point-for-point identical paths on the Fig. 5 episode.", True,
-                           bool(same), "identical", "identical" if same else "different"))
+        out.append(Finding("ERA and ERA w/o R_phys fly point-for-point identical paths on the Fig. 5 episode.", HOLDS,
+                           _fact(bool(same)), "identical", "identical" if same else "different"))
     return out

@@ -7,6 +7,10 @@ labels: ``era@ep{N}`` (ERA after N refinement episodes), ``era-norphys`` and ``e
 
 from __future__ import annotations
 
+#: The paper's refinement checkpoints (Ep. 0 … 700) and the one it deploys (Ep. 100).
+CHECKPOINTS = tuple(range(0, 701, 100))
+DEPLOYED_EPISODE = 100
+
 #: Table II columns, in order.
 TABLE2_COLUMNS = ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate", "avg_steps",
                   "reaction_time_ms", "bank_size")

@@ -1,8 +1,9 @@
 """``era reproduce``: the paper's whole experimental section (§III) as cached stages.
 
 Order: expert data → pretraining (all data, and the 25 % / 50 % subsets) → refinement (the
-main run with checkpoints every ``save_every`` episodes, the "w/o R_phys" run and the subset
-runs) → baselines (BC 100/50/25 %, PPO; the MPC solver is built once) → experiments (Table II /
+main run with checkpoints every ``save_every`` episodes, our improved refinement of issue #15
+beside it for ``ablation_episodes`` episodes (rows ``era+@epN``), the "w/o R_phys" run and the
+subset runs) → baselines (BC 100/50/25 %, PPO; the MPC solver is built once) → experiments (Table II /
 III, Fig. 3 validation, Fig. 4 bank scaling, Figs. 5–8 episode figures, Table IV latency,
 Table V / Fig. 9 scalability) → ``report.md`` / ``report.html``.
 
@@ -19,23 +20,25 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ..config import ReproduceConfig
+from ..config import IMPROVED_REFINEMENT, ReproduceConfig
 from ..errors import InputError
 from ..parallel import current_backend, parallel_map, use_backend
 from .stages import StageStore
 
 #: Experiments, in the order they run; each is reachable alone with ``--only``.
-EXPERIMENTS = ("table2", "fig3", "fig4", "figures", "table4", "table5")
+EXPERIMENTS = ("table2", "powered", "fig3", "fig4", "figures", "table4", "table5", "robustness")
 #: Experiments that read another's results.
 AFTER = {"fig4": ("table2",), "figures": ("table2",)}
 #: What each experiment needs trained first.
 NEEDS = {
     "table2": ("main", "ablations", "fractions", "baselines"),
+    "powered": ("main", "ablations", "fractions", "baselines"),
     "fig3": ("main",),
     "fig4": ("main",),
     "figures": ("main", "ablations", "baselines"),
     "table4": ("main",),
     "table5": ("main",),
+    "robustness": ("main", "ablations", "baselines"),
 }
 
 
@@ -52,6 +55,7 @@ class Layout:
     data = property(lambda self: self.out / "data" / "expert.npz")
     era0 = property(lambda self: self.out / "models" / "era0")
     main_run = property(lambda self: self.out / "runs" / "main")
+    improved_run = property(lambda self: self.out / "runs" / "improved")  # our refinement (issue #15), beside the paper's
     norphys_run = property(lambda self: self.out / "runs" / "norphys")
     ppo = property(lambda self: self.out / "models" / "ppo")
     experiments = property(lambda self: self.out / "experiments")
@@ -79,6 +83,8 @@ class TrainTask:
     fraction: float = 1.0
     rphys: bool = True
     episodes: int = 0
+    mode: str = "paper"
+    """Refinement: ``paper`` (``cfg.refine`` as it is) or ``improved`` (``IMPROVED_REFINEMENT`` on top)."""
 
 
 #: BLAS threads of every training run, wherever it runs: float results depend on the count, so it
@@ -114,6 +120,8 @@ def _run_training(task: TrainTask) -> dict[str, Any]:
 
         rcfg = replace(cfg.refine, episodes=task.episodes or cfg.refine.episodes, use_rphys=task.rphys,
                        save_every=min(cfg.refine.save_every, task.episodes or cfg.refine.episodes))
+        if task.mode == "improved":
+            rcfg = replace(rcfg, **IMPROVED_REFINEMENT)
         episodes = refine(task.source, rcfg, out, progress=False)
         return {"episodes": len(episodes), "bank_size": episodes[-1]["bank_size"] if episodes else None}
     if task.kind == "bc":
@@ -234,6 +242,8 @@ def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[st
     group: list[tuple[str, TrainTask]] = []
     if "main" in needs:
         group.append(("refine", TrainTask("refine", str(lay.main_run), cfg, era0)))
+        group.append(("refine-improved", TrainTask("refine", str(lay.improved_run), cfg, era0, mode="improved",
+                                                   episodes=cfg.ablation_episodes)))
     if "baselines" in needs:  # the two longest runs first, so that they overlap
         group.append(("ppo", TrainTask("ppo", str(lay.ppo), cfg)))
     if "ablations" in needs:

@@ -14,11 +14,12 @@ from typing import Any
 
 from ..bench.latency import read_latency
 from ..bench.scale import read_scale
+from ..bench.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
 from ..config import ReproduceConfig
 from ..io import file_sha256, read_json, write_json, write_text
 from ..refine import checkpoint_name
 from . import paper
-from .experiments import load_figures, load_table2, refinement_checkpoints, selected_label
+from .experiments import load_figures, load_powered, load_table2, refinement_checkpoints, selected_label
 from .findings import Finding, evaluate_findings
 from .pipeline import Layout
 
@@ -53,42 +54,78 @@ def _table2_blocks(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> list[Blo
             ("goal_reach_rate", "Goal reach"), ("avg_steps", "Avg steps"), ("reaction_time_ms", "React. ms"),
             ("bank_size", "Bank")]
     out: list[Block] = []
-    for block in dict.fromkeys(r["difficulty"] for r in rows):
+    for block in dict.fromkeys(r["block"] for r in rows):
         head = ["Method", "Ep."] + [f"{h} (ours / paper)" for _, h in cols]
         body = []
-        for r in (r for r in rows if r["difficulty"] == block):
+        for r in (r for r in rows if r["block"] == block):
             p = paper.TABLE2.get(block, {}).get(_paper_label(r["method"], cfg) or "", {})
-            body.append([r["method"], _f(r["episodes"])] +
-                        [f"{_f(r[k], 1 if k == 'avg_steps' else 4)} / {_f(p.get(k), 1 if k == 'avg_steps' else 4)}"
-                         for k, _ in cols])
+            body.append([r["method"], _f(r["refinement_episodes"])] +
+                        [f"{_ci(r, k) if k.endswith('_rate') else _f(r[k], 1 if k == 'avg_steps' else 4)} / "
+                         f"{_f(p.get(k), 1 if k == 'avg_steps' else 4)}" for k, _ in cols])
         out += [("h3", f"{block} block"), ("table", head, body)]
     return out
 
 
 def _table3_blocks(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> list[Block]:
     out: list[Block] = []
-    for block in dict.fromkeys(r["difficulty"] for r in rows):
+    for block in dict.fromkeys(r["block"] for r in rows):
         head = ["Method", "Ep.", "Goal-reached episodes", "Success (ours / paper)", "Collision (ours / paper)",
                 "Warning (ours / paper)", "Avg steps (ours / paper)"]
         body = []
-        for r in (r for r in rows if r["difficulty"] == block):
+        for r in (r for r in rows if r["block"] == block):
             p = paper.TABLE3.get(block, {}).get(_paper_label(r["method"], cfg) or "", {})
-            body.append([r["method"], _f(r["episodes"]), f"{r['cond_episodes']}/{r['n_episodes']}"] +
+            body.append([r["method"], _f(r["refinement_episodes"]), f"{r['cond_episodes']}/{r['n_episodes']}"] +
                         [f"{_f(r[k], 1 if 'steps' in k else 4)} / {_f(p.get(k), 1 if 'steps' in k else 4)}"
                          for k in paper.TABLE3_COLUMNS])
         out += [("h3", f"{block} block, goal-reached episodes only"), ("table", head, body)]
     return out
 
 
-def _findings_blocks(findings: list[Finding]) -> list[Block]:
-    holds = [f for f in findings if f.ours is True]
-    fails = [f for f in findings if f.ours is False]
-    untested = [f for f in findings if f.ours is None]
-    out: list[Block] = [("p", f"Of the paper's {len(findings)} checked findings, {len(holds)} hold on our simulator, "
-                              f"{len(fails)} do not, {len(untested)} cannot be tested in this profile.")]
-    for title, group in (("Hold here", holds), ("Do not hold here", fails), ("Not testable in this profile", untested)):
-        if group:
-            out += [("h3", title), ("ul", [f"**{f.claim}** Paper: {f.paper_evidence}. Ours: {f.evidence}." for f in group])]
+def _findings_blocks(findings: list[Finding], decided_by: str) -> list[Block]:
+    groups = {HOLDS: [], DOES_NOT_HOLD: [], INCONCLUSIVE: [], None: []}
+    for f in findings:
+        groups[f.ours].append(f)
+    out: list[Block] = [("p", f"Of the paper's {len(findings)} checked findings, {len(groups[HOLDS])} hold on our "
+                              f"simulator, {len(groups[DOES_NOT_HOLD])} do not, {len(groups[INCONCLUSIVE])} are "
+                              f"inconclusive, {len(groups[None])} cannot be tested in this profile. {decided_by} Every "
+                              "ordering is judged from the 95 % interval of a paired bootstrap comparison over the same "
+                              "seeded episodes: it holds when the interval lies on the claimed side of 0, does not "
+                              "hold when it lies on the other side, and is inconclusive otherwise. The paper's own "
+                              "verdicts are read off its point values (it gives no intervals).")]
+    titles = {HOLDS: "Hold here", DOES_NOT_HOLD: "Do not hold here", INCONCLUSIVE: "Inconclusive here",
+              None: "Not testable in this profile"}
+    for verdict, title in titles.items():
+        if groups[verdict]:
+            out += [("h3", title), ("ul", [f"**{f.claim}** Paper ({f.paper or 'untestable'}): {f.paper_evidence}. "
+                                           f"Ours: {f.evidence}." for f in groups[verdict]])]
+    return out
+
+
+def _ci(r: dict[str, Any], key: str) -> str:
+    ci = r.get(f"{key}_ci95")
+    return _f(r.get(key)) + ("" if not ci else f" [{ci[0]:.3f}, {ci[1]:.3f}]")
+
+
+def _powered_blocks(table: dict[str, Any] | None, cfg: ReproduceConfig) -> list[Block]:
+    """The powered Table II: every rate with its 95 % bootstrap interval, the per-flight figures."""
+    if table is None:
+        return [("p", "This profile has no powered protocol (`--profile full` runs one); the findings above are "
+                      f"judged on the {cfg.bench.episodes}-episode table below.")]
+    p = cfg.powered
+    out: list[Block] = [("p", f"{p.episodes} episodes per block on protocol seed {p.seed}, which no training stage "
+                              f"uses (data set seed {cfg.dataset.seed}, refinement {cfg.refine.seed}, PPO "
+                              f"{cfg.ppo.seed}; the paper's table uses {cfg.bench.seed}); {p.max_steps}-step limit. "
+                              "Rates with 95 % bootstrap intervals (BCa, whole episodes resampled). `oracle` is the "
+                              "privileged planner that sees every intruder's true motion: the ceiling, not a "
+                              "deployable controller.")]
+    keys = [("success_rate", "Success"), ("collision_rate", "Collision"), ("warning_rate", "Warning"),
+            ("goal_reach_rate", "Goal reach"), ("crash_free_rate", "Crash-free flights"), ("deadlock_rate", "Deadlock")]
+    for block in dict.fromkeys(r["block"] for r in table["rows"]):
+        head = ["Method", "Ep.", "N"] + [h for _, h in keys] + ["Min clearance p5 (m)", "React. ms"]
+        body = [[r["method"], _f(r["refinement_episodes"]), _f(r["n_episodes"])] + [_ci(r, k) for k, _ in keys]
+                + [_f(r.get("min_clearance_p5"), 3), _f(r["reaction_time_ms"])]
+                for r in table["rows"] if r["block"] == block]
+        out += [("h3", f"{block} block (powered)"), ("table", head, body)]
     return out
 
 
@@ -138,6 +175,39 @@ def _scale_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
     return [("table", head, body), ("img", "experiments/table5/fig9_scale.png", "Fig. 9: latency and memory against bank size")]
 
 
+def _robustness_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
+    path = lay.experiments / "robustness" / "robustness.json"
+    if cfg.robustness is None or not path.exists():
+        return [("p", f"Not run in profile {cfg.profile} (`era reproduce --profile full` runs it; `era robustness` "
+                      "runs it alone).")]
+    data = read_json(path)
+    rc = data["config"]
+    body = [[r["method"], r["condition"], f"{r['crash_free_rate']:.2f}{_interval_text(r['crash_free_rate_ci95'])}",
+             "" if r["crash_free_change"] is None else f"{r['crash_free_change']:+.2f}",
+             f"{r['goal_reach_rate']:.2f}{_interval_text(r['goal_reach_rate_ci95'])}",
+             "" if r["goal_reach_change"] is None else f"{r['goal_reach_change']:+.2f}"] for r in data["pooled"]]
+    out: list[Block] = [
+        ("p", f"Blocks {', '.join(rc['blocks'])} ({rc['episodes']} episodes each) under every perception / dynamics "
+              f"condition; crash-free and goal-reaching flights pooled over the blocks, 95 % bootstrap intervals, "
+              f"change from {rc['conditions'][0]}. The oracle sees the true state whatever the perception."),
+        ("table", ["Method", "Condition", "crash-free", "change", "goal reached", "change"], body),
+        ("img", "experiments/robustness/robustness.png", "crash-free flights per method and condition"),
+    ]
+    cws = data.get("cws")
+    if cws and cws.get("all", {}).get("retrievals"):
+        a = cws["all"]
+        out.append(("p", f"CWS on the fork blocks (ERA, {cws['episodes_per_block']} episodes per block): of "
+                         f"{a['retrievals']:,} retrievals, {a['multi_cluster']:,} had accepted candidates in 2+ clusters "
+                         f"and {a['opposite_pair']:,} an opposite pair (cosine < 0); the CWS action differs from the "
+                         f"plain weighted mean by {a['cws_vs_mean_mean']:.3f} m/s on average (> 0.5 m/s in "
+                         f"{100 * a['cws_vs_mean_over_0.5']:.1f} % of retrievals)."))
+    return out
+
+
+def _interval_text(ci: Any) -> str:
+    return "" if not ci else f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
 def _validation_blocks(lay: Layout) -> list[Block]:
     body, imgs = [], []
     for d in sorted((lay.experiments / "fig3").glob("ep*")):
@@ -178,8 +248,15 @@ def _wall_blocks(spans: dict[str, tuple[float, float]], cfg: ReproduceConfig) ->
 def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float, float]]) -> list[Block]:
     table = load_table2(lay)
     rows = table["rows"]
+    powered = load_powered(lay)
     fig_info = load_figures(lay)
-    findings = evaluate_findings(rows, cfg, lay)
+    if powered is not None:
+        findings = evaluate_findings(powered["rows"], cfg, lay, powered["episodes"], cfg.powered)
+        decided_by = f"They are judged on the powered table ({cfg.powered.episodes} episodes per block, unseen seeds)."
+    else:
+        findings = evaluate_findings(rows, cfg, lay, table["episodes"], cfg.bench)
+        decided_by = (f"This profile has no powered protocol, so they are judged on the {cfg.bench.episodes}-episode "
+                      "table, whose intervals are wide.")
     sel = selected_label(cfg)
     eps = refinement_checkpoints(cfg)
     blocks: list[Block] = [
@@ -190,8 +267,9 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
               f"checkpoints: {', '.join(checkpoint_name(e) for e in eps)}; the deployed checkpoint (ablations, data "
               f"fractions, figures) is {sel} (the paper's Ep. 100). Benchmark: {cfg.bench.episodes} episodes per block, "
               f"{cfg.bench.max_steps}-step limit (paper: 10 episodes, 2000 steps)."),
-        ("h2", "Findings"), *_findings_blocks(findings),
-        ("h2", "Table II: unified metrics"), *_table2_blocks(rows, cfg),
+        ("h2", "Findings"), *_findings_blocks(findings, decided_by),
+        ("h2", "Table II, powered: the table that decides the findings"), *_powered_blocks(powered, cfg),
+        ("h2", "Table II: unified metrics (the paper's protocol)"), *_table2_blocks(rows, cfg),
         ("img", "experiments/table2/results.png", "safe / warning / collision fractions per method"),
         ("h2", "Table III: goal-reached episodes only"), *_table3_blocks(rows, cfg),
         ("h2", "Fig. 3: latent-model validation"), *_validation_blocks(lay),
@@ -209,6 +287,7 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
         ("img", "experiments/figures/fig8_quality.png", "Fig. 8"),
         ("h2", "Table IV: latency breakdown"), *_latency_blocks(lay),
         ("h2", "Table V and Fig. 9: knowledge-bank scalability"), *_scale_blocks(lay, cfg),
+        ("h2", "Beyond the paper: its limitations as benchmark blocks"), *_robustness_blocks(lay, cfg),
         ("h2", "Wall time"), *_wall_blocks(spans, cfg),
     ]
     return blocks

@@ -2,8 +2,10 @@
 
 Actions are velocity commands (m/s, clipped to ``v_max``). Observations are either the
 padded event list (``observation="events"``: a Dict of events, mask and ego terms, padded to
-the world's intruder slots) or the fixed-width nearest-N vector RL baselines use
-(``observation="nearest"``). The reward is DESIGN §5's.
+the world's intruder slots plus one row per plane, the ground and a ceiling) or the fixed-width
+nearest-N vector RL baselines use (``observation="nearest"``). The reward is DESIGN §5's; its
+"nothing in range" bonus and the ``engaged`` flag look at intruders (the ground is in view
+whenever the ego is below the sensing radius; getting close to it is a warning step anyway).
 """
 
 from __future__ import annotations
@@ -44,14 +46,17 @@ class UAVAvoidEnv(gym.Env):
         action: ``velocity`` (the command, m/s) or ``residual`` (in [-1, 1]³, times v_max, added to
             the nominal velocity; ignored, like ERA's, when nothing is in range).
         max_steps: truncation limit.
+        render_mode: ``rgb_array`` (``render()`` returns an H×W×3 uint8 image: the world from
+            above and from the side) or ``human`` (a matplotlib window, redrawn every step).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
 
     def __init__(self, spawner: str = "medium", difficulty: float | None = None, observation: str = "events",
                  nearest: int = 8, max_steps: int = 2000, goal_range: float | None = None, action: str = "velocity",
                  world_config: WorldConfig | None = None,
-                 event_config: EventConfig | None = None, reward_config: RewardConfig | None = None):
+                 event_config: EventConfig | None = None, reward_config: RewardConfig | None = None,
+                 render_mode: str | None = None):
         if observation not in ("events", "nearest"):
             raise ConfigError("observation", observation, "'events' or 'nearest'")
         if action not in ("velocity", "residual"):
@@ -60,6 +65,10 @@ class UAVAvoidEnv(gym.Env):
             raise ConfigError("nearest", nearest, "an integer >= 1")
         if not (isinstance(max_steps, int) and max_steps >= 1):
             raise ConfigError("max_steps", max_steps, "an integer >= 1")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError("render_mode", render_mode, "None, 'human' or 'rgb_array'")
+        self.render_mode = render_mode
+        self._renderer: Any = None
         self.world_config = world_config or WorldConfig()
         self.event_config = event_config or EventConfig()
         self.reward_config = reward_config or RewardConfig()
@@ -71,7 +80,9 @@ class UAVAvoidEnv(gym.Env):
         lim = 1.0 if action == "residual" else v
         self.action_space = spaces.Box(-lim, lim, shape=(3,), dtype=np.float32)
         self._next_spawner: Any = None
-        M = self.world_config.max_intruders
+        # event rows: every intruder slot, plus the ground and a ceiling
+        M = self.world_config.max_intruders + int(self.world_config.ground) + int(self.world_config.ceiling is not None)
+        self._rows = M
         inf = np.float32(np.inf)
         if observation == "events":
             self.observation_space = spaces.Dict({
@@ -88,7 +99,7 @@ class UAVAvoidEnv(gym.Env):
     def _encode(self, obs: Observation) -> Any:
         if self.observation_mode == "nearest":
             return fixed_width(obs, self.nearest, self.goal_range)[0]
-        M = self.world_config.max_intruders
+        M = self._rows
         k = obs.mask.shape[1]
         events = np.zeros((M, EVENT_DIM), dtype=np.float32)
         mask = np.zeros(M, dtype=np.float32)
@@ -108,15 +119,18 @@ class UAVAvoidEnv(gym.Env):
         state = self.world.reset(self.np_random)
         self.observation = observe(state, self.event_config)
         self._goal_distance = float(np.linalg.norm(state.goal[0] - state.ego_pos[0]))
+        if self.render_mode is not None:
+            self._draw_hook("reset")
         return self._encode(self.observation), {"goal_distance": self._goal_distance}
 
     def step(self, action):
         if self.observation is None:
             raise RuntimeError("call reset() before step()")
-        engaged_before = bool(self.observation.mask.any())
+        in_range = bool(self.observation.mask.any())  # anything, the ground included, in range
+        engaged_before = bool(self.observation.intruder_mask.any())  # an intruder in range (DESIGN §1)
         a = np.asarray(action, dtype=np.float64).reshape(1, 3)
         if self.action_mode == "residual":
-            residual = np.clip(a, -1.0, 1.0) * self.world_config.v_max * engaged_before
+            residual = np.clip(a, -1.0, 1.0) * self.world_config.v_max * in_range
             a = nominal_velocity(self.observation.goal_delta, self.nominal) + residual
         out = self.world.step(a)
         progress = self._goal_distance - out.goal_distance[0]
@@ -129,4 +143,32 @@ class UAVAvoidEnv(gym.Env):
         truncated = bool(self.world.state.steps[0] >= self.max_steps) and not terminated
         info = {"outcome": int(out.outcome[0]), "min_surface_distance": float(out.min_surface_distance[0]),
                 "goal_distance": self._goal_distance, "engaged": engaged}
+        if self.render_mode is not None:
+            self._draw_hook("step")
         return self._encode(self.observation), float(reward[0]), terminated, truncated, info
+
+    # -- rendering (era.world.render) --------------------------------------------------------
+
+    def _draw_hook(self, event: str) -> None:
+        if self._renderer is None:
+            from .render import Renderer
+
+            self._renderer = Renderer(self.render_mode, self.world_config, fps=self.metadata["render_fps"])
+        (self._renderer.reset if event == "reset" else self._renderer.step)(self.world.state)
+        if self.render_mode == "human":
+            self._renderer.draw(self.world.state)
+
+    def render(self):
+        """The current frame: an H×W×3 uint8 array (``rgb_array``), or drawn in a window (``human``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode: pass render_mode='rgb_array' or 'human'")
+            return None
+        if self.observation is None:
+            raise RuntimeError("call reset() before render()")
+        return self._renderer.draw(self.world.state)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import INTRUDER_TYPES
+from ..config import INTRUDER_TYPES, STATIC, WorldConfig
 from ..errors import InputError
 from .sim import FixedIntruders
 
@@ -45,8 +45,22 @@ def _non_negative(where: str, value: Any) -> float:
     return float(value)
 
 
-def parse_scenario(data: Any, name: str = "scenario") -> Scenario:
-    """Validate a decoded scenario JSON object."""
+def _check_altitude(where: str, z: float, lowest: float, highest: float, what: str) -> None:
+    """Refuse a body below the ground (its lowest allowed centre altitude) or above a ceiling."""
+    if z < lowest:
+        raise InputError(f"{where}: z = {z:g} is below the ground ({what} must be at least {lowest:g} m up)")
+    if z > highest:
+        raise InputError(f"{where}: z = {z:g} is above the ceiling ({what} must be at most {highest:g} m up)")
+
+
+def parse_scenario(data: Any, name: str = "scenario", world: WorldConfig | None = None) -> Scenario:
+    """Validate a decoded scenario JSON object against the world it will run in (default: the
+    default WorldConfig): with a ground, no body may start below it (the ego's centre at least
+    ``ego_radius`` up, a drone's or bird's ``intruder_floor``, a static's its radius), nor above
+    a ceiling."""
+    wc = world or WorldConfig()
+    low = -np.inf if not wc.ground else 0.0
+    high = np.inf if wc.ceiling is None else float(wc.ceiling)
     if not isinstance(data, dict):
         raise InputError(f"{name}: expected a JSON object, got {type(data).__name__}")
     unknown = set(data) - _KEYS
@@ -79,6 +93,8 @@ def parse_scenario(data: Any, name: str = "scenario") -> Scenario:
         if "position" not in item:
             raise InputError(f"{where}: missing field 'position'")
         pos.append(_vec3(f"{where}.position", item["position"]))
+        keep = wc.intruder_radius[STATIC] if t == "static" else wc.intruder_floor
+        _check_altitude(f"{where}.position", float(pos[-1][2]), low + keep, high - keep, f"a {t}'s centre")
         v = _vec3(f"{where}.velocity", item["velocity"]) if "velocity" in item else np.zeros(3)
         if t == "static" and np.any(v != 0):
             raise InputError(f"{where}.velocity: a static intruder must have zero velocity, got {item['velocity']!r}")
@@ -88,6 +104,8 @@ def parse_scenario(data: Any, name: str = "scenario") -> Scenario:
         kind.append(INTRUDER_TYPES[t])
         amp.append(_non_negative(f"{where}.amplitude", item.get("amplitude", 0.0)))
         freq.append(_non_negative(f"{where}.frequency", item.get("frequency", 0.0)))
+    for where, p in (("start", start), ("goal", goal)):
+        _check_altitude(where, float(p[2]), low + wc.ego_radius, high - wc.ego_radius, "the ego's centre")
     fixed = FixedIntruders(
         position=np.array(pos).reshape(-1, 3), velocity=np.array(vel).reshape(-1, 3),
         kind=np.array(kind, dtype=np.int8), amplitude=np.array(amp), frequency=np.array(freq),
@@ -95,8 +113,8 @@ def parse_scenario(data: Any, name: str = "scenario") -> Scenario:
     return Scenario(name, start, goal, steps, fixed, spawner)
 
 
-def load_scenario(path: str | os.PathLike) -> Scenario:
-    """Read and validate a scenario JSON file."""
+def load_scenario(path: str | os.PathLike, world: WorldConfig | None = None) -> Scenario:
+    """Read and validate a scenario JSON file (against ``world``, see :func:`parse_scenario`)."""
     p = Path(path)
     try:
         data = json.loads(p.read_text())
@@ -104,5 +122,5 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         raise InputError(f"{p}: no such scenario file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{p}: not valid JSON ({exc})") from None
-    return parse_scenario(data, p.stem)
+    return parse_scenario(data, p.stem, world)
 

@@ -3,6 +3,14 @@
 Bodies are spheres. The ego tracks its commanded velocity under an acceleration limit;
 drones fly at constant velocity, birds add a sinusoidal lateral oscillation to a base
 velocity, static obstacles stay put. No Python loop runs over environments or bodies.
+
+The ground, the plane z = 0 (``WorldConfig.ground``), and an optional ceiling plane are bodies
+too: a step with the ego's surface through one is a collision, within the warning distance of
+one a warning (``StepOutcome.min_surface_distance`` is the min over intruders and planes). The
+physics stays simple: the planes do not stop the ego (it may fly through; every such step is a
+collision). Intruders keep out of them: drones and birds keep their centre at least
+``intruder_floor`` above the ground (and below a ceiling), held there with the vertical velocity
+toward the plane removed when their motion would take them across; statics stand on the ground.
 """
 
 from __future__ import annotations
@@ -57,6 +65,8 @@ class WorldState:
     intr_ttc: np.ndarray  # [B,M] intended time to closest approach at spawn (s; nan: none)
     intr_clearance: np.ndarray  # [B,M] intended surface clearance at spawn (m; nan: none)
     any_oscillation: bool = False  # some slot has ever held an oscillating intruder
+    ground: bool = False  # the plane z = 0 is a body (from WorldConfig.ground)
+    ceiling: float | None = None  # altitude of a ceiling plane (m); None: none
 
     @property
     def batch_size(self) -> int:
@@ -78,12 +88,56 @@ class FixedIntruders:
 class StepOutcome:
     """What one step did, per environment."""
 
-    min_surface_distance: np.ndarray  # [B] min over active intruders (inf when none)
-    min_centre_distance: np.ndarray  # [B] centre distance to that nearest-surface intruder
+    min_surface_distance: np.ndarray  # [B] min over active intruders, the ground and a ceiling (inf: none)
+    min_centre_distance: np.ndarray  # [B] centre distance to the nearest-surface intruder (intruders only; inf: none)
     outcome: np.ndarray  # [B] int8: SAFE, WARNING or COLLISION
     reached: np.ndarray  # [B] bool, goal reached (sticky)
     newly_reached: np.ndarray  # [B] bool, reached on this very step
     goal_distance: np.ndarray  # [B] centre distance to the goal after the step
+    intruder_surface_distance: np.ndarray | None = None  # [B] min surface distance over intruders alone (inf: none)
+    plane_distance: np.ndarray | None = None  # [B] ego surface to the ground / ceiling (negative: through it; inf: none)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A privileged snapshot of B environments: every body's true state and motion model.
+
+    Only a privileged planner (the ``oracle``) is handed this, by the episode runner, before each
+    decision. Plain copies of the world's arrays (float64, SI units), so the planner never needs
+    the world itself. An intruder moves as ``p(t) = p + base_vel·t + amp·(sin(φ + ω t) − sin φ)·lat``
+    with ``sin φ = osc_sin``, ``cos φ = osc_cos`` (drones and statics: ``amp = 0``), its altitude
+    clipped to ``[intr_z_min, intr_z_max]`` (the world holds intruders off the ground and a ceiling).
+    """
+
+    ego_pos: np.ndarray  # [B,3]
+    ego_vel: np.ndarray  # [B,3]
+    goal: np.ndarray  # [B,3]
+    time: np.ndarray  # [B] seconds since reset
+    intr_pos: np.ndarray  # [B,M,3]
+    intr_base_vel: np.ndarray  # [B,M,3]
+    intr_vel: np.ndarray  # [B,M,3] current velocity (base plus oscillation)
+    intr_lat: np.ndarray  # [B,M,3] unit direction of the oscillation
+    intr_amp: np.ndarray  # [B,M] oscillation amplitude (m)
+    intr_omega: np.ndarray  # [B,M] oscillation angular frequency (rad/s)
+    osc_sin: np.ndarray  # [B,M] sin of the current oscillation phase
+    osc_cos: np.ndarray  # [B,M] cos of the current oscillation phase
+    oscillating: bool  # false: the world steps every intruder at its base velocity
+    intr_type: np.ndarray  # [B,M] int8 type code
+    intr_radius: np.ndarray  # [B,M] (m)
+    active: np.ndarray  # [B,M] bool
+    intr_z_min: np.ndarray  # [B,M] lowest centre altitude the intruder is held at (m; -inf: none)
+    intr_z_max: np.ndarray  # [B,M] highest centre altitude (m; inf: none)
+    ego_radius: float
+    v_max: float
+    a_max: float
+    dt: float
+    warning_distance: float
+    ground: bool  # the plane z = 0 is a body
+    ceiling: float | None  # altitude of a ceiling plane (m), None: none
+
+    @property
+    def batch_size(self) -> int:
+        return self.ego_pos.shape[0]
 
 
 def classify(min_surface_distance: np.ndarray, warning_distance: float) -> np.ndarray:
@@ -129,6 +183,17 @@ class World:
         self.rng = np.random.default_rng(0)
         self.state = self._empty_state()
         self._radius_of_type = np.asarray(config.intruder_radius, dtype=np.float64)
+        # lowest / highest centre altitude per intruder type: drones and birds keep to the floor band,
+        # statics stand on the ground (centre at least one radius up) or below a ceiling
+        keep = np.array([config.intruder_floor, config.intruder_floor, self._radius_of_type[2]])
+        self._floor_of_type = keep if config.ground else np.full(3, -np.inf)
+        self._top_of_type = np.full(3, np.inf) if config.ceiling is None else config.ceiling - keep
+        # the ego's motion model: the point model inline in step(), or a quadrotor (era.world.quadrotor)
+        self.quadrotor = None
+        if config.dynamics == "quadrotor":
+            from .quadrotor import Quadrotor
+
+            self.quadrotor = Quadrotor(config.quadrotor, config.dt, self.batch_size)
 
     def _empty_state(self) -> WorldState:
         B, M = self.batch_size, self.config.max_intruders
@@ -144,7 +209,7 @@ class World:
             intr_type=np.zeros((B, M), dtype=np.int8), intr_radius=zm.copy(),
             active=np.zeros((B, M), dtype=bool), pinned=np.zeros((B, M), dtype=bool),
             intr_mode=np.full((B, M), -1, dtype=np.int8), intr_ttc=np.full((B, M), np.nan),
-            intr_clearance=np.full((B, M), np.nan),
+            intr_clearance=np.full((B, M), np.nan), ground=self.config.ground, ceiling=self.config.ceiling,
         )
 
     def reset(self, rng: np.random.Generator, start: np.ndarray | None = None,
@@ -173,6 +238,8 @@ class World:
             self.spawn(b, m, np.tile(fixed.position, (B, 1)), np.tile(fixed.velocity, (B, 1)),
                        np.tile(fixed.kind, B), np.tile(fixed.amplitude, B), np.tile(fixed.frequency, B),
                        0.0, pinned=True)
+        if self.quadrotor is not None:
+            self.quadrotor.reset(self.rng)
         if self.spawner is not None:
             self.spawner.reset(self, self.rng)
         return self.state
@@ -198,6 +265,11 @@ class World:
         kind = np.asarray(kind, dtype=np.int8)
         if kind.shape != (n,) or kind.min() < 0 or kind.max() > 2:
             raise InputError(f"intruder type: expected {n} codes in {{0, 1, 2}}, got {kind!r}")
+        # nothing spawns below the floor (statics: into the ground) or above a ceiling
+        z = np.clip(pos[:, 2], *self.altitude_band(kind))
+        if np.any(z != pos[:, 2]):
+            pos = pos.copy()
+            pos[:, 2] = z
         if lat is None:
             lat = unit(cross(vel, np.array([0.0, 0.0, 1.0])), np.array([0.0, 1.0, 0.0]))
         omega = 2.0 * np.pi * np.broadcast_to(np.asarray(freq, dtype=np.float64), (n,))
@@ -224,6 +296,13 @@ class World:
         s.intr_ttc[b, m] = ttc
         s.intr_clearance[b, m] = clearance
 
+    def altitude_band(self, kind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest centre altitude (m) intruders of types ``kind`` (any shape) may take:
+        ``intruder_floor`` above the ground for drones and birds, one radius for statics (standing
+        on it), as far below a ceiling; ±inf without a ground / ceiling."""
+        kind = np.asarray(kind, dtype=np.intp)
+        return self._floor_of_type[kind], self._top_of_type[kind]
+
     def despawn(self, mask: np.ndarray) -> None:
         """Deactivate the intruder slots where ``mask`` [B,M] is true."""
         s = self.state
@@ -234,18 +313,64 @@ class World:
 
     # -- stepping --------------------------------------------------------------------------
 
+    def truth(self) -> Truth:
+        """A copy of every body's true state and motion model, for privileged planners only."""
+        cfg, s = self.config, self.state
+        lo, hi = np.broadcast_arrays(*self.altitude_band(s.intr_type))
+        return Truth(
+            ego_pos=s.ego_pos.copy(), ego_vel=s.ego_vel.copy(), goal=s.goal.copy(), time=s.time.copy(),
+            intr_pos=s.intr_pos.copy(), intr_base_vel=s.intr_base_vel.copy(), intr_vel=s.intr_vel.copy(),
+            intr_lat=s.intr_lat.copy(), intr_amp=s.intr_amp.copy(), intr_omega=s.intr_omega.copy(),
+            osc_sin=s.intr_sin.copy(), osc_cos=s.intr_cos.copy(), oscillating=bool(s.any_oscillation),
+            intr_type=s.intr_type.copy(), intr_radius=s.intr_radius.copy(), active=s.active.copy(),
+            intr_z_min=lo.copy(), intr_z_max=hi.copy(), ego_radius=float(cfg.ego_radius), v_max=float(cfg.v_max),
+            a_max=float(cfg.a_max), dt=float(cfg.dt), warning_distance=float(cfg.warning_distance),
+            ground=bool(cfg.ground), ceiling=None if cfg.ceiling is None else float(cfg.ceiling),
+        )
+
     def surface_distances(self) -> np.ndarray:
         """[B,M] surface distances from the ego to every intruder slot (inf where inactive)."""
         s = self.state
         return surface_distances(s.ego_pos, self.config.ego_radius, s.intr_pos, s.intr_radius, s.active)
+
+    def plane_distances(self) -> np.ndarray:
+        """[B] ego surface to the nearer of the ground (z = 0) and a ceiling: ``z − r_ego`` and
+        ``ceiling − z − r_ego``; negative while the ego is through it; inf when the world has neither."""
+        cfg, z = self.config, self.state.ego_pos[:, 2]
+        d = z - cfg.ego_radius if cfg.ground else np.full(self.batch_size, np.inf)
+        if cfg.ceiling is not None:
+            d = np.minimum(d, cfg.ceiling - z - cfg.ego_radius)
+        return d
+
+    def _keep_intruders_in_band(self) -> None:
+        """Hold every intruder whose motion took it below the floor (or above a ceiling) at that bound,
+        its vertical velocity toward the plane removed (it slides along it). Vectorised over all slots."""
+        cfg, s = self.config, self.state
+        if not cfg.ground and cfg.ceiling is None:
+            return
+        z = s.intr_pos[..., 2]
+        lo, hi = self.altitude_band(s.intr_type)
+        low = s.active & (z < lo)
+        high = s.active & (z > hi)
+        if low.any():
+            z[low] = lo[low]
+            for v in (s.intr_base_vel, s.intr_vel):
+                v[..., 2][low] = np.maximum(v[..., 2][low], 0.0)
+        if high.any():
+            z[high] = hi[high]
+            for v in (s.intr_base_vel, s.intr_vel):
+                v[..., 2][high] = np.minimum(v[..., 2][high], 0.0)
 
     def step(self, command: np.ndarray) -> StepOutcome:
         """Advance every environment by ``dt`` under velocity commands [B,3] (m/s)."""
         cfg, s = self.config, self.state
         cmd = check_finite("command", command, (self.batch_size, 3))
         cmd = speed_clip(cmd, cfg.v_max)
-        s.ego_vel += speed_clip(cmd - s.ego_vel, cfg.a_max * cfg.dt)
-        s.ego_pos += s.ego_vel * cfg.dt
+        if self.quadrotor is None:
+            s.ego_vel += speed_clip(cmd - s.ego_vel, cfg.a_max * cfg.dt)
+            s.ego_pos += s.ego_vel * cfg.dt
+        else:
+            self.quadrotor.step(s.ego_pos, s.ego_vel, cmd)
 
         # intruders: base velocity plus the exact displacement of the sinusoidal oscillation,
         # its phase advanced by a rotation (no trigonometric call per step)
@@ -258,6 +383,7 @@ class World:
             s.intr_sin, s.intr_cos = sin_new, cos_new
         else:
             s.intr_vel[:] = s.intr_base_vel
+        self._keep_intruders_in_band()
         s.intr_age += cfg.dt
         s.time += cfg.dt
         s.steps += 1
@@ -269,14 +395,17 @@ class World:
             centre = d_min + cfg.ego_radius + s.intr_radius[np.arange(self.batch_size), nearest]
         else:
             d_min = centre = np.full(self.batch_size, np.inf)
+        plane = self.plane_distances()
+        surface = np.minimum(d_min, plane)
         gdiff = s.goal - s.ego_pos
         goal_distance = np.sqrt(np.einsum("bk,bk->b", gdiff, gdiff))
         now = goal_distance < cfg.goal_radius
         newly = now & ~s.reached
         s.reached |= now
         outcome = StepOutcome(
-            min_surface_distance=d_min, min_centre_distance=centre, outcome=classify(d_min, cfg.warning_distance),
-            reached=s.reached.copy(), newly_reached=newly, goal_distance=goal_distance,
+            min_surface_distance=surface, min_centre_distance=centre,
+            outcome=classify(surface, cfg.warning_distance), reached=s.reached.copy(), newly_reached=newly,
+            goal_distance=goal_distance, intruder_surface_distance=d_min, plane_distance=plane,
         )
         if self.spawner is not None:
             self.spawner.update(self, self.rng)

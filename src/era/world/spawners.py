@@ -1,7 +1,10 @@
 """Spawners keep a world's intruders alive: the expert one and the adversarial curriculum.
 
 Both work on whole batches: the slots to refill are found with array masks and every
-new intruder of a step is drawn in one vectorised call.
+new intruder of a step is drawn in one vectorised call. Both keep to the world's altitude band
+(:meth:`World.altitude_band`: drones and birds ``intruder_floor`` above the ground, statics
+standing on it, as far below a ceiling), by geometry where they can (a mirrored elevation, the
+opposite miss side), so that an encounter still realises its intended time and clearance.
 """
 
 from __future__ import annotations
@@ -94,12 +97,18 @@ class ExpertSpawner:
         direction = rotate(f, left, up, rng.uniform(-cone, cone, n), rng.uniform(-cone / 3, cone / 3, n))
         pos = s.ego_pos[b] + direction * rng.uniform(*cfg.spawn_distance, size=n)[:, None]
         kind = rng.choice(3, size=n, p=cfg.type_probs).astype(np.int8)
+        lo, hi = world.altitude_band(kind)
+        # a spawn below the floor (above a ceiling) comes from the mirrored elevation: as far away
+        below = (pos[:, 2] < lo) | (pos[:, 2] > hi)
+        pos[below, 2] = 2.0 * s.ego_pos[b[below], 2] - pos[below, 2]
+        pos[:, 2] = np.clip(pos[:, 2], lo, hi)  # an ego itself out of the band
         speed = rng.uniform(*cfg.speed, size=n)
         # intercept: aim where the ego will be when the intruder covers the gap, plus noise
         gap = norm(pos - s.ego_pos[b])
         ego_speed = norm(s.ego_vel[b])
         t_meet = gap / np.maximum(speed + ego_speed, 1e-6)
         aim = s.ego_pos[b] + s.ego_vel[b] * t_meet[:, None] + rng.normal(0.0, cfg.aim_noise, (n, 3))
+        aim[:, 2] = np.clip(aim[:, 2], lo, hi)  # never aimed into the ground
         vel = unit(aim - pos) * speed[:, None]
         vel[kind == STATIC] = 0.0
         amp, freq, phase = _bird_params(rng, kind, cfg.bird_amplitude, cfg.bird_frequency)
@@ -116,6 +125,12 @@ class CurriculumSpawner:
     or behind the ego by ``c``, and a multi-conflict encounter sends 2–3 intruders there at
     once. Difficulty ``d`` interpolates ``T`` and ``c`` linearly between their endpoints.
     Each spawned slot records its mode, ``T`` and ``c`` in the world state.
+
+    The straight path up to the closest approach stays above the floor (below a ceiling): a
+    near-miss offset that would dip under it is taken on the opposite side, an approach from below
+    comes from the mirrored pitch instead, or else level. Only when the ego itself is predicted
+    below the floor is the meeting point lifted to it (then ``T`` and ``c`` are not realised
+    exactly); statics whose spot would sink into the ground take the mirrored vertical offset.
     """
 
     def __init__(self, config: CurriculumConfig | None = None, difficulty: float | None = None):
@@ -198,27 +213,54 @@ class CurriculumSpawner:
         yaw = np.where(eff == CROSSING, side * rng.uniform(np.deg2rad(70), np.deg2rad(110), n), yaw)
         yaw = np.where(mode == MULTI_CONFLICT, yaw + member * side * rng.uniform(np.deg2rad(40), np.deg2rad(70), n), yaw)
         # the approach direction: the intruder moves along -incoming from in front (yaw about +f)
-        incoming = rotate(f, left, up, yaw, rng.uniform(-pitch, pitch, n))
+        pitch_draw = rng.uniform(-pitch, pitch, n)
         speed = rng.uniform(*cfg.speed, n)
-        v_i = -incoming * speed[:, None]
+        lo, hi = world.altitude_band(kind)
+        outside = lambda z: (z < lo) | (z > hi)  # noqa: E731
+        # an ego predicted below the floor (or above a ceiling) is met at the band's edge instead
         meet = ego_p + ego_v * T[:, None]
-
-        # offset perpendicular to the relative velocity, so the closest approach is at T
-        w = v_i - ego_v
-        w_hat = unit(w)
+        meet[:, 2] = np.clip(meet[:, 2], lo, hi)
         raw = np.where((eff == CROSSING)[:, None], h * rng.choice([-1.0, 1.0], n)[:, None], rng.normal(size=(n, 3)))
-        off_dir = unit(raw - dot(raw, w_hat)[:, None] * w_hat, up)
-        offset = off_dir * miss[:, None]
-        pos = meet + offset - v_i * T[:, None]
+
+        def approach(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Velocity and spawn point at pitch ``p``: the closest approach at T, ``miss`` off the
+            meeting point perpendicular to the relative velocity, on the side that stays in the band."""
+            v = -rotate(f, left, up, yaw, p) * speed[:, None]
+            w_hat = unit(v - ego_v)
+            offset = unit(raw - dot(raw, w_hat)[:, None] * w_hat, up) * miss[:, None]
+            offset = np.where(outside(meet[:, 2] + offset[:, 2])[:, None], -offset, offset)
+            return v, meet + offset - v * T[:, None]
+
+        # the straight path from the spawn point to the closest approach stays above the floor
+        # (below a ceiling): else the approach comes from the mirrored pitch, else level, offset level
+        v_i, pos = approach(pitch_draw)
+        bad = outside(pos[:, 2]) | outside(pos[:, 2] + v_i[:, 2] * T)
+        if bad.any():
+            v2, p2 = approach(-pitch_draw)
+            v_i, pos = np.where(bad[:, None], v2, v_i), np.where(bad[:, None], p2, pos)
+            bad = outside(pos[:, 2]) | outside(pos[:, 2] + v_i[:, 2] * T)
+        if bad.any():
+            fl, ll, ul = heading_basis(h[bad] * np.array([1.0, 1.0, 0.0]))
+            vl = -rotate(fl, ll, ul, yaw[bad], np.zeros(int(bad.sum()))) * speed[bad, None]
+            side_l = unit(cross(vl - ego_v[bad], _UP), ll) * np.sign(dot(raw[bad], ll) + 1e-12)[:, None]
+            v_i[bad] = vl
+            pos[bad] = meet[bad] + side_l * miss[bad, None] - vl * T[bad, None]
 
         # static obstacles: on the ego's path ahead, offset sideways; the ego closes the gap
         static = kind == STATIC
         if static.any():
             v_ahead = np.maximum(ego_speed, cfg.nominal_speed)
-            s_off = unit(cross(h, _UP) * rng.choice([-1.0, 1.0], n)[:, None]
-                         + up * rng.uniform(-0.3, 0.3, n)[:, None], left)
-            s_off = unit(s_off - dot(s_off, h)[:, None] * h, left)
-            s_pos = ego_p + h * (v_ahead * T)[:, None] + s_off * miss[:, None]
+            side_s = cross(h, _UP) * rng.choice([-1.0, 1.0], n)[:, None]
+            jitter = rng.uniform(-0.3, 0.3, n)
+            ahead = ego_p + h * (v_ahead * T)[:, None]
+
+            def static_spot(j: np.ndarray) -> np.ndarray:
+                s_off = unit(side_s + up * j[:, None], left)
+                s_off = unit(s_off - dot(s_off, h)[:, None] * h, left)
+                return ahead + s_off * miss[:, None]
+
+            s_pos = static_spot(jitter)  # into the ground? the mirrored vertical jitter is as far off the path
+            s_pos = np.where(outside(s_pos[:, 2])[:, None], static_spot(-jitter), s_pos)
             pos = np.where(static[:, None], s_pos, pos)
             v_i = np.where(static[:, None], 0.0, v_i)
         # never spawn on top of the ego
@@ -227,6 +269,7 @@ class CurriculumSpawner:
         too_close = dist < cfg.min_spawn_distance
         if too_close.any():
             pos[too_close] = ego_p[too_close] + unit(gap[too_close], h[too_close]) * cfg.min_spawn_distance
+        pos[:, 2] = np.clip(pos[:, 2], lo, hi)  # what no geometry above could place in the band
         amp, freq, phase = _bird_params(rng, kind, cfg.bird_amplitude, cfg.bird_frequency)
         # a bird's oscillation is phased so that its displacement is back to zero at time T
         phase = np.where(kind == BIRD, np.pi / 2 - np.pi * freq * T, phase)

@@ -1,0 +1,300 @@
+"""``era ablate``: every refinement lever of issue #15 alone and together, in one table.
+
+From one ERA-0 checkpoint (built from the paper's expert data), each row of
+``AblationConfig.rows`` is a variant (:data:`VARIANTS`): an ERA-0 *source* (the given one, or one
+pretrained the same way on a covering data set: VPF or oracle teacher), the ERA settings it flies
+with (the paper's pipeline, or with the coverage fallback), and the refinement levers on top of
+the paper's refinement. Every variant is refined for ``refine.episodes`` episodes, and its ERA-0
+and ERA-N are benchmarked beside the VPF teacher and the oracle ceiling on the powered protocol
+(``AblationConfig.bench``: its seed is one no training stage uses; every row carries 95 %
+intervals). Then ``ablation.md`` lists every row with its intervals, the paired comparisons of each
+ERA-N with its own ERA-0 and with the VPF on the success rate, and the share of the VPF → oracle
+gap each closes.
+
+One implementation of each step: :func:`era.dataset.generate`, :func:`era.pretrain.build_checkpoint`,
+:func:`era.refine.refine`, :func:`era.bench.protocol.run_methods`. Each step leaves its output
+under ``OUT`` and is skipped when it is there (``refine`` resumes its own runs), so a killed
+command resumes; ``OUT/ablation.json`` holds the configuration and the source checkpoint's
+identity, and a folder holding another configuration is refused.
+
+Layout::
+
+    OUT/ablation.json          the identity (config, source checkpoint's file hashes)
+    OUT/data/{vpf,oracle}.npz  covering data sets
+    OUT/models/SOURCE/         ERA-0 checkpoints, one per (data, ERA settings)
+    OUT/runs/ROW/              refinement runs (era refine's layout)
+    OUT/bench/LABEL.json       each benchmarked method's rows and episodes
+    OUT/results.json           every row and episode together; OUT/ablation.md the table
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from .config import IMPROVED_REFINEMENT, AblationConfig, BenchConfig, to_dict
+from .errors import InputError
+
+FORMAT, VERSION = "era-ablation", 1
+BENCH_FORMAT = "era-ablation-bench"
+
+#: The ERA settings of the paper's pipeline: reliability only inside the softmax, no coverage fallback.
+PAPER_ERA = {"reliability_floor": 0.0, "confidence_fallback": False}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One ablation row: where its ERA-0 comes from and what it changes."""
+
+    data: str = "paper"
+    """``paper``: the given ERA-0; ``vpf`` / ``oracle``: pretrained on a covering data set of that teacher."""
+    era: dict[str, Any] = field(default_factory=dict)
+    """ERAConfig fields on top of :data:`PAPER_ERA` (the coverage fallback)."""
+    levers: dict[str, Any] = field(default_factory=dict)
+    """RefineConfig fields on top of the paper's refinement."""
+    what: str = ""
+    """One line for the table."""
+
+
+_PROGRESS = {k: IMPROVED_REFINEMENT[k] for k in ("min_growth_speed", "min_growth_progress", "stall_steps")}
+_FALLBACK = {"confidence_fallback": True}
+
+#: Every row, by name (``AblationConfig.rows`` picks them).
+VARIANTS: dict[str, Variant] = {
+    "paper": Variant(what="the paper's refinement (ERA's own safe actions grow the bank)"),
+    "data-vpf": Variant(data="vpf", what="+ covering data, VPF teacher (ERA-0 pretrained on it)"),
+    "data-oracle": Variant(data="oracle", what="+ covering data, sensing-limited oracle teacher"),
+    "progress": Variant(levers=_PROGRESS, what="+ progress-aware growth (no hover / no-progress entries, stalls)"),
+    "reliability": Variant(levers={"reliability_gate": IMPROVED_REFINEMENT["reliability_gate"]},
+                           what="+ absolute reliability (candidates below the gate never used)"),
+    "teacher": Variant(levers={"label": "teacher"}, what="+ teacher label (VPF residual for unsafe windows, DAgger)"),
+    "hindsight": Variant(levers={"label": "hindsight"}, what="+ hindsight label (sensing-limited oracle, unsafe windows)"),
+    "fallback": Variant(era=_FALLBACK, what="+ coverage fallback (VPF / brake below the confidence threshold)"),
+    "improved": Variant(levers=IMPROVED_REFINEMENT, what="era refine --mode improved (hindsight + progress + gate)"),
+    "all": Variant(data="oracle", era=_FALLBACK, levers=IMPROVED_REFINEMENT,
+                   what="improved + covering oracle data + coverage fallback"),
+}
+
+
+def source_name(v: Variant) -> str:
+    """The ERA-0 a variant starts from: its data and ERA settings (``paper``, ``oracle+fallback``, ...)."""
+    return v.data + ("+fallback" if v.era.get("confidence_fallback") else "")
+
+
+def era0_label(v: Variant) -> str:
+    return f"era-0[{source_name(v)}]"
+
+
+def variant_label(row: str, cfg: AblationConfig) -> str:
+    return f"{row}@ep{cfg.refine.episodes}"
+
+
+def _log(msg: str) -> None:
+    print(f"[ablate] {msg}", flush=True)
+
+
+# -- the steps ---------------------------------------------------------------------------------------
+
+
+def _open(out: Path, source: Path, cfg: AblationConfig) -> None:
+    """Write ``ablation.json``, or check that ``out`` holds this very ablation."""
+    from . import checkpoint as ckpt_io
+    from .io import read_json, read_manifest, write_json
+
+    manifest = read_manifest(source, ckpt_io.FORMAT, ckpt_io.VERSION, "checkpoint")
+    identity = json.loads(json.dumps({"format": FORMAT, "version": VERSION, "config": to_dict(cfg),
+                                      "source_files": manifest["files"]}))
+    path = out / "ablation.json"
+    if path.is_file():
+        existing = read_json(path, FORMAT, VERSION, "ablation")
+        existing.pop("sha256", None)
+        if existing != identity:
+            raise InputError(f"--out {out}: holds an ablation of another configuration or checkpoint; use a new folder")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(path, identity)
+
+
+def _data(out: Path, teacher: str, cfg: AblationConfig, progress: bool) -> Path:
+    from . import dataset
+
+    path = out / "data" / f"{teacher}.npz"
+    if not path.is_file():
+        tic = time.perf_counter()
+        ds = dataset.generate(replace(cfg.dataset, teacher=teacher), workers=cfg.bench.workers, progress=progress)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        dataset.save(ds, path)
+        _log(f"data set ({teacher} teacher): {len(ds)} pairs in {time.perf_counter() - tic:.0f} s")
+    return path
+
+
+def _source(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: bool) -> Path:
+    """The variant's ERA-0 checkpoint (built once per source)."""
+    from . import checkpoint as ckpt_io
+
+    path = out / "models" / source_name(v)
+    if (path / "manifest.json").is_file():
+        return path
+    tic = time.perf_counter()
+    ckpt = ckpt_io.load(given)
+    if v.data != "paper":  # pretrained exactly as the given checkpoint was, on the covering data
+        from . import dataset
+        from .pretrain import build_checkpoint
+
+        ds = dataset.load(_data(out, v.data, cfg, progress))
+        ckpt, _ = build_checkpoint(ds, ckpt.pretrain, progress=progress)
+    ckpt.era = replace(ckpt.era, **{**PAPER_ERA, **v.era})
+    if ckpt.era.confidence_fallback and ckpt.calibration is None:  # a checkpoint from before the calibration
+        from .confidence import calibrate
+
+        ckpt.calibration = calibrate(ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era, ckpt.pretrain.seed)
+    ckpt.meta = {**ckpt.meta, "ablation_source": source_name(v)}
+    ckpt_io.save(ckpt, path)
+    _log(f"ERA-0 {source_name(v)}: bank {len(ckpt.bank)} in {time.perf_counter() - tic:.0f} s")
+    return path
+
+
+def _refine(out: Path, row: str, source: Path, v: Variant, cfg: AblationConfig, progress: bool) -> Path:
+    from .refine import checkpoint_name, refine
+
+    run = out / "runs" / row
+    final = run / checkpoint_name(cfg.refine.episodes)
+    if not (final / "manifest.json").is_file():
+        tic = time.perf_counter()
+        episodes = refine(source, replace(cfg.refine, **v.levers), run, progress=progress)
+        _log(f"refined {row}: {len(episodes)} episodes, bank {episodes[-1]['bank_size'] if episodes else '-'}, "
+             f"{time.perf_counter() - tic:.0f} s (this process)")
+    return final
+
+
+def _bench(out: Path, label: str, name: str, options: dict[str, Any], bench: BenchConfig, progress: bool) -> dict:
+    """One method's rows and episodes (``OUT/bench/LABEL.json``; the figures come once, for all)."""
+    from .bench.protocol import MethodSpec, run_methods
+    from .io import read_json, write_json
+
+    path = out / "bench" / f"{label}.json"
+    if not path.is_file():
+        tic = time.perf_counter()
+        result = run_methods([MethodSpec(label, name, options)], bench, progress=progress)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, {"format": BENCH_FORMAT, "version": 1, "label": label, "options": options,
+                          "rows": result.rows, "episodes": result.episodes})
+        _log(f"benchmarked {label}: {time.perf_counter() - tic:.0f} s")
+    return read_json(path, BENCH_FORMAT, 1, f"benchmark of {label}")
+
+
+# -- the run -------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AblationResult:
+    rows: list[dict[str, Any]]
+    episodes: list[dict[str, Any]]
+    comparisons: list[dict[str, Any]]
+    out: Path
+
+
+def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.PathLike,
+           progress: bool = True) -> AblationResult:
+    """Build, refine and benchmark every row of ``cfg`` from the ERA-0 at ``checkpoint`` into ``out``
+    (resuming whatever is there); returns the rows, episodes and paired comparisons."""
+    from .bench.protocol import BenchResult
+    from .bench.report import write_results
+    from .io import write_json, write_text
+    from .outputs import check_output
+
+    out = check_output(out, "ablate")
+    given = Path(checkpoint)
+    _open(out, given, cfg)
+    # specs: references, then each distinct ERA-0, then each variant's ERA-N
+    specs: list[tuple[str, str, dict[str, Any]]] = [(m, m, {}) for m in cfg.references]
+    seen: set[str] = set()
+    runs: list[tuple[str, Variant, Path]] = []
+    for row in cfg.rows:
+        v = VARIANTS[row]
+        src = _source(out, given, v, cfg, progress)
+        if source_name(v) not in seen:
+            seen.add(source_name(v))
+            specs.append((era0_label(v), "era", {"checkpoint": str(src)}))
+        runs.append((row, v, src))
+    for row, v, src in runs:
+        final = _refine(out, row, src, v, cfg, progress)
+        specs.append((variant_label(row, cfg), "era", {"checkpoint": str(final)}))
+    rows, episodes = [], []
+    for label, name, options in specs:
+        r = _bench(out, label, name, options, cfg.bench, progress)
+        rows += r["rows"]
+        episodes += r["episodes"]
+    rows.sort(key=lambda r: (cfg.bench.blocks.index(r["block"]), [s[0] for s in specs].index(r["method"])))
+    comparisons = compare(rows, episodes, cfg)
+    write_results(BenchResult(rows, episodes), out, {"ablation": to_dict(cfg), "source": str(given)})
+    write_json(out / "comparisons.json", {"format": "era-ablation-comparisons", "version": 1,
+                                          "comparisons": comparisons})
+    write_text(out / "ablation.md", format_ablation(rows, comparisons, cfg))
+    return AblationResult(rows, episodes, comparisons, out)
+
+
+def compare(rows: list[dict[str, Any]], episodes: list[dict[str, Any]], cfg: AblationConfig) -> list[dict[str, Any]]:
+    """Paired comparisons on the success rate of every ERA-N with its ERA-0 (``>``) and with the VPF
+    (``>``), per block, and the share of the VPF → oracle gap it closes."""
+    from .bench.metrics import compare_methods
+
+    by = {(r["method"], r["block"]): r for r in rows}
+    out = []
+    for row in cfg.rows:
+        v, label = VARIANTS[row], variant_label(row, cfg)
+        for block in cfg.bench.blocks:
+            item: dict[str, Any] = {"row": row, "method": label, "block": block}
+            for key, other in (("vs_era0", era0_label(v)), ("vs_vpf", "vpf")):
+                c = compare_methods(episodes, block, label, other, "success_rate", ">", cfg.bench)
+                item[key] = {"other": other, "a": c.a, "b": c.b, "difference": c.difference,
+                             "ci95": None if c.ci95 is None else list(c.ci95), "verdict": c.verdict}
+            vpf, ceiling, mine = (by.get((m, block), {}).get("success_rate") for m in ("vpf", "oracle", label))
+            gap = None if None in (vpf, ceiling, mine) or ceiling == vpf else (mine - vpf) / (ceiling - vpf)
+            item["vpf_oracle_gap_closed"] = gap
+            out.append(item)
+    return out
+
+
+def _rate(r: dict[str, Any], key: str) -> str:
+    v, ci = r.get(key), r.get(f"{key}_ci95")
+    if v is None:
+        return "–"
+    return f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else f"{v:.3f}"
+
+
+def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]], cfg: AblationConfig) -> str:
+    """``ablation.md``: the rows with their intervals, then the paired comparisons."""
+    b = cfg.bench
+    lines = [f"# ERA refinement ablation (issue #15)\n",
+             f"{cfg.refine.episodes} refinement episodes per row (seed {cfg.refine.seed}); benchmark: "
+             f"{b.episodes} episodes per block, {b.max_steps}-step limit, protocol seed {b.seed} (no training stage "
+             "uses it); [lo, hi] = 95 % bootstrap interval over episodes.\n"]
+    for row in cfg.rows:
+        lines.append(f"- `{row}`: {VARIANTS[row].what}")
+    cols = ("success_rate", "collision_rate", "goal_reach_rate", "crash_free_rate", "deadlock_rate")
+    for block in b.blocks:
+        lines += [f"\n## {block}\n", "| method | success | collision | goal reach | crash-free | deadlock | bank |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for r in rows:
+            if r["block"] == block:
+                cells = [_rate(r, c) for c in cols] + [str(r.get("bank_size") or "–")]
+                lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
+    lines += ["\n## Paired comparisons (success rate, same episodes)\n",
+              "| block | method | vs its ERA-0 | vs VPF | VPF→oracle gap closed |", "| --- | --- | --- | --- | --- |"]
+
+    def cell(c: dict[str, Any]) -> str:
+        if c["difference"] is None:
+            return "–"
+        ci = c["ci95"]
+        return (f"{c['difference']:+.3f}" + (f" [{ci[0]:+.3f}, {ci[1]:+.3f}]" if ci else "") + f" {c['verdict']}")
+
+    for c in comparisons:
+        gap = c["vpf_oracle_gap_closed"]
+        lines.append(f"| {c['block']} | {c['method']} | {cell(c['vs_era0'])} | {cell(c['vs_vpf'])} | "
+                     + ("–" if gap is None else f"{gap:+.2f}") + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,58 @@
+"""The Python API: load a deployed controller, fly it in the Gymnasium environment.
+
+``import era`` registers ``era/UAVAvoid-v0`` (so ``gymnasium.make`` finds it) and stays light:
+NumPy and Gymnasium only; torch and FAISS are never imported by it. ::
+
+    import gymnasium as gym
+    import era
+
+    env = gym.make("era/UAVAvoid-v0", spawner="medium")
+    controller = era.load("runs/demo/era0")       # ERA inside era.controllers.Failsafe
+    obs, info = env.reset(seed=0)
+    done = False
+    while not done:                                # act() takes the env's observation dict
+        obs, reward, terminated, truncated, info = env.step(controller.act(obs)[0])
+        done = terminated or truncated
+    print(f"goal distance {info['goal_distance']:.1f} m")
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+
+def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = True, backend: str | None = None,
+         failsafe_config: Any = None) -> Any:
+    """The deployed controller of an ERA checkpoint.
+
+    Args:
+        checkpoint: a checkpoint directory (``era pretrain`` / ``era refine`` output).
+        method: ``era``, or an ablation: ``era-nocws``, ``era-nofilter``.
+        failsafe: wrap it in :class:`era.controllers.Failsafe` (bad input gives a safe
+            command, never an exception); ``False`` returns the bare
+            :class:`era.policy.ERAController`.
+        backend: override the checkpoint's retrieval index (``exact``, ``hnsw``, ...).
+        failsafe_config: an :class:`era.config.FailsafeConfig` for the wrapper.
+
+    Returns:
+        A :class:`era.controllers.Controller`: ``act(obs)`` takes an
+        :class:`era.events.Observation` or the environment's observation dict and returns
+        velocity commands [B,3] (m/s); ``act_with_trace`` also says why.
+    """
+    from .checkpoint import load as load_checkpoint
+    from .errors import InputError
+    from .policy import ERAController
+
+    ablations = {"era": {}, "era-nocws": {"cws": False}, "era-nofilter": {"stability_filter": False}}
+    if method not in ablations:
+        raise InputError(f"method: expected one of {', '.join(ablations)}, got {method!r}")
+    controller = ERAController(load_checkpoint(checkpoint, backend), name=method, **ablations[method])
+    if not failsafe:
+        return controller
+    from .controllers.failsafe import Failsafe
+
+    return Failsafe(controller, failsafe_config)
+
+
+__all__ = ["load"]

@@ -1,0 +1,26 @@
+"""``era latency`` times ERAController.act, stage by stage inside the same calls (no timed assertions)."""
+
+import numpy as np
+
+from era import policy
+from era.bench.latency import STAGES, act_table, engaged_observations, stage_timers
+
+
+def test_stage_timers_wrap_the_policy_stages_and_restore_them(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    before = {n: getattr(policy, n) for fns in STAGES.values() for n in fns}
+    acc = dict.fromkeys(STAGES, 0.0)
+    obs = engaged_observations(2)
+    with stage_timers(acc):
+        with_timers = policy.ERAController(ckpt).act(obs)
+    assert all(acc[s] > 0 for s in ("validation", "encoder", "knowledge_bank", "stabilizer", "action_fusion"))
+    assert {n: getattr(policy, n) for n in before} == before
+    np.testing.assert_array_equal(with_timers, policy.ERAController(ckpt).act(obs))  # timers change nothing
+
+
+def test_the_stages_and_the_glue_sum_to_the_instrumented_call(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    table = act_table(ckpt, engaged_observations(1), warmup=2, iters=20)
+    parts = [s for s in (*STAGES, "glue") if s in table]
+    assert abs(sum(table[s]["mean_ms"] for s in parts) - table["instrumented_total"]["mean_ms"]) < 1e-9
+    assert all(0 <= t["p50_ms"] <= t["p99_ms"] for k, t in table.items() if k != "glue")

@@ -1,0 +1,69 @@
+"""``era ablate``: every row built, refined, benchmarked and compared; re-running resumes."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from era.ablation import VARIANTS, ablate, era0_label, variant_label
+from era.config import ABLATION_ROWS, AblationConfig, BenchConfig, DatasetConfig, RefineConfig
+from era.errors import ConfigError, InputError
+
+TINY = AblationConfig(
+    refine=RefineConfig(episodes=1, save_every=1, max_steps=40),
+    dataset=DatasetConfig(episodes=2, max_steps=40, mix_expert_share=0.5),
+    bench=BenchConfig(episodes=2, max_steps=40, seed=777, workers=1, bootstrap_resamples=200))
+
+
+def test_every_row_has_a_variant_and_bad_configs_are_refused():
+    assert set(VARIANTS) == set(ABLATION_ROWS)
+    with pytest.raises(ConfigError, match="rows"):
+        AblationConfig(rows=("paper", "magic"))
+    with pytest.raises(ConfigError, match="bench.seed"):
+        AblationConfig(bench=BenchConfig(seed=0))
+    with pytest.raises(ConfigError, match="references"):
+        AblationConfig(references=("oracle",))
+
+
+def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, monkeypatch):
+    out = tmp_path / "ab"
+    result = ablate(tiny_checkpoint[0], TINY, out, progress=False)
+    labels = {r["method"] for r in result.rows}
+    for row in ABLATION_ROWS:
+        assert variant_label(row, TINY) in labels and era0_label(VARIANTS[row]) in labels
+    assert {"vpf", "oracle"} <= labels
+    assert len(result.rows) == len(labels) * len(TINY.bench.blocks)
+    assert all("success_rate_ci95" in r and "deadlock_rate" in r for r in result.rows)
+    assert len(result.comparisons) == len(ABLATION_ROWS) * len(TINY.bench.blocks)
+    text = (out / "ablation.md").read_text()
+    assert "improved@ep1" in text and "vs its ERA-0" in text
+    assert json.loads((out / "comparisons.json").read_text())["comparisons"][0]["vs_vpf"]["other"] == "vpf"
+    # the "all" source is pretrained on the oracle's covering data, with the fallback on; paper's is the given one
+    from era import checkpoint
+
+    allsrc = checkpoint.load(out / "models" / "oracle+fallback")
+    assert allsrc.era.confidence_fallback and allsrc.era.reliability_floor == 0.0
+    assert checkpoint.load(out / "runs" / "improved" / "ep001").era.reliability_floor == 0.05
+    # a second run finds every step done: nothing is generated, pretrained, refined or benchmarked
+    import era.ablation as ab
+    import era.bench.protocol as protocol
+
+    def boom(*a, **k):
+        raise AssertionError("a finished step ran again")
+
+    monkeypatch.setattr(protocol, "run_methods", boom)
+    monkeypatch.setattr("era.refine.refine", boom)
+    monkeypatch.setattr("era.pretrain.build_checkpoint", boom)
+    again = ab.ablate(tiny_checkpoint[0], TINY, out, progress=False)
+    assert again.rows == result.rows
+    with pytest.raises(InputError, match="another configuration"):
+        ab.ablate(tiny_checkpoint[0], AblationConfig(**{**TINY.__dict__, "rows": ("paper",)}), out, progress=False)
+
+
+def test_cli_ablate_help_and_bad_rows(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "era.cli", "ablate", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "--bench-episodes" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "era.cli", "ablate", "--checkpoint", str(tmp_path), "--rows", "nope",
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode != 0 and "rows" in r.stderr and "Traceback" not in r.stderr

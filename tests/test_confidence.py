@@ -8,8 +8,14 @@ import pytest
 
 from era import checkpoint
 from era.bench.metrics import ROW_COLUMNS, block_row, episode_metrics
-from era.confidence import (Calibration, calibrate, fallback_commands, fingerprint, heldout_neighbours,
-                            predicted_clearance, refreshed)
+from era.confidence import (
+    calibrate,
+    fallback_commands,
+    fingerprint,
+    heldout_neighbours,
+    predicted_clearance,
+    refreshed,
+)
 from era.config import ERAConfig, FallbackConfig
 from era.controllers.vpf import VPFController
 from era.errors import ConfigError

@@ -166,6 +166,7 @@ def _log_rows(path):
 
 
 def test_killed_refine_resumes_to_the_uninterrupted_result(tiny_checkpoint, tmp_path):
+    # era refine's default mode is the improved one: hindsight relabelling from the truth ring, stalls, the gate
     args = ["refine", "--checkpoint", str(tiny_checkpoint[0]), "--episodes", "6", "--save-every", "2",
             "--max-steps", "250", "--quiet"]
     whole = tmp_path / "whole"
@@ -181,6 +182,7 @@ def test_killed_refine_resumes_to_the_uninterrupted_result(tiny_checkpoint, tmp_
     assert not (cut / "ep006").exists()
     assert subprocess.run(_era(*args, "--out", str(cut)), capture_output=True, timeout=600).returncode == 0
     a, b = checkpoint.load(whole / "ep006"), checkpoint.load(cut / "ep006")
+    assert (a.bank.source == 3).any()  # hindsight entries (online-oracle) were grown, and resumed exactly
     for name in ("z", "action", "reliability", "z_next", "source", "episode", "step"):
         np.testing.assert_array_equal(getattr(a.bank, name), getattr(b.bank, name))
     np.testing.assert_array_equal(a.dynamics.psi, b.dynamics.psi)

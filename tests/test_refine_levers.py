@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from era import checkpoint
-from era.bank import (SOURCE_EXPERT, SOURCE_NAMES, SOURCE_ONLINE, SOURCE_ONLINE_ORACLE, SOURCE_ONLINE_SELF,
-                      SOURCE_ONLINE_TEACHER)
+from era.bank import SOURCE_EXPERT, SOURCE_NAMES, SOURCE_ONLINE, SOURCE_ONLINE_ORACLE, SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER
 from era.config import COLLISION, SAFE, WARNING, RefineConfig, refine_mode
 from era.errors import ConfigError
 from era.events import from_lists

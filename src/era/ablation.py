@@ -270,7 +270,7 @@ def _rate(r: dict[str, Any], key: str) -> str:
 def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]], cfg: AblationConfig) -> str:
     """``ablation.md``: the rows with their intervals, then the paired comparisons."""
     b = cfg.bench
-    lines = [f"# ERA refinement ablation (issue #15)\n",
+    lines = ["# ERA refinement ablation (issue #15)\n",
              f"{cfg.refine.episodes} refinement episodes per row (seed {cfg.refine.seed}); benchmark: "
              f"{b.episodes} episodes per block, {b.max_steps}-step limit, protocol seed {b.seed} (no training stage "
              "uses it); [lo, hi] = 95 % bootstrap interval over episodes.\n"]

@@ -158,9 +158,8 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
     tau = manifest.get("tau")
     if not (isinstance(tau, (int, float)) and tau > 0):
         raise DataFormatError(f"{path}: tau {tau!r} is not a positive number")
-    from .scenes import SceneStore
-
     from .confidence import CAL_FILE, Calibration
+    from .scenes import SceneStore
 
     calibration = Calibration.load(path / CAL_FILE) if CAL_FILE in files else None
     return Checkpoint(encoder, bank, dynamics, era, float(tau), pretrain, cfg.get("meta", {}), SceneStore.attach(path),

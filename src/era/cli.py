@@ -12,6 +12,8 @@ from pathlib import Path
 
 from . import __version__
 from .config import (
+    ABLATION_ROWS,
+    ABLATION_SEED,
     DATASET_RULES,
     DATASET_SPAWNERS,
     DATASET_TEACHERS,
@@ -20,8 +22,6 @@ from .config import (
     FORK_BLOCKS,
     INDEX_KINDS,
     PERCEPTION_PRESETS,
-    ABLATION_ROWS,
-    ABLATION_SEED,
     PROFILES,
     REFINE_LABELS,
     REFINE_MODES,

@@ -229,7 +229,8 @@ def calibrate(bank: KnowledgeBank, dynamics: LatentDynamics, tau: float, cfg: ER
         accepted[~valid.any(axis=1), 0] = True
     _, cluster, chosen = fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
     nn = np.sort(d[:, 0])
-    cal = Calibration(nn.astype(np.float64), np.zeros(0), 0.0, cfg.confidence_quantile, n, fingerprint(bank, dynamics, tau, cfg), seed)
+    cal = Calibration(nn.astype(np.float64), np.zeros(0), 0.0, cfg.confidence_quantile, n,
+                      fingerprint(bank, dynamics, tau, cfg), seed)
     conf = np.sort(confidence(d, np.ones_like(d), w, accepted, cluster, chosen, valid, cal))
     threshold = float(np.quantile(conf, cfg.confidence_quantile))
     return replace(cal, heldout_confidence=conf, threshold=threshold)

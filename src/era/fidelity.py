@@ -60,10 +60,10 @@ def stack(observations: list[Observation]) -> Observation:
 
 
 def _teacher_task(args: tuple[str, int, int, int, str]) -> dict[str, Any]:
+    from .bench.protocol import sample_goal
     from .dataset import make_teacher
     from .world.sim import World
     from .world.spawners import CurriculumSpawner
-    from .bench.protocol import sample_goal
 
     block, index, seed, max_steps, teacher_name = args
     cfg = DatasetConfig(teacher=teacher_name)

@@ -19,9 +19,16 @@ import numpy as np
 from .actions import nominal_velocity, speed_clip
 from .bank import retrieval_weights
 from .checkpoint import Checkpoint
-from .confidence import ACTION_BRAKE, ACTION_TEACHER, ACTIONS, REASON_LOW_CONFIDENCE, REASON_NO_RELIABLE, REASONS
+from .confidence import (
+    ACTION_BRAKE,
+    ACTION_TEACHER,
+    ACTIONS,
+    REASON_LOW_CONFIDENCE,
+    REASON_NO_RELIABLE,
+    REASONS,
+    fallback_commands,
+)
 from .confidence import confidence as decision_confidence
-from .confidence import fallback_commands
 from .confidence import used_weights as fused_weights
 from .config import ERAConfig
 from .controllers.base import Controller

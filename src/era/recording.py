@@ -311,7 +311,8 @@ def recording_name(label: str, block: str, index: int) -> str:
 #: Every column a recording holds.
 COLUMNS = (
     "ego_pos", "ego_vel", "command", "nominal", "residual", "outcome", "min_surface", "decision_s", "intr_pos",
-    "intr_type", "intr_radius", "active", "event_offsets", "events", "retrieved", "fallback", "coverage_fallback", "chosen_cluster",
+    "intr_type", "intr_radius", "active", "event_offsets", "events", "retrieved", "fallback", "coverage_fallback",
+    "chosen_cluster",
     "latent_energy", "confidence", "failsafe", *(c for c, _, _ in _CANDIDATE_COLUMNS.values()), "cand_action",
     "cand_scene", "scene_source", "scene_episode", "scene_step", "scene_found", "scene_offsets", "scene_events",
     "scene_context",

@@ -52,11 +52,11 @@ from .checkpoint import Checkpoint
 from .config import (
     COLLISION,
     PROFILES,
+    REFINE_LEVERS,
     SAFE,
     WARNING,
     BenchConfig,
     CurriculumConfig,
-    REFINE_LEVERS,
     RefineConfig,
     to_dict,
 )
@@ -64,8 +64,8 @@ from .controllers.base import Controller
 from .dynamics import update_psi
 from .errors import InputError
 from .events import kinematic_successor, observe
-from .outputs import check_output
 from .io import load_arrays, read_json, read_manifest, save_arrays, save_figure, write_json, write_text
+from .outputs import check_output
 from .policy import ERAController, used_entries
 from .rewards import step_reward
 from .rollout import run_episode

@@ -13,7 +13,6 @@ from era.config import BenchConfig, VPFConfig
 from era.errors import DataFormatError
 from era.io import write_json
 
-
 #: Two methods on the same seeded episodes: the VPF teacher and one with half its repulsion.
 SPECS = [MethodSpec("vpf", "vpf"), MethodSpec("vpf-weak", "vpf", {"vpf_config": VPFConfig(repulsion_gain=7.5)})]
 

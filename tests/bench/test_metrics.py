@@ -3,8 +3,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from era.bench.metrics import (INTERVAL_RATES, ROW_COLUMNS, EpisodeMetrics, block_row, episode_metrics, rate_terms,
-                               trajectory_quality)
+from era.bench.metrics import (
+    INTERVAL_RATES,
+    ROW_COLUMNS,
+    EpisodeMetrics,
+    block_row,
+    episode_metrics,
+    rate_terms,
+    trajectory_quality,
+)
 from era.config import COLLISION, SAFE, WARNING, BenchConfig
 from era.rollout import EpisodeRecord
 

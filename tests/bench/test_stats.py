@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from era.bench.metrics import EpisodeMetrics, block_row, compare_methods
-from era.bench.stats import (DOES_NOT_HOLD, HOLDS, INCONCLUSIVE, bootstrap_seed, paired_comparison, rate_interval,
-                             verdict)
+from era.bench.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE, bootstrap_seed, paired_comparison, rate_interval, verdict
 from era.config import BenchConfig
 from era.errors import ConfigError, InputError, UnknownNameError
 

@@ -160,7 +160,9 @@ class PairedComparison:
 
     def describe(self, a: str = "A", b: str = "B", metric: str = "rate") -> str:
         """One line, e.g. ``era > vpf on success_rate: 0.812 vs 0.743, +0.069 [+0.012, +0.120] (10 episodes): holds``."""
-        f = (lambda x: "–" if x is None else f"{x:.4g}")
+        def f(x: float | None) -> str:
+            return "–" if x is None else f"{x:.4g}"
+
         d = "–" if self.difference is None else f"{self.difference:+.4g}"
         ci = "[–]" if self.ci95 is None else f"[{self.ci95[0]:+.4g}, {self.ci95[1]:+.4g}]"
         return (f"{a} {self.claim} {b} on {metric}: {f(self.a)} vs {f(self.b)}, {d} {ci} "

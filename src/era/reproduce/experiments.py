@@ -225,6 +225,7 @@ def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, A
 
 
 EXPERIMENT_FUNCS: dict[str, Callable[[Layout, ReproduceConfig, bool], dict[str, Any]]] = {
-    "table2": table2, "powered": table2_powered, "fig3": fig3, "fig4": fig4, "figures": figures, "table4": table4, "table5": table5,
+    "table2": table2, "powered": table2_powered, "fig3": fig3, "fig4": fig4, "figures": figures, "table4": table4,
+    "table5": table5,
     "robustness": robustness,
 }

@@ -122,7 +122,8 @@ class Judge:
             verdict = DOES_NOT_HOLD
         else:
             verdict = INCONCLUSIVE
-        return verdict, text + (f" (Δ {diff:+.4g} [{lo:+.4g}, {hi:+.4g}])" if ci is not None else f" (Δ {diff:+.4g}, no interval)")
+        shown = f" (Δ {diff:+.4g} [{lo:+.4g}, {hi:+.4g}])" if ci is not None else f" (Δ {diff:+.4g}, no interval)"
+        return verdict, text + shown
 
     def within(self, block: str, a: str, b: str, key: str, margin: float) -> tuple[Verdict, str]:
         """Is ``|a − b| < margin`` on ``key`` (an effect too small to matter)?"""

@@ -32,6 +32,7 @@ WRITERS = {
     "soak": ["--checkpoint", "missing"],
     "robustness": ["--checkpoint", "missing"],
     "ablate": ["--checkpoint", "missing"],
+    "fidelity": ["--checkpoint", "missing"],
     "demo": [],
     "reproduce": ["--profile", "tiny"],
 }

@@ -39,9 +39,7 @@ FORMAT, VERSION = "era-fidelity", 1
 _EPS = 1e-6
 
 # `era fidelity --out DIR`: its own earlier output is recognised by fidelity.json (belongs in era.outputs.OUTPUTS)
-from .outputs import OUTPUTS, OutputKind  # noqa: E402
 
-OUTPUTS.setdefault("fidelity", OutputKind("ERA fidelity report", (("fidelity.json", FORMAT),)))
 
 
 def episode_name(block: str) -> str:

@@ -56,6 +56,7 @@ OUTPUTS: dict[str, OutputKind] = {
     "latency": OutputKind("ERA latency report", (("latency.json", "era-latency"),)),
     "scale": OutputKind("ERA scalability report", (("scale.json", "era-scale"),)),
     "soak": OutputKind("ERA soak report", (("soak.json", "era-soak"),)),
+    "fidelity": OutputKind("ERA fidelity report", (("fidelity.json", "era-fidelity"),)),
     "robustness": OutputKind("ERA robustness report", (("robustness.json", "era-robustness"),)),
     "demo": OutputKind("ERA demo output", (("results.json", "era-bench-results"), ("era0/manifest.json", "era-checkpoint"))),
     "reproduce": OutputKind("ERA reproduction", (("manifest.json", "era-reproduce"),), resumes=True),

@@ -45,9 +45,20 @@ def bank_scenes(tiny_dataset, n=None):
     return tiny_dataset.observations(idx if n is None else idx[:n])
 
 
+def latent_only(ckpt):
+    """The checkpoint with the feature-range check switched off (confidence from latents alone)."""
+    return replace(ckpt, calibration=replace(ckpt.calibration, feature_low=None, feature_high=None))
+
+
 def test_the_fallback_fires_out_of_coverage_and_flies_the_teacher(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
     obs = out_of_coverage()
+    # 30 m/s: beyond any stored relative velocity, so out of range ...
+    assert not ckpt.calibration.in_range(obs)[0]
+    _, tr = ERAController(ckpt).act_with_trace(obs)
+    assert tr[0]["fallback_reason"] == "out-of-range" and tr[0]["confidence"] == 0.0
+    # ... and, judged by its latent alone, far from every entry: low confidence
+    ckpt = latent_only(ckpt)
     ctrl = ERAController(ckpt)
     ctrl.reset(0, 1)
     cmd, traces = ctrl.act_with_trace(obs)
@@ -81,6 +92,23 @@ def test_the_fallback_never_fires_on_a_bank_entrys_own_scene(tiny_checkpoint, ti
     assert dec.confidence.min() >= ckpt.calibration.threshold
 
 
+def test_a_flight_under_the_ground_is_out_of_range_and_the_teacher_climbs(tiny_checkpoint, tiny_dataset):
+    from era.confidence import event_ranges
+
+    _, ckpt, _ = tiny_checkpoint
+    cal = ckpt.calibration
+    low, high = event_ranges(tiny_dataset.events)
+    np.testing.assert_array_equal(cal.feature_low, low)
+    np.testing.assert_array_equal(cal.feature_high, high)
+    assert cal.in_range(bank_scenes(tiny_dataset)).all()  # every stored scene is inside its own ranges
+    assert np.isinf(low[4]).all() and (low[3, 3] <= high[3, 3] < 0)  # no ceiling stored; the ground always below
+    # 1 m under the ground, sinking: the ground event is above the ego, which no stored scene had
+    under = scene([[3, 0, 0, 1.0, -3.0, 0, 1.0]], v_ego=(3.0, 0, -1.0), goal=(20.0, 0, 5.0))
+    dec = decide(ckpt, ckpt.era, under)
+    assert dec.confidence[0] == 0 and dec.fallback_reason[0] == 3 and dec.command[0, 2] > 0  # the VPF lifts it
+    np.testing.assert_allclose(dec.command, fallback_commands(under, ckpt.era)[0])
+
+
 def test_calibration_is_the_held_out_quantile_and_repeats(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
     cal = ckpt.calibration
@@ -90,8 +118,9 @@ def test_calibration_is_the_held_out_quantile_and_repeats(tiny_checkpoint):
     assert np.all(np.diff(cal.nn_distances) >= 0) and np.all(np.diff(cal.heldout_confidence) >= 0)
     c = cal.coverage(np.array([0.0, np.median(cal.nn_distances), cal.nn_distances[-1] * 2, np.inf]))
     assert c[0] == 1.0 and 0.4 <= c[1] <= 0.6 and c[2] == 0.0 and c[3] == 0.0
-    again = calibrate(ckpt.bank, ckpt.dynamics, ckpt.tau, cfg, cal.seed)
+    again = calibrate(ckpt.bank, ckpt.dynamics, ckpt.tau, cfg, cal.seed, (cal.feature_low, cal.feature_high))
     np.testing.assert_array_equal(again.nn_distances, cal.nn_distances)
+    np.testing.assert_array_equal(again.feature_high, cal.feature_high)
     assert again.threshold == cal.threshold and again.fingerprint == cal.fingerprint
     # held-out neighbours come from other flights only
     rows = np.arange(0, len(ckpt.bank), 97)
@@ -105,6 +134,7 @@ def test_calibration_is_stored_and_recomputed_when_the_bank_grows(tiny_checkpoin
     path, ckpt, _ = tiny_checkpoint
     loaded = checkpoint.load(path)
     assert loaded.calibration.threshold == ckpt.calibration.threshold
+    np.testing.assert_array_equal(loaded.calibration.feature_low, ckpt.calibration.feature_low)
     assert refreshed(loaded.calibration, loaded.bank, loaded.dynamics, loaded.tau, loaded.era) is loaded.calibration
     n = len(loaded.bank)
     loaded.bank.add(loaded.bank.z[:50] + 0.5, loaded.bank.action[:50], loaded.bank.z_next[:50], 1,
@@ -114,6 +144,7 @@ def test_calibration_is_stored_and_recomputed_when_the_bank_grows(tiny_checkpoin
     grown = checkpoint.load(tmp_path / "grown")
     assert grown.calibration.bank_size == n + 50 and grown.calibration.fingerprint == \
         fingerprint(grown.bank, grown.dynamics, grown.tau, grown.era)
+    np.testing.assert_array_equal(grown.calibration.feature_high, loaded.calibration.feature_high)  # ranges kept
 
 
 def test_old_checkpoints_load_without_calibration_or_new_fields(tiny_checkpoint, tmp_path):
@@ -146,7 +177,7 @@ def test_old_checkpoints_load_without_calibration_or_new_fields(tiny_checkpoint,
 
 def test_reliability_gate(tiny_checkpoint):
     path, _, _ = tiny_checkpoint
-    ck = checkpoint.load(path)
+    ck = latent_only(checkpoint.load(path))
     obs = out_of_coverage()
     cfg = replace(ck.era, confidence_fallback=False)
     first = decide(ck, cfg, obs)

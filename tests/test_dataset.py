@@ -45,7 +45,7 @@ def test_paper_mode_is_the_papers_expert_set():
                                                                                "reached-only")
     d = DatasetConfig()  # the default covers the benchmark: curriculum episodes up to its step limit
     assert d.spawner in ("mix", "curriculum") and d.max_steps == BenchConfig().max_steps
-    assert set(d.profiles) == set(BenchConfig().blocks)
+    assert set(d.profiles) == set(BenchConfig().blocks) and d.episode_rule == "all" and d.teacher == "vpf"
 
 
 def test_same_seed_same_data(small):
@@ -150,7 +150,7 @@ def test_curriculum_episodes_use_the_benchmarks_goal_sampling_on_seeds_of_their_
 
 
 def test_the_trim_rule_drops_the_steps_into_each_collision(covering):
-    cfg = DatasetConfig(trim_horizon=3)
+    cfg = DatasetConfig(trim_horizon=3, episode_rule="trim")
     S, W, C = SAFE, WARNING, COLLISION
     outcome = np.array([S, S, S, S, W, C, S, S, S, C, C, S], np.int8)
     keep = dataset.kept_steps(cfg, outcome, reached=False)

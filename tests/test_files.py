@@ -147,3 +147,27 @@ def test_reproduce_markers_and_manifest(tmp_path):
     flip(tmp_path / "r" / "manifest.json", 0.4)
     with pytest.raises(DataFormatError):
         StageStore.open(tmp_path / "r", cfg)
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_a_flipped_byte_anywhere_loads_the_same_arrays_or_is_refused(tmp_path, compress):
+    """Every byte of a small array file flipped in turn: the file either still holds the same
+    content (a zip field nobody reads) or is refused as a DataFormatError, never another exception."""
+    import numpy as np
+
+    from era.io import load_arrays, save_arrays
+
+    arrays = {"a": np.arange(300.0), "b": np.ones((20, 3), np.float32)}
+    data = save_arrays(tmp_path / "x.npz", "test-kind", 1, arrays, {"n": 3}, compress=compress).read_bytes()
+    bad, refused = tmp_path / "bad.npz", 0
+    for at in range(len(data)):
+        blob = bytearray(data)
+        blob[at] ^= 0xFF
+        bad.write_bytes(bytes(blob))
+        try:
+            got, meta = load_arrays(bad, "test-kind", 1)
+        except DataFormatError:
+            refused += 1
+            continue
+        assert meta == {"n": 3} and all(np.array_equal(got[k], v) for k, v in arrays.items())
+    assert refused > len(data) // 2

@@ -61,7 +61,9 @@ def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint
             np.testing.assert_allclose(t["residual"], fused, rtol=1e-5, atol=1e-6)
             assert sum(c["used_weight"] for c in t["candidates"]) == pytest.approx(1.0)
         else:  # the coverage fallback flies instead, and says so
-            assert t["fallback_reason"] == "low-confidence" and t["confidence"] < ckpt.calibration.threshold
+            assert t["fallback_reason"] in ("low-confidence", "out-of-range")
+            assert t["confidence"] < ckpt.calibration.threshold and (t["confidence"] == 0) >= (
+                t["fallback_reason"] == "out-of-range")
             assert t["fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
         np.testing.assert_allclose(t["command"], cmd[b])
     json.dumps(traces)  # traces are plain JSON

@@ -132,12 +132,14 @@ def test_recording_changes_nothing_of_the_flight(tiny_checkpoint, era_recording)
 def test_a_corrupt_or_foreign_file_is_refused(era_recording, tmp_path):
     _, r = era_recording
     good = r.save(tmp_path / "r.npz")
-    blob = bytearray(good.read_bytes())
-    blob[len(blob) // 2] ^= 0xFF
+    data = good.read_bytes()
     bad = tmp_path / "bad.npz"
-    bad.write_bytes(bytes(blob))
-    with pytest.raises(DataFormatError):
-        Recording.load(bad)
+    for at in (len(data) // 3, len(data) // 2, 2 * len(data) // 3):  # inside the deflated arrays
+        blob = bytearray(data)
+        blob[at] ^= 0xFF
+        bad.write_bytes(bytes(blob))
+        with pytest.raises(DataFormatError):
+            Recording.load(bad)
     other = save_arrays(tmp_path / "other.npz", "expert-dataset", 1, {"x": np.zeros(3)})
     with pytest.raises(DataFormatError, match="era-recording"):
         Recording.load(other)

@@ -578,8 +578,8 @@ def build_parser() -> argparse.ArgumentParser:
                  cmd_dataset)
     d.add_argument("--mode", choices=["default", "paper"], default="default",
                    help="default: the covering set (VPF under the expert spawner in 1/5 of the episodes and the "
-                        "curriculum's medium and extreme profiles in the rest, 2000-step limit, every episode kept "
-                        "less the steps into a collision); paper: the paper's gentle expert set (50 episodes, 1000 "
+                        "curriculum's medium and extreme profiles in the rest, 2000-step limit, every step of every "
+                        "episode kept); paper: the paper's gentle expert set (50 episodes, 1000 "
                         "steps, expert spawner, VPF, goal-reaching episodes), bit for bit as before")
     d.add_argument("--episodes", type=_positive_int, default=None,
                    help=f"teacher episodes to fly (default: {DatasetConfig.episodes}; paper: 50)")
@@ -593,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vpf, or oracle (era's planner, seeing only what the 5 m event trigger admits; much slower) "
                         f"(default: {DatasetConfig.teacher})")
     d.add_argument("--rule", dest="episode_rule", choices=list(DATASET_RULES), default=None,
-                   help="pairs kept: reached-only (goal-reaching episodes), all, or trim (every episode less the "
+                   help="pairs kept: reached-only (goal-reaching episodes), all (every step), or trim (every step less the "
                         f"H = 5 decisions up to each collision) (default: {DatasetConfig.episode_rule}; paper: "
                         "reached-only)")
     _workers(d)

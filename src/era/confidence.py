@@ -16,6 +16,14 @@ absolute terms, the entries are whose actions are flown; the filter's acceptance
 which entries those are (near candidates it rejects do not vouch for the action). A query at a
 stored entry's own latent has ``c = 1`` for that entry; a scene unlike anything stored has 0.
 
+The latent distance alone can be fooled: an encoder maps inputs it never saw onto familiar latents
+(measured: with the ego under the ground, the ground event above it, the covering bank's nearest
+entries were as close as usual and their residuals pushed further down). So a decision whose event
+list holds a value outside the range of the bank's own scenes (per event type and feature: e.g.
+a ground event above the ego, a ceiling the data never held, a relative speed beyond any stored)
+has confidence 0 (reason ``out-of-range``). The ranges are the data set's own, recorded at
+pretraining; nothing is tuned.
+
 **Calibration** (:func:`calibrate`, at pretraining, and again whenever the bank or Ψ changed
 when a checkpoint is written). ``confidence_samples`` entries are drawn (seeded); each one's
 scene is treated as a held-out scene: its latent is retrieved against the bank *without the
@@ -51,7 +59,7 @@ import numba
 import numpy as np
 
 from .bank import KnowledgeBank, retrieval_weights
-from .config import CEILING, GROUND, ERAConfig, to_dict
+from .config import CEILING, EVENT_DIM, EVENT_TYPES, GROUND, ERAConfig, to_dict
 from .dynamics import LatentDynamics, stability_mask
 from .events import Observation
 from .io import load_arrays, save_arrays
@@ -61,8 +69,8 @@ CAL_FILE = "confidence.npz"
 KIND, VERSION = "era-confidence", 1
 
 #: ``Decision.fallback_reason`` codes and their trace names.
-REASON_NONE, REASON_LOW_CONFIDENCE, REASON_NO_RELIABLE = 0, 1, 2
-REASONS = (None, "low-confidence", "no-reliable-candidate")
+REASON_NONE, REASON_LOW_CONFIDENCE, REASON_NO_RELIABLE, REASON_OUT_OF_RANGE = 0, 1, 2, 3
+REASONS = (None, "low-confidence", "no-reliable-candidate", "out-of-range")
 #: ``Decision.fallback_action`` codes and their trace names.
 ACTION_NONE, ACTION_TEACHER, ACTION_BRAKE = 0, 1, 2
 ACTIONS = (None, "vpf", "brake")
@@ -82,6 +90,11 @@ class Calibration:
     bank_size: int
     fingerprint: str
     seed: int
+    feature_low: np.ndarray | None = None
+    """[types, 13] per event type code, the least value of each event feature in the bank's scenes
+    (+inf for a type it never held; None: no range check) ..."""
+    feature_high: np.ndarray | None = None
+    """... and the largest (−inf for a type it never held)."""
 
     def coverage(self, distances: np.ndarray) -> np.ndarray:
         """``c(d)``: the share of stored nearest-neighbour distances at least as large as ``d`` (inf: 0)."""
@@ -96,8 +109,10 @@ class Calibration:
                 "heldout_confidence_median": float(np.median(hc)), "seed": self.seed}
 
     def save(self, path: str | os.PathLike) -> Path:
-        return save_arrays(path, KIND, VERSION,
-                           {"nn_distances": self.nn_distances, "heldout_confidence": self.heldout_confidence},
+        arrays = {"nn_distances": self.nn_distances, "heldout_confidence": self.heldout_confidence}
+        if self.feature_low is not None:
+            arrays.update(feature_low=self.feature_low, feature_high=self.feature_high)
+        return save_arrays(path, KIND, VERSION, arrays,
                            {"threshold": self.threshold, "quantile": self.quantile, "bank_size": self.bank_size,
                             "fingerprint": self.fingerprint, "seed": self.seed})
 
@@ -105,10 +120,57 @@ class Calibration:
     def load(cls, path: str | os.PathLike) -> "Calibration":
         arrays, meta = load_arrays(path, KIND, VERSION)
         return cls(arrays["nn_distances"], arrays["heldout_confidence"], float(meta["threshold"]),
-                   float(meta["quantile"]), int(meta["bank_size"]), str(meta["fingerprint"]), int(meta["seed"]))
+                   float(meta["quantile"]), int(meta["bank_size"]), str(meta["fingerprint"]), int(meta["seed"]),
+                   arrays.get("feature_low"), arrays.get("feature_high"))
+
+    def in_range(self, obs: Observation, rows: np.ndarray | None = None) -> np.ndarray:
+        """[n] whether every event of each list (of ``rows``, default all) lies inside the bank's ranges."""
+        events, mask = (obs.events, obs.mask) if rows is None else (obs.events[rows], obs.mask[rows])
+        out = np.ones(len(mask), dtype=bool)
+        if self.feature_low is not None:
+            _in_range_rows(np.ascontiguousarray(events, np.float64), np.ascontiguousarray(mask, np.bool_),
+                           self.feature_low, self.feature_high, out)
+        return out
 
 
 # -- confidence --------------------------------------------------------------------------------
+
+
+def event_ranges(events: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per event type code (``EVENT_TYPES``), the least and largest value of each of the 13 features of
+    ``events`` [E,13]: ``(low, high)``, each [types, 13]; a type with no event gets (+inf, −inf)."""
+    events = np.asarray(events, np.float64)
+    kind = events[:, 0].astype(np.int64) if len(events) else np.zeros(0, np.int64)
+    low = np.full((len(EVENT_TYPES), EVENT_DIM), np.inf)
+    high = np.full((len(EVENT_TYPES), EVENT_DIM), -np.inf)
+    for t in EVENT_TYPES:
+        sel = events[kind == t]
+        if len(sel):
+            low[t], high[t] = sel.min(axis=0), sel.max(axis=0)
+    return low, high
+
+
+@numba.njit(cache=True, nogil=True)
+def _in_range_rows(events, mask, low, high, out):  # pragma: no cover - compiled
+    n, K = mask.shape
+    T, F = low.shape
+    for j in range(n):
+        ok = True
+        for e in range(K):
+            if not mask[j, e]:
+                continue
+            t = int(events[j, e, 0])
+            if t < 0 or t >= T:
+                ok = False
+                break
+            for f in range(F):
+                v = events[j, e, f]
+                if v < low[t, f] or v > high[t, f]:
+                    ok = False
+                    break
+            if not ok:
+                break
+        out[j] = ok
 
 
 def used_weights(weights: np.ndarray, accepted: np.ndarray, cluster: np.ndarray, chosen: np.ndarray,
@@ -203,9 +265,10 @@ def fingerprint(bank: KnowledgeBank, dynamics: LatentDynamics, tau: float, cfg: 
     return h.hexdigest()
 
 
-def calibrate(bank: KnowledgeBank, dynamics: LatentDynamics, tau: float, cfg: ERAConfig, seed: int = 0
-              ) -> Calibration:
-    """The coverage function and threshold of ``bank`` (see the module docstring); seeded."""
+def calibrate(bank: KnowledgeBank, dynamics: LatentDynamics, tau: float, cfg: ERAConfig, seed: int = 0,
+              ranges: tuple[np.ndarray, np.ndarray] | None = None) -> Calibration:
+    """The coverage function and threshold of ``bank`` (see the module docstring); seeded. ``ranges``:
+    the feature ranges of the bank's scenes (:func:`event_ranges`; None: no range check)."""
     n = len(bank)
     if n < 2:
         raise ValueError("calibrate needs a bank of at least 2 entries")
@@ -229,8 +292,9 @@ def calibrate(bank: KnowledgeBank, dynamics: LatentDynamics, tau: float, cfg: ER
         accepted[~valid.any(axis=1), 0] = True
     _, cluster, chosen = fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
     nn = np.sort(d[:, 0])
+    low, high = (None, None) if ranges is None else ranges
     cal = Calibration(nn.astype(np.float64), np.zeros(0), 0.0, cfg.confidence_quantile, n,
-                      fingerprint(bank, dynamics, tau, cfg), seed)
+                      fingerprint(bank, dynamics, tau, cfg), seed, low, high)
     conf = np.sort(confidence(d, np.ones_like(d), w, accepted, cluster, chosen, valid, cal))
     threshold = float(np.quantile(conf, cfg.confidence_quantile))
     return replace(cal, heldout_confidence=conf, threshold=threshold)
@@ -239,10 +303,12 @@ def calibrate(bank: KnowledgeBank, dynamics: LatentDynamics, tau: float, cfg: ER
 def refreshed(calibration: Calibration | None, bank: KnowledgeBank, dynamics: LatentDynamics, tau: float,
               cfg: ERAConfig) -> Calibration | None:
     """``calibration`` if it still fits the bank, Ψ, Γ and settings; recomputed (same seed) if not;
-    None stays None (a checkpoint made before calibrations existed)."""
+    None stays None (a checkpoint made before calibrations existed). The feature ranges are kept: they
+    are the pretraining data's (online entries keep no event lists in the bank)."""
     if calibration is None or calibration.fingerprint == fingerprint(bank, dynamics, tau, cfg):
         return calibration
-    return calibrate(bank, dynamics, tau, cfg, calibration.seed)
+    ranges = None if calibration.feature_low is None else (calibration.feature_low, calibration.feature_high)
+    return calibrate(bank, dynamics, tau, cfg, calibration.seed, ranges)
 
 
 # -- the fallback --------------------------------------------------------------------------------

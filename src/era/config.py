@@ -515,7 +515,8 @@ class DatasetConfig:
 
     The default covers what the benchmark flies: ``mix`` flies the VPF teacher under the expert
     spawner in a fifth of the episodes and in the curriculum's medium and extreme profiles (the
-    benchmark's blocks) in the rest, up to the benchmark's step limit. :meth:`paper` is the
+    benchmark's blocks) in the rest, up to the benchmark's step limit, and keeps every step of every
+    episode (``episode_rule``: measured against the alternatives in the README). :meth:`paper` is the
     paper's gentle expert set (50 episodes, 1000 steps, expert spawner, VPF, goal-reaching
     episodes only), bit for bit the set earlier versions made.
     """
@@ -540,10 +541,12 @@ class DatasetConfig:
     """Curriculum profiles the curriculum episodes alternate over (the benchmark's blocks)."""
     mix_expert_share: float = 0.2
     """``mix``: share of the episodes flown under the expert spawner."""
-    episode_rule: str = "trim"
+    episode_rule: str = "all"
     """Which pairs are kept: ``reached-only`` (the paper's: goal-reaching episodes, whole), ``all`` (every
-    step of every episode) or ``trim`` (every episode, less the decisions whose own or next
-    ``trim_horizon − 1`` outcomes include a collision: the teacher's steps into a collision)."""
+    step of every episode, the default) or ``trim`` (every episode, less the decisions whose own or next
+    ``trim_horizon − 1`` outcomes include a collision). Measured with one encoder on 30 + 30 benchmark
+    episodes: ``all`` and ``reached-only`` alike, ``trim`` much worse (it drops the teacher's recoveries
+    from the ground, and ERA then sinks through it), so ``all`` keeps the failing episodes' scenes too."""
     trim_horizon: int = 5
     """H of ``trim`` (as refinement's ``growth_horizon``)."""
     world: WorldConfig = field(default_factory=WorldConfig)

@@ -17,9 +17,12 @@ Which episodes (``DatasetConfig.spawner``):
   are exactly the paper set's first episodes), the rest curriculum.
 
 Which pairs are kept (``DatasetConfig.episode_rule``): ``reached-only`` keeps the goal-reaching
-episodes whole (the paper's rule); ``all`` keeps every step; ``trim`` (the default) keeps every
-episode but drops each decision whose own or next ``trim_horizon − 1`` outcomes include a
-collision, the teacher's own steps into a collision (the mirror of refinement's growth rule).
+episodes whole (the paper's rule); ``all`` (the default) keeps every step of every episode;
+``trim`` keeps every episode but drops each decision whose own or next ``trim_horizon − 1``
+outcomes include a collision (the mirror of refinement's growth rule). Measured (README): ``trim``
+removes the teacher's recoveries (its steps while it touches the ground or an intruder are
+collision steps), and ERA-0 built on it sinks through the ground; ``all`` and ``reached-only``
+fly alike, and ``all`` also keeps the hardest scenes, those of the episodes that fail.
 """
 
 from __future__ import annotations

@@ -38,9 +38,6 @@ from .seeding import derive_seed
 FORMAT, VERSION = "era-fidelity", 1
 _EPS = 1e-6
 
-# `era fidelity --out DIR`: its own earlier output is recognised by fidelity.json (belongs in era.outputs.OUTPUTS)
-
-
 
 def episode_name(block: str) -> str:
     """The name held-out fidelity episodes of ``block`` are derived under."""

@@ -12,7 +12,6 @@ import io
 import json
 import os
 import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any, Callable
 
@@ -165,8 +164,7 @@ def load_arrays(path: str | os.PathLike, kind: str,
             arrays = {name: z[name] for name in z.files if name != HEADER}
     except DataFormatError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError,
-            json.JSONDecodeError, zipfile.LargeZipFile) as exc:
+    except Exception as exc:  # noqa: BLE001 - a damaged zip fails in many ways (zlib, tokenize, NotImplemented...)
         raise DataFormatError(f"{path}: not a readable ERA file ({type(exc).__name__}: {exc})") from None
     check_identity(path, f"{kind!r} file", header, "kind", kind, version,
                    lambda: header.get("sha256") == content_hash(arrays))

@@ -10,7 +10,6 @@ the CLI prints as one line naming the flag.
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,7 +78,7 @@ def file_format(path: Path) -> str | None:
                 return json.loads(z[_HEADER].tobytes().decode()).get("kind")
         data = json.loads(path.read_text())
         return data.get("format") if isinstance(data, dict) else None
-    except (OSError, ValueError, UnicodeDecodeError, zipfile.BadZipFile, EOFError, KeyError, AttributeError):
+    except Exception:  # noqa: BLE001 - unreadable in any way: not recognisably ours
         return None
 
 

@@ -25,6 +25,7 @@ from .confidence import (
     ACTIONS,
     REASON_LOW_CONFIDENCE,
     REASON_NO_RELIABLE,
+    REASON_OUT_OF_RANGE,
     REASONS,
     fallback_commands,
 )
@@ -142,9 +143,11 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
         if cal is not None:
             conf = decision_confidence(d, ckpt.bank.reliability[np.maximum(idx, 0)], w, accepted, cluster, chosen,
                                        idx >= 0, cal)
+            inside = cal.in_range(obs, rows)
+            conf = np.where(inside, conf, 0.0)  # a value no stored scene held: not covered, whatever the latent says
             low = conf < cal.threshold
             if cfg.confidence_fallback and low.any():
-                reason = np.where(low, REASON_LOW_CONFIDENCE, 0).astype(np.int8)
+                reason = np.where(low, np.where(inside, REASON_LOW_CONFIDENCE, REASON_OUT_OF_RANGE), 0).astype(np.int8)
         if none_left is not None and none_left.any():
             reason = np.where(none_left, REASON_NO_RELIABLE, reason).astype(np.int8)
         if reason.any():

@@ -257,9 +257,9 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     dv = dyn.energy_change(bank.z, bank.action[:, None, :])[:, 0]
     psi_sv = np.linalg.svd(dyn.psi.astype(np.float64), compute_uv=False)
     fit_res = bank.z_next - (bank.z @ dyn.psi.T + bank.action @ dyn.gamma.T)
-    from .confidence import calibrate
+    from .confidence import calibrate, event_ranges
 
-    calibration = calibrate(bank, dyn, tau, cfg.era, cfg.seed) if len(bank) >= 2 else None
+    calibration = calibrate(bank, dyn, tau, cfg.era, cfg.seed, event_ranges(ds.events)) if len(bank) >= 2 else None
     report = {
         **result.report, "bank_size": len(bank), "tau": tau, "fraction": fraction,
         "psi_max_singular_value": float(psi_sv.max()),

@@ -101,3 +101,28 @@ def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     assert [r["bank_size"] for r in rows][-1] == 5000 and {r["backend"] for r in rows} == {"exact", "hnsw"}
     assert all(0 <= r["recall_at_5"] <= 1 and r["mean_ms"] > 0 for r in rows)
     assert (tmp_path / "scale" / "scale.png").is_file()
+
+
+def test_bench_flies_labelled_checkpoints_on_the_same_episodes_and_pairs_them(tiny_checkpoint, tmp_path, capsys):
+    path = str(tiny_checkpoint[0])
+    out = tmp_path / "bench"
+    assert main(["bench", "--methods", "era,vpf", "--checkpoint", f"a={path},b={path}", "--paired", "vpf",
+                 "--blocks", "medium", "--episodes", "2", "--max-steps", "60", "--out", str(out), "--quiet",
+                 "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["method"] for r in rows] == ["a", "b", "vpf"]
+    assert rows[0]["success_rate"] == rows[1]["success_rate"]  # the same checkpoint on the same episodes
+    assert "medium: a > vpf on success_rate" in printed and "medium: b < vpf on collision_rate" in printed
+    verdicts = [line.rsplit(": ", 1)[1] for line in printed.splitlines() if line.startswith("  medium: ")]
+    assert len(verdicts) == 4 and set(verdicts) <= {"holds", "does not hold", "inconclusive"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--checkpoint", "a=x,a=y"], "label 'a' given twice"),
+    (["--checkpoint", "=x"], "LABEL=DIR"),
+    (["--paired", "mpc"], "--paired: 'mpc' is not one of the methods"),
+])
+def test_bench_labelled_checkpoints_and_paired_refuse_bad_input(args, message, tmp_path):
+    r = era("bench", "--methods", "vpf", *args, "--out", str(tmp_path / "o"))
+    assert r.returncode != 0 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1

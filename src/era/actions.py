@@ -22,14 +22,3 @@ def nominal_velocity(goal_delta: np.ndarray, config: NominalConfig) -> np.ndarra
     dist = np.sqrt(np.einsum("...k,...k->...", g, g))
     scale = config.gain * np.minimum(1.0, dist / config.slowdown_radius) / np.maximum(dist, 1e-9)
     return g * scale[..., None]
-
-
-def command_from_residual(residual: np.ndarray, goal_delta: np.ndarray, config: NominalConfig,
-                          v_max: float) -> np.ndarray:
-    """The executed velocity ``clip(v_nominal + a, v_max)`` [B,3]."""
-    return speed_clip(nominal_velocity(goal_delta, config) + residual, v_max)
-
-
-def residual_from_command(command: np.ndarray, goal_delta: np.ndarray, config: NominalConfig) -> np.ndarray:
-    """The residual ``a = v − v_nominal`` [B,3] that a teacher's command ``v`` encodes."""
-    return np.asarray(command, dtype=np.float64) - nominal_velocity(goal_delta, config)

@@ -483,9 +483,6 @@ class KnowledgeBank:
         other.check_recall()
         return other
 
-    def copy(self) -> "KnowledgeBank":
-        return self.with_backend(self.backend)
-
     def recall(self, queries: np.ndarray, k: int = 5) -> float:
         """recall@k of this bank's index against exact search on ``queries`` (:func:`recall_at_k`)."""
         q = self._matrix("query", queries)

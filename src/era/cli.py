@@ -140,29 +140,90 @@ def method_options(methods: list[str], checkpoint: str | None, models: dict[str,
     return opts
 
 
+def parse_checkpoints(text: str | None) -> dict[str, str] | None:
+    """``--checkpoint``: one folder (None here), or ``LABEL=DIR,LABEL=DIR`` -> ``{LABEL: DIR}``."""
+    if not text or "=" not in text:
+        return None
+    labelled = {}
+    for item in _list(text):
+        label, sep, path = item.partition("=")
+        if not sep or not label.strip() or not path.strip():
+            raise InputError(f"--checkpoint: expected DIR or LABEL=DIR pairs, got {item!r}")
+        if label.strip() in labelled:
+            raise InputError(f"--checkpoint: label {label.strip()!r} given twice")
+        labelled[label.strip()] = path.strip()
+    return labelled
+
+
+def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
+                 index: str | None = None) -> list:
+    """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
+    expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
+    all on the same seeded episodes, so they can be compared pairwise."""
+    from .bench.protocol import MethodSpec
+
+    labelled = parse_checkpoints(checkpoint)
+    if labelled is None:
+        opts = method_options(methods, checkpoint, models, index)
+        return [MethodSpec(m, m, opts.get(m, {})) for m in methods]
+    specs = []
+    for m in methods:
+        if m.startswith("era"):
+            specs += [MethodSpec(label if m == "era" else f"{m}:{label}", m, {"checkpoint": path, "backend": index})
+                      for label, path in labelled.items()]
+        else:
+            specs.append(MethodSpec(m, m, method_options([m], None, models, index).get(m, {})))
+    return specs
+
+
+def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
+    """``--paired B``: every other method against B on the same episodes, success (>) and collision (<)."""
+    from .bench.metrics import compare_methods
+
+    labels = list(dict.fromkeys(r["method"] for r in result.rows))
+    if baseline not in labels:
+        raise InputError(f"--paired: {baseline!r} is not one of the methods run ({', '.join(labels)})")
+    lines = [f"paired with {baseline} (bootstrap of the per-episode difference, 95 %):"]
+    for b in dict.fromkeys(r["block"] for r in result.rows):
+        for m in labels:
+            if m == baseline:
+                continue
+            for metric, claim in (("success_rate", ">"), ("collision_rate", "<")):
+                c = compare_methods(result.episodes, b, m, baseline, metric, claim, cfg)
+                lines.append(f"  {b}: {c.describe(m, baseline, metric)}")
+    return "\n".join(lines) + "\n"
+
+
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
               quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
-              index: str | None = None, jitter: float = 0.0, record: bool = False) -> str:
+              index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
-    every episode's flight recording too, under ``out/recordings``)."""
-    from .bench.protocol import run_benchmark
+    every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
+    other is compared with, episode by episode)."""
+    from .bench.protocol import run_methods
     from .bench.report import format_table, write_results
     from .parallel import current_backend
     from .world.scenario import load_scenario
 
     if jitter and not scenario_path:
         raise InputError("--jitter: only applies to a --scenario")
+    if not methods:
+        raise InputError("--methods: expected at least one method name")
     scenario = load_scenario(scenario_path, cfg.world) if scenario_path else None
     cfg = replace(cfg, scenario_jitter=jitter)
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
-    result = run_benchmark(methods, cfg, method_options(methods, checkpoint, models, index), scenario=scenario,
-                           progress=not quiet, record_dir=record_dir)
+    specs = method_specs(methods, checkpoint, models, index)
+    if paired is not None and paired not in [s.label for s in specs]:
+        raise InputError(f"--paired: {paired!r} is not one of the methods ({', '.join(s.label for s in specs)})")
+    result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
     meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)
     table = format_table(result.rows)
+    if paired is not None:
+        table += paired_lines(result, paired, cfg)
     if scenario is not None:
         clear = "\n".join(f"  {r['method']}: min clearance per episode "
                           + ", ".join("-" if c is None else f"{c:.3f}" for c in r["min_clearance"])
@@ -181,7 +242,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     out = check_output(args.out, "bench", args.force)
     with use_backend(args.executor, args.address):
         table = run_bench(args.methods, _bench_config(args), out, args.scenario, args.quiet, args.checkpoint,
-                          parse_models(args.models), args.index, jitter=args.jitter, record=args.record)
+                          parse_models(args.models), args.index, jitter=args.jitter, record=args.record,
+                          paired=args.paired)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -449,8 +511,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"ERA demo -> {out}\n[1/3] expert data set ({args.dataset_episodes} VPF episodes)")
     ds = dataset.generate(DatasetConfig(episodes=args.dataset_episodes), workers=args.workers, progress=not args.quiet)
     dataset.save(ds, out / "expert.npz")
-    print(f"      {len(ds)} pairs ({int((ds.counts > 0).sum())} engaged) from "
-          f"{int(ds.episode_kept.sum())}/{len(ds.episode_kept)} goal-reaching episodes")
+    print(f"      {len(ds)} pairs ({int((ds.counts > 0).sum())} engaged) from {int(ds.episode_kept.sum())} "
+          f"episodes kept of {len(ds.episode_kept)} ({int(ds.episode_reached.sum())} reached the goal)")
     print(f"[2/3] pretraining ({args.epochs} epochs), bank and latent dynamics")
     ckpt, result = build_checkpoint(ds, PretrainConfig(epochs=args.epochs), progress=not args.quiet)
     ckpt_dir = out / "era0"
@@ -469,7 +531,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     write_text(out / "report.md", (
         "# ERA demo\n\n"
         f"Expert data: {len(ds)} pairs ({int((ds.counts > 0).sum())} with events) from "
-        f"{int(ds.episode_kept.sum())} goal-reaching VPF episodes.\n\n"
+        f"{int(ds.episode_kept.sum())} VPF episodes ({int(ds.episode_reached.sum())} of "
+        f"{len(ds.episode_reached)} reached the goal; rule {ds.config.episode_rule!r}).\n\n"
         f"Pretraining ({args.epochs} epochs): held-out L_metric {f['heldout_metric']:.4f}, L_imitation "
         f"{f['heldout_imitation']:.4f}, Pearson(latent distance, D_phys) on held-out pairs "
         f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries; "
@@ -602,7 +665,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = _command(sub, "bench", "run the benchmark protocol and write results.json / .csv / .png", cmd_bench)
     b.add_argument("--methods", type=_list, default=["vpf"], help=f"comma-separated methods among {methods}")
-    b.add_argument("--checkpoint", help="ERA checkpoint folder (for the era methods)")
+    b.add_argument("--checkpoint", help="ERA checkpoint folder (for the era methods), or LABEL=DIR,LABEL=DIR to fly "
+                                        "several checkpoints on the same episodes (one row each, named by LABEL)")
+    b.add_argument("--paired", metavar="METHOD",
+                   help="also compare every other method with this one, episode by episode (success and collision "
+                        "differences with 95 %% intervals and a holds / does not hold / inconclusive verdict)")
     b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
     _index(b, None, "retrieval index for ERA methods (default: the checkpoint's own)")
     _blocks(b, False, list(BenchConfig.blocks))

@@ -1241,12 +1241,6 @@ class MPCConfig:
     ego_radius: float = 0.25
     intruder_radius: tuple[float, float, float] = (0.30, 0.15, 0.30)
 
-    @classmethod
-    def from_world(cls, world: WorldConfig) -> "MPCConfig":
-        return cls(dt=world.dt, v_max=world.v_max, a_max=world.a_max, ego_radius=world.ego_radius,
-                   intruder_radius=world.intruder_radius)
-
-
 
 @dataclass(frozen=True)
 class ReproduceConfig:

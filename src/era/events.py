@@ -58,13 +58,6 @@ class Observation:
         """[B,K] bool, true for real events of intruders (not the ground or a ceiling)."""
         return intruder_mask(self.events, self.mask)
 
-    def row(self, b: int) -> "Observation":
-        """The observation of environment ``b`` alone, as a batch of one, trimmed of padding."""
-        k = int(self.mask[b].sum())
-        order = np.argsort(~self.mask[b], kind="stable")[:k]
-        return Observation(self.events[b : b + 1, order], self.mask[b : b + 1, order],
-                           self.ego_velocity[b : b + 1], self.goal_delta[b : b + 1])
-
 
 def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
     """Validate and wrap arrays as an :class:`Observation`; malformed input raises InputError."""

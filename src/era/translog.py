@@ -206,6 +206,3 @@ class TransitionLog:
             "rewards": np.array([r[5] for r in rows]), "outcomes": np.array([r[6] for r in rows], dtype=np.int8),
             "next_events": [unpack_events(r[7], r[8]) for r in rows],
         }
-
-    def count(self) -> int:
-        return int(self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0])

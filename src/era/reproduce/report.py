@@ -135,10 +135,11 @@ def _latency_blocks(lay: Layout) -> list[Block]:
         return []
     rep = read_latency(path)
     res = rep["results"]
-    f32, f16 = res.get("float32/batch1", {}), res.get("float16/batch1", {})
-    body = [[stage.replace("_", " "), _f(f32.get(stage, {}).get("mean_ms")), _f(f32.get(stage, {}).get("p99_ms")),
-             _f(f16.get(stage, {}).get("mean_ms")), _f(fp32), _f(fp16)]
-            for stage, (fp32, fp16) in paper.TABLE4.items()]
+    f32 = res.get("float32/batch1", {})
+    stages = [st for st in f32 if st != "instrumented_total"] + [st for st in paper.TABLE4 if st not in f32]
+    body = [[stage.replace("_", " "), _f(f32.get(stage, {}).get("p50_ms")), _f(f32.get(stage, {}).get("mean_ms")),
+             _f(f32.get(stage, {}).get("p99_ms")), *(_f(v) for v in paper.TABLE4.get(stage, (None, None)))]
+            for stage in stages]
     fp = rep["footprint"]
     lines = [f"Backend {rep['backend']}, {rep['threads']} thread(s) at batch 1, {rep['batch_threads']} for larger "
              f"batches, {rep['warmup']} warm-up + {rep['iterations']} timed calls. Parameters {fp['parameters_mb']:.3f} MB "
@@ -149,7 +150,9 @@ def _latency_blocks(lay: Layout) -> list[Block]:
     if rep.get("mpc_batch1"):
         lines.append(f"acados MPC on the same observation: {rep['mpc_batch1']['mean_ms']:.3f} ms mean; ERA is "
                      f"{rep['era_speedup_over_mpc']:.1f}x faster (paper: 1.46 vs 29.08 ms, about 20x).")
-    return [("table", ["Stage", "ours FP32 mean ms", "ours FP32 p99 ms", "ours FP16 mean ms", "paper FP32 (Jetson)",
+    lines.append("Ours times act() on one observation (what a control loop pays), stages inside it; float16 is not "
+                 "measured (this CPU emulates it, 5-7x slower than float32).")
+    return [("table", ["Stage", "ours FP32 p50 ms", "ours FP32 mean ms", "ours FP32 p99 ms", "paper FP32 (Jetson)",
                        "paper FP16 (Jetson)"], body), ("p", " ".join(lines))]
 
 

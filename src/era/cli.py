@@ -18,6 +18,7 @@ from .config import (
     DATASET_SPAWNERS,
     DATASET_TEACHERS,
     DEFAULT_PPO_TIMESTEPS,
+    DEMO_REFINE_EPISODES,
     DYNAMICS,
     FORK_BLOCKS,
     INDEX_KINDS,
@@ -505,15 +506,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from . import checkpoint, dataset
     from .io import write_text
     from .pretrain import build_checkpoint, write_loss_curves, write_report
+    from .refine import refine
 
     out = check_output(args.out, "demo", args.force)
     tic = time.perf_counter()
-    print(f"ERA demo -> {out}\n[1/3] expert data set ({args.dataset_episodes} VPF episodes)")
+    stages = 4 if args.refine_episodes else 3
+    print(f"ERA demo -> {out}\n[1/{stages}] expert data set ({args.dataset_episodes} VPF episodes)")
     ds = dataset.generate(DatasetConfig(episodes=args.dataset_episodes), workers=args.workers, progress=not args.quiet)
     dataset.save(ds, out / "expert.npz")
     print(f"      {len(ds)} pairs ({int((ds.counts > 0).sum())} engaged) from {int(ds.episode_kept.sum())} "
           f"episodes kept of {len(ds.episode_kept)} ({int(ds.episode_reached.sum())} reached the goal)")
-    print(f"[2/3] pretraining ({args.epochs} epochs), bank and latent dynamics")
+    print(f"[2/{stages}] pretraining ({args.epochs} epochs), bank and latent dynamics")
     ckpt, result = build_checkpoint(ds, PretrainConfig(epochs=args.epochs), progress=not args.quiet)
     ckpt_dir = out / "era0"
     checkpoint.save(ckpt, ckpt_dir)
@@ -522,10 +525,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
     r, f = result.report, result.report["final"]
     print(f"      held-out losses: metric {f['heldout_metric']:.4f}, imitation {f['heldout_imitation']:.4f}; "
           f"Pearson(latent distance, D_phys) {r['heldout_latent_dphys_pearson']:.3f}; bank {r['bank_size']}")
+    checkpoints = {"ERA-0": str(ckpt_dir)}
+    refined = ""
+    if args.refine_episodes:
+        n = args.refine_episodes
+        rcfg = refine_mode("improved", episodes=n, save_every=n)
+        print(f"[3/{stages}] online refinement, improved mode ({n} curriculum episodes; hindsight labels from the "
+              "sensing-limited oracle, progress-aware growth, reliability gate)")
+        eps = refine(str(ckpt_dir), rcfg, out / "refine", progress=not args.quiet)
+        checkpoints[f"ERA-{n}"] = str(out / "refine" / f"ep{n:03d}")
+        refined = (f"Online refinement (improved mode, {n} episodes): bank {r['bank_size']} -> "
+                   f"{eps[-1]['bank_size']} entries; checkpoint refine/ep{n:03d}/, curves refine/training_dynamics.png."
+                   "\n\n")
+        print(f"      bank {r['bank_size']} -> {eps[-1]['bank_size']} entries -> {checkpoints[f'ERA-{n}']}")
     cfg = BenchConfig(episodes=args.episodes, workers=args.workers)
-    print(f"[3/3] benchmark: ERA-0 vs VPF on {', '.join(cfg.blocks)} ({cfg.episodes} episodes each, "
-          f"{cfg.max_steps}-step limit)")
-    table = run_bench(["era", "vpf"], cfg, out, quiet=args.quiet, checkpoint=str(ckpt_dir))
+    names = " and ".join(checkpoints)
+    print(f"[{stages}/{stages}] benchmark: {names} vs VPF on {', '.join(cfg.blocks)} ({cfg.episodes} episodes each, "
+          f"{cfg.max_steps}-step limit, the same episodes for every method)")
+    table = run_bench(["era", "vpf"], cfg, out, quiet=args.quiet,
+                      checkpoint=",".join(f"{k}={v}" for k, v in checkpoints.items()), paired="vpf")
     print(table)
     wall = time.perf_counter() - tic
     write_text(out / "report.md", (
@@ -537,10 +555,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"{f['heldout_imitation']:.4f}, Pearson(latent distance, D_phys) on held-out pairs "
         f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries; "
         f"max singular value of Psi {r['psi_max_singular_value']:.4f}.\n\n"
-        "![pretraining losses](era0/pretrain_losses.png)\n\n"
-        "## Benchmark (DESIGN §6): ERA-0 against the VPF teacher\n\n```\n" + table + "```\n\n"
+        "![pretraining losses](era0/pretrain_losses.png)\n\n" + refined +
+        f"## Benchmark (DESIGN §6): {names} against the VPF teacher\n\n```\n" + table + "```\n\n"
         "![rates](results.png)\n\n"
-        f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoint: era0/.\n"))
+        f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoints: "
+        + ", ".join(f"{k}: {Path(v).relative_to(out)}/" for k, v in checkpoints.items()) + ".\n"))
     print(f"report -> {out}/report.md ({wall:.0f} s)")
     return 0
 
@@ -854,6 +873,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--episodes", type=_positive_int, default=BenchConfig.episodes, help="benchmark episodes per block")
     m.add_argument("--dataset-episodes", type=_positive_int, default=DatasetConfig.episodes, help="teacher episodes")
     m.add_argument("--epochs", type=_positive_int, default=PretrainConfig.epochs, help="pretraining epochs")
+    m.add_argument("--refine-episodes", type=_non_negative_int, default=DEMO_REFINE_EPISODES,
+                   help="episodes of online refinement (improved mode) after pretraining; the benchmark then flies "
+                        "ERA-0 and the refined checkpoint (0: no refinement)")
     _workers(m)
     _quiet(m)
 

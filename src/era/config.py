@@ -1034,6 +1034,8 @@ class RefineConfig:
 REFINE_LABELS = ("self", "teacher", "hindsight")
 #: ``era refine --mode``: the paper's algorithm, or ours.
 REFINE_MODES = ("paper", "improved")
+#: ``era demo``: episodes of improved refinement after pretraining (the README's deployed ERA-100).
+DEMO_REFINE_EPISODES = 100
 #: The fields the two modes differ in (every other one is shared).
 REFINE_LEVERS = ("label", "relabel", "teacher", "oracle", "min_growth_speed", "min_growth_progress", "stall_steps",
                  "stall_progress", "stall_factor", "reliability_gate")

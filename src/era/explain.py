@@ -168,10 +168,9 @@ _COLOURS = {"drone": "tab:red", "bird": "tab:orange", "static": "tab:gray"}
 
 def plot_explanation(ex: Explanation, path: str | os.PathLike, world: WorldConfig | None = None) -> Path:
     """Two views per chosen step, in the ego's frame: from above (x, y) and from the side (x, z)."""
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle
 

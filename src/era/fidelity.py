@@ -164,10 +164,9 @@ def format_fidelity(report: dict[str, Any]) -> str:
 
 def write_fidelity(report: dict[str, Any], out: str | os.PathLike) -> None:
     """``fidelity.json``, ``fidelity.txt`` and ``fidelity.png`` (error and cosine by confidence quintile)."""
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from .io import save_figure, write_json, write_text
 

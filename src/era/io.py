@@ -188,6 +188,16 @@ def read_manifest(path: str | os.PathLike, fmt: str, version: int, what: str) ->
     return read_json(path / "manifest.json", fmt, version, what)
 
 
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (every figure we draw is a file)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
     """Render a matplotlib figure to PNG, write it atomically, and close it."""
     import matplotlib.pyplot as plt

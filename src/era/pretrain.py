@@ -283,10 +283,9 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
 def write_curves(history: list[dict[str, float]], out_dir: str | os.PathLike, stem: str,
                  keys: tuple[str, ...], titles: tuple[str, ...] | None = None) -> tuple[Path, Path]:
     """``STEM.csv`` and ``STEM.png``: train and held-out curves of ``keys`` per epoch."""
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out = Path(out_dir)
     buf = io.StringIO()

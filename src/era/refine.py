@@ -461,10 +461,9 @@ def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
     write_text(run / "training.csv", buf.getvalue())
     if not episodes:
         return
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ep = [e["episode"] for e in episodes]
     val = lambda k: [np.nan if e[k] is None else e[k] for e in episodes]  # noqa: E731

@@ -210,10 +210,9 @@ def format_markdown(data: dict[str, Any]) -> str:
 
 def plot_crash_free(data: dict[str, Any], path: str | os.PathLike) -> Path:
     """The headline bar chart: crash-free flights per method and condition, pooled over the blocks."""
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     conds = data["config"]["conditions"]
     methods = data["methods"]

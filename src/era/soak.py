@@ -136,10 +136,9 @@ def summarise(rows: list[dict[str, Any]], window: int = 10) -> dict[str, Any]:
 
 def plot_soak(rows: list[dict[str, Any]], path: str | os.PathLike, title: str = "soak at capacity") -> Path:
     """Memory (with bank entries and index tombstones) and decision latency per episode."""
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ep = [r["episode"] for r in rows]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 3.8))

@@ -85,10 +85,9 @@ def validate(ckpt: Checkpoint, block: str = "extreme", seed: int = 12345, max_st
 
 
 def plot_validation(v: Validation, path: str | os.PathLike) -> Path:
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 3.8))
     t = np.arange(v.steps)

@@ -24,3 +24,14 @@ def test_the_stages_and_the_glue_sum_to_the_instrumented_call(tiny_checkpoint):
     parts = [s for s in (*STAGES, "glue") if s in table]
     assert abs(sum(table[s]["mean_ms"] for s in parts) - table["instrumented_total"]["mean_ms"]) < 1e-9
     assert all(0 <= t["p50_ms"] <= t["p99_ms"] for k, t in table.items() if k != "glue")
+
+
+def test_latency_cycles_through_distinct_scenes_each_trimmed_to_its_own_events(tiny_checkpoint):
+    from era.bench.latency import engaged_scenes
+
+    _, ckpt, _ = tiny_checkpoint
+    scenes = engaged_scenes(1, 8)
+    assert len(scenes) == 8 and all(s.batch_size == 1 and s.mask.any() and s.mask.all() for s in scenes)
+    assert len({s.events.tobytes() for s in scenes}) == 8  # no two alike: caches are as cold as in flight
+    table = act_table(ckpt, scenes, warmup=2, iters=16)
+    assert table["end_to_end"]["p50_ms"] > 0 and "encoder" in table

@@ -3,7 +3,9 @@
 One definition of a decision's latency: ``ERAController.act`` on one observation batch, what a
 user's control loop pays (validation of the observation, then :func:`era.policy.decide`); the
 benchmark's reaction time times the same call. Protocol: 30 warm-up calls, then 200 timed calls
-on the same inputs (real non-empty event lists from the extreme block); mean, p50, p95, p99 in ms.
+cycling through 64 distinct scenes (real non-empty event lists from the extreme block, each
+trimmed to its own events as a flying controller sees it), so that no cache is warmer than in
+flight; mean, p50, p95, p99 in ms.
 
 ``end_to_end`` is ``act()`` as deployed, uninstrumented. The stages are measured *inside the
 same kind of calls*: a second run of ``act()`` with the stage functions of :mod:`era.policy`
@@ -30,7 +32,7 @@ from ..events import Observation, observe
 from ..world.sim import World
 from ..world.spawners import CurriculumSpawner
 
-WARMUP, ITERS = 30, 200
+WARMUP, ITERS, SCENES = 30, 200, 64
 FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
 
 
@@ -88,21 +90,34 @@ def stage_timers(acc: dict[str, float]) -> Iterator[None]:
             setattr(policy, n, f)
 
 
-def act_table(ckpt: Checkpoint, obs: Observation, warmup: int = WARMUP, iters: int = ITERS
+def cycling(scenes: Observation | list[Observation]) -> Callable[[], Observation]:
+    """A function returning the next of ``scenes`` on each call (round robin)."""
+    scenes = scenes if isinstance(scenes, list) else [scenes]
+    state = {"i": -1}
+
+    def next_scene() -> Observation:
+        state["i"] = (state["i"] + 1) % len(scenes)
+        return scenes[state["i"]]
+    return next_scene
+
+
+def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
               ) -> dict[str, dict[str, float]]:
-    """``ERAController.act(obs)``: uninstrumented (``end_to_end``), then with stage timers
-    (each stage, ``glue`` = the rest of the same call, ``instrumented_total``)."""
+    """``ERAController.act`` on ``scenes`` in turn: uninstrumented (``end_to_end``), then with stage
+    timers (each stage, ``glue`` = the rest of the same call, ``instrumented_total``)."""
     from ..policy import ERAController
 
+    scene = cycling(scenes)
     controller = ERAController(ckpt)
-    controller.reset(0, obs.batch_size)
-    out = {"end_to_end": timings(lambda: controller.act(obs), warmup, iters)}
+    controller.reset(0, scene().batch_size)
+    out = {"end_to_end": timings(lambda: controller.act(scene()), warmup, iters)}
     acc = dict.fromkeys(STAGES, 0.0)
     per = {stage: np.empty(iters) for stage in (*STAGES, "glue", "instrumented_total")}
     with stage_timers(acc):
         for i in range(warmup + iters):
             for stage in acc:
                 acc[stage] = 0.0
+            obs = scene()
             tic = time.perf_counter()
             controller.act(obs)
             total = time.perf_counter() - tic
@@ -127,6 +142,20 @@ def engaged_observations(batch: int, seed: int = 0, block: str = "extreme", step
         if obs.mask.any(axis=1).all():
             break
     return obs
+
+
+def engaged_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme") -> list[Observation]:
+    """``scenes`` distinct observation batches of ``batch`` real, non-empty event lists, each
+    trimmed to its own longest list (as the world hands a flying controller its batch)."""
+    obs = engaged_observations(batch * scenes, seed, block)
+    out = []
+    for j in range(scenes):
+        rows = slice(j * batch, (j + 1) * batch)
+        mask = obs.mask[rows]
+        order = np.argsort(~mask, axis=1, kind="stable")[:, : max(int(mask.sum(axis=1).max()), 1)]
+        take = lambda a: np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
+        out.append(Observation(take(obs.events[rows]), take(mask), obs.ego_velocity[rows], obs.goal_delta[rows]))
+    return out
 
 
 #: Precisions ``era latency`` measures: ``float32`` is the checkpoint as deployed.
@@ -183,16 +212,16 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = (1, 256), threa
         with threadpool_limits(threads, user_api="blas"):
             faiss.omp_set_num_threads(n_threads)
             out["thread_info"][f"batch{b}"] = thread_info()
-            obs = engaged_observations(b)
+            scenes = engaged_scenes(b, SCENES if b == 1 else 4)
             for name, model in models.items():
-                out["results"][f"{name}/batch{b}"] = act_table(model, obs, warmup, iters)
+                out["results"][f"{name}/batch{b}"] = act_table(model, scenes, warmup, iters)
                 bar.update()
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
     if compare_mpc:
         with threadpool_limits(threads, user_api="blas"):
-            out["mpc_batch1"] = mpc_latency(engaged_observations(1), warmup, iters)
+            out["mpc_batch1"] = mpc_latency(engaged_scenes(1), warmup, iters)
         bar.update()
         if out["mpc_batch1"] is not None and "float32/batch1" in out["results"]:
             out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
@@ -212,16 +241,18 @@ def index_recall(ckpt: Checkpoint) -> float:
     return float(ckpt.bank.recall(queries_from(ckpt.bank), 5))
 
 
-def mpc_latency(obs: Observation, warmup: int = WARMUP, iters: int = ITERS) -> dict[str, float] | None:
-    """The acados MPC's decision time on the same observation (None if acados is unavailable)."""
+def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
+                ) -> dict[str, float] | None:
+    """The acados MPC's decision time on the same scenes (None if acados is unavailable)."""
     from ..controllers.mpc import AcadosUnavailable, MPCController
 
     try:
         mpc = MPCController()
     except AcadosUnavailable:
         return None
-    mpc.reset(0, obs.batch_size)
-    return timings(lambda: mpc.act(obs), warmup, iters)
+    scene = cycling(scenes)
+    mpc.reset(0, scene().batch_size)
+    return timings(lambda: mpc.act(scene()), warmup, iters)
 
 
 def write_latency(report: dict[str, Any], out: str | os.PathLike) -> None:

@@ -122,10 +122,9 @@ def _rate_bars(ax: Any, rows: list[dict[str, Any]], rates: tuple[tuple[str, str,
 def plot_rates(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
     """Per block: the per-step rates (top) and the per-flight rates (bottom) of every method,
     each with its 95 % bootstrap interval as an error bar."""
-    import matplotlib
+    from ..io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     blocks = list(dict.fromkeys(r["block"] for r in rows))
     n_methods = max(sum(r["block"] == b for r in rows) for b in blocks)

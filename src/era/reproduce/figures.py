@@ -20,12 +20,9 @@ QUALITY = (("goal_projection_efficiency", "goal-projection efficiency (↑)"),
 
 
 def _plt():
-    import matplotlib
+    from ..io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def plot_bank_scaling(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:

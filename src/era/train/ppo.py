@@ -162,10 +162,9 @@ def export_policy(model, venv, cfg: PPOConfig) -> MLPPolicy:
 
 def write_learning_curve(curve: list[dict[str, Any]], out: Path) -> None:
     """``learning_curve.csv`` and ``learning_curve.png``."""
-    import matplotlib
+    from ..io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     cols = ["timesteps", "train_episode_reward", "eval_reward", "eval_success_rate", "eval_goal_reach_rate", "difficulty"]
     buf = io.StringIO()

@@ -169,3 +169,29 @@ def test_replacement_keeps_capacity_and_its_documented_order():
     assert b.reliability[4] == 1.0 and b.eviction_candidate("least-reliable") == 7
     with pytest.raises(InputError, match="replacement"):
         b.eviction_candidate("random")
+
+
+def test_a_grown_auto_bank_keeps_its_choice_until_it_doubles_across_saves(tiny_checkpoint, tmp_path, monkeypatch):
+    """Refinement grows the bank: its checkpoint still caches the choice, so loading it does not
+    measure again, as the bank in flight would not have before doubling."""
+    from dataclasses import replace as dc_replace
+
+    import era.index_choice
+
+    _, ckpt, _ = tiny_checkpoint
+    cfg = replace(ckpt.era, backend="auto", index=replace(ckpt.era.index, auto_threshold=100))
+    bank = ckpt.bank.with_backend("auto", cfg.index)
+    choice = dict(bank.auto_choice)
+    n = len(bank) // 3
+    bank.add(bank.z[:n] + 1e-3, bank.action[:n], bank.z_next[:n], SOURCE_ONLINE)
+    assert bank.auto_choice == choice and len(bank) < 2 * choice["size"]
+    checkpoint.save(dc_replace(ckpt, bank=bank, era=cfg), tmp_path / "grown")
+
+    def refuse(_):
+        raise AssertionError("a choice made before the bank doubled must not be measured again")
+
+    monkeypatch.setattr(era.index_choice, "choose_index", refuse)
+    back = checkpoint.load(tmp_path / "grown")
+    assert back.bank.auto_choice == choice and back.bank.backend == bank.backend and len(back.bank) == len(bank)
+    q = bank.z[:20] + 1e-3
+    np.testing.assert_array_equal(back.bank.search(q, 5)[1], bank.search(q, 5)[1])

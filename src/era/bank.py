@@ -509,8 +509,8 @@ class KnowledgeBank:
         """Persist a FAISS index with its map internal id -> bank row (tombstones included, so
         no rebuild) and what it indexes (size, dimension, hash of the latents)."""
         meta = {"backend": self.backend, "size": len(self), "dim": self.dim, "z_sha256": content_hash({"z": self.z})}
-        if self.auto_choice is not None and self.auto_choice["size"] == len(self):
-            meta["auto"] = self.auto_choice  # so that loading does not measure again
+        if self.auto_choice is not None:  # valid until the bank doubles (as in flight): loading does not measure
+            meta["auto"] = self.auto_choice
         if isinstance(self._index, _Exact):  # only an auto choice to cache
             if "auto" not in meta:
                 return None
@@ -559,17 +559,19 @@ class KnowledgeBank:
     @classmethod
     def load(cls, path: str | os.PathLike, backend: str = "exact", dim: int | None = None,
              index: IndexConfig | None = None, auto_choice: dict | None = None) -> "KnowledgeBank":
-        """Read a bank file. ``auto_choice``: an ``auto`` bank's cached choice for this very bank
-        (from its index file), taken without measuring; a FAISS one must then be filled by
-        :meth:`load_index`."""
+        """Read a bank file. ``auto_choice``: an ``auto`` bank's cached choice (from its index file),
+        taken without measuring while the bank has not doubled since it was measured (the rule in
+        flight); a FAISS one must then be filled by :meth:`load_index`."""
         arrays, meta = load_arrays(path, KIND, VERSION)
         stored = int(meta.get("dim", -1))
         if dim is not None and stored != dim:
             raise DataFormatError(f"{path}: bank latent dimension {stored}, expected {dim}")
         bank = cls(stored, backend, index)
-        cached = backend == "auto" and auto_choice is not None and auto_choice.get("size") == int(meta.get("size", -1))
+        size = int(meta.get("size", -1))
+        cached = (backend == "auto" and auto_choice is not None and isinstance(auto_choice.get("size"), int)
+                  and auto_choice["size"] <= size < 2 * auto_choice["size"])
         if cached:
-            bank.auto_choice = dict(auto_choice)  # no measurement while the bank is this size
+            bank.auto_choice = dict(auto_choice)  # no measurement until the bank has doubled since it
         try:
             bank.add(arrays["z"], arrays["action"], arrays["z_next"], arrays["source"], arrays["episode"],
                      arrays["step"], arrays["reliability"])

@@ -115,7 +115,7 @@ def test_bench_flies_labelled_checkpoints_on_the_same_episodes_and_pairs_them(ti
     assert rows[0]["success_rate"] == rows[1]["success_rate"]  # the same checkpoint on the same episodes
     assert "medium: a > vpf on success_rate" in printed and "medium: b < vpf on collision_rate" in printed
     verdicts = [line.rsplit(": ", 1)[1] for line in printed.splitlines() if line.startswith("  medium: ")]
-    assert len(verdicts) == 4 and set(verdicts) <= {"holds", "does not hold", "inconclusive"}
+    assert len(verdicts) == 6 and set(verdicts) <= {"holds", "does not hold", "inconclusive"}
 
 
 @pytest.mark.parametrize("args, message", [

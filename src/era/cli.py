@@ -178,7 +178,8 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
 
 
 def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
-    """``--paired B``: every other method against B on the same episodes, success (>) and collision (<)."""
+    """``--paired B``: every other method against B on the same episodes: success (>), collision per
+    engaged step (<) and collision steps per flight (<)."""
     from .bench.metrics import compare_methods
 
     labels = list(dict.fromkeys(r["method"] for r in result.rows))
@@ -189,7 +190,7 @@ def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
         for m in labels:
             if m == baseline:
                 continue
-            for metric, claim in (("success_rate", ">"), ("collision_rate", "<")):
+            for metric, claim in (("success_rate", ">"), ("collision_rate", "<"), ("collision_steps_per_flight", "<")):
                 c = compare_methods(result.episodes, b, m, baseline, metric, claim, cfg)
                 lines.append(f"  {b}: {c.describe(m, baseline, metric)}")
     return "\n".join(lines) + "\n"
@@ -687,8 +688,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--checkpoint", help="ERA checkpoint folder (for the era methods), or LABEL=DIR,LABEL=DIR to fly "
                                         "several checkpoints on the same episodes (one row each, named by LABEL)")
     b.add_argument("--paired", metavar="METHOD",
-                   help="also compare every other method with this one, episode by episode (success and collision "
-                        "differences with 95 %% intervals and a holds / does not hold / inconclusive verdict)")
+                   help="also compare every other method with this one, episode by episode (success, collision and "
+                        "collision steps per flight: differences with 95 %% intervals and a holds / does not hold / "
+                        "inconclusive verdict)")
     b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
     _index(b, None, "retrieval index for ERA methods (default: the checkpoint's own)")
     _blocks(b, False, list(BenchConfig.blocks))

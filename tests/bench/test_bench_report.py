@@ -32,7 +32,8 @@ def test_a_real_bench_row_carries_the_new_columns(tiny):
         assert r["block"] == "medium" and r["n_episodes"] == 3 and r["refinement_episodes"] is None
         for k in INTERVAL_RATES:
             ci = r[f"{k}_ci95"]
-            assert ci is None or (len(ci) == 2 and 0.0 <= ci[0] <= ci[1] <= 1.0), (k, ci)
+            top = 1.0 if k.endswith("_rate") else float(max(r["avg_steps"], 1))  # a share, or steps per flight
+            assert ci is None or (len(ci) == 2 and 0.0 <= ci[0] <= ci[1] <= top), (k, ci)
         assert 0.0 <= r["crash_free_rate"] <= 1.0 and 0.0 <= r["deadlock_rate"] <= 1.0
         assert r["min_clearance_p5"] <= r["min_clearance_median"]
     for e in result.episodes:

@@ -101,3 +101,20 @@ def test_rate_terms_give_the_row_values():
     for k, (num, den) in rate_terms([a, b]).items():
         assert num.sum() / den.sum() == pytest.approx(row[k]), k
     assert EpisodeMetrics.from_dict({"method": "vpf", "block": "medium", "index": 0, **a.to_dict()}) == a
+
+
+def test_collision_steps_per_flight_counts_exposure_not_a_share():
+    """A flight that reaches the goal in half the steps with the same per-step collision rate
+    collides half as often per flight: the per-flight figure shows it, the per-step rate cannot."""
+    from era.bench.metrics import EpisodeMetrics, rate_terms
+    from era.bench.stats import pooled
+
+    def ep(steps, collisions):
+        return EpisodeMetrics(seed=0, steps=steps, reached=True, final_distance=1.0, engaged_steps=steps,
+                              safe_steps=steps - collisions, warning_steps=0, collision_steps=collisions,
+                              min_clearance=None, reaction_time_ms=0.1, goal_projection_efficiency=None,
+                              excess_path_ratio=None, mean_jerk=None, mean_abs_curvature=None)
+
+    slow, fast = rate_terms([ep(1000, 100)] * 3), rate_terms([ep(500, 50)] * 3)
+    assert pooled(*slow["collision_rate"]) == pooled(*fast["collision_rate"]) == 0.1
+    assert pooled(*slow["collision_steps_per_flight"]) == 100 and pooled(*fast["collision_steps_per_flight"]) == 50

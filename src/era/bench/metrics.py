@@ -32,6 +32,7 @@ ROW_COLUMNS = (
     "success_rate", "success_rate_ci95", "collision_rate", "collision_rate_ci95", "warning_rate", "warning_rate_ci95",
     "goal_reach_rate", "goal_reach_rate_ci95", "avg_steps", "avg_final_distance", "reaction_time_ms", "bank_size",
     "engaged_steps", "crash_free_rate", "crash_free_rate_ci95", "deadlock_rate", "deadlock_rate_ci95",
+    "collision_steps_per_flight", "collision_steps_per_flight_ci95", "warning_steps_per_flight",
     "min_clearance_median", "min_clearance_p5",
     "cond_success_rate", "cond_collision_rate", "cond_warning_rate", "cond_avg_steps",
     "cond_avg_final_distance", "cond_episodes",
@@ -40,9 +41,9 @@ ROW_COLUMNS = (
     "solver_failure_rate", "failsafe_rate",
 )
 
-#: The rates that carry a 95 % bootstrap interval (``<rate>_ci95``): per engaged step, then per flight.
+#: The metrics that carry a 95 % bootstrap interval (``<metric>_ci95``): per engaged step, then per flight.
 INTERVAL_RATES = ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate", "crash_free_rate",
-                  "deadlock_rate")
+                  "deadlock_rate", "collision_steps_per_flight")
 
 #: Below this speed (m/s) curvature is not defined and the step is left out.
 CURVATURE_MIN_SPEED = 0.1
@@ -147,7 +148,10 @@ def rate_terms(eps: list[EpisodeMetrics], deadlock_radius: float = BenchConfig.d
     * per engaged step: ``success_rate`` (safe / engaged steps), ``collision_rate``, ``warning_rate``;
     * per flight (``den = 1``): ``goal_reach_rate``, ``crash_free_rate`` (no collision step),
       ``deadlock_rate`` (the goal not reached, so the step limit hit, and the episode ended within
-      ``deadlock_radius`` m of the goal), ``avg_steps``, ``avg_final_distance`` (m);
+      ``deadlock_radius`` m of the goal), ``collision_steps_per_flight`` and
+      ``warning_steps_per_flight`` (exposure: a method that reaches the goal sooner spends fewer
+      steps near intruders, which the per-engaged-step rates do not show), ``avg_steps``,
+      ``avg_final_distance`` (m);
     * per step: ``reaction_time_ms`` (each episode's mean decision time weighted by its steps).
     """
     def col(value: Any) -> np.ndarray:
@@ -161,6 +165,8 @@ def rate_terms(eps: list[EpisodeMetrics], deadlock_radius: float = BenchConfig.d
         "goal_reach_rate": (col(lambda e: e.reached), one),
         "crash_free_rate": (col(lambda e: e.collision_steps == 0), one),
         "deadlock_rate": (col(lambda e: not e.reached and e.final_distance <= deadlock_radius), one),
+        "collision_steps_per_flight": (col(lambda e: e.collision_steps), one),
+        "warning_steps_per_flight": (col(lambda e: e.warning_steps), one),
         "avg_steps": (steps, one),
         "avg_final_distance": (col(lambda e: e.final_distance), one),
         "reaction_time_ms": (col(lambda e: e.reaction_time_ms) * steps, steps),
@@ -210,6 +216,9 @@ def block_row(method: str, block: str, eps: list[EpisodeMetrics], bank_size: int
         "crash_free_rate_ci95": ci["crash_free_rate"],
         "deadlock_rate": v["deadlock_rate"],
         "deadlock_rate_ci95": ci["deadlock_rate"],
+        "collision_steps_per_flight": v["collision_steps_per_flight"],
+        "collision_steps_per_flight_ci95": ci["collision_steps_per_flight"],
+        "warning_steps_per_flight": v["warning_steps_per_flight"],
         "min_clearance_median": float(np.median(clear)) if len(clear) else None,
         "min_clearance_p5": float(np.percentile(clear, 5)) if len(clear) else None,
         "cond_success_rate": c_success,

@@ -27,7 +27,8 @@ TABLE_SECTIONS = (
       ("success_rate", "Success"), ("collision_rate", "Collision"), ("warning_rate", "Warning"))),
     ("Per flight (share of the N episodes); clearance: min surface distance of each episode",
      (("method", "Method"), ("n_episodes", "N"), ("goal_reach_rate", "GoalReach"), ("crash_free_rate", "CrashFree"),
-      ("deadlock_rate", "Deadlock"), ("min_clearance_median", "MinClear median (m)"),
+      ("deadlock_rate", "Deadlock"), ("collision_steps_per_flight", "CollSteps"),
+      ("min_clearance_median", "MinClear median (m)"),
       ("min_clearance_p5", "MinClear p5 (m)"))),
     ("Cost",
      (("method", "Method"), ("avg_steps", "AvgSteps"), ("avg_final_distance", "FinalDist (m)"),
@@ -39,6 +40,7 @@ TABLE_SECTIONS = (
 LEGEND = ("Success = share of engaged steps with neither warning nor collision; [lo, hi] = 95 % bootstrap "
           "interval (BCa, whole episodes resampled), [-] = none (under 2 episodes, nothing engaged, or every "
           "episode alike); Deadlock = goal not reached, step limit hit within deadlock_radius (5 m by default) of the goal; "
+          "CollSteps = mean collision steps per flight (exposure: a flight that reaches the goal sooner has fewer); "
           "CovFallback = share of ERA's engaged decisions its coverage fallback flew (VPF or brake), MeanConf = their "
           "mean confidence.")
 

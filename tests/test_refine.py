@@ -1,3 +1,4 @@
+import json
 import os
 import signal
 import sqlite3
@@ -210,3 +211,41 @@ def test_nearest_replacement_supersedes_the_closest_entry(tiny_checkpoint):
         learner(t, obs, ctrl.last_decision.command, outcome(SAFE))
     assert len(ckpt.bank) == n and learner.replaced == 1
     assert ckpt.bank.source[nearest] == 1 and ckpt.bank.episode[nearest] == 5
+
+
+def test_how_often_a_run_checkpoints_does_not_change_what_it_flies(tiny_checkpoint, tmp_path):
+    """The coverage calibration is recomputed on its own cadence (recalibrate_every), never because
+    a checkpoint was written, and a resumed run picks up the calibration it was flying with."""
+    import shutil
+    from dataclasses import replace
+
+    from era.confidence import calibrate
+    from era.refine import FLIGHT_CALIBRATION_FILE
+
+    ck = tiny_checkpoint[1]
+    era = replace(ck.era, confidence_quantile=0.6)  # a threshold that often bites, so recalibrating matters
+    source = tmp_path / "source"
+    checkpoint.save(replace(ck, era=era, calibration=calibrate(ck.bank, ck.dynamics, ck.tau, era, 0,
+                                                               (ck.calibration.feature_low, ck.calibration.feature_high))),
+                    source)
+    cfg = dict(episodes=3, max_steps=120, recalibrate_every=2)
+    refine(source, RefineConfig(save_every=3, **cfg), tmp_path / "once", progress=False)
+    refine(source, RefineConfig(save_every=1, **cfg), tmp_path / "often", progress=False)
+    files = lambda run: {k: v for k, v in json.loads((run / "ep003" / "manifest.json").read_text())["files"].items()  # noqa: E731
+                         if k not in ("refine_state.npz", FLIGHT_CALIBRATION_FILE)}
+    assert files(tmp_path / "once") == files(tmp_path / "often")
+    from era.confidence import Calibration
+
+    start = checkpoint.load(source).calibration.threshold
+    flying = [Calibration.load(tmp_path / "often" / f"ep00{i}" / FLIGHT_CALIBRATION_FILE).threshold for i in (1, 2)]
+    saved = checkpoint.load(tmp_path / "often" / "ep001").calibration.threshold
+    assert flying[0] == start != saved  # episode 1 still flies the source's; the saved checkpoint is its own bank's
+    assert flying[1] != start  # recalibrated after episode 2
+    # killed after episode 1 (its later checkpoints gone): the resumed run ends where the whole one did
+    resumed = tmp_path / "resumed"
+    shutil.copytree(tmp_path / "often", resumed)
+    for name in ("ep002", "ep003"):
+        shutil.rmtree(resumed / name)
+    assert (resumed / "ep001" / FLIGHT_CALIBRATION_FILE).is_file()
+    refine(source, RefineConfig(save_every=1, **cfg), resumed, progress=False)
+    assert files(resumed) == files(tmp_path / "often")

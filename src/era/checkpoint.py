@@ -87,8 +87,10 @@ def save(ckpt: Checkpoint, out: str | os.PathLike,
         if ckpt.calibration is not None:
             from .confidence import CAL_FILE, refreshed
 
-            ckpt.calibration = refreshed(ckpt.calibration, ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era)
-            extras.setdefault(CAL_FILE, ckpt.calibration.save)
+            # the saved checkpoint is calibrated for the bank it holds; the caller's object is left as it
+            # is (a refinement run recalibrates on its own cadence, whatever its checkpoints)
+            extras.setdefault(CAL_FILE, refreshed(ckpt.calibration, ckpt.bank, ckpt.dynamics, ckpt.tau,
+                                                  ckpt.era).save)
         if ckpt.scenes is not None and ckpt.scenes.has_file:
             from .scenes import SCENES_FILE
 

@@ -370,7 +370,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     levers = {} if args.label is None else {"label": args.label}
     cfg = refine_mode(args.mode, episodes=args.episodes, save_every=args.save_every, seed=args.seed,
                       max_steps=args.max_steps, use_rphys=not args.no_rphys, capacity=args.capacity,
-                      replacement=args.replacement, **levers)
+                      replacement=args.replacement, recalibrate_every=args.recalibrate_every, **levers)
     tic = time.perf_counter()
     episodes = refine(args.checkpoint, cfg, args.out, progress=not args.quiet)
     print(f"refined {len(episodes)} episodes ({cfg.mode} mode) in {time.perf_counter() - tic:.1f} s -> {args.out}")
@@ -783,6 +783,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mode", choices=list(REFINE_MODES), default="improved",
                    help="paper: the paper's algorithm (ERA's own safe actions grow the bank); improved: hindsight "
                         "labels from the sensing-limited oracle, progress-aware growth, stalls and a reliability gate")
+    r.add_argument("--recalibrate-every", type=_non_negative_int, default=RefineConfig.recalibrate_every,
+                   help="recompute the coverage calibration of the growing bank every this many episodes (0: never); "
+                        "to resume a run written before this option, give its --save-every")
     r.add_argument("--label", choices=list(REFINE_LABELS), default=None,
                    help="override the mode's label of grown entries (self, teacher: VPF, hindsight: oracle)")
     _out(r, "run folder (re-running the same command resumes it)", force=False)

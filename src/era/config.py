@@ -901,6 +901,10 @@ class RefineConfig:
     seed: int = 0
     max_steps: int = 1000
     """Step limit of a refinement episode."""
+    recalibrate_every: int = 50
+    """The coverage-confidence calibration of the bank being refined is recomputed every this many
+    episodes (0: never), on its own cadence, so that how often a run writes checkpoints does not
+    change what it flies (runs written before this field recalibrated at every checkpoint)."""
     warning_factor: float = 0.5
     """Reliability of the entries used for a warning step is multiplied by this ..."""
     collision_factor: float = 0.01
@@ -973,6 +977,7 @@ class RefineConfig:
     def __post_init__(self) -> None:
         _integer(self, 0, "episodes", "seed", "blame_steps")
         _integer(self, 1, "save_every", "max_steps", "psi_window", "ramp_steps", "recent_window")
+        _integer(self, 0, "recalibrate_every")
         _integer(self, 2, "growth_horizon")
         if self.episodes and self.save_every > self.episodes:
             raise ConfigError("save_every", self.save_every, f"at most the run's {self.episodes} episodes")

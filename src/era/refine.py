@@ -75,6 +75,8 @@ from .world.sim import World
 from .world.spawners import CurriculumSpawner
 
 STATE_FILE = "refine_state.npz"
+#: The coverage calibration the run flies with (``RefineConfig.recalibrate_every``), beside each run checkpoint.
+FLIGHT_CALIBRATION_FILE = "refine_calibration.npz"
 STATE_KIND, STATE_VERSION = "refine-state", 1
 RUN_FORMAT, RUN_VERSION = "era-refine-run", 2  # 2: run.json carries its content hash
 
@@ -374,8 +376,22 @@ def checkpoint_name(ep: int) -> str:
 
 
 def save_run_checkpoint(run: Path, ckpt: Checkpoint, state: RefineState) -> Path:
+    """``RUN/epNNN``: the checkpoint (its calibration refreshed for its own bank, as any saved
+    checkpoint), the run state, and the calibration the run is flying with (so that a resumed run
+    flies on exactly as an uninterrupted one)."""
     ckpt.meta = {**ckpt.meta, "refinement_episodes": state.episodes_done}
-    return ckpt_io.save(ckpt, run / checkpoint_name(state.episodes_done), extras={STATE_FILE: state.save})
+    extras = {STATE_FILE: state.save}
+    if ckpt.calibration is not None:
+        extras[FLIGHT_CALIBRATION_FILE] = ckpt.calibration.save
+    return ckpt_io.save(ckpt, run / checkpoint_name(state.episodes_done), extras=extras)
+
+
+def recalibrate(ckpt: Checkpoint, cfg: RefineConfig, episodes_done: int) -> None:
+    """Every ``cfg.recalibrate_every`` episodes, the coverage calibration of the grown bank (same seed)."""
+    if ckpt.calibration is not None and cfg.recalibrate_every and episodes_done % cfg.recalibrate_every == 0:
+        from .confidence import refreshed
+
+        ckpt.calibration = refreshed(ckpt.calibration, ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era)
 
 
 def _latest_checkpoint(run: Path) -> Path | None:
@@ -404,6 +420,8 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
         # a run written before the levers existed ran the paper's algorithm: their fields at paper values
         paper = json.loads(json.dumps(to_dict(RefineConfig.paper())))
         existing["config"] = {**{f: paper[f] for f in REFINE_LEVERS}, **existing.get("config", {})}
+        # a run written before recalibrate_every recalibrated at every checkpoint
+        existing["config"].setdefault("recalibrate_every", existing["config"].get("save_every"))
         if existing != json.loads(json.dumps(identity)):
             raise InputError(f"{run}: holds a refinement run with another configuration or source checkpoint; "
                              "use a new --out directory")
@@ -421,6 +439,10 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
         else:
             ckpt = ckpt_io.load(latest)
             state = RefineState.load(latest / STATE_FILE)
+            if (latest / FLIGHT_CALIBRATION_FILE).is_file():  # the calibration the run was flying with
+                from .confidence import Calibration
+
+                ckpt.calibration = Calibration.load(latest / FLIGHT_CALIBRATION_FILE)
             log.truncate(state.episodes_done)
             log.verify()  # the episodes the resumed run keeps must be intact
         bar = tqdm(total=cfg.episodes, initial=state.episodes_done, desc="refine", unit="episode",
@@ -428,6 +450,7 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
         written = False  # the training outputs of the finished episodes (written at every checkpoint)
         while state.episodes_done < cfg.episodes:
             s = refine_episode(ckpt, cfg, state, log)
+            recalibrate(ckpt, cfg, state.episodes_done)
             bar.update()
             bar.set_postfix(d=f"{s['difficulty']:.2f}", success=f"{s['success_rate'] or 0:.2f}", bank=s["bank_size"])
             written = False

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from era.config import WorldConfig
+from era.events import observe
 from era.world.sim import FixedIntruders, World
+from era.world.spawners import CurriculumSpawner
 
 
 def fixed(*intruders: tuple[list[float], list[float], int]) -> FixedIntruders:
@@ -20,3 +22,14 @@ def fixed(*intruders: tuple[list[float], list[float], int]) -> FixedIntruders:
 def empty_world(batch_size: int = 1, **overrides) -> World:
     """A world without a spawner."""
     return World(WorldConfig(**overrides), batch_size, None)
+
+
+def curriculum_observations(batch: int = 6, steps: int = 30, seed: int = 0) -> list:
+    """``steps`` observation batches of a curriculum world flown at a fixed command."""
+    world = World(WorldConfig(), batch, CurriculumSpawner())
+    world.reset(np.random.default_rng(seed))
+    out = []
+    for _ in range(steps):
+        world.step(np.tile([3.0, 1.0, 0.0], (batch, 1)))
+        out.append(observe(world.state))
+    return out

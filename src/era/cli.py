@@ -183,8 +183,6 @@ def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
     from .bench.metrics import compare_methods
 
     labels = list(dict.fromkeys(r["method"] for r in result.rows))
-    if baseline not in labels:
-        raise InputError(f"--paired: {baseline!r} is not one of the methods run ({', '.join(labels)})")
     lines = [f"paired with {baseline} (bootstrap of the per-episode difference, 95 %):"]
     for b in dict.fromkeys(r["block"] for r in result.rows):
         for m in labels:

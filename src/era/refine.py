@@ -49,6 +49,7 @@ from .actions import nominal_velocity, speed_clip
 from .bank import SOURCE_ONLINE_ORACLE, SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER
 from .bench.protocol import sample_goal
 from .checkpoint import Checkpoint
+from .confidence import Calibration, refreshed
 from .config import (
     COLLISION,
     PROFILES,
@@ -389,8 +390,6 @@ def save_run_checkpoint(run: Path, ckpt: Checkpoint, state: RefineState) -> Path
 def recalibrate(ckpt: Checkpoint, cfg: RefineConfig, episodes_done: int) -> None:
     """Every ``cfg.recalibrate_every`` episodes, the coverage calibration of the grown bank (same seed)."""
     if ckpt.calibration is not None and cfg.recalibrate_every and episodes_done % cfg.recalibrate_every == 0:
-        from .confidence import refreshed
-
         ckpt.calibration = refreshed(ckpt.calibration, ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era)
 
 
@@ -440,8 +439,6 @@ def refine(source: str | os.PathLike, cfg: RefineConfig, run_dir: str | os.PathL
             ckpt = ckpt_io.load(latest)
             state = RefineState.load(latest / STATE_FILE)
             if (latest / FLIGHT_CALIBRATION_FILE).is_file():  # the calibration the run was flying with
-                from .confidence import Calibration
-
                 ckpt.calibration = Calibration.load(latest / FLIGHT_CALIBRATION_FILE)
             log.truncate(state.episodes_done)
             log.verify()  # the episodes the resumed run keeps must be intact

@@ -3,27 +3,14 @@
 import numpy as np
 import pytest
 
-from era.config import WorldConfig
 from era.controllers import CONTROLLERS, Controller, make_controller
 from era.errors import UnknownNameError
-from era.events import observe
-from era.world.sim import World
-from era.world.spawners import CurriculumSpawner
-
-
-def observations(batch=6, steps=30, seed=0):
-    world = World(WorldConfig(), batch, CurriculumSpawner())
-    world.reset(np.random.default_rng(seed))
-    out = []
-    for _ in range(steps):
-        world.step(np.tile([3.0, 1.0, 0.0], (batch, 1)))
-        out.append(observe(world.state))
-    return out
+from utils import curriculum_observations
 
 
 @pytest.fixture(scope="module")
 def obs_batches():
-    return observations()
+    return curriculum_observations()
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))

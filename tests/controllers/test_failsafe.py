@@ -11,10 +11,11 @@ from era.bench.protocol import run_benchmark
 from era.config import EVENT_DIM, EVENT_TYPES, MAX_MAGNITUDE, BenchConfig, FailsafeConfig, VPFConfig, WorldConfig
 from era.controllers import CONTROLLERS, Controller, Failsafe, VPFController, make_controller
 from era.errors import ConfigError, InputError
-from era.events import Observation, make_observation, observe
+from era.events import Observation, make_observation
 from era.rollout import run_episode
 from era.world.sim import World
 from era.world.spawners import CurriculumSpawner
+from utils import curriculum_observations
 
 CFG = FailsafeConfig()
 V_MAX = 5.0
@@ -105,19 +106,9 @@ def check_command(cmd, B, v_max=V_MAX):
 # -- pass-through ------------------------------------------------------------------------
 
 
-def world_observations(batch=6, steps=12, seed=0):
-    world = World(WorldConfig(), batch, CurriculumSpawner())
-    world.reset(np.random.default_rng(seed))
-    out = []
-    for _ in range(steps):
-        world.step(np.tile([3.0, 1.0, 0.0], (batch, 1)))
-        out.append(observe(world.state))
-    return out
-
-
 @pytest.fixture(scope="module")
 def obs_batches():
-    return world_observations()
+    return curriculum_observations(steps=12)
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))

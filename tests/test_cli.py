@@ -96,11 +96,16 @@ def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     assert all(0 < s["p50_ms"] <= s["p99_ms"] for s in stages.values())
     assert rep["footprint"]["parameters_mb"] > 0 and rep["threads"] == 1
     assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "5000",
-                 "--index", "exact,hnsw", "--quiet"]) == 0  # a synthetic bank larger than the tiny one
+                 "--index", "exact,hnsw,hnsw-sq8,ivf-pq", "--pq-m", "4", "--rerank-factor", "8",
+                 "--quiet"]) == 0  # a synthetic bank larger than the tiny one; compressed codes re-ranked
     rows = json.loads((tmp_path / "scale" / "scale.json").read_text())["rows"]
-    assert [r["bank_size"] for r in rows][-1] == 5000 and {r["backend"] for r in rows} == {"exact", "hnsw"}
-    assert all(0 <= r["recall_at_5"] <= 1 and r["mean_ms"] > 0 for r in rows)
+    assert [r["bank_size"] for r in rows][-1] == 5000
+    assert {r["backend"] for r in rows} == {"exact", "hnsw", "hnsw-sq8", "ivf-pq"}
+    assert all(0 <= r["recall_at_5"] <= 1 and 0 < r["p50_ms"] <= r["p99_ms"] and r["index_mb"] >= 0 for r in rows)
+    assert {r["index"]["rerank_factor"] for r in rows} == {8}
     assert (tmp_path / "scale" / "scale.png").is_file()
+    r = era("scale", "--checkpoint", path, "--index", "exact,annoy", "--out", str(tmp_path / "bad"))
+    assert r.returncode != 0 and "--index" in r.stderr and "'annoy'" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_bench_flies_labelled_checkpoints_on_the_same_episodes_and_pairs_them(tiny_checkpoint, tmp_path, capsys):

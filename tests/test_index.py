@@ -21,7 +21,7 @@ def bank_of(z, backend="exact", index=EXHAUSTIVE):
     return b
 
 
-@pytest.mark.parametrize("backend", ["faiss-flat", "hnsw", "ivf", "ivf-pq", "sq-fp16"])
+@pytest.mark.parametrize("backend", ["faiss-flat", "hnsw", "hnsw-sq8", "ivf", "ivf-pq", "sq-fp16"])
 def test_exhaustive_indexes_return_the_exact_neighbours(backend):
     z = clustered()
     q = clustered(40, seed=1)
@@ -30,6 +30,19 @@ def test_exhaustive_indexes_return_the_exact_neighbours(backend):
     np.testing.assert_array_equal(approx[1], exact[1])
     np.testing.assert_allclose(approx[0], exact[0], rtol=2e-3, atol=2e-3)
     assert bank_of(z, backend).recall(q, 5) == 1.0
+
+
+def test_reindex_swaps_the_index_in_place_without_copying_the_entries():
+    z = clustered(600)
+    q = clustered(30, seed=4)
+    bank = bank_of(z)
+    latents = bank.z
+    copy = bank.with_backend("hnsw-sq8")
+    assert bank.reindex("hnsw-sq8") is bank and bank.backend == "hnsw-sq8"
+    assert np.shares_memory(bank.z, latents) and not np.shares_memory(copy.z, latents)
+    np.testing.assert_array_equal(bank.search(q, 5)[1], copy.search(q, 5)[1])
+    with pytest.raises(InputError, match="backend"):
+        bank.reindex("auto")
 
 
 def test_recall_is_the_share_of_true_neighbours_found():

@@ -1,8 +1,9 @@
 """``era ablate``: every refinement lever of issue #15 alone and together, in one table.
 
-From one ERA-0 checkpoint (built from the paper's expert data), each row of
-``AblationConfig.rows`` is a variant (:data:`VARIANTS`): an ERA-0 *source* (the given one, or one
-pretrained the same way on a covering data set: VPF or oracle teacher), the ERA settings it flies
+From one ERA-0 checkpoint (the *given* one, e.g. the demo's, built from the default covering VPF
+data), each row of ``AblationConfig.rows`` is a variant (:data:`VARIANTS`): an ERA-0 *source* (the
+given one, or one pretrained the same way on a data set the ablation generates: the paper's gentle
+expert set, or a covering set of the VPF or the oracle teacher), the ERA settings it flies
 with (the paper's pipeline, or with the coverage fallback), and the refinement levers on top of
 the paper's refinement. Every variant is refined for ``refine.episodes`` episodes, and its ERA-0
 and ERA-N are benchmarked beside the VPF teacher and the oracle ceiling on the powered protocol
@@ -15,12 +16,14 @@ One implementation of each step: :func:`era.dataset.generate`, :func:`era.pretra
 :func:`era.refine.refine`, :func:`era.bench.protocol.run_methods`. Each step leaves its output
 under ``OUT`` and is skipped when it is there (``refine`` resumes its own runs), so a killed
 command resumes; ``OUT/ablation.json`` holds the configuration and the source checkpoint's
-identity, and a folder holding another configuration is refused.
+identity, and a folder holding another configuration is refused. The rows (and the worker count)
+are not part of that identity: running more rows (or fewer) on the same folder adds them to what
+is there.
 
 Layout::
 
     OUT/ablation.json          the identity (config, source checkpoint's file hashes)
-    OUT/data/{vpf,oracle}.npz  covering data sets
+    OUT/data/{paper,vpf,oracle}.npz  generated data sets
     OUT/models/SOURCE/         ERA-0 checkpoints, one per (data, ERA settings)
     OUT/runs/ROW/              refinement runs (era refine's layout)
     OUT/bench/LABEL.json       each benchmarked method's rows and episodes
@@ -50,8 +53,10 @@ PAPER_ERA = {"reliability_floor": 0.0, "confidence_fallback": False}
 class Variant:
     """One ablation row: where its ERA-0 comes from and what it changes."""
 
-    data: str = "paper"
-    """``paper``: the given ERA-0; ``vpf`` / ``oracle``: pretrained on a covering data set of that teacher."""
+    data: str = "given"
+    """``given``: the given ERA-0; ``paper``: pretrained as it was on the paper's gentle expert set
+    (``DatasetConfig.paper``); ``vpf`` / ``oracle``: on a covering data set of that teacher
+    (``AblationConfig.dataset``)."""
     era: dict[str, Any] = field(default_factory=dict)
     """ERAConfig fields on top of :data:`PAPER_ERA` (the coverage fallback)."""
     levers: dict[str, Any] = field(default_factory=dict)
@@ -65,7 +70,8 @@ _FALLBACK = {"confidence_fallback": True}
 
 #: Every row, by name (``AblationConfig.rows`` picks them).
 VARIANTS: dict[str, Variant] = {
-    "paper": Variant(what="the paper's refinement (ERA's own safe actions grow the bank)"),
+    "paper": Variant(data="paper", what="the paper's pipeline: its gentle expert data, its refinement (ERA's own "
+                                        "safe actions grow the bank)"),
     "data-vpf": Variant(data="vpf", what="+ covering data, VPF teacher (ERA-0 pretrained on it)"),
     "data-oracle": Variant(data="oracle", what="+ covering data, sensing-limited oracle teacher"),
     "progress": Variant(levers=_PROGRESS, what="+ progress-aware growth (no hover / no-progress entries, stalls)"),
@@ -80,13 +86,19 @@ VARIANTS: dict[str, Variant] = {
 }
 
 
-def source_name(v: Variant) -> str:
-    """The ERA-0 a variant starts from: its data and ERA settings (``paper``, ``oracle+fallback``, ...)."""
-    return v.data + ("+fallback" if v.era.get("confidence_fallback") else "")
+def source_data(v: Variant, cfg: AblationConfig) -> str:
+    """The variant's data, ``given`` when it is the data the given checkpoint was built from
+    (``AblationConfig.given_data``: never pretrained twice)."""
+    return "given" if v.data == cfg.given_data else v.data
 
 
-def era0_label(v: Variant) -> str:
-    return f"era-0[{source_name(v)}]"
+def source_name(v: Variant, cfg: AblationConfig) -> str:
+    """The ERA-0 a variant starts from: its data and ERA settings (``given``, ``oracle+fallback``, ...)."""
+    return source_data(v, cfg) + ("+fallback" if v.era.get("confidence_fallback") else "")
+
+
+def era0_label(v: Variant, cfg: AblationConfig) -> str:
+    return f"era-0[{source_name(v, cfg)}]"
 
 
 def variant_label(row: str, cfg: AblationConfig) -> str:
@@ -112,23 +124,33 @@ def _open(out: Path, source: Path, cfg: AblationConfig) -> None:
     if path.is_file():
         existing = read_json(path, FORMAT, VERSION, "ablation")
         existing.pop("sha256", None)
-        if existing != identity:
+        if _comparable(existing) != _comparable(identity):
             raise InputError(f"--out {out}: holds an ablation of another configuration or checkpoint; use a new folder")
     else:
         out.mkdir(parents=True, exist_ok=True)
         write_json(path, identity)
 
 
-def _data(out: Path, teacher: str, cfg: AblationConfig, progress: bool) -> Path:
+def _comparable(identity: dict) -> dict:
+    """The identity less what changes no number: the rows (a folder takes more rows, or fewer, of the
+    same ablation) and the benchmark's worker count."""
+    config = {k: v for k, v in identity["config"].items() if k != "rows"}
+    config["bench"] = {k: v for k, v in config["bench"].items() if k != "workers"}
+    return {**identity, "config": config}
+
+
+def _data(out: Path, source: str, cfg: AblationConfig, progress: bool) -> Path:
+    """The data set ``source`` names: ``paper`` (the paper's gentle set), ``vpf`` / ``oracle`` (covering)."""
     from . import dataset
 
-    path = out / "data" / f"{teacher}.npz"
+    path = out / "data" / f"{source}.npz"
     if not path.is_file():
         tic = time.perf_counter()
-        ds = dataset.generate(replace(cfg.dataset, teacher=teacher), workers=cfg.bench.workers, progress=progress)
+        config = cfg.paper_dataset if source == "paper" else replace(cfg.dataset, teacher=source)
+        ds = dataset.generate(config, workers=cfg.bench.workers, progress=progress)
         path.parent.mkdir(parents=True, exist_ok=True)
         dataset.save(ds, path)
-        _log(f"data set ({teacher} teacher): {len(ds)} pairs in {time.perf_counter() - tic:.0f} s")
+        _log(f"data set ({source}): {len(ds)} pairs in {time.perf_counter() - tic:.0f} s")
     return path
 
 
@@ -136,12 +158,12 @@ def _source(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: b
     """The variant's ERA-0 checkpoint (built once per source)."""
     from . import checkpoint as ckpt_io
 
-    path = out / "models" / source_name(v)
+    path = out / "models" / source_name(v, cfg)
     if (path / "manifest.json").is_file():
         return path
     tic = time.perf_counter()
     ckpt = ckpt_io.load(given)
-    if v.data != "paper":  # pretrained exactly as the given checkpoint was, on the covering data
+    if source_data(v, cfg) != "given":  # pretrained exactly as the given checkpoint was, on the generated data
         from . import dataset
         from .pretrain import build_checkpoint
 
@@ -152,9 +174,9 @@ def _source(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: b
         from .confidence import calibrate
 
         ckpt.calibration = calibrate(ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era, ckpt.pretrain.seed)
-    ckpt.meta = {**ckpt.meta, "ablation_source": source_name(v)}
+    ckpt.meta = {**ckpt.meta, "ablation_source": source_name(v, cfg)}
     ckpt_io.save(ckpt, path)
-    _log(f"ERA-0 {source_name(v)}: bank {len(ckpt.bank)} in {time.perf_counter() - tic:.0f} s")
+    _log(f"ERA-0 {source_name(v, cfg)}: bank {len(ckpt.bank)} in {time.perf_counter() - tic:.0f} s")
     return path
 
 
@@ -184,7 +206,14 @@ def _bench(out: Path, label: str, name: str, options: dict[str, Any], bench: Ben
         write_json(path, {"format": BENCH_FORMAT, "version": 1, "label": label, "options": options,
                           "rows": result.rows, "episodes": result.episodes})
         _log(f"benchmarked {label}: {time.perf_counter() - tic:.0f} s")
-    return read_json(path, BENCH_FORMAT, 1, f"benchmark of {label}")
+    stored = read_json(path, BENCH_FORMAT, 1, f"benchmark of {label}")
+    if any("collision_steps_per_flight" not in r for r in stored["rows"]):  # rows of an older ERA: recomputed
+        from .bench.metrics import block_row, episodes_of
+
+        stored["rows"] = [block_row(r["method"], r["block"], episodes_of(stored["episodes"], r["method"], r["block"])[1],
+                                    bank_size=r.get("bank_size"), checkpoint_episodes=r.get("refinement_episodes"),
+                                    bench=bench) for r in stored["rows"]]
+    return stored
 
 
 # -- the run -------------------------------------------------------------------------------------------
@@ -217,9 +246,9 @@ def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.Pat
     for row in cfg.rows:
         v = VARIANTS[row]
         src = _source(out, given, v, cfg, progress)
-        if source_name(v) not in seen:
-            seen.add(source_name(v))
-            specs.append((era0_label(v), "era", {"checkpoint": str(src)}))
+        if source_name(v, cfg) not in seen:
+            seen.add(source_name(v, cfg))
+            specs.append((era0_label(v, cfg), "era", {"checkpoint": str(src)}))
         runs.append((row, v, src))
     for row, v, src in runs:
         final = _refine(out, row, src, v, cfg, progress)
@@ -239,8 +268,9 @@ def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.Pat
 
 
 def compare(rows: list[dict[str, Any]], episodes: list[dict[str, Any]], cfg: AblationConfig) -> list[dict[str, Any]]:
-    """Paired comparisons on the success rate of every ERA-N with its ERA-0 (``>``) and with the VPF
-    (``>``), per block, and the share of the VPF → oracle gap it closes."""
+    """Paired comparisons of every ERA-N, per block: its success rate with its ERA-0's (``>``) and
+    the VPF's (``>``), its collision steps per flight with the VPF's (``<``), and the share of the
+    VPF → oracle success gap it closes."""
     from .bench.metrics import compare_methods
 
     by = {(r["method"], r["block"]): r for r in rows}
@@ -249,8 +279,10 @@ def compare(rows: list[dict[str, Any]], episodes: list[dict[str, Any]], cfg: Abl
         v, label = VARIANTS[row], variant_label(row, cfg)
         for block in cfg.bench.blocks:
             item: dict[str, Any] = {"row": row, "method": label, "block": block}
-            for key, other in (("vs_era0", era0_label(v)), ("vs_vpf", "vpf")):
-                c = compare_methods(episodes, block, label, other, "success_rate", ">", cfg.bench)
+            for key, other, metric, claim in (("vs_era0", era0_label(v, cfg), "success_rate", ">"),
+                                              ("vs_vpf", "vpf", "success_rate", ">"),
+                                              ("collision_steps_vs_vpf", "vpf", "collision_steps_per_flight", "<")):
+                c = compare_methods(episodes, block, label, other, metric, claim, cfg.bench)
                 item[key] = {"other": other, "a": c.a, "b": c.b, "difference": c.difference,
                              "ci95": None if c.ci95 is None else list(c.ci95), "verdict": c.verdict}
             vpf, ceiling, mine = (by.get((m, block), {}).get("success_rate") for m in ("vpf", "oracle", label))
@@ -264,7 +296,8 @@ def _rate(r: dict[str, Any], key: str) -> str:
     v, ci = r.get(key), r.get(f"{key}_ci95")
     if v is None:
         return "–"
-    return f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else f"{v:.3f}"
+    f = ".1f" if key == "collision_steps_per_flight" else ".3f"  # a count per flight, not a rate
+    return f"{v:{f}} [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else f"{v:{f}}"
 
 
 def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]], cfg: AblationConfig) -> str:
@@ -276,25 +309,28 @@ def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]
              "uses it); [lo, hi] = 95 % bootstrap interval over episodes.\n"]
     for row in cfg.rows:
         lines.append(f"- `{row}`: {VARIANTS[row].what}")
-    cols = ("success_rate", "collision_rate", "goal_reach_rate", "crash_free_rate", "deadlock_rate")
+    cols = ("success_rate", "collision_rate", "goal_reach_rate", "crash_free_rate", "deadlock_rate",
+            "collision_steps_per_flight")
     for block in b.blocks:
-        lines += [f"\n## {block}\n", "| method | success | collision | goal reach | crash-free | deadlock | bank |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [f"\n## {block}\n", "| method | success | collision | goal reach | crash-free | deadlock | "
+                  "collision steps / flight | steps | bank |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for r in rows:
             if r["block"] == block:
-                cells = [_rate(r, c) for c in cols] + [str(r.get("bank_size") or "–")]
+                cells = [_rate(r, c) for c in cols] + [f"{r['avg_steps']:.0f}", str(r.get("bank_size") or "–")]
                 lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
-    lines += ["\n## Paired comparisons (success rate, same episodes)\n",
-              "| block | method | vs its ERA-0 | vs VPF | VPF→oracle gap closed |", "| --- | --- | --- | --- | --- |"]
+    lines += ["\n## Paired comparisons (same episodes)\n",
+              "| block | method | success vs its ERA-0 | success vs VPF | collision steps / flight vs VPF | "
+              "VPF→oracle gap closed |", "| --- | --- | --- | --- | --- | --- |"]
 
-    def cell(c: dict[str, Any]) -> str:
+    def cell(c: dict[str, Any], f: str = "+.3f") -> str:
         if c["difference"] is None:
             return "–"
         ci = c["ci95"]
-        return (f"{c['difference']:+.3f}" + (f" [{ci[0]:+.3f}, {ci[1]:+.3f}]" if ci else "") + f" {c['verdict']}")
+        return (f"{c['difference']:{f}}" + (f" [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else "") + f" {c['verdict']}")
 
     for c in comparisons:
         gap = c["vpf_oracle_gap_closed"]
         lines.append(f"| {c['block']} | {c['method']} | {cell(c['vs_era0'])} | {cell(c['vs_vpf'])} | "
+                     f"{cell(c['collision_steps_vs_vpf'], '+.1f')} | "
                      + ("–" if gap is None else f"{gap:+.2f}") + " |")
     return "\n".join(lines) + "\n"

@@ -3,8 +3,9 @@
 Retrieval has FAISS's shape: ``search(z [B,D], k) -> (distances [B,k], indices [B,k])``,
 batched, nearest first, distances **squared** L2 (as ``IndexFlatL2``), ``-1`` for a missing
 neighbour. Interchangeable backends: ``exact`` (vectorised NumPy) and ``faiss-flat``
-(``IndexFlatL2``) give the same neighbours; ``hnsw``, ``ivf``, ``ivf-pq`` (re-ranked exactly) and
-``sq-fp16`` (float16 codes) trade recall for speed or memory and report ``recall@k``. Indexes
+(``IndexFlatL2``) give the same neighbours; ``hnsw``, ``ivf``, ``ivf-pq`` and ``hnsw-sq8`` (8-bit
+codes per dimension; both re-ranked exactly on the float32 latents) and ``sq-fp16`` (float16 codes)
+trade recall for speed or memory and report ``recall@k``. Indexes
 grow with the bank, entry by entry, and can be persisted beside it.
 
 Replacing an entry (a bank at capacity) costs O(1) amortised for every backend: ``exact`` scans
@@ -37,6 +38,9 @@ ONLINE_SOURCES = (SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER, SOURCE_ONLINE_ORACL
 SOURCE_NAMES = {SOURCE_EXPERT: "expert", SOURCE_ONLINE_SELF: "online-self", SOURCE_ONLINE_TEACHER: "online-teacher",
                 SOURCE_ONLINE_ORACLE: "online-oracle"}
 BACKENDS = INDEX_KINDS
+HNSW_KINDS = ("hnsw", "hnsw-sq8")
+#: Indexes over compressed codes: their top ``k · rerank_factor`` candidates are re-ranked exactly.
+RERANKED_KINDS = ("ivf-pq", "hnsw-sq8")
 INDEX_KIND, INDEX_VERSION = "bank-index", 2  # 2: the map internal id -> bank row ("rows")
 INDEX_VERSIONS = (1, 2)  # read: version 1 has no map (the identity)
 
@@ -132,8 +136,12 @@ class _Faiss:
         cfg, d = self.cfg, self.dim
         if self.kind == "faiss-flat":
             return faiss.IndexFlatL2(d)
-        if self.kind == "hnsw":
-            index = faiss.IndexHNSWFlat(d, cfg.hnsw_m)
+        if self.kind in HNSW_KINDS:
+            if self.kind == "hnsw":
+                index = faiss.IndexHNSWFlat(d, cfg.hnsw_m)
+            else:  # 8-bit codes, each dimension's range trained on the first rows (re-ranked exactly)
+                index = faiss.IndexHNSWSQ(d, faiss.ScalarQuantizer.QT_8bit, cfg.hnsw_m)
+                index.train(np.ascontiguousarray(z, dtype=np.float32))
             index.hnsw.efConstruction = cfg.hnsw_ef_construction
             index.hnsw.efSearch = cfg.hnsw_ef_search
             return index
@@ -147,6 +155,7 @@ class _Faiss:
             if d % cfg.pq_m:
                 raise InputError(f"pq_m: {cfg.pq_m} does not divide the latent dimension {d}")
             index = faiss.IndexIVFPQ(quantizer, d, nlist, cfg.pq_m, cfg.pq_bits)
+        index.cp.max_points_per_centroid = cfg.ivf_train_per_list
         index.train(z)
         index.nprobe = min(cfg.ivf_nprobe, nlist)
         self._quantizer = quantizer  # the index only borrows it
@@ -227,7 +236,7 @@ class _Faiss:
 
         if self._params is None:
             sel = faiss.IDSelectorBitmap(len(self.live), faiss.swig_ptr(self.live))
-            if self.kind == "hnsw":
+            if self.kind in HNSW_KINDS:
                 params = faiss.SearchParametersHNSW(sel=sel)
             elif self.kind in ("ivf", "ivf-pq"):
                 params = faiss.SearchParametersIVF(sel=sel, nprobe=self.index.nprobe)
@@ -240,11 +249,11 @@ class _Faiss:
     def _tune(self) -> None:
         """HNSW: efSearch scaled by ids / live ids, since tombstones still take places in the
         candidate list and would otherwise leave fewer for live entries (recall kept)."""
-        if self.kind == "hnsw" and self._params is not None:
+        if self.kind in HNSW_KINDS and self._params is not None:
             self._params[0].efSearch = -(-self.index.hnsw.efSearch * self.index.ntotal // max(self.size, 1))
 
     def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rerank = self.kind == "ivf-pq"
+        rerank = self.kind in RERANKED_KINDS
         kk = min(len(z), k * self.cfg.rerank_factor) if rerank else k
         if self.rows is None:  # no replacement since the last build: internal ids are bank rows
             d, i = self.index.search(q, kk)
@@ -279,7 +288,7 @@ class _Faiss:
         self.index = faiss.deserialize_index(np.ascontiguousarray(blob, dtype=np.uint8))
         if rows is not None and not np.array_equal(rows, np.arange(len(rows))):
             self._set_map(rows)
-        if self.kind == "hnsw":
+        if self.kind in HNSW_KINDS:
             self.index.hnsw.efSearch = self.cfg.hnsw_ef_search
         elif self.kind in ("ivf", "ivf-pq"):
             self.index.nprobe = min(self.cfg.ivf_nprobe, self.index.nlist)
@@ -365,6 +374,24 @@ class KnowledgeBank:
     def payload_bytes(self) -> int:
         """Bytes of the arrays retrieval needs: latents, actions, reliability."""
         return self.z.nbytes + self.action.nbytes + self.reliability.nbytes
+
+    def reserve(self, n: int) -> None:
+        """Room for ``n`` entries in one allocation (a bank about to take many ``add`` calls:
+        geometric growth would otherwise hold the old and the new buffers at once)."""
+        self._reserve(int(n))
+
+    def reindex(self, backend: str, index: IndexConfig | None = None) -> "KnowledgeBank":
+        """This bank behind another retrieval backend, in place: the entries stay where they are
+        and only the index is built again (``with_backend`` copies them)."""
+        if backend not in BACKENDS or backend == "auto":
+            raise InputError(f"backend: expected one of {tuple(b for b in BACKENDS if b != 'auto')}, got {backend!r}")
+        self.requested = self.backend = backend
+        self.index_config = index or self.index_config
+        self.auto_choice = self.auto_measurement = None
+        self._index = self._make_index(backend)
+        self._index.reset(self.z)
+        self.check_recall()
+        return self
 
     def _reserve(self, n: int) -> None:
         cap = len(self._buf["z"])

@@ -30,6 +30,7 @@ from .config import (
     BCConfig,
     BenchConfig,
     DatasetConfig,
+    IndexConfig,
     PPOConfig,
     PretrainConfig,
     RefineConfig,
@@ -391,6 +392,7 @@ def cmd_ablate(args: argparse.Namespace) -> int:
         refine=RefineConfig(episodes=args.episodes, save_every=args.episodes or 1, seed=args.refine_seed,
                             max_steps=args.max_steps),
         dataset=DatasetConfig(episodes=args.data_episodes),
+        given_data=None if args.given_data == "none" else args.given_data,
         bench=BenchConfig(episodes=args.bench_episodes, seed=args.seed, workers=args.workers,
                           blocks=tuple(args.blocks)))
     tic = time.perf_counter()
@@ -457,12 +459,19 @@ def cmd_scale(args: argparse.Namespace) -> int:
     from .checkpoint import load
 
     check_output(args.out, "scale", args.force)
+    bad = [k for k in args.index if k not in INDEX_KINDS or k == "auto"]
+    if bad:
+        raise InputError(f"--index: unknown {', '.join(map(repr, bad))}; expected some of "
+                         f"{', '.join(k for k in INDEX_KINDS if k != 'auto')}")
     ckpt = Path(args.checkpoint)
     siblings = sorted((p for p in ckpt.parent.glob("ep[0-9][0-9][0-9]*") if (p / "manifest.json").is_file()),
                       key=lambda p: int(p.name[2:]))
     paths = siblings if ckpt in siblings else [ckpt]
     banks = [(p.name, load(p).bank) for p in paths]
-    rows = measure_scale(banks, tuple(args.sizes), tuple(args.index), progress=not args.quiet)
+    index = IndexConfig(threads=1, hnsw_ef_search=args.hnsw_ef_search, ivf_nlist=args.ivf_nlist,
+                        ivf_nprobe=args.ivf_nprobe, ivf_train_per_list=args.ivf_train_per_list, pq_m=args.pq_m,
+                        rerank_factor=args.rerank_factor)
+    rows = measure_scale(banks, tuple(args.sizes), tuple(args.index), index, progress=not args.quiet)
     write_scale(rows, paths, args.out)
     print(format_scale(rows))
     print(f"-> {args.out}/scale.json, scale.png")
@@ -791,7 +800,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ab = _command(sub, "ablate", "every refinement lever alone and together, on the powered protocol (re-running "
                   "resumes)", cmd_ablate)
-    ab.add_argument("--checkpoint", required=True, help="the ERA-0 checkpoint (from `era pretrain` on the paper's data)")
+    ab.add_argument("--checkpoint", required=True,
+                    help="the given ERA-0 the lever rows start from (e.g. the demo's era0); data rows pretrain as it was")
     ab.add_argument("--episodes", type=_positive_int, default=100, help="refinement episodes per row")
     ab.add_argument("--bench-episodes", type=_positive_int, default=100, help="benchmark episodes per block")
     ab.add_argument("--seed", type=_non_negative_int, default=ABLATION_SEED,
@@ -801,6 +811,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="step limit per refinement episode")
     ab.add_argument("--data-episodes", type=_positive_int, default=DatasetConfig.episodes,
                     help="episodes of each covering data set")
+    ab.add_argument("--given-data", choices=("vpf", "paper", "oracle", "none"), default="vpf",
+                    help="the data the given checkpoint was built from (default: the covering VPF set, as era demo "
+                         "and era pretrain build it); that data row starts from the given checkpoint itself")
     ab.add_argument("--rows", type=_list, help=f"comma-separated rows among {', '.join(ABLATION_ROWS)} (default: all)")
     _blocks(ab, False, list(BenchConfig.blocks))
     _workers(ab)
@@ -844,6 +857,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="synthetic bank sizes grown from the last checkpoint's bank")
     sc.add_argument("--index", type=_list, default=["exact", "hnsw", "ivf"],
                     help=f"comma-separated retrieval indexes among {', '.join(k for k in INDEX_KINDS if k != 'auto')}")
+    for flag, what in (("--hnsw-ef-search", "HNSW efSearch"), ("--ivf-nlist", "IVF inverted lists (capped at size/39)"),
+                       ("--ivf-nprobe", "IVF lists probed"), ("--ivf-train-per-list", "IVF k-means samples per list"),
+                       ("--pq-m", "IVF-PQ sub-quantizers"),
+                       ("--rerank-factor", "ivf-pq / hnsw-sq8: candidates re-ranked exactly, × k")):
+        name = flag[2:].replace("-", "_")
+        sc.add_argument(flag, type=_positive_int, default=getattr(IndexConfig, name), help=f"{what}")
     _quiet(sc)
 
     w = _command(sub, "bench-world", "print the simulator's throughput in env-steps/s", cmd_bench_world)

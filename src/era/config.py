@@ -729,7 +729,7 @@ class RobustnessConfig:
         _integer(self, 0, "seed", "workers", "bootstrap_resamples")
 
 
-INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "ivf", "ivf-pq", "sq-fp16", "auto")
+INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "hnsw-sq8", "ivf", "ivf-pq", "sq-fp16", "auto")
 
 
 @dataclass(frozen=True)
@@ -747,6 +747,9 @@ class IndexConfig:
     ivf_nlist: int = 1024
     """Inverted lists (capped at size/39 for small banks)."""
     ivf_nprobe: int = 16
+    ivf_train_per_list: int = 256
+    """k-means training samples per inverted list (FAISS's default cap; fewer trains a fleet-sized
+    bank's lists in minutes instead of an hour)."""
     pq_m: int = 16
     """IVF-PQ: sub-quantizers (must divide the latent dimension) ..."""
     pq_bits: int = 8
@@ -768,7 +771,7 @@ class IndexConfig:
             raise ConfigError("recall_floor", self.recall_floor, "a recall in [0, 1]")
         _non_negative(self, "compact_tombstones")
         _integer(self, 1, "auto_threshold", "hnsw_m", "hnsw_ef_construction", "hnsw_ef_search", "ivf_nlist",
-                 "ivf_nprobe", "pq_m", "pq_bits", "rerank_factor", "threads")
+                 "ivf_nprobe", "ivf_train_per_list", "pq_m", "pq_bits", "rerank_factor", "threads")
 
 
 @dataclass(frozen=True)
@@ -817,8 +820,8 @@ class ERAConfig:
     stability_filter: bool = True
     """Reject candidates with ΔV ≥ 0 (false accepts every candidate)."""
     backend: str = "auto"
-    """Retrieval: ``exact`` (NumPy), ``faiss-flat``, ``hnsw``, ``ivf``, ``ivf-pq`` (exact re-ranking),
-    ``sq-fp16`` (float16 codes), or ``auto`` (exact below ``index.auto_threshold``, else the index
+    """Retrieval: ``exact`` (NumPy), ``faiss-flat``, ``hnsw``, ``ivf``, ``hnsw-sq8`` and ``ivf-pq`` (8-bit /
+    PQ codes, exact re-ranking), ``sq-fp16`` (float16 codes), or ``auto`` (exact below ``index.auto_threshold``, else the index
     measured fastest at recall@5 ≥ 0.99)."""
     index: IndexConfig = field(default_factory=IndexConfig)
     nominal: NominalConfig = field(default_factory=NominalConfig)
@@ -1080,6 +1083,12 @@ class AblationConfig:
     """The paper-mode refinement every variant starts from (its budget and seed); a row changes its levers."""
     dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig())
     """The covering data sets (their ``teacher`` is the row's); pretrained as the source checkpoint was."""
+    paper_dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig.paper())
+    """The ``paper`` row's data: the paper's gentle expert set, pretrained as the source checkpoint was."""
+    given_data: str | None = "vpf"
+    """The data the given checkpoint was built from (``vpf``: the default covering set, as ``era demo``
+    and ``era pretrain`` build it; ``paper``, ``oracle``, or None: none of these): a row on that data
+    starts from the given checkpoint itself."""
     bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=100, seed=ABLATION_SEED))
     """The powered protocol: at least 100 episodes per block (tests: fewer) on a seed no training uses."""
     references: tuple[str, ...] = ("vpf", "oracle")
@@ -1090,6 +1099,8 @@ class AblationConfig:
             raise ConfigError("rows", self.rows, f"a non-empty tuple among {', '.join(ABLATION_ROWS)}")
         if len(set(self.rows)) != len(self.rows):
             raise ConfigError("rows", self.rows, "distinct rows")
+        if self.given_data not in (None, "paper", "vpf", "oracle"):
+            raise ConfigError("given_data", self.given_data, "paper, vpf, oracle or None")
         if not isinstance(self.references, tuple) or "vpf" not in self.references:
             raise ConfigError("references", self.references, "a tuple of method names holding 'vpf'")
         for name, seed in (("refine.seed", self.refine.seed), ("dataset.seed", self.dataset.seed)):

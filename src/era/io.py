@@ -86,7 +86,7 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     return write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
-def read_json(path: str | os.PathLike, fmt: str, version: int, what: str) -> dict[str, Any]:
+def read_json(path: str | os.PathLike, fmt: str, version: int | tuple[int, ...], what: str) -> dict[str, Any]:
     """A JSON artefact written by :func:`write_json`, refusing another format or version, and
     any file whose content no longer matches its hash (truncated, edited, bit-flipped)."""
     path = Path(path)

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from ..bank import SOURCE_EXPERT, KnowledgeBank, retrieval_weights
-from ..config import IndexConfig
+from ..config import IndexConfig, replace
 from ..io import save_figure
 
 QUERIES, K = 256, 5
-FORMAT, VERSION = "era-scale", 1
+FORMAT, VERSION = "era-scale", 2  # 2: index_mb, p99, the index settings per row
 
 
 def queries_from(bank: KnowledgeBank, n: int = QUERIES, seed: int = 0) -> np.ndarray:
@@ -62,12 +62,14 @@ def memory_scan_ms(bank: KnowledgeBank, q: np.ndarray, repeats: int = 30) -> flo
 
 
 def grow_bank(bank: KnowledgeBank, size: int, seed: int = 0) -> KnowledgeBank:
-    """A synthetic bank of ``size`` entries: the real entries plus jittered copies of them."""
+    """A synthetic bank of ``size`` entries: the real entries plus jittered copies of them (allocated
+    once, so that a 10M-entry bank never holds two copies of its buffers)."""
     rng = np.random.default_rng(seed)
     n = len(bank)
     d_nn, _ = bank.search(bank.z[rng.choice(n, min(500, n), replace=False)], 2)
     jitter = 0.1 * float(np.sqrt(np.median(d_nn[:, 1]) / bank.dim))
     out = KnowledgeBank(bank.dim, "exact")
+    out.reserve(max(size, n))
     out.add(bank.z, bank.action, bank.z_next, bank.source, bank.episode, bank.step, bank.reliability)
     extra = size - n
     chunk = 200_000
@@ -75,34 +77,51 @@ def grow_bank(bank: KnowledgeBank, size: int, seed: int = 0) -> KnowledgeBank:
         m = min(chunk, extra)
         src = rng.integers(0, n, m)
         z = bank.z[src] + rng.normal(0.0, jitter, (m, bank.dim)).astype(np.float32)
-        out.add(z, bank.action[src], bank.z_next[src], SOURCE_EXPERT, -1, -1, bank.reliability[src])
+        out.add(z, bank.action[src], z, SOURCE_EXPERT, -1, -1, bank.reliability[src])  # z_next unused here
         extra -= m
     return out
 
 
 def scale_row(label: str, bank: KnowledgeBank, backends: tuple[str, ...], index: IndexConfig,
-              q: np.ndarray) -> list[dict[str, Any]]:
+              q: np.ndarray, build_threads: int | None = None) -> list[dict[str, Any]]:
+    """One row per backend for ``bank``: each index built in place on its entries (on
+    ``build_threads`` FAISS threads, default every core), then searched on ``index.threads``;
+    ``index_mb`` is the resident memory the build added (the index's own footprint)."""
+    import faiss
+
+    from ..soak import resident_mb
+
     rows = []
     scan = memory_scan_ms(bank, q)
+    own = (bank.backend, bank.index_config)
     for backend in backends:
+        bank.reindex("exact")  # drop the previous index first, so its memory is not counted
+        before = resident_mb()
         tic = time.perf_counter()
-        b = bank if backend == bank.backend else bank.with_backend(backend, index)
+        bank.reindex(backend, replace(index, threads=build_threads or os.cpu_count() or 1))
         build = time.perf_counter() - tic
-        t = time_retrieval(b, q)
+        index_mb = max(0.0, resident_mb() - before)
+        faiss.omp_set_num_threads(index.threads)
+        t = time_retrieval(bank, q)
         rows.append({"label": label, "bank_size": len(bank), "payload_mb": bank.payload_bytes / 1e6,
-                     "backend": backend, "build_s": build, **t,
-                     "recall_at_5": b.recall(q, K) if backend not in ("exact", "faiss-flat") else 1.0,
-                     "memory_scan_ms": scan})
+                     "backend": backend, "build_s": build, "index_mb": index_mb, **t,
+                     "recall_at_5": bank.recall(q, K) if backend not in ("exact", "faiss-flat") else 1.0,
+                     "memory_scan_ms": scan,
+                     "load_average": os.getloadavg()[0],
+                     "index": {k: getattr(index, k) for k in ("hnsw_m", "hnsw_ef_search", "ivf_nlist", "ivf_nprobe",
+                                                              "ivf_train_per_list", "pq_m", "pq_bits", "rerank_factor")}})
+    bank.reindex(*own)
     return rows
 
 
 def measure_scale(checkpoints: list[tuple[str, KnowledgeBank]], sizes: tuple[int, ...],
                   backends: tuple[str, ...] = ("exact", "hnsw", "ivf"), index: IndexConfig | None = None,
                   progress: bool = True) -> list[dict[str, Any]]:
-    """Rows for every checkpoint bank and every synthetic size (one BLAS / FAISS thread)."""
+    """Rows for every checkpoint bank and every synthetic size (searches on one BLAS / FAISS
+    thread; index builds on every core)."""
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(1):
+    with threadpool_limits(1, user_api="blas"):
         return _measure_scale(checkpoints, sizes, backends, index, progress)
 
 
@@ -122,6 +141,7 @@ def _measure_scale(checkpoints, sizes, backends, index, progress) -> list[dict[s
             break
         grown = grow_bank(base, size)
         rows += scale_row(f"synthetic {size:,}", grown, backends, index, queries_from(grown))
+        del grown  # before the next size is allocated
         bar.update()
     bar.close()
     return rows
@@ -142,17 +162,19 @@ def write_scale(rows: list[dict[str, Any]], checkpoints: list[Path], out: str | 
 def read_scale(path: str | os.PathLike) -> dict[str, Any]:
     from ..io import read_json
 
-    return read_json(path, FORMAT, VERSION, "scalability report")
+    return read_json(path, FORMAT, (1, VERSION), "scalability report")
 
 
 def format_scale(rows: list[dict[str, Any]]) -> str:
-    head = f"{'bank':<20}{'size':>10}{'payload MB':>12}{'backend':>10}{'build s':>9}{'mean ms':>9}{'p50 ms':>9}" \
-           f"{'p95 ms':>9}{'recall@5':>10}{'scan ms':>9}"
+    head = f"{'bank':<20}{'size':>11}{'payload MB':>12}{'backend':>10}{'build s':>9}{'index MB':>10}{'mean ms':>9}" \
+           f"{'p50 ms':>9}{'p99 ms':>9}{'recall@5':>10}{'scan ms':>9}"
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['label']:<20}{r['bank_size']:>10,}{r['payload_mb']:>12.2f}{r['backend']:>10}{r['build_s']:>9.2f}"
-                     f"{r['mean_ms']:>9.3f}{r['p50_ms']:>9.3f}{r['p95_ms']:>9.3f}{r['recall_at_5']:>10.3f}"
-                     f"{r['memory_scan_ms']:>9.3f}")
+        index_mb = r.get("index_mb")  # absent from version-1 reports
+        lines.append(f"{r['label']:<20}{r['bank_size']:>11,}{r['payload_mb']:>12.2f}{r['backend']:>10}{r['build_s']:>9.2f}"
+                     + (f"{index_mb:>10.1f}" if index_mb is not None else f"{'-':>10}")
+                     + f"{r['mean_ms']:>9.3f}{r['p50_ms']:>9.3f}{r.get('p99_ms', float('nan')):>9.3f}"
+                     f"{r['recall_at_5']:>10.3f}{r['memory_scan_ms']:>9.3f}")
     return "\n".join(lines)
 
 

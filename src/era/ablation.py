@@ -155,20 +155,39 @@ def _data(out: Path, source: str, cfg: AblationConfig, progress: bool) -> Path:
 
 
 def _source(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: bool) -> Path:
-    """The variant's ERA-0 checkpoint (built once per source)."""
-    from . import checkpoint as ckpt_io
+    """The variant's ERA-0 checkpoint (built once per source). A source pretrained on generated data
+    is built in a fresh interpreter: PyTorch first used in a process that has already forked worker
+    pools and run FAISS's OpenMP (``era reproduce`` reaches the ablation that way) can crash."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
     path = out / "models" / source_name(v, cfg)
     if (path / "manifest.json").is_file():
         return path
     tic = time.perf_counter()
+    data = None
+    if source_data(v, cfg) != "given":
+        data = _data(out, v.data, cfg, progress)
+        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+            size = pool.submit(_build_source, path, given, data, v, cfg, progress).result()
+    else:
+        size = _build_source(path, given, data, v, cfg, progress)
+    _log(f"ERA-0 {source_name(v, cfg)}: bank {size} in {time.perf_counter() - tic:.0f} s")
+    return path
+
+
+def _build_source(path: Path, given: Path, data: Path | None, v: Variant, cfg: AblationConfig,
+                  progress: bool) -> int:
+    """Write the variant's ERA-0 to ``path``: the given checkpoint, or one pretrained exactly as it was
+    on ``data``, with the variant's ERA settings; returns its bank size."""
+    from . import checkpoint as ckpt_io
+
     ckpt = ckpt_io.load(given)
-    if source_data(v, cfg) != "given":  # pretrained exactly as the given checkpoint was, on the generated data
+    if data is not None:
         from . import dataset
         from .pretrain import build_checkpoint
 
-        ds = dataset.load(_data(out, v.data, cfg, progress))
-        ckpt, _ = build_checkpoint(ds, ckpt.pretrain, progress=progress)
+        ckpt, _ = build_checkpoint(dataset.load(data), ckpt.pretrain, progress=progress)
     ckpt.era = replace(ckpt.era, **{**PAPER_ERA, **v.era})
     if ckpt.era.confidence_fallback and ckpt.calibration is None:  # a checkpoint from before the calibration
         from .confidence import calibrate
@@ -176,8 +195,7 @@ def _source(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: b
         ckpt.calibration = calibrate(ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era, ckpt.pretrain.seed)
     ckpt.meta = {**ckpt.meta, "ablation_source": source_name(v, cfg)}
     ckpt_io.save(ckpt, path)
-    _log(f"ERA-0 {source_name(v, cfg)}: bank {len(ckpt.bank)} in {time.perf_counter() - tic:.0f} s")
-    return path
+    return len(ckpt.bank)
 
 
 def _refine(out: Path, row: str, source: Path, v: Variant, cfg: AblationConfig, progress: bool) -> Path:

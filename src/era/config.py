@@ -1292,9 +1292,16 @@ class ReproduceConfig:
     scale_backends: tuple[str, ...] = ("exact", "hnsw", "ivf")
     robustness: RobustnessConfig | None = None
     """The robustness experiment (fork blocks, imperfect perception, quadrotor dynamics; None: skipped)."""
+    ablation: AblationConfig | None = None
+    """The refinement ablation of issue #15 (``era ablate``) from this run's ERA-0, which is the
+    ``paper`` row's source (``given_data = "paper"``, ``paper_dataset`` = ``dataset``; None: skipped)."""
 
     def __post_init__(self) -> None:
         _integer(self, 1, "ablation_episodes", "validation_max_steps", "latency_iterations")
+        if self.ablation is not None and (self.ablation.given_data != "paper"
+                                          or self.ablation.paper_dataset != self.dataset):
+            raise ConfigError("ablation", self.ablation.given_data,
+                              "an ablation whose given data is this run's: given_data 'paper', paper_dataset = dataset")
         _integer(self, 0, "latency_warmup")
         r = self.refine
         if self.ablation_episodes > r.episodes or self.ablation_episodes % r.save_every:
@@ -1325,8 +1332,9 @@ POWERED_EPISODES, POWERED_SEED = 100, 1_000_003
 def reproduce_profile(name: str) -> ReproduceConfig:
     """The named ``era reproduce`` profile: ``full``, ``quick`` or ``tiny``."""
     if name == "full":
-        return ReproduceConfig(powered=BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED),
-                               robustness=RobustnessConfig())
+        powered = BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED)
+        return ReproduceConfig(powered=powered, robustness=RobustnessConfig(),
+                               ablation=AblationConfig(given_data="paper", bench=powered))
     if name == "quick":  # the paper's data and pretraining; shorter refinement, fewer and shorter runs
         return ReproduceConfig(
             profile="quick", refine=RefineConfig(episodes=100, save_every=50), ablation_episodes=50,
@@ -1343,7 +1351,13 @@ def reproduce_profile(name: str) -> ReproduceConfig:
             bench=BenchConfig(episodes=1, max_steps=60), powered=BenchConfig(episodes=2, max_steps=60, seed=POWERED_SEED),
             validation_max_steps=60,
             latency_batches=(1, 4), latency_iterations=5, latency_warmup=1, latency_precisions=("float32",),
-            scale_sizes=(3000,), scale_backends=("exact", "hnsw"))
+            scale_sizes=(3000,), scale_backends=("exact", "hnsw"),
+            ablation=AblationConfig(rows=("paper", "data-oracle"), given_data="paper",
+                                    refine=RefineConfig(episodes=1, save_every=1, max_steps=40),
+                                    dataset=DatasetConfig(episodes=2, max_steps=40, mix_expert_share=0.5),
+                                    paper_dataset=DatasetConfig.paper(episodes=4, seed=2),
+                                    bench=BenchConfig(episodes=1, max_steps=40, seed=POWERED_SEED,
+                                                      bootstrap_resamples=200)))
     raise ConfigError("profile", name, "one of full, quick, tiny")
 
 
@@ -1365,13 +1379,21 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
         if key not in known:
             raise ConfigError(f"{cls.__name__}.{key}", value, f"one of the fields {', '.join(known)}")
         default = getattr(cls(), key) if _has_all_defaults(cls) else None
-        if hasattr(default, "__dataclass_fields__"):
-            kwargs[key] = from_dict(type(default), value)
+        optional = _optional_config(known[key]) if default is None and isinstance(value, dict) else None
+        if hasattr(default, "__dataclass_fields__") or optional is not None:
+            kwargs[key] = from_dict(optional or type(default), value)
         elif isinstance(value, list):
             kwargs[key] = tuple(value)
         else:
             kwargs[key] = value
     return cls(**kwargs)
+
+
+def _optional_config(f: Any) -> type | None:
+    """The config class of a field annotated ``SomeConfig | None`` (None for any other field)."""
+    names = [t.strip() for t in str(f.type).split("|")]
+    cls = globals().get(names[0]) if len(names) == 2 and names[1] == "None" else None
+    return cls if hasattr(cls, "__dataclass_fields__") else None
 
 
 def _has_all_defaults(cls: type) -> bool:

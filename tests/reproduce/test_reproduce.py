@@ -34,13 +34,13 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     # the re-run performs only what is left
     monkeypatch.undo()
     result = reproduce(cfg, out, progress=False)
-    assert result.ran == ["table4", "table5", "robustness"]
+    assert result.ran == ["table4", "table5", "robustness", "ablation"]
     assert set(result.skipped) >= set(TRAINING) | {"table2", "powered", "fig3", "fig4", "figures"}
 
     # every table and figure the report names exists, in both renderings
     md, html = (out / "report.md").read_text(), (out / "report.html").read_text()
     for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
-                    "Table V", "Findings", "Wall time", "powered"):
+                    "Table V", "Findings", "Wall time", "powered", "refinement ablation", "collision steps / flight vs VPF"):
         assert heading in md and heading in html
     spans = StageStore.open(out, cfg).timings()
     assert set(spans) == set(TRAINING) | set(EXPERIMENTS) and all(end >= start for start, end in spans.values())
@@ -57,6 +57,10 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     assert "judged on the powered table" in md and "success_rate_ci95" in powered[0]
     assert {r["block"] for r in rows} == {"medium", "extreme"}
     assert "0.5323" in md  # the paper's ERA-100 medium success stands beside ours
+    ablation = json.loads((out / "experiments" / "ablation" / "results.json").read_text())["rows"]
+    assert {r["method"] for r in ablation} == {"vpf", "oracle", "era-0[given]", "era-0[oracle]", "paper@ep1",
+                                               "data-oracle@ep1"}
+    assert "data-oracle@ep1" in md and "data-oracle@ep1" in html
 
     # a third run has nothing to do
     again = reproduce(cfg, out, progress=False)
@@ -95,3 +99,18 @@ def test_unknown_experiments_are_refused_before_anything_runs(tmp_path):
         reproduce(reproduce_profile("tiny"), tmp_path / "x", only=("bogus",), progress=False)
     assert not (tmp_path / "x").exists()
     assert set(EXPERIMENTS) == set(experiments.EXPERIMENT_FUNCS)
+
+
+def test_every_profile_round_trips_and_its_ablation_starts_from_its_own_data():
+    from dataclasses import replace
+
+    from era.config import REPRODUCE_PROFILES, DatasetConfig, ReproduceConfig, from_dict, to_dict
+    from era.errors import ConfigError
+
+    for name in REPRODUCE_PROFILES:
+        cfg = reproduce_profile(name)
+        assert from_dict(ReproduceConfig, to_dict(cfg)) == cfg  # optional nested configs (powered, ablation) too
+    full = reproduce_profile("full")
+    assert full.ablation.given_data == "paper" and full.ablation.bench == full.powered
+    with pytest.raises(ConfigError, match="ablation"):
+        replace(full, ablation=replace(full.ablation, paper_dataset=DatasetConfig.paper(episodes=7)))

@@ -224,8 +224,21 @@ def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, A
     return {"rows": len(data["rows"])}
 
 
+def ablation(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
+    """The refinement ablation of issue #15, as ``era ablate``, from this run's ERA-0 (the paper row's)."""
+    from dataclasses import replace
+
+    from ..ablation import ablate
+
+    if cfg.ablation is None:
+        return {"skipped": f"profile {cfg.profile} has no ablation experiment"}
+    ab = replace(cfg.ablation, bench=replace(cfg.ablation.bench, workers=cfg.bench.workers))
+    result = ablate(lay.era0, ab, lay.experiments / "ablation", progress=progress)
+    return {"rows": len(result.rows), "comparisons": len(result.comparisons)}
+
+
 EXPERIMENT_FUNCS: dict[str, Callable[[Layout, ReproduceConfig, bool], dict[str, Any]]] = {
     "table2": table2, "powered": table2_powered, "fig3": fig3, "fig4": fig4, "figures": figures, "table4": table4,
     "table5": table5,
-    "robustness": robustness,
+    "robustness": robustness, "ablation": ablation,
 }

@@ -5,7 +5,8 @@ main run with checkpoints every ``save_every`` episodes, our improved refinement
 beside it for ``ablation_episodes`` episodes (rows ``era+@epN``), the "w/o R_phys" run and the
 subset runs) → baselines (BC 100/50/25 %, PPO; the MPC solver is built once) → experiments (Table II /
 III, Fig. 3 validation, Fig. 4 bank scaling, Figs. 5–8 episode figures, Table IV latency,
-Table V / Fig. 9 scalability) → ``report.md`` / ``report.html``.
+Table V / Fig. 9 scalability, the robustness blocks, the refinement ablation of issue #15) →
+``report.md`` / ``report.html``.
 
 Episodes and training runs are tasks handed to :func:`era.parallel.parallel_map`, so the same
 run goes to a local process pool or, inside :func:`era.parallel.use_backend`, to Ray.
@@ -26,7 +27,7 @@ from ..parallel import current_backend, parallel_map, use_backend
 from .stages import StageStore
 
 #: Experiments, in the order they run; each is reachable alone with ``--only``.
-EXPERIMENTS = ("table2", "powered", "fig3", "fig4", "figures", "table4", "table5", "robustness")
+EXPERIMENTS = ("table2", "powered", "fig3", "fig4", "figures", "table4", "table5", "robustness", "ablation")
 #: Experiments that read another's results.
 AFTER = {"fig4": ("table2",), "figures": ("table2",)}
 #: What each experiment needs trained first.
@@ -39,6 +40,7 @@ NEEDS = {
     "table4": ("main",),
     "table5": ("main",),
     "robustness": ("main", "ablations", "baselines"),
+    "ablation": (),  # ERA-0 only: era ablate refines and benchmarks its own rows
 }
 
 

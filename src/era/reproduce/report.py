@@ -207,6 +207,46 @@ def _robustness_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
     return out
 
 
+def _ablation_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
+    """The refinement ablation (issue #15): every row with its intervals, then the paired verdicts."""
+    from ..ablation import VARIANTS
+    from ..bench.report import read_results
+
+    folder = lay.experiments / "ablation"
+    if cfg.ablation is None or not (folder / "comparisons.json").exists():
+        return [("p", f"Not run in profile {cfg.profile} (`era reproduce --profile full` runs it; `era ablate` "
+                      "runs it alone).")]
+    ab, rows = cfg.ablation, read_results(folder / "results.json")["rows"]
+    comparisons = read_json(folder / "comparisons.json", "era-ablation-comparisons", 1, "ablation comparisons")
+    out: list[Block] = [
+        ("p", f"Each row refined for {ab.refine.episodes} episodes from an ERA-0 (`era-0[given]`: this run's, on "
+              f"the paper's data; the others pretrained as it was on the covering data sets) and benchmarked on "
+              f"{ab.bench.episodes} episodes per block (seed {ab.bench.seed}, which no training stage uses) beside "
+              "the VPF teacher and the oracle; 95 % bootstrap intervals over episodes."),
+        ("ul", [f"`{row}`: {VARIANTS[row].what}" for row in ab.rows])]
+    for block in ab.bench.blocks:
+        body = [[r["method"], _ci(r, "success_rate"), _ci(r, "collision_rate"), _f(r.get("goal_reach_rate"), 2),
+                 _f(r.get("crash_free_rate"), 2), _f(r.get("collision_steps_per_flight"), 1), _f(r.get("avg_steps"), 0),
+                 "–" if not r.get("bank_size") else f"{r['bank_size']:,}"] for r in rows if r["block"] == block]
+        out += [("h3", f"Ablation, {block}"),
+                ("table", ["Method", "success", "collision", "goal reach", "crash-free", "collision steps / flight",
+                           "steps", "bank"], body)]
+
+    def verdict(c: dict[str, Any]) -> str:
+        if c["difference"] is None:
+            return "–"
+        return f"{c['difference']:+.3f}{_interval_text(c['ci95'])} {c['verdict']}"
+
+    body = [[c["block"], c["method"], verdict(c["vs_era0"]), verdict(c["vs_vpf"]),
+             verdict(c["collision_steps_vs_vpf"]),
+             "–" if c["vpf_oracle_gap_closed"] is None else f"{c['vpf_oracle_gap_closed']:+.2f}"]
+            for c in comparisons["comparisons"]]
+    out += [("h3", "Ablation: paired comparisons (same episodes)"),
+            ("table", ["Block", "Row", "success vs its ERA-0", "success vs VPF", "collision steps / flight vs VPF",
+                       "VPF→oracle gap closed"], body)]
+    return out
+
+
 def _interval_text(ci: Any) -> str:
     return "" if not ci else f" [{ci[0]:.2f}, {ci[1]:.2f}]"
 
@@ -291,6 +331,7 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
         ("h2", "Table IV: latency breakdown"), *_latency_blocks(lay),
         ("h2", "Table V and Fig. 9: knowledge-bank scalability"), *_scale_blocks(lay, cfg),
         ("h2", "Beyond the paper: its limitations as benchmark blocks"), *_robustness_blocks(lay, cfg),
+        ("h2", "Beyond the paper: the refinement ablation (issue #15)"), *_ablation_blocks(lay, cfg),
         ("h2", "Wall time"), *_wall_blocks(spans, cfg),
     ]
     return blocks

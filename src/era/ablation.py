@@ -318,6 +318,41 @@ def _rate(r: dict[str, Any], key: str) -> str:
     return f"{v:{f}} [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else f"{v:{f}}"
 
 
+#: ``ablation_table``'s columns: header, then the row key each cell shows (with its interval).
+ROW_COLUMNS = (("success", "success_rate"), ("collision", "collision_rate"), ("goal reach", "goal_reach_rate"),
+               ("crash-free", "crash_free_rate"), ("deadlock", "deadlock_rate"),
+               ("collision steps / flight", "collision_steps_per_flight"))
+COMPARISON_HEADER = ["block", "method", "success vs its ERA-0", "success vs VPF", "collision steps / flight vs VPF",
+                     "VPF→oracle gap closed"]
+
+
+def ablation_table(rows: list[dict[str, Any]], block: str) -> tuple[list[str], list[list[str]]]:
+    """One block's rows as (header, body) cells: every rate with its interval, steps, bank size
+    (``ablation.md`` and the reproduction report render the same cells)."""
+    head = ["method", *(h for h, _ in ROW_COLUMNS), "steps", "bank"]
+    body = [[r["method"], *(_rate(r, key) for _, key in ROW_COLUMNS), f"{r['avg_steps']:.0f}",
+             str(r.get("bank_size") or "–")] for r in rows if r["block"] == block]
+    return head, body
+
+
+def comparison_table(comparisons: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+    """The paired comparisons as (header, body) cells."""
+    def cell(c: dict[str, Any], f: str = "+.3f") -> str:
+        if c["difference"] is None:
+            return "–"
+        ci = c["ci95"]
+        return (f"{c['difference']:{f}}" + (f" [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else "") + f" {c['verdict']}")
+
+    body = [[c["block"], c["method"], cell(c["vs_era0"]), cell(c["vs_vpf"]), cell(c["collision_steps_vs_vpf"], "+.1f"),
+             "–" if c["vpf_oracle_gap_closed"] is None else f"{c['vpf_oracle_gap_closed']:+.2f}"] for c in comparisons]
+    return COMPARISON_HEADER, body
+
+
+def _markdown(head: list[str], body: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |",
+            *("| " + " | ".join(row) + " |" for row in body)]
+
+
 def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]], cfg: AblationConfig) -> str:
     """``ablation.md``: the rows with their intervals, then the paired comparisons."""
     b = cfg.bench
@@ -327,28 +362,7 @@ def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]
              "uses it); [lo, hi] = 95 % bootstrap interval over episodes.\n"]
     for row in cfg.rows:
         lines.append(f"- `{row}`: {VARIANTS[row].what}")
-    cols = ("success_rate", "collision_rate", "goal_reach_rate", "crash_free_rate", "deadlock_rate",
-            "collision_steps_per_flight")
     for block in b.blocks:
-        lines += [f"\n## {block}\n", "| method | success | collision | goal reach | crash-free | deadlock | "
-                  "collision steps / flight | steps | bank |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for r in rows:
-            if r["block"] == block:
-                cells = [_rate(r, c) for c in cols] + [f"{r['avg_steps']:.0f}", str(r.get("bank_size") or "–")]
-                lines.append(f"| {r['method']} | " + " | ".join(cells) + " |")
-    lines += ["\n## Paired comparisons (same episodes)\n",
-              "| block | method | success vs its ERA-0 | success vs VPF | collision steps / flight vs VPF | "
-              "VPF→oracle gap closed |", "| --- | --- | --- | --- | --- | --- |"]
-
-    def cell(c: dict[str, Any], f: str = "+.3f") -> str:
-        if c["difference"] is None:
-            return "–"
-        ci = c["ci95"]
-        return (f"{c['difference']:{f}}" + (f" [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else "") + f" {c['verdict']}")
-
-    for c in comparisons:
-        gap = c["vpf_oracle_gap_closed"]
-        lines.append(f"| {c['block']} | {c['method']} | {cell(c['vs_era0'])} | {cell(c['vs_vpf'])} | "
-                     f"{cell(c['collision_steps_vs_vpf'], '+.1f')} | "
-                     + ("–" if gap is None else f"{gap:+.2f}") + " |")
+        lines += [f"\n## {block}\n", *_markdown(*ablation_table(rows, block))]
+    lines += ["\n## Paired comparisons (same episodes)\n", *_markdown(*comparison_table(comparisons))]
     return "\n".join(lines) + "\n"

@@ -208,8 +208,9 @@ def _robustness_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
 
 
 def _ablation_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
-    """The refinement ablation (issue #15): every row with its intervals, then the paired verdicts."""
-    from ..ablation import VARIANTS
+    """The refinement ablation (issue #15): every row with its intervals, then the paired verdicts
+    (the cells of ``ablation.md``)."""
+    from ..ablation import VARIANTS, ablation_table, comparison_table
     from ..bench.report import read_results
 
     folder = lay.experiments / "ablation"
@@ -225,25 +226,9 @@ def _ablation_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
               "the VPF teacher and the oracle; 95 % bootstrap intervals over episodes."),
         ("ul", [f"`{row}`: {VARIANTS[row].what}" for row in ab.rows])]
     for block in ab.bench.blocks:
-        body = [[r["method"], _ci(r, "success_rate"), _ci(r, "collision_rate"), _f(r.get("goal_reach_rate"), 2),
-                 _f(r.get("crash_free_rate"), 2), _f(r.get("collision_steps_per_flight"), 1), _f(r.get("avg_steps"), 0),
-                 "–" if not r.get("bank_size") else f"{r['bank_size']:,}"] for r in rows if r["block"] == block]
-        out += [("h3", f"Ablation, {block}"),
-                ("table", ["Method", "success", "collision", "goal reach", "crash-free", "collision steps / flight",
-                           "steps", "bank"], body)]
-
-    def verdict(c: dict[str, Any]) -> str:
-        if c["difference"] is None:
-            return "–"
-        return f"{c['difference']:+.3f}{_interval_text(c['ci95'])} {c['verdict']}"
-
-    body = [[c["block"], c["method"], verdict(c["vs_era0"]), verdict(c["vs_vpf"]),
-             verdict(c["collision_steps_vs_vpf"]),
-             "–" if c["vpf_oracle_gap_closed"] is None else f"{c['vpf_oracle_gap_closed']:+.2f}"]
-            for c in comparisons["comparisons"]]
+        out += [("h3", f"Ablation, {block}"), ("table", *ablation_table(rows, block))]
     out += [("h3", "Ablation: paired comparisons (same episodes)"),
-            ("table", ["Block", "Row", "success vs its ERA-0", "success vs VPF", "collision steps / flight vs VPF",
-                       "VPF→oracle gap closed"], body)]
+            ("table", *comparison_table(comparisons["comparisons"]))]
     return out
 
 

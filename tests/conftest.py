@@ -23,8 +23,8 @@ def private_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_dataset():
     """Four expert episodes of the paper's set: enough to train and hold out."""
-    from era import dataset
-    from era.config import DatasetConfig
+    from era.train import dataset
+    from era.train.config import DatasetConfig
 
     return dataset.generate(DatasetConfig.paper(episodes=4, seed=2), workers=1, progress=False)
 
@@ -37,9 +37,9 @@ TINY_PPO = dict(timesteps=512, n_envs=2, n_steps=128, batch_size=64, n_epochs=2,
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tiny_dataset, tmp_path_factory):
     """A small ERA checkpoint directory (latent dim 16) and its in-memory twin."""
-    from era import checkpoint
-    from era.config import PretrainConfig
-    from era.pretrain import build_checkpoint
+    from era.artifacts import checkpoint
+    from era.train.config import PretrainConfig
+    from era.train.pretrain import build_checkpoint
 
     ckpt, result = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)
     path = tmp_path_factory.mktemp("ckpt") / "era0"
@@ -50,8 +50,8 @@ def tiny_checkpoint(tiny_dataset, tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_models(tiny_dataset, tmp_path_factory):
     """Tiny trained BC and PPO model directories, by method name."""
-    from era.config import BCConfig, PPOConfig
     from era.train.bc import save_bc, train_bc
+    from era.train.config import BCConfig, PPOConfig
     from era.train.ppo import train_ppo
 
     root = tmp_path_factory.mktemp("models")

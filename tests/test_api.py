@@ -42,9 +42,9 @@ def test_import_era_is_light_and_registers_the_env():
 
 def test_load_gives_the_failsafe_wrapped_era_controller(tiny_checkpoint):
     import era
-    from era.controllers import Failsafe
+    from era.controllers.era import ERAController
+    from era.controllers.failsafe import Failsafe
     from era.errors import DataFormatError, InputError
-    from era.policy import ERAController
 
     c = era.load(tiny_checkpoint[0])
     assert isinstance(c, Failsafe) and isinstance(c.controller, ERAController) and c.name == "era"
@@ -61,7 +61,8 @@ def test_act_takes_the_env_dict_and_an_observation_alike(name, tiny_checkpoint):
     import gymnasium as gym
 
     import era
-    from era.controllers import Failsafe, make_controller
+    from era.controllers.failsafe import Failsafe
+    from era.controllers.registry import make_controller
 
     env = gym.make("era/UAVAvoid-v0", spawner="extreme")
     obs, _ = env.reset(seed=1)

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from era import dataset
-from era.cli import main
+from era.cli.main import main
+from era.train import dataset
 
 TIMING = {"reaction_time_ms", "wall_s", "decision_ms_p50", "decision_ms_p99", "elapsed_s", "rss_mb", "log_mb", "load_1min"}
 

@@ -2,9 +2,9 @@
 
 import pytest
 
-from era.bench.protocol import MethodSpec, run_methods
-from era.config import BenchConfig
 from era.errors import InputError
+from era.eval.config import BenchConfig
+from era.eval.protocol import MethodSpec, run_methods
 from era.parallel import current_backend, parallel_map, use_backend
 
 TIMING = {"reaction_time_ms"}

@@ -12,15 +12,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from era.bank import KnowledgeBank
-from era.config import EVENT_DIM, MAX_MAGNITUDE
-from era.controllers import CONTROLLERS, make_controller
-from era.dynamics import LatentDynamics, clamp_spectrum, stability_mask
-from era.encoder import encode
+from era.codes import EVENT_DIM, MAX_MAGNITUDE
+from era.controllers.era import ERAController
+from era.controllers.registry import CONTROLLERS, make_controller
 from era.errors import InputError
-from era.events import REL_POS, make_observation
-from era.policy import ERAController, decide
-from era.selection import fuse
+from era.retrieval.bank import KnowledgeBank
+from era.retrieval.decide import decide
+from era.retrieval.dynamics import LatentDynamics, clamp_spectrum, stability_mask
+from era.retrieval.encoder import encode
+from era.retrieval.selection import fuse
+from era.world.events import REL_POS, make_observation
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SCALES = (0.0, 1e-9, 1e-3, 1.0, 30.0, 1e3, MAX_MAGNITUDE)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from era.config import WorldConfig
-from era.events import observe
+from era.world.config import WorldConfig
+from era.world.events import observe
 from era.world.sim import FixedIntruders, World
-from era.world.spawners import CurriculumSpawner
+from era.world.spawners.curriculum import CurriculumSpawner
 
 
 def fixed(*intruders: tuple[list[float], list[float], int]) -> FixedIntruders:

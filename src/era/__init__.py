@@ -22,15 +22,15 @@ _register()
 
 def load(checkpoint, method: str = "era", failsafe: bool = True, backend=None, failsafe_config=None):
     """The deployed controller of an ERA checkpoint (see :func:`era.api.load`)."""
-    from .api import load as _load
+    from era.api import load as _load
 
     return _load(checkpoint, method, failsafe, backend, failsafe_config)
 
 
 def as_observation(obs):
-    """An :class:`era.events.Observation` from the environment's observation dict (see
-    :func:`era.events.as_observation`)."""
-    from .events import as_observation as _as
+    """An :class:`era.world.events.Observation` from the environment's observation dict (see
+    :func:`era.world.events.as_observation`)."""
+    from era.world.events import as_observation as _as
 
     return _as(obs)
 

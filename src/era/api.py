@@ -7,7 +7,7 @@ NumPy and Gymnasium only; torch and FAISS are never imported by it. ::
     import era
 
     env = gym.make("era/UAVAvoid-v0", spawner="medium")
-    controller = era.load("runs/demo/era0")       # ERA inside era.controllers.Failsafe
+    controller = era.load("runs/demo/era0")       # ERA inside era.controllers.failsafe.Failsafe
     obs, info = env.reset(seed=0)
     done = False
     while not done:                                # act() takes the env's observation dict
@@ -29,20 +29,20 @@ def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = Tr
     Args:
         checkpoint: a checkpoint directory (``era pretrain`` / ``era refine`` output).
         method: ``era``, or an ablation: ``era-nocws``, ``era-nofilter``.
-        failsafe: wrap it in :class:`era.controllers.Failsafe` (bad input gives a safe
+        failsafe: wrap it in :class:`era.controllers.failsafe.Failsafe` (bad input gives a safe
             command, never an exception); ``False`` returns the bare
-            :class:`era.policy.ERAController`.
+            :class:`era.controllers.era.ERAController`.
         backend: override the checkpoint's retrieval index (``exact``, ``hnsw``, ...).
-        failsafe_config: an :class:`era.config.FailsafeConfig` for the wrapper.
+        failsafe_config: an :class:`era.controllers.config.FailsafeConfig` for the wrapper.
 
     Returns:
-        A :class:`era.controllers.Controller`: ``act(obs)`` takes an
-        :class:`era.events.Observation` or the environment's observation dict and returns
+        A :class:`era.controllers.base.Controller`: ``act(obs)`` takes an
+        :class:`era.world.events.Observation` or the environment's observation dict and returns
         velocity commands [B,3] (m/s); ``act_with_trace`` also says why.
     """
-    from .checkpoint import load as load_checkpoint
-    from .errors import InputError
-    from .policy import ERAController
+    from era.artifacts.checkpoint import load as load_checkpoint
+    from era.controllers.era import ERAController
+    from era.errors import InputError
 
     ablations = {"era": {}, "era-nocws": {"cws": False}, "era-nofilter": {"stability_filter": False}}
     if method not in ablations:
@@ -50,7 +50,7 @@ def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = Tr
     controller = ERAController(load_checkpoint(checkpoint, backend), name=method, **ablations[method])
     if not failsafe:
         return controller
-    from .controllers.failsafe import Failsafe
+    from era.controllers.failsafe import Failsafe
 
     return Failsafe(controller, failsafe_config)
 

@@ -16,7 +16,7 @@ from typing import Callable, Iterable, Iterator, Sequence, TypeVar
 
 from tqdm import tqdm
 
-from .errors import InputError
+from era.errors import InputError
 
 T = TypeVar("T")
 R = TypeVar("R")

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from era.controllers import CONTROLLERS, Controller, make_controller
+from era.controllers.base import Controller
+from era.controllers.registry import CONTROLLERS, make_controller
 from era.errors import UnknownNameError
 from utils import curriculum_observations
 
@@ -50,7 +51,7 @@ def test_era_methods_need_a_checkpoint():
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
 def test_malformed_observations_get_a_clear_error(name, controller_options):
     from era.errors import InputError
-    from era.events import Observation
+    from era.world.events import Observation
 
     ctrl = make_controller(name, **controller_options(name))
     ctrl.reset(0, 1)

@@ -6,15 +6,21 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from era.bench.metrics import block_row, episode_metrics
-from era.bench.protocol import run_benchmark
-from era.config import EVENT_DIM, EVENT_TYPES, MAX_MAGNITUDE, BenchConfig, FailsafeConfig, VPFConfig, WorldConfig
-from era.controllers import CONTROLLERS, Controller, Failsafe, VPFController, make_controller
+from era.codes import EVENT_DIM, EVENT_TYPES, MAX_MAGNITUDE
+from era.controllers.base import Controller
+from era.controllers.config import FailsafeConfig, VPFConfig
+from era.controllers.failsafe import Failsafe
+from era.controllers.registry import CONTROLLERS, make_controller
+from era.controllers.vpf import VPFController
 from era.errors import ConfigError, InputError
-from era.events import Observation, make_observation
-from era.rollout import run_episode
+from era.eval.config import BenchConfig
+from era.eval.metrics import block_row, episode_metrics
+from era.eval.protocol import run_benchmark
+from era.world.config import WorldConfig
+from era.world.events import Observation, make_observation
+from era.world.rollout import run_episode
 from era.world.sim import World
-from era.world.spawners import CurriculumSpawner
+from era.world.spawners.curriculum import CurriculumSpawner
 from utils import curriculum_observations
 
 CFG = FailsafeConfig()
@@ -116,7 +122,7 @@ def test_a_clean_batch_passes_through_bit_for_bit(name, obs_batches, controller_
     bare = make_controller(name, **controller_options(name))
     safe = Failsafe(make_controller(name, **controller_options(name)))
     assert safe.name == bare.name == name and safe.v_max == bare.v_max
-    assert safe.bank_size == bare.bank_size and safe.checkpoint_episodes == bare.checkpoint_episodes
+    assert safe.row_fields() == bare.row_fields()  # bank_size, refinement_episodes: the wrapped controller's
     for traced in (False, True):
         bare.reset(seed=3, batch_size=6)
         expected = [bare.act_with_trace(o) if traced else (bare.act(o), None) for o in obs_batches]
@@ -330,7 +336,7 @@ def test_before_any_reset_the_batch_size_is_the_first_observations():
 
 
 def test_stats_merge_the_wrapped_counters(tiny_checkpoint):
-    from era.policy import ERAController
+    from era.controllers.era import ERAController
 
     safe = Failsafe(ERAController(tiny_checkpoint[1]))
     safe.reset(0, 3)
@@ -338,7 +344,7 @@ def test_stats_merge_the_wrapped_counters(tiny_checkpoint):
     s = safe.stats()
     assert s["decisions"] == 2  # ERA decided the two clean rows only
     assert s["failsafe_decisions"] == 3 and s["failsafe_steps"] == s["failsafe_invalid"] == 1
-    assert safe.bank_size == len(tiny_checkpoint[1].bank) and not safe.privileged
+    assert safe.row_fields()["bank_size"] == len(tiny_checkpoint[1].bank) and not safe.privileged
 
 
 def test_a_privileged_controller_still_sees_the_truth():

@@ -5,16 +5,19 @@ from dataclasses import FrozenInstanceError, replace
 import numpy as np
 import pytest
 
-from era.config import COLLISION, SAFE, WARNING, CurriculumConfig, OracleConfig, WorldConfig
-from era.controllers import make_controller
+from era.codes import COLLISION, SAFE, WARNING
 from era.controllers import oracle as oracle_module
+from era.controllers.config import OracleConfig
 from era.controllers.oracle import OracleController
+from era.controllers.registry import make_controller
 from era.controllers.vpf import VPFController
 from era.errors import ConfigError, InputError
-from era.events import observe
-from era.rollout import run_episode
+from era.world.config import WorldConfig
+from era.world.events import observe
+from era.world.rollout import run_episode
 from era.world.sim import FixedIntruders, World
-from era.world.spawners import CurriculumSpawner
+from era.world.spawners.config import CurriculumConfig
+from era.world.spawners.curriculum import CurriculumSpawner
 from utils import fixed
 
 # high above the ground, so that only the intruders matter

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from era.actions import nominal_velocity
-from era.config import NominalConfig, WorldConfig
 from era.controllers.vpf import VPFController
-from era.events import from_lists
-from era.rollout import run_episode
+from era.world.actions import nominal_velocity
+from era.world.config import NominalConfig, WorldConfig
+from era.world.events import from_lists
+from era.world.rollout import run_episode
 from era.world.sim import World
 from utils import fixed
 
@@ -63,7 +63,7 @@ def ground_event(z, v=(0.0, 0.0, 0.0), goal=(10.0, 0.0, 0.0)):
 
 
 def test_ground_repulsion_pushes_up_and_the_paper_variant_ignores_it():
-    from era.config import VPFConfig
+    from era.controllers.config import VPFConfig
 
     goal = np.array([[10.0, 0, 0]])
     for z in (0.5, 1.5, 3.0, -1.0):  # -1: through the ground, still pushed up
@@ -89,7 +89,7 @@ def test_the_deadlock_push_considers_intruders_only():
 
 
 def test_vpf_climbs_away_from_the_ground_and_never_touches_it():
-    from era.config import VPFConfig
+    from era.controllers.config import VPFConfig
 
     start, goal = np.array([0.0, 0, 0.4]), np.array([40.0, 0, 0.4])  # a goal inside the warning band
     rec = run_episode(World(WorldConfig(), 1, None), VPFController(), 0, 1000, start=start, goal=goal)

@@ -3,9 +3,9 @@ built to break them."""
 
 import copy
 
-from era.bench.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
-from era.config import reproduce_profile
+from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
 from era.reproduce import paper
+from era.reproduce.config import reproduce_profile
 from era.reproduce.findings import combine, evaluate_findings
 
 

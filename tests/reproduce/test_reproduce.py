@@ -5,9 +5,10 @@ import json
 
 import pytest
 
-from era.config import reproduce_profile
 from era.errors import InputError
-from era.reproduce import experiments, pipeline
+from era.reproduce import experiments
+from era.reproduce.config import reproduce_profile
+from era.reproduce.layout import Layout
 from era.reproduce.pipeline import EXPERIMENTS, reproduce
 from era.reproduce.report import build_report, report_images
 from era.reproduce.stages import StageError, StageStore
@@ -45,7 +46,7 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     spans = StageStore.open(out, cfg).timings()
     assert set(spans) == set(TRAINING) | set(EXPERIMENTS) and all(end >= start for start, end in spans.values())
     assert "wall time of the run" in md
-    images = report_images(build_report(pipeline.Layout(out), cfg, spans))
+    images = report_images(build_report(Layout(out), cfg, spans))
     assert len(images) >= 10 and all((out / p).is_file() and (out / p).stat().st_size > 1000 for p in images)
     assert all(p in md and p in html for p in images)
     rows = json.loads((out / "experiments" / "table2" / "results.json").read_text())["rows"]
@@ -104,8 +105,10 @@ def test_unknown_experiments_are_refused_before_anything_runs(tmp_path):
 def test_every_profile_round_trips_and_its_ablation_starts_from_its_own_data():
     from dataclasses import replace
 
-    from era.config import REPRODUCE_PROFILES, DatasetConfig, ReproduceConfig, from_dict, to_dict
+    from era.config import from_dict, to_dict
     from era.errors import ConfigError
+    from era.reproduce.config import REPRODUCE_PROFILES, ReproduceConfig
+    from era.train.config import DatasetConfig
 
     for name in REPRODUCE_PROFILES:
         cfg = reproduce_profile(name)

@@ -3,10 +3,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import era.world  # noqa: F401  (registers the environment)
 from era.errors import ConfigError
-from era.events import fixed_width_size
 from era.world.env import ENV_ID
+from era.world.events import fixed_width_size
 
 
 @pytest.mark.parametrize("observation", ["events", "nearest"])

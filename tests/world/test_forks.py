@@ -3,11 +3,17 @@
 import numpy as np
 import pytest
 
-from era.actions import nominal_velocity
-from era.bench.protocol import BLOCK_FAMILIES, block_spawner, run_benchmark
-from era.config import FORK_BLOCKS, BenchConfig, ConfigError, ForkConfig, NominalConfig, WorldConfig
-from era.world.forks import CROSSING_PAIR, FORK_MODE_BASE, HEAD_ON, HEAD_ON_PAIR, WALL, CompositeSpawner, ForkSpawner
+from era.config import ConfigError
+from era.eval.config import BenchConfig
+from era.eval.protocol import run_benchmark
+from era.world.actions import nominal_velocity
+from era.world.config import NominalConfig, WorldConfig
 from era.world.sim import World
+from era.world.spawners.common import CompositeSpawner
+from era.world.spawners.config import ForkConfig
+from era.world.spawners.forks import CROSSING_PAIR, FORK_BLOCKS, FORK_MODE_BASE, HEAD_ON, HEAD_ON_PAIR, WALL, ForkSpawner
+from era.world.spawners.registry import BLOCKS as BLOCK_FAMILIES
+from era.world.spawners.registry import make_spawner as block_spawner
 
 
 def _one_kind(kind: int, **kw) -> ForkConfig:

@@ -3,13 +3,16 @@
 import numpy as np
 import pytest
 
-from era.config import COLLISION, SAFE, STATIC, WARNING, CurriculumConfig, ExpertSpawnerConfig, WorldConfig
+from era.codes import COLLISION, SAFE, STATIC, WARNING
 from era.controllers.base import Controller
 from era.errors import ConfigError, InputError
-from era.rollout import run_episode
+from era.world.config import WorldConfig
+from era.world.rollout import run_episode
 from era.world.scenario import parse_scenario
 from era.world.sim import World
-from era.world.spawners import CurriculumSpawner, ExpertSpawner
+from era.world.spawners.config import CurriculumConfig, ExpertSpawnerConfig
+from era.world.spawners.curriculum import CurriculumSpawner
+from era.world.spawners.expert import ExpertSpawner
 from utils import empty_world
 
 

@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from era.config import GRAVITY, ConfigError, QuadrotorConfig, WorldConfig
+from era.config import ConfigError
+from era.world.config import GRAVITY, QuadrotorConfig, WorldConfig
 from era.world.quadrotor import Quadrotor
 from era.world.sim import World
 
@@ -113,7 +114,7 @@ def test_world_hook_and_seeded_gusts():
 
 
 def test_bench_world_measures_dynamics_and_perception():
-    from era.bench.world_speed import measure
+    from era.eval.world_speed import measure
 
     r = measure(4, intruders=5, steps=5, dynamics="quadrotor", perception="degraded")
     assert r.dynamics == "quadrotor" and r.perception == "degraded"

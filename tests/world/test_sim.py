@@ -3,10 +3,13 @@ import math
 import numpy as np
 import pytest
 
-from era.config import COLLISION, SAFE, WARNING, WorldConfig
+from era.codes import COLLISION, SAFE, WARNING
 from era.errors import ConfigError, InputError
-from era.world.sim import World, classify, surface_distances
-from era.world.spawners import CurriculumSpawner, ExpertSpawner
+from era.world.config import WorldConfig
+from era.world.sim import World
+from era.world.spawners.curriculum import CurriculumSpawner
+from era.world.spawners.expert import ExpertSpawner
+from era.world.state import classify, surface_distances
 from utils import empty_world, fixed
 
 
@@ -111,7 +114,7 @@ def test_bad_world_config_names_the_field(field, value):
 
 
 def test_more_intruders_than_slots_is_refused():
-    from era.config import ExpertSpawnerConfig
+    from era.world.spawners.config import ExpertSpawnerConfig
 
     world = World(WorldConfig(max_intruders=3), 1, ExpertSpawner(ExpertSpawnerConfig(max_active=5)))
     with pytest.raises(ConfigError, match="max_active"):

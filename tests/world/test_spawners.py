@@ -1,17 +1,12 @@
 import numpy as np
 import pytest
 
-from era.config import CurriculumConfig, ExpertSpawnerConfig, WorldConfig
 from era.errors import ConfigError
+from era.world.config import WorldConfig
 from era.world.sim import World
-from era.world.spawners import (
-    COLLISION_COURSE,
-    CROSSING,
-    MULTI_CONFLICT,
-    NEAR_MISS,
-    CurriculumSpawner,
-    ExpertSpawner,
-)
+from era.world.spawners.config import CurriculumConfig, ExpertSpawnerConfig
+from era.world.spawners.curriculum import COLLISION_COURSE, CROSSING, MULTI_CONFLICT, NEAR_MISS, CurriculumSpawner
+from era.world.spawners.expert import ExpertSpawner
 
 
 def test_expert_spawner_keeps_five_ahead_at_spawn_distance():

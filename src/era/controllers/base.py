@@ -1,9 +1,9 @@
 """The one Controller contract shared by ERA and every baseline.
 
 A controller sees observations only (never the world): ``act`` maps a batch of
-:class:`~era.events.Observation` to velocity commands [B,3] in m/s with ``‖v‖ ≤ v_max``. The
-Gymnasium environment's observation dict is accepted too, converted at this boundary by
-:func:`era.events.as_observation` (every controller validates its input through it).
+:class:`~era.world.events.Observation` to velocity commands [B,3] in m/s with ``‖v‖ ≤ v_max``. The
+Gymnasium environment's observation dict is accepted too: every controller passes its input through
+:func:`era.world.events.validate` (which converts the dict), so bad input raises a clear InputError.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from ..events import Observation, as_observation
+from era.world.config import WorldConfig
+from era.world.events import Observation, as_observation
 
 
 class Controller(abc.ABC):
@@ -22,13 +23,13 @@ class Controller(abc.ABC):
     #: Method name used by ``era bench --methods`` and in result rows.
     name: str = "controller"
     #: The speed limit every command respects (m/s).
-    v_max: float = 5.0
+    v_max: float = WorldConfig().v_max
     #: A privileged planner (the ``oracle``): the episode runner hands it the world's true state
     #: through :meth:`see` before every decision. Deployable controllers leave this false.
     privileged: bool = False
 
     def see(self, truth: Any) -> None:
-        """Receive the true state (an ``era.world.sim.Truth``) for the next decision; privileged only."""
+        """Receive the true state (an ``era.world.state.Truth``) for the next decision; privileged only."""
         raise NotImplementedError(f"{self.name} is not a privileged controller")
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
@@ -48,15 +49,9 @@ class Controller(abc.ABC):
         obs = as_observation(obs)
         return self.act(obs), [{"controller": self.name} for _ in range(obs.batch_size)]
 
-    @property
-    def bank_size(self) -> int | None:
-        """Entries in the controller's knowledge bank, ``None`` for controllers without one."""
-        return None
-
-    @property
-    def checkpoint_episodes(self) -> int | None:
-        """Refinement episodes behind the controller's checkpoint; ``None`` for controllers without one."""
-        return None
+    def row_fields(self) -> dict[str, Any]:
+        """Extra result-row columns this controller fills (e.g. ERA's ``bank_size``); none by default."""
+        return {}
 
     def stats(self) -> dict[str, int]:
         """Counters since the last reset that reports may aggregate (e.g. filter rejections)."""

@@ -5,7 +5,7 @@ right for data sets and training but, in flight, leaves a dead controller. :clas
 wraps a controller and judges every environment row of a batch on its own, so one bad row
 does not ground the others. A row is, in this order of precedence:
 
-* ``invalid``: its observation fails :func:`era.events.make_observation`'s checks (NaN/inf,
+* ``invalid``: its observation fails :func:`era.world.events.make_observation`'s checks (NaN/inf,
   ``|x| > MAX_MAGNITUDE``, masked rows with data, bad type codes, wrong shapes or dtypes).
   A batch that cannot be split into rows (``None``, a dict, a batch of another size than
   ``reset`` was given) is invalid in every row;
@@ -29,74 +29,19 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..actions import speed_clip
-from ..config import EVENT_DIM, FailsafeConfig
-from ..errors import InputError
-from ..events import Observation, make_observation, validate
-from .base import Controller
-from .vpf import VPFController
+from era.controllers.base import Controller
+from era.controllers.config import FailsafeConfig
+from era.controllers.failsafe_memory import LastGood
+from era.controllers.failsafe_rows import check_rows, reason, stamp_ages, take_rows
+from era.controllers.vpf import VPFController
+from era.errors import InputError
+from era.world.actions import speed_clip
+from era.world.events import Observation
 
 #: Why the failsafe acted on a row (``None`` in a trace: it did not).
 FLAGS = ("invalid", "stale", "error", "bad_command")
 #: The safe commands it can give.
 SAFE_ACTIONS = ("vpf-last-good", "vpf", "brake")
-
-_FIELDS = ("events", "mask", "ego_velocity", "goal_delta")
-_REASON_CHARS = 300
-
-
-def _reason(exc: BaseException) -> str:
-    """One line for a trace: ERA's own errors as they are, anything else with its type."""
-    try:
-        text = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
-    except Exception:  # an exception that cannot even print itself
-        text = type(exc).__name__
-    return text[:_REASON_CHARS]
-
-
-def _take(obs: Observation, rows: np.ndarray) -> Observation:
-    """Rows of an already validated observation (no second validation)."""
-    return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
-
-
-def check_rows(obs: Any, batch_size: int) -> tuple[np.ndarray, list[str | None], Observation | None]:
-    """Judge each environment row of ``obs`` with :func:`make_observation`'s own checks.
-
-    Args:
-        obs: anything; an :class:`Observation` of ``batch_size`` rows can pass.
-        batch_size: the number of rows the caller expects.
-
-    Returns:
-        ``valid`` [B] bool, one reason per row (``None`` for a valid row) and the valid rows
-        as one validated Observation (``None`` when no row is valid). Never raises.
-    """
-    B = batch_size
-    try:
-        whole = validate(obs)
-        if whole.batch_size == B:
-            return np.ones(B, dtype=bool), [None] * B, whole
-        raise InputError(f"observation: a batch of {whole.batch_size}, expected {B} (the batch size of reset)")
-    except Exception as exc:  # anything a caller hands us is judged, never raised
-        reasons: list[str | None] = [_reason(exc)] * B
-    whole_reasons = list(reasons)
-    valid = np.zeros(B, dtype=bool)
-    try:  # split into rows only if every field is an array with B rows
-        parts = [np.asarray(getattr(obs, f)) for f in _FIELDS]
-        if any(p.ndim == 0 or p.shape[0] != B for p in parts):
-            return valid, reasons, None
-        for b in range(B):  # the failure path only: a clean batch passed validate above
-            try:
-                make_observation(*(p[b : b + 1] for p in parts))
-            except Exception as exc:
-                reasons[b] = _reason(exc).replace("[env 0,", f"[env {b},")  # the row's index in the batch
-            else:
-                valid[b], reasons[b] = True, None
-        if not valid.any():
-            return valid, whole_reasons, None
-        return valid, reasons, make_observation(*(p[valid] for p in parts))
-    except Exception:  # rows that cannot be read are invalid, for the reason the batch failed
-        return np.zeros(B, dtype=bool), whole_reasons, None
-
 
 class Failsafe(Controller):
     """A controller that never raises in ``act``: bad rows are flagged, counted and given a safe command.
@@ -107,8 +52,8 @@ class Failsafe(Controller):
         clock: seconds, the clock ``stamp`` is read on (default :func:`time.monotonic`); a
             constructor argument rather than a config field so configs stay plain data.
 
-    ``name``, ``v_max``, ``bank_size``, ``checkpoint_episodes`` and ``privileged`` (with
-    ``see``) are the wrapped controller's, so result rows keep the method's name; a trace's
+    ``name``, ``v_max``, :meth:`row_fields` and ``privileged`` (with ``see``) are the wrapped
+    controller's, so result rows keep the method's name; a trace's
     ``failsafe`` key and the ``failsafe_*`` counters of :meth:`stats` say what the failsafe did.
     The wrapped controller is asked about the valid, fresh rows only, as one sub-batch in order
     (no controller here keeps per-row state, so this changes nothing for them; the oracle's
@@ -141,13 +86,8 @@ class Failsafe(Controller):
     def v_max(self) -> float:  # type: ignore[override]
         return float(self.controller.v_max)
 
-    @property
-    def bank_size(self) -> int | None:
-        return self.controller.bank_size
-
-    @property
-    def checkpoint_episodes(self) -> int | None:
-        return self.controller.checkpoint_episodes
+    def row_fields(self) -> dict[str, Any]:
+        return self.controller.row_fields()
 
     @property
     def privileged(self) -> bool:  # type: ignore[override]
@@ -202,7 +142,7 @@ class Failsafe(Controller):
         B = self.batch_size
         now = self._now()
         valid, reasons, good = check_rows(obs, B)
-        age = self._ages(stamp, now, B)
+        age = stamp_ages(stamp, now, B)
         with np.errstate(invalid="ignore"):
             fresh = valid & (np.abs(age) <= cfg.max_age_s)
         flags: list[str | None] = [None] * B
@@ -216,8 +156,8 @@ class Failsafe(Controller):
         inner: list[dict[str, Any] | None] = [None] * B
         rows = np.flatnonzero(fresh)
         if rows.size:
-            cur = good if fresh[valid].all() else _take(good, fresh[valid])
-            self._remember(rows, cur, now - age[rows])  # when each was taken (fresh: a finite age)
+            cur = good if fresh[valid].all() else take_rows(good, fresh[valid])
+            self._memory.remember(rows, cur, now - age[rows])  # when each was taken (fresh: a finite age)
             ok, cmd, why, traces = self._ask(cur, trace)
             if ok.any():
                 out[rows[ok]] = cmd[ok]
@@ -228,16 +168,16 @@ class Failsafe(Controller):
             if failed.any():
                 for j in np.flatnonzero(failed):
                     flags[rows[j]], reasons[rows[j]] = why[j]
-                cmd_safe, taken = self._teacher(_take(cur, failed), "vpf")
+                cmd_safe, taken = self._teacher(take_rows(cur, failed), "vpf")
                 out[rows[failed]] = cmd_safe
                 for b, a in zip(rows[failed], taken):
                     actions[b] = a
         held = np.flatnonzero(~fresh)
         if held.size:
             with np.errstate(invalid="ignore"):
-                young = (now - self._last_time[held]) <= cfg.last_good_max_age_s
+                young = (now - self._memory.time[held]) <= cfg.last_good_max_age_s
             if young.any():
-                cmd_safe, taken = self._teacher(self._last_good(held[young]), "vpf-last-good")
+                cmd_safe, taken = self._teacher(self._memory.observation(held[young]), "vpf-last-good")
                 out[held[young]] = cmd_safe
                 for b, a in zip(held[young], taken):
                     actions[b] = a
@@ -258,13 +198,13 @@ class Failsafe(Controller):
             else:
                 cmd, traces = self.controller.act(obs), None
         except Exception as exc:  # a controller that raises is grounded, not the vehicle
-            return np.zeros(n, dtype=bool), None, [("error", _reason(exc))] * n, [None] * n
+            return np.zeros(n, dtype=bool), None, [("error", reason(exc))] * n, [None] * n
         try:
             c = np.asarray(cmd, dtype=np.float64)
             if c.shape != (n, 3):
                 raise InputError(f"command: expected shape {[n, 3]}, got {list(c.shape)}")
         except Exception as exc:
-            return np.zeros(n, dtype=bool), None, [("bad_command", _reason(exc))] * n, [None] * n
+            return np.zeros(n, dtype=bool), None, [("bad_command", reason(exc))] * n, [None] * n
         with np.errstate(all="ignore"):
             speed = np.sqrt(np.einsum("bk,bk->b", c, c))
             ok = np.isfinite(c).all(axis=1) & (speed <= self.v_max * (1.0 + self.config.speed_tolerance))
@@ -285,45 +225,10 @@ class Failsafe(Controller):
         cmd[~ok] = 0.0
         return cmd, [action if k else "brake" for k in ok]
 
-    # -- per-row memory ------------------------------------------------------------------
-
     def _forget(self, batch_size: int) -> None:
         """Empty last-good memory for ``batch_size`` rows (no row has a good observation yet)."""
         self.batch_size = batch_size
-        self._last_events = np.zeros((batch_size, 0, EVENT_DIM))
-        self._last_mask = np.zeros((batch_size, 0), dtype=bool)
-        self._last_ego = np.zeros((batch_size, 3))
-        self._last_goal = np.zeros((batch_size, 3))
-        self._last_time = np.full(batch_size, -np.inf)
-
-    def _remember(self, rows: np.ndarray, obs: Observation, taken: np.ndarray) -> None:
-        """Keep ``obs`` (validated, one row per entry of ``rows``) as those rows' last good
-        observation, events moved to the front so the memory is only as wide as the longest list."""
-        if rows.size == self.batch_size:  # every row good (the usual step): a copy of the batch
-            self._last_events, self._last_mask = obs.events.copy(), obs.mask.copy()
-            self._last_ego, self._last_goal = obs.ego_velocity.copy(), obs.goal_delta.copy()
-            self._last_time = np.array(taken, dtype=np.float64)
-            return
-        order = np.argsort(~obs.mask, axis=1, kind="stable")
-        ev = np.take_along_axis(obs.events, order[..., None], axis=1)
-        mk = np.take_along_axis(obs.mask, order, axis=1)
-        K, W = mk.shape[1], self._last_mask.shape[1]
-        if K > W:
-            self._last_events = np.pad(self._last_events, ((0, 0), (0, K - W), (0, 0)))
-            self._last_mask = np.pad(self._last_mask, ((0, 0), (0, K - W)))
-        self._last_events[rows] = 0.0
-        self._last_mask[rows] = False
-        self._last_events[rows, :K] = ev
-        self._last_mask[rows, :K] = mk
-        width = int(self._last_mask.sum(axis=1).max(initial=0))
-        self._last_events, self._last_mask = self._last_events[:, :width], self._last_mask[:, :width]
-        self._last_ego[rows] = obs.ego_velocity
-        self._last_goal[rows] = obs.goal_delta
-        self._last_time[rows] = taken
-
-    def _last_good(self, rows: np.ndarray) -> Observation:
-        return Observation(self._last_events[rows], self._last_mask[rows], self._last_ego[rows],
-                           self._last_goal[rows])
+        self._memory = LastGood(batch_size)
 
     # -- small helpers -------------------------------------------------------------------
 
@@ -341,20 +246,6 @@ class Failsafe(Controller):
             return float(self.clock())
         except Exception:  # no clock: every stamp is stale, every memory too old
             return float("nan")
-
-    @staticmethod
-    def _ages(stamp: Any, now: float, B: int) -> np.ndarray:
-        """[B] seconds from each stamp to ``now`` (0 without a stamp, NaN if unreadable)."""
-        if stamp is None:
-            return np.zeros(B)
-        try:
-            s = np.asarray(stamp, dtype=np.float64)
-            if s.ndim > 1:
-                raise InputError("stamp: expected a number or one per row")
-            with np.errstate(all="ignore"):
-                return now - np.broadcast_to(s, (B,))
-        except Exception:
-            return np.full(B, np.nan)
 
     def _clean_traces(self, traces: Any, n: int) -> list[dict[str, Any]]:
         try:
@@ -393,6 +284,6 @@ class Failsafe(Controller):
             if f == "stale":
                 t["age_s"] = float(age[b]) if np.isfinite(age[b]) else None
             if a == "vpf-last-good":
-                t["last_good_age_s"] = float(now - self._last_time[b])
+                t["last_good_age_s"] = float(now - self._memory.time[b])
             traces.append(t)
         return traces

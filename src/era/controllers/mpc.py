@@ -31,14 +31,17 @@ import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..actions import nominal_velocity, speed_clip
-from ..config import CEILING, GROUND, MPCConfig, NominalConfig
-from ..errors import EraError
-from ..events import REL_POS, REL_VEL, TYPE, Observation, validate
-from .base import Controller
+from era.codes import CEILING, GROUND
+from era.controllers.base import Controller
+from era.controllers.config import MPCConfig
+from era.errors import EraError
+from era.world.actions import nominal_velocity, speed_clip
+from era.world.config import NominalConfig, WorldConfig
+from era.world.events import REL_POS, REL_VEL, TYPE, Observation, validate
 
 PARKED = 1000.0  # unused obstacle slots sit this far away (squared distance far below the bound)
 H_UPPER = 1e8
@@ -74,13 +77,20 @@ def cache_root() -> Path:
     return Path(os.environ.get("ERA_CACHE_DIR", Path.home() / ".cache" / "era"))
 
 
-def settings_key(cfg: MPCConfig) -> str:
-    """Hash of everything that shapes the generated solver."""
-    blob = json.dumps({"cfg": asdict(cfg), "python": sys.version_info[:2], "format": 2}, sort_keys=True)  # 2: planes
+def solver_settings(cfg: MPCConfig, world: WorldConfig) -> dict[str, Any]:
+    """Everything that shapes the generated solver: the MPC's parameters and the world's step, limits and radii."""
+    return {**asdict(cfg), "dt": world.dt, "v_max": world.v_max, "a_max": world.a_max, "ego_radius": world.ego_radius,
+            "intruder_radius": list(world.intruder_radius)}
+
+
+def settings_key(cfg: MPCConfig, world: WorldConfig) -> str:
+    """Hash of :func:`solver_settings` (the cache folder's name; the same key as when they were one config)."""
+    blob = json.dumps({"cfg": solver_settings(cfg, world), "python": sys.version_info[:2], "format": 2},
+                      sort_keys=True)  # 2: planes
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
+def _build_ocp(cfg: MPCConfig, world: WorldConfig, name: str, folder: Path):
     import casadi as ca
     from acados.acados_template import AcadosModel, AcadosOcp
 
@@ -114,12 +124,12 @@ def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
     ocp.cost.cost_type = "EXTERNAL"
     ocp.cost.cost_type_e = "EXTERNAL"
     ocp.constraints.x0 = np.zeros(7)
-    ocp.constraints.lbu = -cfg.a_max * np.ones(3)
-    ocp.constraints.ubu = cfg.a_max * np.ones(3)
+    ocp.constraints.lbu = -world.a_max * np.ones(3)
+    ocp.constraints.ubu = world.a_max * np.ones(3)
     ocp.constraints.idxbu = np.arange(3)
-    plane_clear = cfg.ego_radius + cfg.margin
+    plane_clear = world.ego_radius + cfg.margin
     ocp.constraints.lh = np.concatenate([np.zeros(M), [plane_clear, plane_clear, 0.0]])
-    ocp.constraints.uh = np.concatenate([np.full(M + 2, H_UPPER), [cfg.v_max ** 2]])
+    ocp.constraints.uh = np.concatenate([np.full(M + 2, H_UPPER), [world.v_max ** 2]])
     ocp.constraints.idxsh = np.arange(M + 3)
     ns = M + 3
     ocp.cost.zl = cfg.slack_l1 * np.ones(ns)
@@ -128,7 +138,7 @@ def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
     ocp.cost.Zu = cfg.slack_l2 * np.ones(ns)
     ocp.parameter_values = np.concatenate([np.zeros(3 + 7 * M), [PARKED, PARKED]])
     so = ocp.solver_options
-    so.tf = cfg.horizon_steps * cfg.dt
+    so.tf = cfg.horizon_steps * world.dt
     so.qp_solver = "PARTIAL_CONDENSING_HPIPM"
     so.hessian_approx = "EXACT"
     so.regularize_method = "PROJECT"
@@ -139,8 +149,8 @@ def _build_ocp(cfg: MPCConfig, name: str, folder: Path):
     return ocp
 
 
-def load_solver(cfg: MPCConfig):
-    """The compiled solver for ``cfg``: from the cache if built, else generated, compiled and cached.
+def load_solver(cfg: MPCConfig, world: WorldConfig):
+    """The compiled solver for ``cfg`` in ``world``: from the cache if built, else generated, compiled and cached.
 
     Returns:
         (solver, built): ``built`` says whether this call generated and compiled it.
@@ -148,7 +158,7 @@ def load_solver(cfg: MPCConfig):
     _prepare_acados()
     from acados.acados_template import AcadosOcpSolver
 
-    key = settings_key(cfg)
+    key = settings_key(cfg, world)
     name = f"era_mpc_{key}"
     folder = cache_root() / "acados" / key
     folder.mkdir(parents=True, exist_ok=True)
@@ -162,10 +172,10 @@ def load_solver(cfg: MPCConfig):
         try:
             os.chdir(folder)
             if ready.exists() and lib.exists() and json_file.exists():
-                ocp = _build_ocp(cfg, name, folder)
+                ocp = _build_ocp(cfg, world, name, folder)
                 solver = AcadosOcpSolver(ocp, json_file=str(json_file), build=False, generate=False, verbose=False)
                 return solver, False
-            ocp = _build_ocp(cfg, name, folder)
+            ocp = _build_ocp(cfg, world, name, folder)
             solver = AcadosOcpSolver(ocp, json_file=str(json_file), verbose=False)
             ready.write_text(key + "\n")
             return solver, True
@@ -180,16 +190,24 @@ def load_solver(cfg: MPCConfig):
 
 
 class MPCController(Controller):
-    """acados MPC behind the Controller contract (environments of a batch are solved in turn)."""
+    """acados MPC behind the Controller contract (environments of a batch are solved in turn).
+
+    Args:
+        config: the MPC's own parameters (horizon, weights, slacks, margin).
+        world: the world it flies in: its step, speed and acceleration limits and radii shape the OCP.
+        nominal: the goal-directed reference velocity.
+    """
 
     name = "mpc"
 
-    def __init__(self, config: MPCConfig | None = None, nominal: NominalConfig | None = None):
+    def __init__(self, config: MPCConfig | None = None, world: WorldConfig | None = None,
+                 nominal: NominalConfig | None = None):
         self.config = config or MPCConfig()
+        self.world = world or WorldConfig()
         self.nominal = nominal or NominalConfig()
-        self.v_max = self.config.v_max
-        self.solver, self.built = load_solver(self.config)
-        self._radius = np.asarray(self.config.intruder_radius)
+        self.v_max = self.world.v_max
+        self.solver, self.built = load_solver(self.config, self.world)
+        self._radius = np.asarray(self.world.intruder_radius)
         self._counts = {"solves": 0, "failures": 0}
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
@@ -219,12 +237,12 @@ class MPCController(Controller):
         if n:
             slots[:n, 0:3] = ev[:, REL_POS]
             slots[:n, 3:6] = ev[:, REL_VEL] + obs.ego_velocity[b]
-            slots[:n, 6] = self._radius[ev[:, TYPE].astype(int)] + cfg.ego_radius + cfg.margin
+            slots[:n, 6] = self._radius[ev[:, TYPE].astype(int)] + self.world.ego_radius + cfg.margin
         return np.concatenate([v_ref, slots.ravel(), planes])
 
     def act(self, obs: Observation) -> np.ndarray:
         obs = validate(obs)
-        cfg, s = self.config, self.solver
+        cfg, s, dt, a_max = self.config, self.solver, self.world.dt, self.world.a_max
         v_ref = nominal_velocity(obs.goal_delta, self.nominal)
         out = np.zeros((obs.batch_size, 3))
         for b in range(obs.batch_size):
@@ -238,11 +256,11 @@ class MPCController(Controller):
             status = s.solve()
             u0 = s.get(0, "u")
             self._counts["solves"] += 1
-            cmd = v0 + u0 * cfg.dt
+            cmd = v0 + u0 * dt
             if status != 0 or not np.isfinite(cmd).all():
                 self._counts["failures"] += 1
                 s.reset()
                 speed = np.linalg.norm(v0)
-                cmd = v0 * max(0.0, 1.0 - cfg.a_max * cfg.dt / speed) if speed > 1e-9 else np.zeros(3)
+                cmd = v0 * max(0.0, 1.0 - a_max * dt / speed) if speed > 1e-9 else np.zeros(3)
             out[b] = cmd
         return speed_clip(out, self.v_max)

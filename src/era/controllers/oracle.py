@@ -1,7 +1,7 @@
 """The privileged ``oracle`` planner: the ceiling of every benchmark table (DESIGN §6).
 
 **It cheats by design and is never a deployable controller.** Before each decision the episode
-runner hands it the world's true state (:class:`era.world.sim.Truth`: every intruder's position,
+runner hands it the world's true state (:class:`era.world.state.Truth`: every intruder's position,
 base velocity and oscillation state, the ego's exact state, the world's limits), which no
 on-board sensor gives. It exists to say how good a controller could be in a block, and as a
 teacher a learner may imitate (with ``sensing_radius`` set to the event trigger's 5 m it plans
@@ -27,7 +27,7 @@ candidates × predicted steps × intruders (no loop over any of them):
    end, the distance to the nominal velocity and (optionally) to the previous command. The
    cheapest candidate is flown; ties go to the earliest (nominal first). No randomness.
 
-Without a truth snapshot (a caller that is not :func:`era.rollout.run_episode`, e.g. the contract
+Without a truth snapshot (a caller that is not :func:`era.world.rollout.run_episode`, e.g. the contract
 test on bare observations) it falls back to the VPF on the observation, counted as ``no_truth``
 in :meth:`stats` and flagged in the trace.
 """
@@ -38,12 +38,14 @@ from typing import Any
 
 import numpy as np
 
-from ..actions import nominal_velocity, speed_clip
-from ..config import OracleConfig, VPFConfig, replace
-from ..errors import InputError
-from ..events import Observation, validate
-from .base import Controller
-from .vpf import VPFController
+from era.config import replace
+from era.controllers.base import Controller
+from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.vpf import VPFController
+from era.errors import InputError
+from era.world.actions import nominal_velocity, speed_clip
+from era.world.config import WorldConfig
+from era.world.events import Observation, validate
 
 #: Candidate kinds, in the order they come first in every candidate set.
 NOMINAL, HOLD, BRAKE = 0, 1, 2
@@ -73,7 +75,7 @@ class OracleController(Controller):
     privileged = True
 
     def __init__(self, config: OracleConfig | None = None, sensing_radius: float | None = None,
-                 v_max: float = 5.0):
+                 v_max: float = WorldConfig().v_max):
         cfg = config or OracleConfig()
         if sensing_radius is not None:
             cfg = replace(cfg, sensing_radius=float(sensing_radius))

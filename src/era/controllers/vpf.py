@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from ..actions import nominal_velocity, speed_clip
-from ..config import GROUND, VPFConfig
-from ..events import REL_POS, TYPE, Observation, validate
-from ..geometry import cross, norm
-from .base import Controller
+from era.codes import GROUND
+from era.controllers.base import Controller
+from era.controllers.config import VPFConfig
+from era.world.actions import nominal_velocity, speed_clip
+from era.world.events import REL_POS, TYPE, Observation, validate
+from era.world.geometry import cross, norm
 
 _UP = np.array([0.0, 0.0, 1.0])
 _X = np.array([1.0, 0.0, 0.0])

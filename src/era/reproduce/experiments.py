@@ -6,35 +6,26 @@ stage marker; the report reads the files, never the summaries' numbers by hand.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable
 
-from ..bench.protocol import EpisodeTask, MethodSpec, run_methods, run_record
-from ..bench.report import format_table, read_results, write_results
-from ..config import ReproduceConfig
-from ..io import read_json, write_json, write_text
-from ..parallel import parallel_map
-from ..refine import checkpoint_name
-from .pipeline import Layout, pct
-
-FIGURES_FORMAT = "era-reproduce-figures"
+from era.artifacts.checkpoint import load
+from era.artifacts.io import write_json, write_text
+from era.eval.ablation import ablate
+from era.eval.latency import measure_latency, write_latency
+from era.eval.protocol import EpisodeTask, MethodSpec, run_methods, run_record
+from era.eval.report import format_table, read_results, write_results
+from era.eval.robustness import run_robustness, write_robustness
+from era.eval.scale import measure_scale, write_scale
+from era.eval.validate import validate, write_validation
+from era.parallel import parallel_map
+from era.reproduce.config import ReproduceConfig
+from era.reproduce.figures import plot_bank_scaling, plot_distances, plot_quality_boxes, plot_trajectories
+from era.reproduce.layout import FIGURES_FORMAT, Layout, improved_label, pct, refinement_checkpoints, selected_label
+from era.train.refine_state import checkpoint_name
 
 #: The five methods of the paper's Figs. 6–8, by row label.
 MAIN_METHODS = ("era", "vpf", "bc", "ppo", "mpc")
-
-
-def selected_label(cfg: ReproduceConfig) -> str:
-    """The row label of the deployed checkpoint (the ablation checkpoint, paper: Ep. 100)."""
-    return f"era@ep{cfg.ablation_episodes}"
-
-
-def improved_label(cfg: ReproduceConfig) -> str:
-    """The row label of our refinement's checkpoint (``era refine --mode improved``, issue #15), after
-    as many episodes as the deployed one."""
-    return f"era+@ep{cfg.ablation_episodes}"
-
-
-def refinement_checkpoints(cfg: ReproduceConfig) -> list[int]:
-    return list(range(0, cfg.refine.episodes + 1, cfg.refine.save_every))
 
 
 def method_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
@@ -66,10 +57,6 @@ def main_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
 
 def load_table2(lay: Layout) -> dict[str, Any]:
     return read_results(lay.experiments / "table2" / "results.json")
-
-
-def load_figures(lay: Layout) -> dict[str, Any]:
-    return read_json(lay.experiments / "figures" / "figures.json", FIGURES_FORMAT, 1, "figure record")
 
 
 # -- Table II / III -----------------------------------------------------------------------------------
@@ -104,9 +91,6 @@ def load_powered(lay: Layout) -> dict[str, Any] | None:
 
 def fig3(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """Latent-model validation on a held-out extreme episode, for ERA-0 and the deployed checkpoint."""
-    from ..checkpoint import load
-    from ..validate import validate, write_validation
-
     out: dict[str, Any] = {}
     for ep in sorted({0, cfg.ablation_episodes}):
         path = lay.main_run / checkpoint_name(ep)
@@ -120,8 +104,6 @@ def fig3(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
 
 def fig4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """Success rate, average steps and reaction time against bank size (from Table II's ERA rows)."""
-    from .figures import plot_bank_scaling
-
     rows = [r for r in load_table2(lay)["rows"] if r["method"].startswith("era@ep")]
     plot_bank_scaling(rows, lay.experiments / "fig4" / "fig4.png")
     return {"checkpoints": len({r["method"] for r in rows})}
@@ -147,8 +129,6 @@ def _records(specs: list[MethodSpec], cfg: ReproduceConfig, block: str, index: i
 def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """Fig. 5 (ablation trajectories + quality box plots), Fig. 6 (distance to intruders),
     Fig. 7 (3D trajectories) and Fig. 8 (quality box plots across methods)."""
-    from .figures import plot_distances, plot_quality_boxes, plot_trajectories
-
     table = load_table2(lay)
     eps, n = table["episodes"], cfg.bench.episodes
     by_label = {s.label: s for s in method_specs(lay, cfg)}
@@ -170,7 +150,7 @@ def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]
     plot_quality_boxes(eps, main, "extreme", out / "fig8_quality.png")
     same = bool((rec5[sel].positions.shape == rec5["era-norphys"].positions.shape)
                 and (rec5[sel].positions == rec5["era-norphys"].positions).all())
-    write_json(out / "figures.json", {"format": FIGURES_FORMAT, "version": 1, "fig5_episode": i5, "fig6_episode": i6,
+    write_json(lay.figures_record, {"format": FIGURES_FORMAT, "version": 1, "fig5_episode": i5, "fig6_episode": i6,
                                       "fig5_norphys_identical_path": same,
                                       "fig6_min_clearance": {k: float(r.min_surface.min()) if len(r.min_surface) else None
                                                              for k, r in rec6.items()},
@@ -183,9 +163,6 @@ def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]
 
 def table4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """The latency breakdown of the deployed checkpoint (its own ``auto`` index), as ``era latency``."""
-    from ..bench.latency import measure_latency, write_latency
-    from ..checkpoint import load
-
     path = lay.main_run / checkpoint_name(cfg.ablation_episodes)
     report = measure_latency(load(path), cfg.latency_batches, 1, cfg.latency_precisions,
                              batch_threads=None, warmup=cfg.latency_warmup, iters=cfg.latency_iterations)
@@ -197,9 +174,6 @@ def table4(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
 
 def table5(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """Bank size against memory, retrieval latency and recall, as ``era scale``."""
-    from ..bench.scale import measure_scale, write_scale
-    from ..checkpoint import load
-
     paths = [lay.main_run / checkpoint_name(ep) for ep in refinement_checkpoints(cfg)]
     rows = measure_scale([(p.name, load(p).bank) for p in paths], cfg.scale_sizes, cfg.scale_backends,
                          progress=progress)
@@ -210,10 +184,6 @@ def table5(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
 def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """The limitations as benchmark blocks, as ``era robustness``: the five main methods, ERA without
     CWS and the oracle on the fork blocks under imperfect perception and quadrotor dynamics."""
-    from dataclasses import replace
-
-    from ..robustness import run_robustness, write_robustness
-
     if cfg.robustness is None:
         return {"skipped": f"profile {cfg.profile} has no robustness experiment"}
     by_label = {s.label: s for s in method_specs(lay, cfg)}
@@ -226,10 +196,6 @@ def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, A
 
 def ablation(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
     """The refinement ablation of issue #15, as ``era ablate``, from this run's ERA-0 (the paper row's)."""
-    from dataclasses import replace
-
-    from ..ablation import ablate
-
     if cfg.ablation is None:
         return {"skipped": f"profile {cfg.profile} has no ablation experiment"}
     ab = replace(cfg.ablation, bench=replace(cfg.ablation.bench, workers=cfg.bench.workers))

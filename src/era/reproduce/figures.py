@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from ..io import save_figure
-from ..rollout import EpisodeRecord
+from era.artifacts.plots import pyplot, save_figure
+from era.world.rollout import EpisodeRecord
 
 #: The four trajectory-quality metrics of Figs. 5 and 8 (goal-reached episodes only).
 QUALITY = (("goal_projection_efficiency", "goal-projection efficiency (↑)"),
@@ -19,15 +19,9 @@ QUALITY = (("goal_projection_efficiency", "goal-projection efficiency (↑)"),
            ("mean_abs_curvature", "mean |curvature|, 1/m (↓)"))
 
 
-def _plt():
-    from ..io import pyplot
-
-    return pyplot()
-
-
 def plot_bank_scaling(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
     """Fig. 4: success rate, average steps and reaction time against bank size, per block."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for block in dict.fromkeys(r["block"] for r in rows):
         br = sorted((r for r in rows if r["block"] == block), key=lambda r: r["bank_size"] or 0)
@@ -50,7 +44,7 @@ def plot_bank_scaling(rows: list[dict[str, Any]], path: str | os.PathLike) -> Pa
 
 def plot_trajectories(records: dict[str, EpisodeRecord], path: str | os.PathLike, title: str) -> Path:
     """Figs. 5 / 7: the 3D paths of several methods on the same episode (start, ends, goal)."""
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(7.5, 6))
     ax = fig.add_subplot(projection="3d")
     first = next(iter(records.values()))
@@ -71,7 +65,7 @@ def plot_trajectories(records: dict[str, EpisodeRecord], path: str | os.PathLike
 
 def plot_distances(records: dict[str, EpisodeRecord], path: str | os.PathLike, title: str) -> Path:
     """Fig. 6: minimum centre distance and surface clearance to the intruders, one panel per method."""
-    plt = _plt()
+    plt = pyplot()
     n = len(records)
     fig, axes = plt.subplots(n, 1, figsize=(9, 1.9 * n + 0.6), sharex=True, squeeze=False)
     for ax, (label, rec) in zip(axes[:, 0], records.items()):
@@ -91,7 +85,7 @@ def plot_distances(records: dict[str, EpisodeRecord], path: str | os.PathLike, t
 
 def plot_quality_boxes(episodes: list[dict[str, Any]], labels: list[str], block: str, path: str | os.PathLike) -> Path:
     """Figs. 5 / 8: box plots of the four quality metrics over goal-reached episodes of ``block``."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.6))
     for ax, (key, name) in zip(axes, QUALITY):
         data = [[e[key] for e in episodes if e["method"] == m and e["block"] == block and e["reached"]

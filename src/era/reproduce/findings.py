@@ -4,7 +4,7 @@ A finding is a claim about orderings or effects (which method wins, what an abla
 changes), never about absolute values, since our simulator is not the paper's. Each verdict is
 ``holds``, ``does not hold`` or ``inconclusive`` (or None when this run cannot test it, e.g. a
 profile without later checkpoints). On our runs every ordering is judged from a paired bootstrap
-comparison over the same seeded episodes (:func:`era.bench.metrics.compare_methods`), never from
+comparison over the same seeded episodes (:func:`era.eval.metrics.compare_methods`), never from
 point estimates alone; the paper published point values only, so its verdicts are read off them.
 """
 
@@ -13,15 +13,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ..bench.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
-from ..config import BenchConfig, ReproduceConfig
-from ..io import read_json
-from . import paper
-from .experiments import load_figures, refinement_checkpoints, selected_label
-from .pipeline import Layout, pct
+from era.artifacts.io import read_json
+from era.eval.config import BenchConfig
+from era.eval.metrics import compare_methods
+from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
+from era.reproduce import paper
+from era.reproduce.config import ReproduceConfig
+from era.reproduce.layout import Layout, load_figures, pct, refinement_checkpoints, selected_label
 
 #: Differences below this count as "unchanged" for rates.
 SAME = 0.01
+#: Fig. 3's claim: the local linear latent model explains more than this share of the latent variance.
+EXPLAINED = 0.8
 
 Verdict = str | None  # HOLDS, DOES_NOT_HOLD, INCONCLUSIVE, or None (not testable here)
 
@@ -46,12 +49,12 @@ def _index(rows: list[dict[str, Any]]) -> Rows:
 
 
 def _paper_rows(cfg: ReproduceConfig) -> Rows:
-    """The paper's Table II under our labels (its Ep. 100 stands for our deployed checkpoint)."""
+    """The paper's Table II under our labels (its deployed Ep. 100 stands for our deployed checkpoint)."""
     sel = selected_label(cfg)
     out: Rows = {}
     for block, rows in paper.TABLE2.items():
         out[block] = {k: dict(v) for k, v in rows.items()}
-        out[block][sel] = dict(rows["era@ep100"])
+        out[block][sel] = dict(rows[f"era@ep{paper.DEPLOYED_EPISODE}"])
     return out
 
 
@@ -99,8 +102,6 @@ class Judge:
             return None
         if self.episodes is None:
             return va - vb, None
-        from ..bench.metrics import compare_methods
-
         c = compare_methods(self.episodes, block, a, b, key, ">", self.bench)
         return (va - vb if c.difference is None else c.difference), c.ci95
 
@@ -157,7 +158,11 @@ def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Lay
     sel = selected_label(cfg)
     ours = Judge(_index(rows), episodes, bench or cfg.bench, sel)
     theirs = Judge(_paper_rows(cfg), selected=sel)
+    checkpoints = [f"era@ep{e}" for e in refinement_checkpoints(cfg)]  # this run's: refine.episodes, save_every
     later = [f"era@ep{e}" for e in refinement_checkpoints(cfg) if e > cfg.ablation_episodes]
+    paper_checkpoints = [f"era@ep{e}" for e in paper.CHECKPOINTS]
+    paper_later = [f"era@ep{e}" for e in paper.CHECKPOINTS if e > paper.DEPLOYED_EPISODE]
+    shares = " and ".join(f"{round(100 * f)} %" for f in cfg.fractions)
     blocks = ("medium", "extreme")
 
     def beats(block: str, a: str, others: list[str], key: str = "success_rate") -> Check:
@@ -229,14 +234,12 @@ def evaluate_findings(rows: list[dict[str, Any]], cfg: ReproduceConfig, lay: Lay
          ablation_rphys, None),
         ("Refinement's early bank growth raises the success rate over ERA-0 in both blocks.", early_gain, None),
         ("Later checkpoints do not beat the deployed one on extreme success (saturation).",
-         lambda j: saturation(j, later), lambda j: saturation(j, [f"era@ep{e}" for e in paper.CHECKPOINTS
-                                                                 if e > paper.DEPLOYED_EPISODE])),
+         lambda j: saturation(j, later), lambda j: saturation(j, paper_later)),
         ("ERA decides faster than the MPC.", faster(sel, ["mpc"], slower=False), None),
         ("ERA decides slower than VPF and BC-IL.", faster(sel, ["vpf", "bc"], slower=True), None),
-        ("With 25 % and 50 % of the expert data, BC-IL's success rate exceeds ERA's in both blocks.", fractions, None),
+        (f"With {shares} of the expert data, BC-IL's success rate exceeds ERA's in both blocks.", fractions, None),
         ("The knowledge bank grows at every checkpoint.",
-         lambda j: bank_grows(j, [f"era@ep{e}" for e in refinement_checkpoints(cfg)]),
-         lambda j: bank_grows(j, [f"era@ep{e}" for e in paper.CHECKPOINTS])),
+         lambda j: bank_grows(j, checkpoints), lambda j: bank_grows(j, paper_checkpoints)),
     ]
     out = []
     for claim, check, paper_check in checks:
@@ -255,11 +258,12 @@ def _file_findings(lay: Layout) -> list[Finding]:
     if fig3:
         v = read_json(fig3[-1], "era-validate", 1, "validation")
         ev = v.get("explained_variance")
-        out.append(Finding("The local linear latent model explains over 80 % of the latent variance on a held-out "
-                           "episode (Fig. 3).", HOLDS, None if ev is None else _fact(ev > 0.8),
-                           f"{paper.FIG3['explained_variance']:.1%}", f"{fig3[-1].parent.name}: {_fmt(ev)}"))
-    figs = lay.experiments / "figures" / "figures.json"
-    if figs.exists():
+        theirs = paper.FIG3["explained_variance"]
+        out.append(Finding(f"The local linear latent model explains over {100 * EXPLAINED:.0f} % of the latent variance on a "
+                           "held-out episode (Fig. 3).", _fact(theirs > EXPLAINED),
+                           None if ev is None else _fact(ev > EXPLAINED), f"{theirs:.1%}",
+                           f"{fig3[-1].parent.name}: {_fmt(ev)}"))
+    if lay.figures_record.exists():
         same = load_figures(lay)["fig5_norphys_identical_path"]
         out.append(Finding("ERA and ERA w/o R_phys fly point-for-point identical paths on the Fig. 5 episode.", HOLDS,
                            _fact(bool(same)), "identical", "identical" if same else "different"))

@@ -10,6 +10,8 @@ from __future__ import annotations
 #: The paper's refinement checkpoints (Ep. 0 … 700) and the one it deploys (Ep. 100).
 CHECKPOINTS = tuple(range(0, 701, 100))
 DEPLOYED_EPISODE = 100
+#: The paper's benchmark protocol: episodes per block and the step limit of each.
+BENCH_EPISODES, BENCH_MAX_STEPS = 10, 2000
 
 #: Table II columns, in order.
 TABLE2_COLUMNS = ("success_rate", "collision_rate", "warning_rate", "goal_reach_rate", "avg_steps",
@@ -113,6 +115,7 @@ ppo 0.0075 0.0233 0.9693 894.0
 TABLE4 = {"encoder": (0.898, 0.970), "knowledge_bank": (2.546, 3.418), "stabilizer": (0.556, 0.767),
           "action_fusion": (1.183, 1.365), "end_to_end": (7.649, 9.414)}
 FOOTPRINT = {"parameters_mb": 0.33, "bank_payload_mb": 15.43}
+"""The deployed checkpoint's footprint (its bank: Table V's at ``DEPLOYED_EPISODE``)."""
 
 #: Table V (CUDA retrieval, top-5, N = 256 queries): episodes -> (bank size, payload MB, mean ms, p95 ms).
 TABLE5 = {0: (27075, 13.63, 4.126, 4.819), 100: (30650, 15.43, 4.982, 5.052), 200: (34252, 17.25, 5.490, 5.547),

@@ -21,10 +21,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ..config import IMPROVED_REFINEMENT, ReproduceConfig
-from ..errors import InputError
-from ..parallel import current_backend, parallel_map, use_backend
-from .stages import StageStore
+from era.errors import InputError
+from era.parallel import current_backend, parallel_map, use_backend
+from era.reproduce.config import ReproduceConfig
+from era.reproduce.layout import Layout, pct
+from era.reproduce.stages import StageStore
+from era.train.refine_config import IMPROVED_REFINEMENT
 
 #: Experiments, in the order they run; each is reachable alone with ``--only``.
 EXPERIMENTS = ("table2", "powered", "fig3", "fig4", "figures", "table4", "table5", "robustness", "ablation")
@@ -42,34 +44,6 @@ NEEDS = {
     "robustness": ("main", "ablations", "baselines"),
     "ablation": (),  # ERA-0 only: era ablate refines and benchmarks its own rows
 }
-
-
-def pct(f: float) -> str:
-    return f"{round(100 * f)}pct"
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Where every artefact of a run lives."""
-
-    out: Path
-
-    data = property(lambda self: self.out / "data" / "expert.npz")
-    era0 = property(lambda self: self.out / "models" / "era0")
-    main_run = property(lambda self: self.out / "runs" / "main")
-    improved_run = property(lambda self: self.out / "runs" / "improved")  # our refinement (issue #15), beside the paper's
-    norphys_run = property(lambda self: self.out / "runs" / "norphys")
-    ppo = property(lambda self: self.out / "models" / "ppo")
-    experiments = property(lambda self: self.out / "experiments")
-
-    def era0_fraction(self, f: float) -> Path:
-        return self.out / "models" / f"era0-{pct(f)}"
-
-    def fraction_run(self, f: float) -> Path:
-        return self.out / "runs" / pct(f)
-
-    def bc(self, f: float = 1.0) -> Path:
-        return self.out / "models" / ("bc" if f == 1.0 else f"bc-{pct(f)}")
 
 
 # -- training tasks (module level: they travel to worker processes or Ray) ------------------------
@@ -103,22 +77,18 @@ def run_training(task: TrainTask) -> dict[str, Any]:
 
 
 def _run_training(task: TrainTask) -> dict[str, Any]:
-    from .. import checkpoint, dataset
+    from era.train import dataset
 
     cfg, out = task.cfg, Path(task.out)
     if task.kind == "pretrain":
-        from ..pretrain import build_checkpoint, write_loss_curves, write_report
+        from era.train.build import build_and_save
 
-        ds = dataset.load(task.source)
-        ckpt, result = build_checkpoint(ds, cfg.pretrain, progress=False, fraction=task.fraction)
-        checkpoint.save(ckpt, out)
-        write_loss_curves(result.history, out)
-        write_report(result.report, out)
+        ckpt, result = build_and_save(task.source, out, cfg.pretrain, progress=False, fraction=task.fraction)
         return {"bank_size": len(ckpt.bank), "heldout_metric": result.report["final"]["heldout_metric"],
                 "heldout_imitation": result.report["final"]["heldout_imitation"],
                 "pearson": result.report["heldout_latent_dphys_pearson"]}
     if task.kind == "refine":
-        from ..refine import refine
+        from era.train.refine import refine
 
         rcfg = replace(cfg.refine, episodes=task.episodes or cfg.refine.episodes, use_rphys=task.rphys,
                        save_every=min(cfg.refine.save_every, task.episodes or cfg.refine.episodes))
@@ -127,13 +97,13 @@ def _run_training(task: TrainTask) -> dict[str, Any]:
         episodes = refine(task.source, rcfg, out, progress=False)
         return {"episodes": len(episodes), "bank_size": episodes[-1]["bank_size"] if episodes else None}
     if task.kind == "bc":
-        from ..train.bc import save_bc, train_bc
+        from era.train.bc import save_bc, train_bc
 
         policy, history = train_bc(dataset.load(task.source), replace(cfg.bc, fraction=task.fraction), progress=False)
         save_bc(policy, history, out)
         return {"pairs": policy.meta["pairs"], "heldout_loss": history[-1]["heldout_loss"]}
     if task.kind == "ppo":
-        from ..train.ppo import train_ppo
+        from era.train.ppo import train_ppo
 
         result = train_ppo(cfg.ppo, out, progress=False)
         return {"timesteps": cfg.ppo.timesteps, **{k: v for k, v in result.items() if isinstance(v, (int, float, str))}}
@@ -216,20 +186,20 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
     needs = {n for e in wanted for n in NEEDS[e]}
     with use_backend(backend, address):
         _prepare(store, lay, cfg, needs, progress)
-        from . import experiments
+        from era.reproduce import experiments  # here, not at the top: `era --help` stays light (no SciPy)
 
         for name in wanted:
             store.run(name, lambda name=name: experiments.EXPERIMENT_FUNCS[name](lay, cfg, progress))
         report = None
         if not only:
-            from .report import write_report
+            from era.reproduce.report import write_report
 
-            report = write_report(lay, cfg, store, spans=store.timings())
+            report = write_report(lay, cfg, spans=store.timings())
     return ReproduceResult(Path(out), store.ran, store.skipped, report, time.perf_counter() - tic)
 
 
 def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[str], progress: bool) -> None:
-    from .. import dataset
+    from era.train import dataset
 
     def make_data() -> dict[str, Any]:
         ds = dataset.generate(cfg.dataset, workers=cfg.bench.workers, progress=progress)
@@ -270,7 +240,7 @@ def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[st
 
 def _build_mpc() -> dict[str, Any]:
     """Build (or find in the cache) the acados solver once, so no benchmark episode times a build."""
-    from ..controllers.mpc import AcadosUnavailable, MPCController
+    from era.controllers.mpc import AcadosUnavailable, MPCController
 
     tic = time.perf_counter()
     try:

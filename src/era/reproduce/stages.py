@@ -11,14 +11,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from ..config import ReproduceConfig, to_dict
-from ..errors import EraError, InputError
-from ..io import read_json, read_manifest, write_json
+from era.artifacts.io import read_json, read_manifest, write_json
+from era.config import to_dict
+from era.errors import EraError, InputError
+from era.reproduce.config import ReproduceConfig
 
 FORMAT, STAGE_FORMAT = "era-reproduce", "era-reproduce-stage"
 VERSION = 1
@@ -34,8 +36,6 @@ def fingerprint(cfg: ReproduceConfig) -> str:
 
 def _sweep_temporaries(out: Path) -> None:
     """Remove what killed writes left behind: temporaries are never read, only renamed into place."""
-    import shutil
-
     leftovers = [*out.rglob(".*.tmp"), *out.rglob(".*.old-*")]
     for p in sorted(leftovers, key=lambda p: len(p.parts), reverse=True):
         if p.is_dir():

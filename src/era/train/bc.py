@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from ..config import BCConfig
-from ..dataset import ExpertDataset, subset_episodes
-from ..errors import InputError
-from ..events import fixed_width
-from ..mlp import MLPPolicy, save_policy
-from ..pretrain import write_curves
+from era.controllers.mlp import MLPPolicy, save_policy
+from era.errors import InputError
+from era.train.config import BCConfig
+from era.train.curves import write_curves
+from era.train.dataset import ExpertDataset, subset_episodes
+from era.world.events import fixed_width
 
 
 def train_bc(dataset: ExpertDataset, cfg: BCConfig | None = None, progress: bool = True

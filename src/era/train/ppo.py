@@ -6,7 +6,7 @@ nothing is in range), is rewarded by DESIGN §5's shaping, and trains under the 
 every rollout, each environment's profile and difficulty follow the refinement schedule over
 the training budget (ramp over the first half), nudged by recent success. Observations are
 normalised by ``VecNormalize``; periodic evaluation on the medium profile, policy snapshots
-and a learning curve are written (no SB3 zip or pickle files). The deployable export is an :class:`~era.mlp.MLPPolicy`
+and a learning curve are written (no SB3 zip or pickle files). The deployable export is an :class:`~era.controllers.mlp.MLPPolicy`
 (the deterministic actor with the observation statistics), so acting never needs SB3.
 """
 
@@ -21,16 +21,21 @@ from typing import Any
 
 import numpy as np
 
-from ..config import SAFE, PPOConfig, RefineConfig
-from ..io import save_figure, write_text
-from ..mlp import MLPPolicy, save_policy
+from era.artifacts.io import write_text
+from era.artifacts.plots import pyplot, save_figure
+from era.codes import SAFE
+from era.controllers.mlp import MLPPolicy, save_policy
+from era.eval.metrics import engaged_rate
+from era.train.config import PPOConfig
+from era.train.curriculum import difficulty, profile_for
+from era.train.refine_config import RefineConfig
+from era.world.config import V_MAX
+from era.world.env import UAVAvoidEnv
 
 
 def _env_factory(cfg: PPOConfig, spawner: str, difficulty: float | None, seed: int):
     def make():
         from stable_baselines3.common.monitor import Monitor
-
-        from ..world.env import UAVAvoidEnv
 
         env = UAVAvoidEnv(spawner=spawner, difficulty=difficulty, observation="nearest", nearest=cfg.nearest,
                           goal_range=cfg.goal_range, action="residual", max_steps=cfg.max_steps)
@@ -51,9 +56,6 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from ..refine import difficulty as schedule
-    from ..refine import profile_for
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
@@ -62,7 +64,7 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
     venv.seed(cfg.seed)
     eval_env = VecNormalize(DummyVecEnv([_env_factory(cfg, "medium", None, cfg.seed + 10_000)]),
                             norm_obs=True, norm_reward=False, clip_obs=10.0, training=False)
-    sched = RefineConfig(ramp_steps=max(1, cfg.timesteps // 2))
+    sched = RefineConfig(ramp_steps=max(1, cfg.timesteps // 2))  # refinement's schedule over this budget
     curve: list[dict[str, Any]] = []
 
     class Curriculum(BaseCallback):
@@ -83,7 +85,7 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
                             dynamic_ncols=True, unit_scale=True)
 
         def _on_rollout_start(self) -> None:
-            d = schedule(sched, self.num_timesteps, float(np.mean(self.recent)) if self.recent else 0.0)
+            d = difficulty(sched, self.num_timesteps, float(np.mean(self.recent)) if self.recent else 0.0)
             self.training_env.env_method("set_curriculum", profile_for(sched, d), d)
             self.difficulty = d
 
@@ -93,7 +95,8 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
                     self.ep_steps[i] += 1
                     self.ep_safe[i] += info["outcome"] == SAFE
                 if self.locals["dones"][i]:
-                    self.recent.append(self.ep_safe[i] / self.ep_steps[i] if self.ep_steps[i] else 1.0)
+                    rate = engaged_rate(self.ep_safe[i], self.ep_steps[i])
+                    self.recent.append(1.0 if rate is None else rate)  # nothing engaged: a success
                     self.ep_steps[i] = self.ep_safe[i] = 0
             self.bar.update(cfg.n_envs)
             if self.num_timesteps >= self.next_eval:
@@ -125,7 +128,7 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
                 rewards.append(total)
             ep_rewards = [e["r"] for e in self.model.ep_info_buffer]
             return {"timesteps": self.num_timesteps, "train_episode_reward": float(np.mean(ep_rewards)) if ep_rewards else None,
-                    "eval_reward": float(np.mean(rewards)), "eval_success_rate": safe / engaged if engaged else None,
+                    "eval_reward": float(np.mean(rewards)), "eval_success_rate": engaged_rate(safe, engaged),
                     "eval_goal_reach_rate": reached / cfg.eval_episodes,
                     "difficulty": self.difficulty}
 
@@ -155,15 +158,14 @@ def export_policy(model, venv, cfg: PPOConfig) -> MLPPolicy:
         kind="ppo", nearest=cfg.nearest, goal_range=cfg.goal_range, activation="tanh",
         obs_mean=rms.mean.astype(np.float32), obs_std=np.sqrt(rms.var + venv.epsilon).astype(np.float32),
         obs_clip=float(venv.clip_obs), weights=tuple(m.weight.detach().numpy().T.copy() for m in linears),
-        biases=tuple(m.bias.detach().numpy().copy() for m in linears), out_clip=1.0, out_scale=5.0,
+        biases=tuple(m.bias.detach().numpy().copy() for m in linears), out_clip=1.0,
+        out_scale=V_MAX,  # the env's residual action scale: its (default) world's v_max
         meta={"timesteps": cfg.timesteps, "seed": cfg.seed, "n_envs": cfg.n_envs},
     )
 
 
 def write_learning_curve(curve: list[dict[str, Any]], out: Path) -> None:
     """``learning_curve.csv`` and ``learning_curve.png``."""
-    from ..io import pyplot
-
     plt = pyplot()
 
     cols = ["timesteps", "train_episode_reward", "eval_reward", "eval_success_rate", "eval_goal_reach_rate", "difficulty"]

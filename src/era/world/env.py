@@ -16,20 +16,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..actions import nominal_velocity
-from ..config import (
-    EVENT_DIM,
-    SAFE,
-    EventConfig,
-    NominalConfig,
-    RewardConfig,
-    WorldConfig,
-)
-from ..errors import ConfigError
-from ..events import Observation, fixed_width, fixed_width_size, observe
-from ..rewards import step_reward
-from .sim import World
-from .spawners import make_spawner
+from era.codes import EVENT_DIM, is_engaged
+from era.errors import ConfigError
+from era.world.actions import nominal_velocity
+from era.world.config import EventConfig, NominalConfig, RewardConfig, WorldConfig
+from era.world.events import Observation, fixed_width, fixed_width_size, observe
+from era.world.render import Renderer
+from era.world.rewards import step_reward
+from era.world.sim import World
+from era.world.spawners.registry import make_spawner
 
 ENV_ID = "era/UAVAvoid-v0"
 
@@ -38,7 +33,8 @@ class UAVAvoidEnv(gym.Env):
     """One UAV flying to a goal through intruders.
 
     Args:
-        spawner: ``expert``, ``none``, or a curriculum profile (``easy`` … ``extreme``).
+        spawner: a name in ``era.world.spawners.registry.SPAWNERS``: ``expert``, ``none``, a curriculum profile
+            (``easy`` … ``extreme``), a fork block.
         difficulty: curriculum difficulty in [0, 1] (default: the profile's).
         observation: ``events`` (Dict) or ``nearest`` (flat Box).
         nearest: events kept by the ``nearest`` observation.
@@ -135,7 +131,7 @@ class UAVAvoidEnv(gym.Env):
         out = self.world.step(a)
         progress = self._goal_distance - out.goal_distance[0]
         self._goal_distance = float(out.goal_distance[0])
-        engaged = engaged_before or out.outcome[0] != SAFE
+        engaged = bool(is_engaged(engaged_before, out.outcome[0]))
         reward = step_reward(out.outcome, out.min_surface_distance, np.array([progress]), np.array([engaged]),
                              out.newly_reached, self.reward_config)
         self.observation = observe(self.world.state, self.event_config)
@@ -151,8 +147,6 @@ class UAVAvoidEnv(gym.Env):
 
     def _draw_hook(self, event: str) -> None:
         if self._renderer is None:
-            from .render import Renderer
-
             self._renderer = Renderer(self.render_mode, self.world_config, fps=self.metadata["render_fps"])
         (self._renderer.reset if event == "reset" else self._renderer.step)(self.world.state)
         if self.render_mode == "human":

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import GRAVITY, QuadrotorConfig
+from era.world.config import GRAVITY, QuadrotorConfig
 
 
 class Quadrotor:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import WorldConfig
+from era.world.config import WorldConfig
 
 _TYPE_COLOURS = ("tab:red", "tab:orange", "tab:gray")
 

@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from ..config import INTRUDER_TYPES, STATIC, WorldConfig
-from ..errors import InputError
-from .sim import FixedIntruders
+from era.codes import INTRUDER_TYPES, STATIC
+from era.errors import InputError
+from era.world.config import WorldConfig
+from era.world.sim import FixedIntruders
 
 _KEYS = {"start", "goal", "steps", "intruders", "spawner"}
 _INTRUDER_KEYS = {"type", "position", "velocity", "amplitude", "frequency"}

@@ -1,0 +1,5 @@
+"""``python -m era.cli``: the ``era`` command."""
+
+from era.cli.main import main
+
+raise SystemExit(main())

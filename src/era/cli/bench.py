@@ -1,0 +1,197 @@
+"""``era bench``, ``bench-world``, ``robustness`` and ``ablate``: flying methods on the benchmark's blocks."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from era.artifacts.outputs import check_output
+from era.cli import common
+from era.cli.common import BLOCKS_FLAG, WORKERS_FLAG
+from era.cli.flags import (
+    Flag,
+    add_flags,
+    comma_list,
+    config_from_args,
+    non_negative_float,
+    non_negative_int,
+    param_default,
+    positive_int,
+    positive_ints,
+)
+from era.cli.methods import parse_models, run_bench
+from era.errors import InputError
+from era.eval.config import ABLATION_ROWS, AblationConfig, BenchConfig, RobustnessConfig
+from era.eval.world_speed import measure
+from era.world.config import DYNAMICS, PERCEPTION_PRESETS, WorldConfig
+
+_PROTOCOL = {
+    "episodes": Flag("episodes per block", positive=True),
+    "max_steps": Flag("step limit per episode", positive=True),
+    "seed": Flag("protocol seed (goals, intruders)"),
+    "failsafe": Flag("fly every method inside era.controllers.failsafe.Failsafe (bad, stale or failing decisions become "
+                     "safe commands, counted in failsafe_rate)"),
+}
+_PERCEPTION = {"perception": Flag("what the controllers see: clean, noisy or degraded detections (era.world.perception);"
+                                  " collisions are judged on the true state", choices=tuple(PERCEPTION_PRESETS))}
+_DYNAMICS = {"dynamics": Flag("the ego's motion model: point (velocity tracking under a_max) or quadrotor "
+                              "(era.world.quadrotor: PX4-like velocity loop, tilt and thrust limits, attitude lag, drag)",
+                              choices=tuple(DYNAMICS))}
+_JITTER = {"scenario_jitter": Flag("with --scenario: perturb its intruders' positions (m) and velocities (m/s) by a "
+                                   "seeded Gaussian of this standard deviation per episode (0: the scenario runs once)",
+                                   name="--jitter", type=non_negative_float)}
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from era.parallel import use_backend
+
+    out = check_output(args.out, "bench", args.force)
+    cfg = config_from_args(BenchConfig, args, {**BLOCKS_FLAG, **_PROTOCOL, **WORKERS_FLAG, **_PERCEPTION},
+                        world=config_from_args(WorldConfig, args, _DYNAMICS))
+    with use_backend(args.executor, args.address):
+        table = run_bench(args.methods, cfg, out, args.scenario, args.quiet, args.checkpoint,
+                          parse_models(args.models), args.index, jitter=args.jitter, record=args.record,
+                          paired=args.paired)
+    print(table)
+    print(f"results -> {args.out}/results.json, results.csv, results.png")
+    return 0
+
+
+def cmd_bench_world(args: argparse.Namespace) -> int:
+
+    print(f"world throughput, {args.intruders} active intruders, {args.steps} steps (single process), "
+          f"{args.dynamics} dynamics, {args.perception} perception:")
+    for b in args.batch:
+        r = measure(b, args.intruders, args.steps, dynamics=args.dynamics, perception=args.perception)
+        print(f"  B={b:>5}: {r.world_steps_per_s:>12,.0f} env-steps/s (world + spawner)   "
+              f"{r.with_events_steps_per_s:>12,.0f} env-steps/s (with event extraction)")
+    return 0
+
+
+_ROBUSTNESS = {
+    "blocks": Flag(common.blocks_help(False)),
+    "conditions": Flag("comma-separated PERCEPTION/DYNAMICS pairs; the first is the reference"),
+    "episodes": Flag(positive=True),
+    "max_steps": Flag(positive=True),
+    "seed": Flag("protocol seed"),
+}
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    from era.eval.robustness import default_methods, format_markdown, run_robustness, write_robustness
+
+    out = check_output(args.out, "robustness", args.force)
+    cfg = config_from_args(RobustnessConfig, args, {**_ROBUSTNESS, **WORKERS_FLAG})
+    specs = default_methods(args.checkpoint, parse_models(args.models))
+    if args.methods:
+        specs = [s for s in specs if s.label in args.methods]
+        missing = sorted(set(args.methods) - {s.label for s in specs})
+        if missing:
+            raise InputError(f"--methods: {', '.join(missing)} not available (ERA methods need --checkpoint, "
+                             "BC / PPO their --models)")
+    data = run_robustness(specs, cfg, progress=not args.quiet, checkpoint=args.checkpoint)
+    write_robustness(data, out)
+    print(format_markdown(data))
+    print(f"-> {args.out}/robustness.json, robustness.csv, robustness.md, robustness.png")
+    return 0
+
+
+_ABLATE_REFINE = {
+    "episodes": Flag("refinement episodes per row", positive=True),
+    "seed": Flag("curriculum seed", name="--refine-seed"),
+    "max_steps": Flag("step limit per refinement episode", positive=True),
+}
+_ABLATE_BENCH = {
+    "episodes": Flag("benchmark episodes per block", name="--bench-episodes", positive=True),
+    "seed": Flag("benchmark protocol seed (one no training stage uses)"),
+}
+_ABLATE_DATA = {"episodes": Flag("episodes of each covering data set", name="--data-episodes", positive=True)}
+_ABLATE = {
+    "given_data": Flag("the data the given checkpoint was built from (default: the covering VPF set, as era demo "
+                       "and era pretrain build it); that data row starts from the given checkpoint itself",
+                       choices=("vpf", "paper", "oracle", "none")),
+    "rows": Flag(f"comma-separated rows among {', '.join(ABLATION_ROWS)} (default: all)", unset=True),
+}
+
+
+def cmd_ablate(args: argparse.Namespace) -> int:
+    from era.eval.ablation import ablate
+
+    check_output(args.out, "ablate")
+    base = AblationConfig()
+    cfg = AblationConfig(
+        rows=tuple(args.rows) if args.rows else base.rows,
+        refine=config_from_args(base.refine, args, _ABLATE_REFINE, save_every=args.episodes or 1),
+        dataset=config_from_args(base.dataset, args, _ABLATE_DATA),
+        given_data=None if args.given_data == "none" else args.given_data,
+        bench=config_from_args(base.bench, args, {**_ABLATE_BENCH, **WORKERS_FLAG, **BLOCKS_FLAG}))
+    tic = time.perf_counter()
+    result = ablate(args.checkpoint, cfg, args.out, progress=not args.quiet)
+    print((result.out / "ablation.md").read_text())
+    print(f"ablation of {len(cfg.rows)} rows in {time.perf_counter() - tic:.0f} s -> {args.out}/ablation.md, "
+          "results.json, comparisons.json")
+    return 0
+
+
+def add_bench(sub, methods: str) -> None:
+    b = common.command(sub, "bench", "run the benchmark protocol and write results.json / .csv / .png", cmd_bench)
+    b.add_argument("--methods", type=comma_list, default=["vpf"], help=f"comma-separated methods among {methods}")
+    b.add_argument("--checkpoint", help="ERA checkpoint folder (for the era methods), or LABEL=DIR,LABEL=DIR to fly "
+                                        "several checkpoints on the same episodes (one row each, named by LABEL)")
+    b.add_argument("--paired", metavar="METHOD",
+                   help="also compare every other method with this one, episode by episode (success, collision and "
+                        "collision steps per flight: differences with 95 %% intervals and a holds / does not hold / "
+                        "inconclusive verdict)")
+    b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
+    common.index(b, "retrieval index for ERA methods (default: the checkpoint's own)")
+    add_flags(b, BenchConfig, {**BLOCKS_FLAG, **_PROTOCOL})
+    common.workers(b)
+    common.executor(b)
+    add_flags(b, BenchConfig, _PERCEPTION)
+    add_flags(b, WorldConfig, _DYNAMICS)
+    b.add_argument("--scenario", help="run a user-written encounter (JSON) instead of the blocks")
+    b.add_argument("--record", action="store_true",
+                   help="also write every episode's flight (OUT/recordings/*.npz; `era replay` draws them)")
+    add_flags(b, BenchConfig, _JITTER)
+    common.out(b, "output folder")
+    common.quiet(b)
+
+
+def add_bench_world(sub) -> None:
+    w = common.command(sub, "bench-world", "print the simulator's throughput in env-steps/s", cmd_bench_world)
+    w.add_argument("--batch", type=positive_ints, default=[1, 256], help="comma-separated batch sizes")
+    w.add_argument("--intruders", type=non_negative_int, default=param_default(measure, "intruders"),
+                   help="active intruders per environment")
+    w.add_argument("--steps", type=positive_int, default=param_default(measure, "steps"), help="steps per measurement")
+    add_flags(w, WorldConfig, {"dynamics": Flag("the ego's motion model", choices=tuple(DYNAMICS))})
+    add_flags(w, BenchConfig, {"perception": Flag("perception preset the events go through",
+                                                  choices=tuple(PERCEPTION_PRESETS))})
+
+
+def add_robustness(sub) -> None:
+    rb = common.command(sub, "robustness", "every method on the fork blocks under imperfect perception and quadrotor "
+                        "dynamics: the robustness table and its bar chart", cmd_robustness)
+    rb.add_argument("--checkpoint", help="ERA checkpoint folder (adds era and era-nocws, and the CWS diagnosis)")
+    rb.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
+    rb.add_argument("--methods", type=comma_list, help="keep only these of the available methods (default: all)")
+    add_flags(rb, RobustnessConfig, _ROBUSTNESS)
+    common.workers(rb, RobustnessConfig)
+    common.out(rb, "output folder")
+    common.quiet(rb)
+
+
+def add_ablate(sub) -> None:
+    base = AblationConfig()
+    ab = common.command(sub, "ablate", "every refinement lever alone and together, on the powered protocol "
+                        "(re-running resumes)", cmd_ablate)
+    ab.add_argument("--checkpoint", required=True,
+                    help="the given ERA-0 the lever rows start from (e.g. the demo's era0); data rows pretrain as it was")
+    add_flags(ab, base.refine, {"episodes": _ABLATE_REFINE["episodes"]})
+    add_flags(ab, base.bench, _ABLATE_BENCH)
+    add_flags(ab, base.refine, {k: _ABLATE_REFINE[k] for k in ("seed", "max_steps")})
+    add_flags(ab, base.dataset, _ABLATE_DATA)
+    add_flags(ab, base, _ABLATE)
+    add_flags(ab, base.bench, BLOCKS_FLAG)
+    common.workers(ab, base.bench)
+    common.out(ab, "output folder; re-running the same command resumes it", force=False)
+    common.quiet(ab)

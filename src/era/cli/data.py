@@ -1,0 +1,208 @@
+"""``era dataset``, ``pretrain``, ``train-bc``, ``train-ppo`` and ``refine``: the training stages."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from era.artifacts.outputs import check_output
+from era.cli import common
+from era.cli.flags import Flag, add_flags, config_from_args, param_default
+from era.errors import InputError
+from era.train.build import build_and_save
+from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, BCConfig, DatasetConfig, PPOConfig, PretrainConfig
+from era.train.refine_config import REFINE_LABELS, REFINE_MODES, RefineConfig, refine_mode
+
+_D, _P = DatasetConfig(), DatasetConfig.paper()
+_DATASET = {
+    "episodes": Flag(f"teacher episodes to fly (default: {_D.episodes}; paper: {_P.episodes})", positive=True,
+                     unset=True),
+    "seed": Flag("seed of the episodes"),
+    "max_steps": Flag(f"step limit per episode (default: {_D.max_steps}; paper: {_P.max_steps})", positive=True,
+                      unset=True),
+    "spawner": Flag(f"expert, curriculum (alternating medium / extreme) or mix (default: {_D.spawner}; paper: "
+                    f"{_P.spawner})", choices=DATASET_SPAWNERS, unset=True),
+    "teacher": Flag("vpf, or oracle (era's planner, seeing only what the 5 m event trigger admits; much slower) "
+                    f"(default: {_D.teacher})", choices=DATASET_TEACHERS, unset=True),
+    "episode_rule": Flag("pairs kept: reached-only (goal-reaching episodes), all (every step), or trim (every step "
+                         f"less the H = 5 decisions up to each collision) (default: {_D.episode_rule}; paper: "
+                         f"{_P.episode_rule})", name="--rule", choices=DATASET_RULES, unset=True),
+}
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from era.train import dataset
+
+    check_output(args.out, "dataset", args.force)
+    cfg = config_from_args(_P if args.mode == "paper" else _D, args, _DATASET)
+    tic = time.perf_counter()
+    ds = dataset.generate(cfg, workers=args.workers, progress=not args.quiet)
+    if len(ds) == 0:
+        raise InputError(f"no pair survived the {cfg.episode_rule!r} rule (no episode reached the goal?): "
+                         "the data set would be empty, nothing written")
+    dataset.save(ds, args.out)
+    summary = ds.summary()
+    per = "; ".join(f"{name}: {v['pairs']} pairs from {v['kept']}/{v['episodes']} episodes ({v['reached']} reached)"
+                    for name, v in summary["spawners"].items())
+    print(f"{cfg.teacher} data set ({cfg.spawner} spawner, rule {cfg.episode_rule}): {len(ds)} pairs "
+          f"({summary['engaged_pairs']} with a non-empty event list) in {time.perf_counter() - tic:.1f} s "
+          f"-> {args.out}\n  {per}")
+    return 0
+
+
+_TRAINING = {"epochs": Flag("training epochs", positive=True), "seed": Flag("training seed")}
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+
+    check_output(args.out, "pretrain", args.force)
+    tic = time.perf_counter()
+    _, result = build_and_save(args.data, args.out, config_from_args(PretrainConfig, args, _TRAINING),
+                               progress=not args.quiet, fraction=args.fraction)
+    r, f = result.report, result.report["final"]
+    print(f"pretrained in {time.perf_counter() - tic:.1f} s on {r['train_pairs']} pairs "
+          f"({r['heldout_pairs']} held out) -> {args.out}")
+    print(f"  final losses: train {f['train_loss']:.4f} (metric {f['train_metric']:.4f}, imitation "
+          f"{f['train_imitation']:.4f}); held-out {f['heldout_loss']:.4f} (metric {f['heldout_metric']:.4f}, "
+          f"imitation {f['heldout_imitation']:.4f})")
+    corr = r["heldout_latent_dphys_pearson"]
+    print(f"  held-out Pearson(latent distance, D_phys) = {corr:.3f}" if corr is not None else
+          "  held-out correlation: undefined")
+    print(f"  bank {r['bank_size']} entries, tau {r['tau']:.4g}, max singular value of Psi "
+          f"{r['psi_max_singular_value']:.4f}, one-step latent MSE {r['dynamics_one_step_mse']:.4g}, "
+          f"bank actions the filter would reject {r['bank_own_action_rejected_fraction']:.1%}")
+    return 0
+
+
+_BC = {"fraction": Flag("share of the expert episodes, in (0, 1]"), **_TRAINING}
+
+
+def cmd_train_bc(args: argparse.Namespace) -> int:
+    from era.train import dataset
+    from era.train.bc import save_bc, train_bc
+
+    check_output(args.out, "train-bc", args.force)
+    cfg = config_from_args(BCConfig, args, _BC)
+    ds = dataset.load(args.data)
+    tic = time.perf_counter()
+    policy, history = train_bc(ds, cfg, progress=not args.quiet)
+    save_bc(policy, history, args.out)
+    f = history[-1]
+    print(f"BC ({cfg.fraction:.0%} of the expert episodes, {policy.meta['pairs']} pairs) trained in "
+          f"{time.perf_counter() - tic:.1f} s: train loss {f['train_loss']:.4f}, held-out {f['heldout_loss']:.4f}"
+          f" -> {args.out}")
+    return 0
+
+
+_PPO = {
+    "timesteps": Flag("training budget in environment steps (the default takes about an hour on 2 cores)",
+                      positive=True),
+    "n_envs": Flag("vectorised environments", name="--envs", positive=True),
+    "seed": Flag("training seed"),
+}
+
+
+def cmd_train_ppo(args: argparse.Namespace) -> int:
+    from era.train.ppo import train_ppo
+
+    check_output(args.out, "train-ppo", args.force)
+    cfg = config_from_args(PPOConfig, args, _PPO)
+    tic = time.perf_counter()
+    result = train_ppo(cfg, args.out, progress=not args.quiet)
+    wall = time.perf_counter() - tic
+    last = result["curve"][-1] if result["curve"] else {}
+    print(f"PPO trained for {cfg.timesteps:,} timesteps in {wall / 60:.1f} min ({cfg.timesteps / wall:,.0f} steps/s)"
+          f" -> {args.out}; last evaluation: reward {last.get('eval_reward')}, success {last.get('eval_success_rate')}")
+    return 0
+
+
+_REFINE = {
+    "episodes": Flag("refinement episodes"),
+    "save_every": Flag("write a checkpoint RUN/epNNN every this many episodes", positive=True),
+    "seed": Flag("curriculum seed"),
+    "max_steps": Flag("step limit per episode", positive=True),
+}
+_REFINE_BANK = {
+    "capacity": Flag("bank capacity; a full bank replaces an entry by --replacement (default: unbounded)",
+                     positive=True),
+    "replacement": Flag("which entry a full bank gives up", choices=("least-reliable", "fifo", "nearest")),
+}
+_REFINE_LEVERS = {
+    "recalibrate_every": Flag("recompute the coverage calibration of the growing bank every this many episodes "
+                              "(0: never); to resume a run written before this option, give its --save-every"),
+    "label": Flag("override the mode's label of grown entries (self, teacher: VPF, hindsight: oracle)",
+                  choices=REFINE_LABELS, unset=True),
+}
+
+
+def cmd_refine(args: argparse.Namespace) -> int:
+    from era.train.refine import refine
+
+    check_output(args.out, "refine")
+    cfg = config_from_args(refine_mode(args.mode), args, {**_REFINE, **_REFINE_BANK, **_REFINE_LEVERS},
+                           use_rphys=not args.no_rphys)
+    tic = time.perf_counter()
+    episodes = refine(args.checkpoint, cfg, args.out, progress=not args.quiet)
+    print(f"refined {len(episodes)} episodes ({cfg.mode} mode) in {time.perf_counter() - tic:.1f} s -> {args.out}")
+    for e in episodes:
+        if e["episode"] % cfg.save_every == cfg.save_every - 1 or e["episode"] == len(episodes) - 1:
+            print(f"  after episode {e['episode'] + 1:>4}: bank {e['bank_size']}, difficulty {e['difficulty']:.2f} "
+                  f"({e['profile']}), last success {e['success_rate'] or 0:.3f}")
+    print(f"checkpoints {args.out}/ep000 ... ; log {args.out}/transitions.sqlite; "
+          f"{args.out}/training.csv, training_dynamics.png")
+    return 0
+
+
+def add_dataset(sub) -> None:
+    d = common.command(sub, "dataset", "fly the teacher and write the demonstration data set ERA-0's bank is built "
+                       "from", cmd_dataset)
+    d.add_argument("--mode", choices=["default", "paper"], default="default",
+                   help="default: the covering set (VPF under the expert spawner in 1/5 of the episodes and the "
+                        f"curriculum's medium and extreme profiles in the rest, {_D.max_steps}-step limit, every step "
+                        f"of every episode kept); paper: the paper's gentle expert set ({_P.episodes} episodes, "
+                        f"{_P.max_steps} steps, expert spawner, VPF, goal-reaching episodes), bit for bit as before")
+    add_flags(d, DatasetConfig, _DATASET)
+    common.workers(d)
+    common.out(d, "output file (.npz)")
+    common.quiet(d)
+
+
+def add_pretrain(sub) -> None:
+    t = common.command(sub, "pretrain", "pretrain the encoder, build the bank, fit the latent dynamics", cmd_pretrain)
+    t.add_argument("--data", required=True, help="expert data set from `era dataset`")
+    common.out(t, "checkpoint folder")
+    add_flags(t, PretrainConfig, _TRAINING)
+    t.add_argument("--fraction", type=float, default=param_default(build_and_save, "fraction"),
+                   help="share of the expert episodes to use, in (0, 1]")
+    common.quiet(t)
+
+
+def add_train_bc(sub) -> None:
+    c = common.command(sub, "train-bc", "train the behavioural-cloning baseline on the expert data", cmd_train_bc)
+    c.add_argument("--data", required=True, help="expert data set from `era dataset`")
+    common.out(c, "model folder")
+    add_flags(c, BCConfig, _BC)
+    common.quiet(c)
+
+
+def add_train_ppo(sub) -> None:
+    o = common.command(sub, "train-ppo", "train the PPO baseline (stable-baselines3) under the curriculum",
+                       cmd_train_ppo)
+    add_flags(o, PPOConfig, _PPO)
+    common.out(o, "model folder")
+    common.quiet(o)
+
+
+def add_refine(sub) -> None:
+    r = common.command(sub, "refine", "online refinement under the adversarial curriculum (re-running resumes)",
+                       cmd_refine)
+    r.add_argument("--checkpoint", required=True, help="the checkpoint to start from (e.g. from `era pretrain`)")
+    add_flags(r, RefineConfig, _REFINE)
+    r.add_argument("--no-rphys", action="store_true", help="never update Psi (the paper's w/o R_phys ablation)")
+    add_flags(r, RefineConfig, _REFINE_BANK)
+    r.add_argument("--mode", choices=list(REFINE_MODES), default="improved",
+                   help="paper: the paper's algorithm (ERA's own safe actions grow the bank); improved: hindsight "
+                        "labels from the sensing-limited oracle, progress-aware growth, stalls and a reliability gate")
+    add_flags(r, RefineConfig, _REFINE_LEVERS)
+    common.out(r, "run folder (re-running the same command resumes it)", force=False)
+    common.quiet(r)

@@ -1,0 +1,131 @@
+"""The benchmark as the CLI runs it: methods and checkpoints from their flags, the run, the printed
+table (``era bench`` and ``era demo``)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from era import __version__
+from era.cli.flags import comma_list
+from era.config import to_dict
+from era.errors import InputError
+from era.eval.config import BenchConfig
+
+
+def parse_models(text: str | None) -> dict[str, str]:
+    """``bc=DIR,ppo=DIR`` -> ``{"bc": "DIR", "ppo": "DIR"}``."""
+    models = {}
+    for item in comma_list(text or ""):
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise InputError(f"--models: expected METHOD=DIR pairs, got {item!r}")
+        models[name.strip()] = path.strip()
+    return models
+
+
+def method_options(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
+                   index: str | None = None) -> dict[str, dict]:
+    """Controller options per method: ERA methods take the checkpoint (and a retrieval index
+    override), BC and PPO their model."""
+    opts: dict[str, dict] = {m: {"checkpoint": checkpoint, "backend": index}
+                             for m in methods if m.startswith("era") and checkpoint}
+    for m, path in (models or {}).items():
+        opts.setdefault(m, {})["model"] = path
+    return opts
+
+
+def parse_checkpoints(text: str | None) -> dict[str, str] | None:
+    """``--checkpoint``: one folder (None here), or ``LABEL=DIR,LABEL=DIR`` -> ``{LABEL: DIR}``."""
+    if not text or "=" not in text:
+        return None
+    labelled = {}
+    for item in comma_list(text):
+        label, sep, path = item.partition("=")
+        if not sep or not label.strip() or not path.strip():
+            raise InputError(f"--checkpoint: expected DIR or LABEL=DIR pairs, got {item!r}")
+        if label.strip() in labelled:
+            raise InputError(f"--checkpoint: label {label.strip()!r} given twice")
+        labelled[label.strip()] = path.strip()
+    return labelled
+
+
+def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
+                 index: str | None = None) -> list:
+    """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
+    expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
+    all on the same seeded episodes, so they can be compared pairwise."""
+    from era.eval.protocol import MethodSpec
+
+    labelled = parse_checkpoints(checkpoint)
+    if labelled is None:
+        opts = method_options(methods, checkpoint, models, index)
+        return [MethodSpec(m, m, opts.get(m, {})) for m in methods]
+    specs = []
+    for m in methods:
+        if m.startswith("era"):
+            specs += [MethodSpec(label if m == "era" else f"{m}:{label}", m, {"checkpoint": path, "backend": index})
+                      for label, path in labelled.items()]
+        else:
+            specs.append(MethodSpec(m, m, method_options([m], None, models, index).get(m, {})))
+    return specs
+
+
+def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
+    """``--paired B``: every other method against B on the same episodes: success (>), collision per
+    engaged step (<) and collision steps per flight (<)."""
+    from era.eval.metrics import compare_methods
+
+    labels = list(dict.fromkeys(r["method"] for r in result.rows))
+    lines = [f"paired with {baseline} (bootstrap of the per-episode difference, 95 %):"]
+    for b in dict.fromkeys(r["block"] for r in result.rows):
+        for m in labels:
+            if m == baseline:
+                continue
+            for metric, claim in (("success_rate", ">"), ("collision_rate", "<"), ("collision_steps_per_flight", "<")):
+                c = compare_methods(result.episodes, b, m, baseline, metric, claim, cfg)
+                lines.append(f"  {b}: {c.describe(m, baseline, metric)}")
+    return "\n".join(lines) + "\n"
+
+
+def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
+              quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
+              index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None) -> str:
+    """Run the benchmark, write results under ``out`` and return the printed table (``record``:
+    every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
+    other is compared with, episode by episode)."""
+    from era.eval.protocol import run_methods
+    from era.eval.report import format_table, write_results
+    from era.parallel import current_backend
+    from era.world.scenario import load_scenario
+
+    if jitter and not scenario_path:
+        raise InputError("--jitter: only applies to a --scenario")
+    if not methods:
+        raise InputError("--methods: expected at least one method name")
+    scenario = load_scenario(scenario_path, cfg.world) if scenario_path else None
+    cfg = replace(cfg, scenario_jitter=jitter)
+    tic = time.perf_counter()
+    record_dir = out / "recordings" if record else None
+    specs = method_specs(methods, checkpoint, models, index)
+    if paired is not None and paired not in [s.label for s in specs]:
+        raise InputError(f"--paired: {paired!r} is not one of the methods ({', '.join(s.label for s in specs)})")
+    result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
+    meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
+            "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
+            "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}
+    write_results(result, out, meta)
+    table = format_table(result.rows)
+    if paired is not None:
+        table += paired_lines(result, paired, cfg)
+    if scenario is not None:
+        clear = "\n".join(f"  {r['method']}: min clearance per episode "
+                          + ", ".join("-" if c is None else f"{c:.3f}" for c in r["min_clearance"])
+                          for r in result.rows)
+        table += clear + "\n"
+    if record_dir is not None:
+        from era.eval.recording import describe_recordings
+
+        table += describe_recordings(record_dir) + "\n"
+    return table

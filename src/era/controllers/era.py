@@ -1,0 +1,92 @@
+"""The ERA controller: :func:`era.retrieval.decide.decide` behind the Controller contract, with
+counters of what its decisions did (:meth:`ERAController.stats`) and a trace on request.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from era.artifacts.checkpoint import Checkpoint
+from era.controllers.base import Controller
+from era.retrieval.confidence import ACTION_BRAKE
+from era.retrieval.decide import Decision, traces, validate_and_decide
+from era.world.events import Observation
+
+
+class ERAController(Controller):
+    """ERA behind the Controller contract.
+
+    Args:
+        checkpoint: the deployed model.
+        cws, stability_filter, confidence_fallback: override the checkpoint's settings (ablations).
+        name: the method name rows carry.
+    """
+
+    def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
+                 name: str = "era", confidence_fallback: bool | None = None):
+        self.checkpoint = checkpoint
+        cfg = checkpoint.era
+        if cws is not None:
+            cfg = replace(cfg, cws=cws)
+        if stability_filter is not None:
+            cfg = replace(cfg, stability_filter=stability_filter)
+        if confidence_fallback is not None:
+            cfg = replace(cfg, confidence_fallback=confidence_fallback)
+        self.config = cfg
+        self.name = name
+        self.v_max = cfg.v_max
+        self._counts = dict.fromkeys(_COUNTERS, 0)
+        self.last_decision: Decision | None = None
+
+    def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
+        super().reset(seed, batch_size)
+        self._counts = dict.fromkeys(self._counts, 0)
+
+    def _decide(self, obs: Observation) -> Decision:
+        obs, dec = validate_and_decide(self.checkpoint, self.config, obs)  # an Observation, or the environment's dict
+        self.last_decision = dec
+        c = self._counts
+        c["decisions"] += obs.batch_size
+        c["retrievals"] += len(dec.rows)
+        c["candidates"] += int(dec.accepted.size)
+        gated = 0 if dec.gated is None else int(dec.gated.sum())
+        c["gated"] += gated
+        c["rejected"] += int((~dec.accepted).sum() - gated + dec.fallback.sum()) if self.config.stability_filter else 0
+        c["fallbacks"] += int(dec.fallback.sum())
+        if len(dec.rows):
+            cover = dec.coverage_fallback
+            engaged = obs.intruder_mask[dec.rows].any(axis=1)  # as the benchmark counts engaged steps
+            c["coverage_fallbacks"] += int(cover.sum())
+            c["brakes"] += int((dec.fallback_action == ACTION_BRAKE).sum())
+            c["engaged_decisions"] += int(engaged.sum())
+            c["engaged_coverage_fallbacks"] += int((cover & engaged).sum())
+            if dec.confidence is not None:
+                c["confidence_decisions"] += int(engaged.sum())
+                c["confidence_sum"] += float(dec.confidence[engaged].sum())
+        return dec
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return self._decide(obs).command
+
+    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        dec = self._decide(obs)
+        return dec.command, traces(self.checkpoint, dec, len(dec.command), self.name)
+
+    def row_fields(self) -> dict[str, Any]:
+        """The bank's entries and the checkpoint's refinement episodes (0: the expert bank, ERA-0)."""
+        return {"bank_size": len(self.checkpoint.bank),
+                "refinement_episodes": self.checkpoint.meta.get("refinement_episodes")}
+
+    def stats(self) -> dict[str, int]:
+        """Counts since reset: decisions, retrievals, candidates, filter rejections, (filter) fallbacks,
+        gated candidates, coverage fallbacks (and brakes among them), engaged decisions (an intruder in
+        the list) and the coverage fallbacks among them, and the summed confidence of engaged decisions."""
+        return dict(self._counts)
+
+
+#: ERAController's counters (see :meth:`ERAController.stats`).
+_COUNTERS = ("decisions", "retrievals", "candidates", "rejected", "fallbacks", "gated", "coverage_fallbacks",
+             "brakes", "engaged_decisions", "engaged_coverage_fallbacks", "confidence_decisions", "confidence_sum")

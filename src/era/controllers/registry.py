@@ -1,0 +1,132 @@
+"""The controller registry: every method ``era bench --methods`` accepts, found by name.
+
+``CONTROLLERS`` maps each name to a :class:`ControllerSpec`: how to build it and the keyword
+options it takes (``checkpoint`` / ``backend`` for ERA methods, ``model`` for BC and PPO,
+``sensing_radius`` / ``oracle_config`` for the privileged ``oracle``, ``vpf_config`` for ``vpf``).
+:func:`make_controller` refuses an option the method does not take, so a misspelt option is an
+error, never silently dropped. A new controller is its own module plus one ``ControllerSpec``
+line below; the contract test (``tests/controllers/test_contract.py``) then checks it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache, partial
+from typing import Any, Callable
+
+from era.artifacts.checkpoint import Checkpoint, load
+from era.controllers.base import Controller
+from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.era import ERAController
+from era.controllers.mlp import MLPController, MLPPolicy, load_policy
+from era.controllers.mpc import MPCController
+from era.controllers.oracle import OracleController
+from era.controllers.vpf import VPFController
+from era.errors import InputError, UnknownNameError
+
+#: What a missing required option is, said in the CLI's words (``{name}``: the method).
+_NEEDS = {"checkpoint": "a checkpoint (--checkpoint DIR)", "model": "a trained model (--models {name}=DIR)"}
+#: Shared callers (``era explain --checkpoint``, the test fixtures) hand every method the checkpoint.
+_SHARED = frozenset({"checkpoint"})
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A registered method: its builder, the options it takes, and what it is."""
+
+    name: str
+    """The method name (``era bench --methods``, result rows)."""
+    build: Callable[..., Controller]
+    """Called with the given options that are in ``options``."""
+    options: tuple[str, ...] = ()
+    """The keyword options the builder takes."""
+    privileged: bool = False
+    """It sees the world's true state (the ``oracle``): a ceiling, never deployable."""
+    needs: str | None = None
+    """The option it cannot be built without (``None``-valued counts as missing)."""
+    doc: str = ""
+    """One line for listings."""
+    ignores: frozenset[str] = _SHARED
+    """Options accepted and dropped: the checkpoint that shared callers give every method."""
+
+    def __post_init__(self) -> None:
+        if self.needs is not None and self.needs not in self.options:
+            raise ValueError(f"{self.name}: needs {self.needs!r} is not one of its options {self.options}")
+
+    def make(self, **options: Any) -> Controller:
+        """Build it; unknown options and a missing required one raise :class:`InputError`."""
+        unknown = sorted(set(options) - set(self.options) - self.ignores)
+        if unknown:
+            takes = ", ".join(self.options) or "none"
+            raise InputError(f"method {self.name!r}: unknown option(s) {', '.join(map(repr, unknown))} "
+                             f"(its options: {takes})")
+        if self.needs is not None and options.get(self.needs) is None:
+            need = _NEEDS.get(self.needs, f"the option {self.needs!r}").format(name=self.name)
+            raise InputError(f"method {self.name!r} needs {need}")
+        return self.build(**{k: v for k, v in options.items() if k in self.options})
+
+
+@lru_cache(maxsize=4)
+def _checkpoint(path: str, backend: str | None) -> Checkpoint:
+    return load(path, backend)
+
+
+def _era(checkpoint: str, backend: str | None = None, *, name: str, **overrides: Any) -> Controller:
+    return ERAController(_checkpoint(str(checkpoint), backend), name=name, **overrides)
+
+
+@lru_cache(maxsize=8)
+def _policy(path: str, kind: str) -> MLPPolicy:
+    return load_policy(path, kind)
+
+
+def _mlp(model: str, *, name: str) -> Controller:
+    return MLPController(_policy(str(model), name), name)
+
+
+def _vpf(vpf_config: VPFConfig | None = None) -> Controller:
+    return VPFController(vpf_config)
+
+
+def _vpf_paper() -> Controller:
+    return VPFController(VPFConfig.paper(), name="vpf-paper")
+
+
+def _oracle(sensing_radius: float | None = None, oracle_config: OracleConfig | None = None) -> Controller:
+    return OracleController(oracle_config, sensing_radius=sensing_radius)
+
+
+_ERA = ("checkpoint", "backend")
+
+CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
+    ControllerSpec("vpf", _vpf, ("vpf_config",), doc="the virtual-potential-field teacher"),
+    ControllerSpec("vpf-paper", _vpf_paper, doc="the authors' VPF, blind to the ground and a ceiling"),
+    ControllerSpec("era", partial(_era, name="era"), _ERA, needs="checkpoint", doc="ERA from a checkpoint",
+                   ignores=frozenset()),
+    ControllerSpec("era-nocws", partial(_era, name="era-nocws", cws=False), _ERA, needs="checkpoint",
+                   doc="ERA without cluster-weighted selection", ignores=frozenset()),
+    ControllerSpec("era-nofilter", partial(_era, name="era-nofilter", stability_filter=False), _ERA,
+                   needs="checkpoint", doc="ERA without the stability filter", ignores=frozenset()),
+    ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
+    ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
+    ControllerSpec("mpc", MPCController, doc="acados model predictive control"),
+    ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,
+                   doc="privileged planner on the true state: the ceiling, never deployable"),
+)}
+
+
+def make_controller(name: str, **options: Any) -> Controller:
+    """Build the controller registered as ``name`` with ``options`` (see :class:`ControllerSpec`).
+
+    Raises:
+        UnknownNameError: no method of that name.
+        InputError: an option the method does not take, or its required option missing.
+    """
+    try:
+        spec = CONTROLLERS[name]
+    except KeyError:
+        raise UnknownNameError("method", name, list(CONTROLLERS)) from None
+    return spec.make(**options)
+
+
+__all__ = ["CONTROLLERS", "ControllerSpec", "make_controller"]

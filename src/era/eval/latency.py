@@ -1,0 +1,275 @@
+"""``era latency`` (the paper's Table IV): the deployed decision's latency, stage by stage.
+
+One definition of a decision's latency: ``ERAController.act`` on one observation batch, what a
+user's control loop pays (validation of the observation, then :func:`era.retrieval.decide.decide`); the
+benchmark's reaction time times the same call. Protocol: 30 warm-up calls, then 200 timed calls
+cycling through 64 distinct scenes (real non-empty event lists from the extreme block, each
+trimmed to its own events as a flying controller sees it), so that no cache is warmer than in
+flight; mean, p50, p95, p99 in ms.
+
+``end_to_end`` is ``act()`` as deployed, uninstrumented. The stages are measured *inside the
+same kind of calls*: a second run of ``act()`` with the stage functions of :mod:`era.retrieval.decide`
+wrapped by timers (validation; encoder; knowledge bank: search + weights; stabilizer: ΔV +
+accept; action fusion: CWS + mean; confidence: the coverage confidence and its fallback, where
+the checkpoint has one), and ``glue`` is that call's time outside those stages (decide's joins,
+the nominal command, the controller's counters). The stages sum to the instrumented call, which
+is reported beside ``end_to_end`` (the timers' own cost is their difference).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from era.artifacts.checkpoint import Checkpoint
+from era.artifacts.io import read_json, write_json, write_text
+from era.artifacts.tables import text_table
+from era.controllers.era import ERAController
+from era.controllers.mpc import AcadosUnavailable, MPCController
+from era.errors import InputError
+from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
+from era.eval.scale import queries_from
+from era.eval.timing import summary_ms, timings
+from era.retrieval import confidence
+from era.retrieval import decide as policy
+from era.world.config import WorldConfig
+from era.world.events import Observation, observe
+from era.world.sim import World
+from era.world.spawners.config import CurriculumConfig
+from era.world.spawners.curriculum import CurriculumSpawner
+
+WARMUP, ITERS, SCENES = LATENCY_WARMUP, LATENCY_ITERATIONS, 64
+FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
+
+
+#: Table IV's stages: the :mod:`era.retrieval.decide` functions each one times (``confidence``: every
+#: function policy takes from :mod:`era.retrieval.confidence`).
+STAGES = {"validation": ("validate",), "encoder": ("stage_encode",), "knowledge_bank": ("stage_retrieve",),
+          "stabilizer": ("stage_filter",), "action_fusion": ("fuse",), "confidence": ()}
+
+
+@contextlib.contextmanager
+def stage_timers(acc: dict[str, float]) -> Iterator[None]:
+    """Wrap the stage functions of :mod:`era.retrieval.decide` so each call adds its time to ``acc[stage]``
+    (seconds); restored on exit."""
+    names = {n: stage for stage, fns in STAGES.items() for n in fns}
+    names.update({n: "confidence" for n, f in vars(policy).items()
+                  if callable(f) and getattr(f, "__module__", None) == confidence.__name__})
+    saved = {n: getattr(policy, n) for n in names}
+
+    def timed(fn: Callable, stage: str) -> Callable:
+        def wrapper(*args, **kwargs):
+            tic = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                acc[stage] += time.perf_counter() - tic
+        return wrapper
+
+    try:
+        for n, stage in names.items():
+            setattr(policy, n, timed(saved[n], stage))
+        yield
+    finally:
+        for n, f in saved.items():
+            setattr(policy, n, f)
+
+
+def cycling(scenes: Observation | list[Observation]) -> Callable[[], Observation]:
+    """A function returning the next of ``scenes`` on each call (round robin)."""
+    scenes = scenes if isinstance(scenes, list) else [scenes]
+    state = {"i": -1}
+
+    def next_scene() -> Observation:
+        state["i"] = (state["i"] + 1) % len(scenes)
+        return scenes[state["i"]]
+    return next_scene
+
+
+def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
+              ) -> dict[str, dict[str, float]]:
+    """``ERAController.act`` on ``scenes`` in turn: uninstrumented (``end_to_end``), then with stage
+    timers (each stage, ``glue`` = the rest of the same call, ``instrumented_total``)."""
+    scene = cycling(scenes)
+    controller = ERAController(ckpt)
+    controller.reset(0, scene().batch_size)
+    out = {"end_to_end": timings(lambda: controller.act(scene()), warmup, iters)}
+    acc = dict.fromkeys(STAGES, 0.0)
+    per = {stage: np.empty(iters) for stage in (*STAGES, "glue", "instrumented_total")}
+    with stage_timers(acc):
+        for i in range(warmup + iters):
+            for stage in acc:
+                acc[stage] = 0.0
+            obs = scene()
+            tic = time.perf_counter()
+            controller.act(obs)
+            total = time.perf_counter() - tic
+            if i >= warmup:
+                j = i - warmup
+                for stage, v in acc.items():
+                    per[stage][j] = v
+                per["glue"][j] = total - sum(acc.values())
+                per["instrumented_total"][j] = total
+    out.update({stage: summary_ms(t) for stage, t in per.items() if stage != "confidence" or t.any()})
+    return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
+
+
+def engaged_observations(batch: int, seed: int = 0, block: str = "extreme", steps: int = 40) -> Observation:
+    """A batch of real, non-empty event lists from the benchmark's curriculum."""
+    world = World(WorldConfig(), batch, CurriculumSpawner(CurriculumConfig(profile=block)))
+    world.reset(np.random.default_rng(seed))
+    obs = observe(world.state)
+    for _ in range(steps):
+        world.step(np.tile([3.0, 1.2, 0.2], (batch, 1)))
+        obs = observe(world.state)
+        if obs.mask.any(axis=1).all():
+            break
+    return obs
+
+
+def engaged_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme") -> list[Observation]:
+    """``scenes`` distinct observation batches of ``batch`` real, non-empty event lists, each
+    trimmed to its own longest list (as the world hands a flying controller its batch)."""
+    obs = engaged_observations(batch * scenes, seed, block)
+    out = []
+    for j in range(scenes):
+        rows = slice(j * batch, (j + 1) * batch)
+        mask = obs.mask[rows]
+        order = np.argsort(~mask, axis=1, kind="stable")[:, : max(int(mask.sum(axis=1).max()), 1)]
+        take = lambda a: np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
+        out.append(Observation(take(obs.events[rows]), take(mask), obs.ego_velocity[rows], obs.goal_delta[rows]))
+    return out
+
+
+#: Precisions ``era latency`` measures: ``float32`` is the checkpoint as deployed.
+PRECISIONS = ("float32",)
+
+
+def deployed(ckpt: Checkpoint, precision: str) -> Checkpoint:
+    """The checkpoint in one of :data:`PRECISIONS`."""
+    if precision not in PRECISIONS:
+        raise InputError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
+    return ckpt
+
+
+def thread_info() -> dict[str, Any]:
+    """The cores, BLAS pools and FAISS OpenMP threads this measurement ran with."""
+    import faiss
+    from threadpoolctl import threadpool_info
+
+    return {"cpu_count": os.cpu_count(), "blas": [{"api": i.get("internal_api"), "threads": i.get("num_threads")}
+                                                   for i in threadpool_info()],
+            "faiss_omp_threads": faiss.omp_get_max_threads()}
+
+
+def footprint(ckpt: Checkpoint) -> dict[str, float]:
+    """The checkpoint's parameter and bank payload sizes (MB) and its bank size."""
+    params = sum(a.nbytes for a in ckpt.encoder.as_dict().values()) + ckpt.dynamics.psi.nbytes + ckpt.dynamics.gamma.nbytes
+    return {"parameters_mb": params / 1e6, "bank_payload_mb": ckpt.bank.payload_bytes / 1e6,
+            "bank_size": len(ckpt.bank)}
+
+
+def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES, threads: int = 1,
+                    precisions: tuple[str, ...] = ("float32",), compare_mpc: bool = True,
+                    batch_threads: int | None = None, warmup: int = WARMUP, iters: int = ITERS,
+                    progress: bool = False) -> dict[str, Any]:
+    """Table IV for ``ckpt`` on this machine: batch 1 on ``threads`` threads, larger batches on
+    ``batch_threads`` (default: the same)."""
+    import faiss
+    from threadpoolctl import threadpool_limits
+    from tqdm import tqdm
+
+    batch_threads = batch_threads or threads
+    out: dict[str, Any] = {"format": FORMAT, "version": VERSION, "footprint": footprint(ckpt),
+                           "backend": ckpt.bank.backend, "threads": threads,
+                           "batch_threads": batch_threads, "warmup": warmup, "iterations": iters, "results": {},
+                           "thread_info": {}, "load_average": list(os.getloadavg()),
+                           "recall_at_5": index_recall(ckpt)}
+    models = {name: deployed(ckpt, name) for name in precisions}
+    bar = tqdm(total=len(batches) * len(models) + int(compare_mpc), desc="latency", unit="table",
+               disable=not progress, dynamic_ncols=True)
+    for b in batches:
+        # retrieval (FAISS, OpenMP) gets the threads; the small matrix products stay on one BLAS
+        # thread, whose idle spinning would otherwise compete with FAISS for the same cores
+        n_threads = threads if b == 1 else batch_threads
+        with threadpool_limits(threads, user_api="blas"):
+            faiss.omp_set_num_threads(n_threads)
+            out["thread_info"][f"batch{b}"] = thread_info()
+            scenes = engaged_scenes(b, SCENES if b == 1 else 4)
+            for name, model in models.items():
+                out["results"][f"{name}/batch{b}"] = act_table(model, scenes, warmup, iters)
+                bar.update()
+        e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
+        out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
+    faiss.omp_set_num_threads(threads)
+    if compare_mpc:
+        with threadpool_limits(threads, user_api="blas"):
+            out["mpc_batch1"] = mpc_latency(engaged_scenes(1), warmup, iters)
+        bar.update()
+        if out["mpc_batch1"] is not None and "float32/batch1" in out["results"]:
+            out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
+                out["results"]["float32/batch1"]["end_to_end"]["mean_ms"]
+    bar.close()
+    out["load_average_after"] = list(os.getloadavg())
+    return out
+
+
+def index_recall(ckpt: Checkpoint) -> float:
+    """recall@5 of the checkpoint's index against exact search (1.0 for exact search) on the
+    queries ``era scale`` uses: 256 bank latents with a small jitter."""
+    if ckpt.bank.backend == "exact" or len(ckpt.bank) < 5:
+        return 1.0
+    return float(ckpt.bank.recall(queries_from(ckpt.bank), 5))
+
+
+def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
+                ) -> dict[str, float] | None:
+    """The acados MPC's decision time on the same scenes (None if acados is unavailable)."""
+    try:
+        mpc = MPCController()
+    except AcadosUnavailable:
+        return None
+    scene = cycling(scenes)
+    mpc.reset(0, scene().batch_size)
+    return timings(lambda: mpc.act(scene()), warmup, iters)
+
+
+def write_latency(report: dict[str, Any], out: str | os.PathLike) -> None:
+    """``latency.json`` and ``latency.txt`` (the printed table) under ``out``."""
+    write_json(Path(out) / "latency.json", report)
+    write_text(Path(out) / "latency.txt", format_latency(report))
+
+
+def read_latency(path: str | os.PathLike) -> dict[str, Any]:
+    """A ``latency.json`` (verified: format, version, content hash)."""
+    return read_json(path, FORMAT, VERSION, "latency report")
+
+
+def format_latency(report: dict[str, Any]) -> str:
+    """The printed Table IV: the run's setting, then per batch and precision every stage's times."""
+    lines = [f"backend {report['backend']}, {report['threads']} thread(s) at batch 1, {report['batch_threads']} for "
+             f"larger batches; parameters "
+             f"{report['footprint']['parameters_mb']:.3f} MB, bank payload {report['footprint']['bank_payload_mb']:.2f} MB "
+             f"({report['footprint']['bank_size']} entries), recall@5 {report['recall_at_5']:.3f}; load average "
+             f"{report['load_average'][0]:.2f} before, {report['load_average_after'][0]:.2f} after"]
+    for key, stages in report["results"].items():
+        lines.append(f"{key}: ERAController.act, end to end and stage by stage inside the same calls")
+        head, *body = text_table(["stage", "mean", "p50", "p95", "p99"],
+                                 [[stage, *(f"{t[k]:.4f}" for k in ("mean_ms", "p50_ms", "p95_ms", "p99_ms"))]
+                                  for stage, t in stages.items()], widths=(20, 9, 9, 9, 9), sep="", indent="  ")
+        lines += [head + "  (ms)", *body]
+        inst, e2e = stages["instrumented_total"]["mean_ms"], stages["end_to_end"]["mean_ms"]
+        lines.append(f"  the stages sum to the instrumented call ({inst:.4f} ms mean), {inst / e2e:.2f}x the "
+                     f"uninstrumented end to end")
+    for key, rate in report.get("decisions_per_s", {}).items():
+        lines.append(f"decisions/s at {key} (float32): {rate:,.0f}")
+    mpc = report.get("mpc_batch1")
+    if mpc:
+        lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "
+                     f"ERA is {report['era_speedup_over_mpc']:.1f}x faster")
+    return "\n".join(lines)

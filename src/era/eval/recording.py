@@ -1,0 +1,248 @@
+"""Flight recordings: everything one episode did, step by step, as one columnar file.
+
+``era bench --record``, ``era explain`` and ``era replay`` write one recording per episode: a
+versioned, hashed ``.npz`` (:func:`era.artifacts.io.save_arrays`, kind ``era-recording``), refused when
+truncated, edited or of another kind like every ERA file. ``era replay`` turns recordings into
+a page. Shapes: T steps, T+1 states (state 0 is the reset, state t+1 follows step t), M world
+intruder slots, k retrieved candidates per decision (0 for controllers without retrieval),
+E events in all, N stored scenes. Positions in m, velocities in m/s, float32.
+
+Flight::
+
+    ego_pos         [T+1,3]   f32   ego centre at every state
+    ego_vel         [T+1,3]   f32   actual ego velocity
+    command         [T,3]     f32   executed velocity command of step t
+    nominal         [T,3]     f32   nominal velocity toward the goal (DESIGN: Actions)
+    residual        [T,3]     f32   the controller's residual (ERA: the fused action; others:
+                                    command − nominal, see meta ``residual``)
+    outcome         [T]       i8    0 safe, 1 warning, 2 collision after step t
+    min_surface     [T]       f32   min surface distance after step t (inf: nothing near)
+    decision_s      [T]       f32   controller wall time of decision t (s)
+    intr_pos        [T+1,M,3] f32   every intruder slot's centre (the world's slots)
+    intr_type       [T+1,M]   i8    type code (0 drone, 1 bird, 2 static)
+    intr_radius     [T+1,M]   f32   true radius (m)
+    active          [T+1,M]   bool  the slot holds an intruder
+    event_offsets   [T+1]     i64   events[event_offsets[t]:event_offsets[t+1]] is E_t
+    events          [E,7]     f32   type, Δp, Δv of every event the controller saw (planes too)
+
+Decision trace (ERA; other controllers leave the candidate columns empty, k = 0)::
+
+    retrieved       [T]       bool  the decision retrieved (a non-empty event list)
+    fallback        [T]       bool  every candidate raised the energy: the nearest alone was used
+    coverage_fallback [T]     bool  the coverage fallback flew (VPF or brake): no retrieved entry was used
+    chosen_cluster  [T]       i16   the CWS cluster used (-1: none, or CWS off)
+    latent_energy   [T]       f32   ‖z‖² (nan: no retrieval)
+    confidence      [T]       f32   the controller's confidence where it reports one (nan: none)
+    failsafe        [T]       i8    index into meta ``failsafe_flags`` when a Failsafe acted (-1: no)
+    cand_index      [T,k]     i32   bank row (-1: no candidate)
+    cand_source     [T,k]     i8    provenance: 0 expert, 1 online
+    cand_episode    [T,k]     i32   provenance: episode of the entry
+    cand_step       [T,k]     i32   provenance: step of the entry
+    cand_distance   [T,k]     f32   squared latent distance
+    cand_reliability[T,k]     f32   ρ
+    cand_weight     [T,k]     f32   retrieval softmax over the top k (before the filter)
+    cand_used_weight[T,k]     f32   weight renormalised over the used candidates (the chosen
+                                    cluster's accepted members; the nearest on a fallback):
+                                    each retrieving step sums to 1, residual = Σ w·action
+    cand_delta_v    [T,k]     f32   ΔV = ‖Ψz + Γa‖² − ‖z‖²
+    cand_accepted   [T,k]     bool  passed the stability filter
+    cand_used       [T,k]     bool  shaped the fused action
+    cand_cluster    [T,k]     i8    CWS cluster (-1: rejected, or CWS off)
+    cand_action     [T,k,3]   f32   the entry's residual action
+    cand_scene      [T,k]     i32   row of the entry's stored scene below (-1: not available)
+
+Stored scenes (one per distinct retrieved entry; see :mod:`era.retrieval.scenes` for where they come from)::
+
+    scene_source, scene_episode, scene_step  [N]  i8/i32/i32  provenance
+    scene_found     [N]       bool  the scene was available
+    scene_offsets   [N+1]     i64   scene_events[scene_offsets[i]:scene_offsets[i+1]]
+    scene_events    [E',7]    f32   type, Δp, Δv of the stored list
+    scene_context   [N,6]     f32   its ego velocity and goal offset
+
+The header's ``meta`` holds the episode's identity and world: method, label, block, index,
+seed, start, goal, reached, steps, dt, ego_radius, warning_distance, goal_radius, ground,
+ceiling, intruder_radius (by type), checkpoint, and the era version. The file is deflated: 0.35 to
+0.46 MB per 1,000 steps of an ERA episode in the benchmark world's 25 slots, 0.23 to 0.25 MB for a
+controller without a decision trace (raw arrays: 1.0 and 0.67 MB).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from era import __version__
+from era.artifacts.io import HEADER, load_arrays, save_arrays
+from era.controllers.base import Controller
+from era.errors import DataFormatError, InputError
+from era.eval.recording_columns import (
+    CANDIDATE_COLUMNS,
+    FAILSAFE_FLAGS,
+    candidates,
+    event_columns,
+    f32,
+    scene_columns,
+    trace_columns,
+)
+from era.world.actions import nominal_velocity
+from era.world.config import NominalConfig, WorldConfig
+from era.world.rollout import EpisodeRecord, run_episode
+
+KIND, VERSION = "era-recording", 1
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One recorded episode: the columns of the module docstring and its ``meta``."""
+
+    arrays: dict[str, np.ndarray]
+    meta: dict[str, Any]
+
+    @property
+    def steps(self) -> int:
+        return int(len(self.arrays["command"]))
+
+    @property
+    def k(self) -> int:
+        """Candidates per decision (0: no retrieval)."""
+        return int(self.arrays["cand_index"].shape[1])
+
+    @property
+    def name(self) -> str:
+        return str(self.meta.get("label") or self.meta.get("method") or "episode")
+
+    def events_at(self, t: int) -> np.ndarray:
+        """E_t as [n,7] (type, Δp, Δv)."""
+        o = self.arrays["event_offsets"]
+        return self.arrays["events"][o[t] : o[t + 1]]
+
+    def scene(self, i: int) -> np.ndarray:
+        """Stored scene ``i`` as [n,7]."""
+        o = self.arrays["scene_offsets"]
+        return self.arrays["scene_events"][o[i] : o[i + 1]]
+
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self.arrays.values()))
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write atomically (``.npz``, deflated, versioned and hashed)."""
+        return save_arrays(path, KIND, VERSION, self.arrays, self.meta, compress=True)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Recording":
+        """Read and verify a recording; anything else raises DataFormatError."""
+        arrays, meta = load_arrays(path, KIND, VERSION)
+        missing = sorted(set(COLUMNS) - set(arrays))
+        if missing:
+            raise DataFormatError(f"{path}: recording without the columns {', '.join(missing)}")
+        return cls(arrays, meta)
+
+
+def from_record(rec: EpisodeRecord, world: WorldConfig, meta: dict[str, Any] | None = None, scenes: Any = None,
+                nominal: NominalConfig | None = None) -> Recording:
+    """Build a recording from an episode run with ``keep_observations``, ``keep_traces`` and ``record``.
+
+    Args:
+        rec: the episode.
+        world: its world settings (time step, radii, planes).
+        meta: identity to keep (method, label, block, index, checkpoint ...).
+        scenes: a :class:`era.retrieval.scenes.SceneStore` for the retrieved entries' stored scenes.
+        nominal: the nominal-velocity settings (for controllers that report no decomposition).
+    """
+    if rec.world is None or len(rec.observations) != rec.steps or len(rec.traces) != rec.steps:
+        raise InputError("record: run the episode with keep_observations, keep_traces and record on")
+    T = rec.steps
+    k = max((len(candidates(tr)) for tr in rec.traces), default=0)
+    cols = trace_columns(rec.traces, T, k)
+    goal_delta = rec.goal[None, :] - rec.positions[:-1]
+    nom = np.array([tr["nominal"] if "nominal" in tr else [np.nan] * 3 for tr in rec.traces]).reshape(T, 3)
+    res = np.array([tr["residual"] if "residual" in tr else [np.nan] * 3 for tr in rec.traces]).reshape(T, 3)
+    own = ~np.isnan(nom).any(axis=1) & ~np.isnan(res).any(axis=1)
+    if T:
+        fallback_nominal = nominal_velocity(goal_delta, nominal or NominalConfig())
+        nom = np.where(own[:, None], nom, fallback_nominal)
+        res = np.where(own[:, None], res, rec.commands - nom)
+    offsets, events = event_columns(rec.observations)
+    arrays = {
+        "ego_pos": f32(rec.positions), "ego_vel": f32(rec.velocities), "command": f32(rec.commands),
+        "nominal": f32(nom), "residual": f32(res), "outcome": rec.outcome.astype(np.int8),
+        "min_surface": f32(rec.min_surface), "decision_s": f32(rec.decision_s),
+        "intr_pos": f32(rec.world["intr_pos"]), "intr_type": rec.world["intr_type"].astype(np.int8),
+        "intr_radius": f32(rec.world["intr_radius"]), "active": rec.world["active"].astype(bool),
+        "event_offsets": offsets, "events": events, **cols, **scene_columns(cols, scenes),
+    }
+    info = {
+        "method": None, "label": None, "block": None, "index": None, "checkpoint": None, **(meta or {}),
+        "seed": int(rec.seed), "start": rec.start.tolist(), "goal": rec.goal.tolist(), "reached": bool(rec.reached),
+        "steps": T, "dt": world.dt, "ego_radius": world.ego_radius, "warning_distance": world.warning_distance,
+        "goal_radius": world.goal_radius, "ground": bool(world.ground), "ceiling": world.ceiling,
+        "intruder_radius": list(world.intruder_radius),
+        "residual": "controller" if (own.all() if T else True) else "command minus nominal where the controller reports none",
+        "failsafe_flags": list(FAILSAFE_FLAGS), "era_version": __version__,
+    }
+    return Recording(arrays, info)
+
+
+def scenes_of(controller: Controller) -> Any:
+    """The scene store of the ERA checkpoint behind ``controller`` (unwrapping a Failsafe), or None."""
+    seen = 0
+    c: Any = controller
+    while c is not None and seen < 8:
+        ckpt = getattr(c, "checkpoint", None)
+        if ckpt is not None and hasattr(ckpt, "bank"):
+            return getattr(ckpt, "scenes", None)
+        c = getattr(c, "controller", None)
+        seen += 1
+    return None
+
+
+def record_episode(world: Any, controller: Controller, seed: int, meta: dict[str, Any] | None = None,
+                   scenes: Any = None, **kwargs: Any) -> tuple[EpisodeRecord, Recording]:
+    """Run one episode (``run_episode``'s arguments) keeping everything, and its recording.
+
+    The controller decides through ``act_with_trace`` (the same commands as ``act``), so a
+    recorded episode's decision times include building its trace.
+    """
+    rec = run_episode(world, controller, seed, keep_observations=True, keep_traces=True, record=True, **kwargs)
+    return rec, from_record(rec, world.config, meta, scenes if scenes is not None else scenes_of(controller))
+
+
+def recording_name(label: str, block: str, index: int) -> str:
+    """A file name for one benchmark episode's recording: ``LABEL_BLOCK_INDEX.npz`` (safe characters)."""
+    safe = lambda s: "".join(ch if ch.isalnum() or ch in "-." else "-" for ch in str(s))  # noqa: E731
+    return f"{safe(label)}_{safe(block)}_{int(index):03d}.npz"
+
+
+#: Every column a recording holds.
+COLUMNS = (
+    "ego_pos", "ego_vel", "command", "nominal", "residual", "outcome", "min_surface", "decision_s", "intr_pos",
+    "intr_type", "intr_radius", "active", "event_offsets", "events", "retrieved", "fallback", "coverage_fallback",
+    "chosen_cluster",
+    "latent_energy", "confidence", "failsafe", *(c for c, _, _ in CANDIDATE_COLUMNS.values()), "cand_action",
+    "cand_scene", "scene_source", "scene_episode", "scene_step", "scene_found", "scene_offsets", "scene_events",
+    "scene_context",
+)
+
+
+def describe_recordings(folder: str | os.PathLike) -> str:
+    """One line on the recordings in ``folder``: how many, their steps and bytes per 1,000 steps."""
+    files = sorted(Path(folder).glob("*.npz"))
+    if not files:
+        return f"no recording in {folder}"
+    steps = sum(int(_header(f).get("meta", {}).get("steps") or 0) for f in files)
+    size = sum(f.stat().st_size for f in files)
+    per = size / max(steps, 1) * 1000
+    return (f"recordings -> {folder}: {len(files)} episodes, {steps} steps, {size / 1e6:.1f} MB "
+            f"({per / 1e6:.2f} MB per 1,000 steps); `era replay FILE... --out DIR` draws them. Their reaction "
+            f"times include building each decision's trace")
+
+
+def _header(path: Path) -> dict[str, Any]:
+    """The header of an ERA .npz alone (no array read, no hash check: for summaries only)."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(z[HEADER].tobytes().decode())

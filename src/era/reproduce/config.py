@@ -1,0 +1,146 @@
+"""``era reproduce``'s budget and its named profiles (full, quick, tiny).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any, Iterator
+
+from era.config import require_integer
+from era.errors import ConfigError
+from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP, AblationConfig, BenchConfig, RobustnessConfig
+from era.retrieval.config import INDEX_KINDS
+from era.train.config import BCConfig, DatasetConfig, PPOConfig, PretrainConfig
+from era.train.refine_config import RefineConfig
+from era.world.config import EventConfig, WorldConfig
+
+#: The stage whose world every other stage must fly: the expert data ERA-0 is built from.
+REFERENCE_WORLD = {WorldConfig: "dataset.world", EventConfig: "dataset.events"}
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """``era reproduce``: every stage's budget. The profiles below fill it in; ``full`` is the
+    paper's protocol (§III), ``quick`` a ≤ 20-minute run, ``tiny`` what the test suite runs."""
+
+    profile: str = "full"
+    dataset: DatasetConfig = field(default_factory=DatasetConfig.paper)
+    """The paper's expert set (``DatasetConfig.paper()``): this pipeline reproduces the paper."""
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    """The main refinement run; it checkpoints every ``save_every`` episodes (paper: Ep. 0 … 700)."""
+    ablation_episodes: int = 100
+    """The checkpoint the ablations, the data-fraction runs and the figures use (paper: Ep. 100)."""
+    fractions: tuple[float, ...] = (0.25, 0.5)
+    """Expert-data fractions for "ERA x %" against "BC-IL x %"."""
+    bc: BCConfig = field(default_factory=BCConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+    """The paper's protocol (10 episodes per block): Table II as the paper ran it."""
+    powered: BenchConfig | None = None
+    """The powered protocol that decides the findings: at least 100 episodes per block on a seed
+    no training stage uses (None: this profile has none, and the findings read ``bench``)."""
+    validation_max_steps: int = 2000
+    latency_batches: tuple[int, ...] = LATENCY_BATCHES
+    latency_iterations: int = LATENCY_ITERATIONS
+    latency_warmup: int = LATENCY_WARMUP
+    latency_precisions: tuple[str, ...] = ("float32",)
+    """Precisions Table IV measures (``era.eval.latency.PRECISIONS``; float16 is gone: this CPU emulates it)."""
+    scale_sizes: tuple[int, ...] = (100_000, 300_000, 1_000_000)
+    scale_backends: tuple[str, ...] = ("exact", "hnsw", "ivf")
+    robustness: RobustnessConfig | None = None
+    """The robustness experiment (fork blocks, imperfect perception, quadrotor dynamics; None: skipped)."""
+    ablation: AblationConfig | None = None
+    """The refinement ablation of issue #15 (``era ablate``) from this run's ERA-0, which is the
+    ``paper`` row's source (``given_data = "paper"``, ``paper_dataset`` = ``dataset``; None: skipped)."""
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "ablation_episodes", "validation_max_steps", "latency_iterations")
+        if self.ablation is not None and (self.ablation.given_data != "paper"
+                                          or self.ablation.paper_dataset != self.dataset):
+            raise ConfigError("ablation", self.ablation.given_data,
+                              "an ablation whose given data is this run's: given_data 'paper', paper_dataset = dataset")
+        require_integer(self, 0, "latency_warmup")
+        r = self.refine
+        if self.ablation_episodes > r.episodes or self.ablation_episodes % r.save_every:
+            raise ConfigError("ablation_episodes", self.ablation_episodes,
+                              f"a checkpoint of the main run (a multiple of save_every = {r.save_every}, "
+                              f"at most {r.episodes})")
+        if not all(isinstance(f, float) and 0 < f < 1 for f in self.fractions):
+            raise ConfigError("fractions", self.fractions, "fractions in (0, 1)")
+        for b in self.latency_batches:
+            if not (isinstance(b, int) and b >= 1):
+                raise ConfigError("latency_batches", self.latency_batches, "positive batch sizes")
+        for k in self.scale_backends:
+            if k not in INDEX_KINDS:
+                raise ConfigError("scale_backends", k, f"one of {', '.join(INDEX_KINDS)}")
+        if self.powered is not None:
+            training = {"dataset.seed": self.dataset.seed, "refine.seed": self.refine.seed, "ppo.seed": self.ppo.seed,
+                        "bench.seed": self.bench.seed}
+            for name, seed in training.items():
+                if self.powered.seed == seed:
+                    raise ConfigError("powered.seed", self.powered.seed, f"a seed no training stage uses ({name} is {seed})")
+        self._require_one_world()
+
+    def _require_one_world(self) -> None:
+        """Every nested WorldConfig / EventConfig equals ``dataset``'s: a model trained in one world and
+        benchmarked in another reproduces nothing. The first field that differs is named."""
+        for path, value in _worlds(self, ""):
+            ref_path = REFERENCE_WORLD[type(value)]
+            ref = functools.reduce(getattr, ref_path.split("."), self)
+            for f in fields(value):
+                if getattr(value, f.name) != getattr(ref, f.name):
+                    raise ConfigError(f"{path}.{f.name}", getattr(value, f.name),
+                                      f"{ref_path}.{f.name} = {getattr(ref, f.name)!r} "
+                                      "(every stage of a reproduction flies one world)")
+
+
+def _worlds(obj: Any, prefix: str) -> Iterator[tuple[str, Any]]:
+    """Every WorldConfig / EventConfig nested in the dataclass ``obj``, with its field path."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if type(value) in REFERENCE_WORLD:
+            yield prefix + f.name, value
+        elif is_dataclass(value) and not isinstance(value, type):
+            yield from _worlds(value, f"{prefix}{f.name}.")
+
+
+#: The powered protocol of ``era reproduce --profile full``: episodes per block, and a base seed
+#: that no training stage (data set, refinement, PPO) and not the paper's 10-episode table uses.
+POWERED_EPISODES, POWERED_SEED = 100, 1_000_003
+
+
+def reproduce_profile(name: str) -> ReproduceConfig:
+    """The named ``era reproduce`` profile: ``full``, ``quick`` or ``tiny``."""
+    if name == "full":
+        powered = BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED)
+        return ReproduceConfig(powered=powered, robustness=RobustnessConfig(),
+                               ablation=AblationConfig(given_data="paper", bench=powered))
+    if name == "quick":  # the paper's data and pretraining; shorter refinement, fewer and shorter runs
+        return ReproduceConfig(
+            profile="quick", refine=RefineConfig(episodes=100, save_every=50), ablation_episodes=50,
+            ppo=PPOConfig(timesteps=50_000, eval_every=25_000, checkpoint_every=25_000),
+            bench=BenchConfig(episodes=5), scale_sizes=(100_000,))
+    if name == "tiny":
+        return ReproduceConfig(
+            profile="tiny", dataset=DatasetConfig.paper(episodes=4, seed=2),
+            pretrain=PretrainConfig(epochs=2, hidden=32, latent_dim=16, batch_size=128),
+            refine=RefineConfig(episodes=2, save_every=1, max_steps=60), ablation_episodes=1,
+            bc=BCConfig(epochs=2, hidden=(32,)),
+            ppo=PPOConfig(timesteps=256, n_envs=2, n_steps=128, batch_size=64, n_epochs=1, hidden=(16,),
+                          eval_every=256, eval_episodes=1, checkpoint_every=256, max_steps=60),
+            bench=BenchConfig(episodes=1, max_steps=60), powered=BenchConfig(episodes=2, max_steps=60, seed=POWERED_SEED),
+            validation_max_steps=60,
+            latency_batches=(1, 4), latency_iterations=5, latency_warmup=1, latency_precisions=("float32",),
+            scale_sizes=(3000,), scale_backends=("exact", "hnsw"),
+            ablation=AblationConfig(rows=("paper", "data-oracle"), given_data="paper",
+                                    refine=RefineConfig(episodes=1, save_every=1, max_steps=40),
+                                    dataset=DatasetConfig(episodes=2, max_steps=40, mix_expert_share=0.5),
+                                    paper_dataset=DatasetConfig.paper(episodes=4, seed=2),
+                                    bench=BenchConfig(episodes=1, max_steps=40, seed=POWERED_SEED,
+                                                      bootstrap_resamples=200)))
+    raise ConfigError("profile", name, "one of full, quick, tiny")
+
+
+REPRODUCE_PROFILES = ("quick", "full", "tiny")

@@ -1,0 +1,136 @@
+"""ERA's decision configs: the retrieval index, the coverage fallback, the decision itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from era.config import require_integer, require_non_negative, require_positive, require_vector3
+from era.controllers.config import VPFConfig
+from era.errors import ConfigError
+from era.world.config import V_MAX, NominalConfig
+
+INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "hnsw-sq8", "ivf", "ivf-pq", "sq-fp16", "auto")
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    """Approximate retrieval indexes behind the bank's one ``search`` (FAISS)."""
+
+    auto_threshold: int = 5000
+    """``auto``: exact search below this bank size; from it on, the index measured fastest for one
+    query at recall@5 ≥ 0.99 (exact, HNSW at the smallest efSearch or IVF at the smallest nprobe that
+    reaches it; HNSW whenever within 50 % of the fastest), measured again each time the bank doubles
+    and cached in the checkpoint's index file (:mod:`era.retrieval.index_choice`)."""
+    hnsw_m: int = 32
+    hnsw_ef_construction: int = 40
+    hnsw_ef_search: int = 64
+    ivf_nlist: int = 1024
+    """Inverted lists (capped at size/39 for small banks)."""
+    ivf_nprobe: int = 16
+    ivf_train_per_list: int = 256
+    """k-means training samples per inverted list (FAISS's default cap; fewer trains a fleet-sized
+    bank's lists in minutes instead of an hour)."""
+    pq_m: int = 16
+    """IVF-PQ: sub-quantizers (must divide the latent dimension) ..."""
+    pq_bits: int = 8
+    rerank_factor: int = 4
+    """... and exact re-ranking of this many times k candidates."""
+    threads: int = 1
+    """FAISS OpenMP threads (single queries are fastest on one)."""
+    recall_floor: float | None = None
+    """If set, an index is checked when built (recall@5 on 256 perturbed bank latents) ..."""
+    fallback_to_exact: bool = False
+    """... and one below the floor is refused, or, if this is true, replaced by exact search."""
+    compact_tombstones: float = 0.25
+    """Replacing an entry adds its new latent to a FAISS index and tombstones the old one; the
+    index is rebuilt once tombstones exceed this fraction of the live entries (replacement
+    amortised O(1); 0 rebuilds on every replacement)."""
+
+    def __post_init__(self) -> None:
+        if self.recall_floor is not None and not (0.0 <= self.recall_floor <= 1.0):
+            raise ConfigError("recall_floor", self.recall_floor, "a recall in [0, 1]")
+        require_non_negative(self, "compact_tombstones")
+        require_integer(self, 1, "auto_threshold", "hnsw_m", "hnsw_ef_construction", "hnsw_ef_search", "ivf_nlist",
+                 "ivf_nprobe", "ivf_train_per_list", "pq_m", "pq_bits", "rerank_factor", "threads")
+
+
+@dataclass(frozen=True)
+class FallbackConfig:
+    """The coverage fallback of an ERA decision (``era.confidence``): the on-board teacher, or a brake."""
+
+    teacher: VPFConfig = field(default_factory=VPFConfig)
+    """The VPF teacher flown on the same observation (its command clipped to ERA's ``v_max``)."""
+    horizon: float = 0.5
+    """The teacher's command is *unsafe* when, held for this long (s) ..."""
+    samples: int = 10
+    """... and checked at this many evenly spaced instants of it ..."""
+    a_max: float = 10.0
+    """... with the ego tracking it under this acceleration limit (m/s^2; the world's) and every intruder
+    keeping its observed velocity, a predicted surface distance is below 0; then the fallback brakes
+    (commands zero velocity) if braking is predicted to keep a larger clearance."""
+    ego_radius: float = 0.25
+    """Ego radius (m; the world's) ..."""
+    intruder_radius: tuple[float, float, float] = (0.30, 0.15, 0.30)
+    """... and intruder radii by type code, drone / bird / static (m; the world's)."""
+
+    def __post_init__(self) -> None:
+        require_positive(self, "horizon", "a_max", "ego_radius")
+        require_integer(self, 1, "samples")
+        require_vector3(self, "intruder_radius")
+        if min(self.intruder_radius) <= 0:
+            raise ConfigError("intruder_radius", self.intruder_radius, "three radii > 0")
+        if not isinstance(self.teacher, VPFConfig):
+            raise ConfigError("teacher", self.teacher, "a VPFConfig")
+
+
+@dataclass(frozen=True)
+class ERAConfig:
+    """The deployed ERA pipeline: retrieve, gate, filter, fuse, and the coverage fallback (DESIGN §4.5–8)."""
+
+    k: int = 5
+    """Candidates retrieved per decision."""
+    tau: float = 0.1
+    """Temperature of ``softmax(−d²/τ + log ρ)`` (the authors' value) ..."""
+    tau_from_bank: bool = False
+    """... or, if true, the median squared nearest-neighbour distance within the bank (stored)."""
+    cws: bool = True
+    """Clustered weighted selection; false gives the plain weighted mean ("w/o CWS")."""
+    cws_threshold: float = 0.8
+    """Cosine similarity that puts two actions in one cluster."""
+    stability_filter: bool = True
+    """Reject candidates with ΔV ≥ 0 (false accepts every candidate)."""
+    backend: str = "auto"
+    """Retrieval: ``exact`` (NumPy), ``faiss-flat``, ``hnsw``, ``ivf``, ``hnsw-sq8`` and ``ivf-pq`` (8-bit /
+    PQ codes, exact re-ranking), ``sq-fp16`` (float16 codes), or ``auto`` (exact below ``index.auto_threshold``, else the index
+    measured fastest at recall@5 ≥ 0.99)."""
+    index: IndexConfig = field(default_factory=IndexConfig)
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    v_max: float = V_MAX
+    reliability_floor: float = 0.05
+    """Candidates whose reliability ρ is below this are gated out before the softmax; a decision with
+    none left flies the coverage fallback (0: no gate)."""
+    confidence_fallback: bool = True
+    """A decision whose confidence (``era.confidence``) is below the checkpoint's calibrated threshold
+    flies the coverage fallback (``fallback``) instead of the retrieved action."""
+    confidence_quantile: float = 0.05
+    """The calibrated threshold: this quantile of the confidence of held-out bank scenes (each sampled
+    entry's own scene, retrieved against the entries of other episodes) ..."""
+    confidence_samples: int = 2000
+    """... on this many sampled entries (also the sample of nearest-neighbour distances stored)."""
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    """What the coverage fallback flies."""
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "k", "confidence_samples")
+        require_positive(self, "tau", "v_max")
+        for name in ("reliability_floor", "confidence_quantile"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v < 1.0):
+                raise ConfigError(name, v, "a number in [0, 1)")
+        if not isinstance(self.confidence_fallback, bool):
+            raise ConfigError("confidence_fallback", self.confidence_fallback, "true or false")
+        if not (-1.0 <= self.cws_threshold <= 1.0):
+            raise ConfigError("cws_threshold", self.cws_threshold, "a cosine in [-1, 1]")
+        if self.backend not in INDEX_KINDS:
+            raise ConfigError("backend", self.backend, f"one of {', '.join(INDEX_KINDS)}")

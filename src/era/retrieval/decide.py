@@ -1,0 +1,246 @@
+"""ERA's decision, one batch at a time: encode → retrieve (reliability gate) → filter → fuse → confidence,
+with a trace of every decision.
+
+:func:`decide` is the one pipeline that refinement, the benchmark, ``era latency``, ``era explain``
+and deployment (:class:`era.controllers.era.ERAController`, through :func:`validate_and_decide`)
+all call. Empty event lists fly the nominal velocity and retrieve nothing. Candidates below
+``ERAConfig.reliability_floor`` are gated out before the softmax; a decision whose confidence
+(:mod:`era.retrieval.confidence`) is below the checkpoint's calibrated threshold, or that has no
+candidate left, flies the coverage fallback (the on-board VPF teacher, or a brake) instead, flagged
+in the decision and its trace.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from era.artifacts.checkpoint import Checkpoint
+from era.retrieval.confidence import (
+    ACTION_BRAKE,
+    ACTION_TEACHER,
+    ACTIONS,
+    REASON_LOW_CONFIDENCE,
+    REASON_NO_RELIABLE,
+    REASON_OUT_OF_RANGE,
+    REASONS,
+    fallback_commands,
+)
+from era.retrieval.confidence import confidence as decision_confidence
+from era.retrieval.confidence import used_weights as fused_weights
+from era.retrieval.config import ERAConfig
+from era.retrieval.dynamics import stability_mask
+from era.retrieval.encoder import encode_arrays
+from era.retrieval.selection import fuse, retrieval_weights
+from era.world.actions import nominal_velocity, speed_clip
+from era.world.events import Observation, validate
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One batched decision. Retrieval arrays cover the engaged rows only (``rows``)."""
+
+    command: np.ndarray  # [B,3] executed velocity
+    residual: np.ndarray  # [B,3] fused residual action (0 where not engaged)
+    nominal: np.ndarray  # [B,3]
+    rows: np.ndarray  # [n] indices of the engaged environments
+    z: np.ndarray  # [n,D]
+    distances: np.ndarray  # [n,k] squared L2
+    indices: np.ndarray  # [n,k] bank indices
+    weights: np.ndarray  # [n,k] softmax(−d²/τ + log ρ)
+    delta_v: np.ndarray  # [n,k]
+    accepted: np.ndarray  # [n,k]
+    fallback: np.ndarray  # [n] the stability filter accepted none: the nearest candidate alone is used
+    cluster: np.ndarray  # [n,k] (-1: rejected, or CWS off)
+    chosen: np.ndarray  # [n] chosen cluster (-1 with CWS off)
+    gated: np.ndarray | None = None  # [n,k] below the reliability floor (left out of the softmax)
+    confidence: np.ndarray | None = None  # [n] (None: the checkpoint has no calibration)
+    fallback_reason: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.REASONS (0: none)
+    fallback_action: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.ACTIONS (0: retrieved)
+
+    @property
+    def coverage_fallback(self) -> np.ndarray:
+        """[n] bool: the coverage fallback flew this row (the retrieved action was not used)."""
+        if self.fallback_action is None:
+            return np.zeros(len(self.rows), dtype=bool)
+        return self.fallback_action != 0
+
+
+# The four stages, each a leaf that only decide() joins (and era latency times one by one).
+
+
+def stage_encode(ckpt: Checkpoint, obs: Observation, rows: np.ndarray) -> np.ndarray:
+    """Latents [n,D] of the engaged rows."""
+    if len(rows) == obs.batch_size:
+        return encode_arrays(ckpt.encoder, obs.events, obs.mask)
+    return encode_arrays(ckpt.encoder, obs.events[rows], obs.mask[rows])
+
+
+def gate(ckpt: Checkpoint, cfg: ERAConfig, idx: np.ndarray) -> np.ndarray | None:
+    """[n,k] candidates below the reliability floor (None: the gate is off or nothing is below it)."""
+    if cfg.reliability_floor <= 0:
+        return None
+    low = (ckpt.bank.reliability[np.maximum(idx, 0)] < cfg.reliability_floor) & (idx >= 0)
+    return low if low.any() else None
+
+
+def stage_retrieve(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Top-k neighbours and their weights: (distances, indices, weights, actions [n,k,3]); gated
+    candidates (below the reliability floor) get weight 0, outside the softmax."""
+    d, idx = ckpt.bank.search(z, min(cfg.k, len(ckpt.bank)))
+    safe_idx = np.maximum(idx, 0)
+    gated = gate(ckpt, cfg, idx)
+    w = retrieval_weights(d if gated is None else np.where(gated, np.inf, d), ckpt.bank.reliability[safe_idx], ckpt.tau)
+    return d, idx, w, ckpt.bank.action[safe_idx]
+
+
+def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, idx: np.ndarray,
+                 actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ΔV of every candidate and the accept / fallback masks (gated candidates are never accepted;
+    a row with no candidate left accepts its nearest, flagged as a fallback, for the fusion to run:
+    :func:`decide` replaces it by the coverage fallback)."""
+    dv = ckpt.dynamics.energy_change(z, actions)
+    valid = idx >= 0
+    gated = gate(ckpt, cfg, idx)
+    if gated is not None:
+        valid = valid & ~gated
+    if cfg.stability_filter:
+        accepted, fallback = stability_mask(dv, valid)
+    else:
+        accepted, fallback = valid.copy(), ~valid.any(axis=1)
+        accepted[fallback, 0] = True
+    return dv, accepted, fallback
+
+
+def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
+    """Run the ERA pipeline on a batch of observations."""
+    nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
+    B = obs.batch_size
+    residual = np.zeros((B, 3))
+    rows = np.nonzero(obs.mask.any(axis=1))[0] if obs.mask.shape[1] else np.zeros(0, np.int64)
+    n, k = len(rows), min(cfg.k, len(ckpt.bank))
+    conf = gated = None
+    reason, action = np.zeros(n, np.int8), np.zeros(n, np.int8)
+    if n:
+        z = stage_encode(ckpt, obs, rows)
+        d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
+        dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
+        fused, cluster, chosen = fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
+        residual[rows] = fused
+        gated = gate(ckpt, cfg, idx)
+        none_left = None
+        if gated is not None:
+            none_left = ~((idx >= 0) & ~gated).any(axis=1)
+            if none_left.any():  # nothing was reliable enough: no candidate is used
+                accepted[none_left] = False
+                fallback = fallback & ~none_left
+                cluster[none_left] = -1
+                chosen = np.where(none_left, -1, chosen)
+        cal = ckpt.calibration
+        if cal is not None:
+            conf = decision_confidence(d, ckpt.bank.reliability[np.maximum(idx, 0)], w, accepted, cluster, chosen,
+                                       idx >= 0, cal)
+            inside = cal.in_range(obs, rows)
+            conf = np.where(inside, conf, 0.0)  # a value no stored scene held: not covered, whatever the latent says
+            low = conf < cal.threshold
+            if cfg.confidence_fallback and low.any():
+                reason = np.where(low, np.where(inside, REASON_LOW_CONFIDENCE, REASON_OUT_OF_RANGE), 0).astype(np.int8)
+        if none_left is not None and none_left.any():
+            reason = np.where(none_left, REASON_NO_RELIABLE, reason).astype(np.int8)
+        if reason.any():
+            fb = np.nonzero(reason)[0]
+            cmd, brake = fallback_commands(_take(obs, rows[fb]), cfg)
+            residual[rows[fb]] = cmd - nominal[rows[fb]]
+            action[fb] = np.where(brake, ACTION_BRAKE, ACTION_TEACHER)
+    else:
+        z = np.zeros((0, ckpt.encoder.latent_dim), np.float32)
+        d = w = dv = np.zeros((0, k))
+        idx = cluster = np.zeros((0, k), np.int64)
+        accepted = np.zeros((0, k), bool)
+        fallback = np.zeros(0, bool)
+        chosen = np.zeros(0, np.int64)
+        conf = None if ckpt.calibration is None else np.zeros(0)
+    command = speed_clip(nominal + residual, cfg.v_max)
+    return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, fallback, cluster, chosen,
+                    gated, conf, reason, action)
+
+
+def _take(obs: Observation, rows: np.ndarray) -> Observation:
+    """Rows of an already validated observation."""
+    return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
+
+
+def validate_and_decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation | Mapping) -> tuple[Observation, Decision]:
+    """The deployed call: validate ``obs`` (an Observation, or the environment's observation dict),
+    then :func:`decide`; returns the validated observation and the decision."""
+    obs = validate(obs)
+    return obs, decide(ckpt, cfg, obs)
+
+
+def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") -> list[dict[str, Any]]:
+    """Per-environment explanations of a decision: the retrieved entries with provenance,
+    distance, weight, ΔV, accept flag, reliability gate and cluster, the chosen cluster, the
+    filter's fallback flag, the decision's ``confidence`` and, when the coverage fallback flew,
+    ``fallback_reason`` (``low-confidence`` / ``no-reliable-candidate``) and ``fallback_command``
+    (``vpf`` / ``brake``; None otherwise).
+
+    ``weight`` is the retrieval softmax over the top k; ``used`` marks the candidates the fused
+    action averages (:func:`used_entries`) and ``used_weight`` their weights renormalised over
+    them (summing to 1; 0 for the others), so ``residual = Σ used_weight · action`` unless the
+    coverage fallback flew (then nothing is used and the residual is the fallback's)."""
+    out: list[dict[str, Any]] = []
+    where = {int(b): j for j, b in enumerate(dec.rows)}
+    used, used_w = used_weights(dec)
+    for b in range(batch_size):
+        t: dict[str, Any] = {"controller": name, "nominal": dec.nominal[b].tolist(),
+                             "residual": dec.residual[b].tolist(), "command": dec.command[b].tolist()}
+        j = where.get(b)
+        if j is None:
+            t.update(engaged=False, candidates=[], chosen_cluster=None, fallback=False, confidence=None,
+                     fallback_reason=None, fallback_command=None)
+        else:
+            cands = []
+            for r, i in enumerate(dec.indices[j]):
+                if i < 0:
+                    continue
+                p = ckpt.bank.provenance(int(i))
+                cands.append({
+                    "index": int(i), "source": p.source, "episode": p.episode, "step": p.step,
+                    "distance": float(dec.distances[j, r]), "reliability": float(ckpt.bank.reliability[i]),
+                    "weight": float(dec.weights[j, r]), "delta_v": float(dec.delta_v[j, r]),
+                    "accepted": bool(dec.accepted[j, r]), "cluster": int(dec.cluster[j, r]),
+                    "gated": bool(dec.gated is not None and dec.gated[j, r]),
+                    "used": bool(used[j, r]), "used_weight": float(used_w[j, r]),
+                    "action": ckpt.bank.action[i].tolist(),
+                })
+            t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,
+                     chosen_cluster=int(dec.chosen[j]), fallback=bool(dec.fallback[j]),
+                     confidence=None if dec.confidence is None else float(dec.confidence[j]),
+                     fallback_reason=REASONS[int(dec.fallback_reason[j])] if dec.fallback_reason is not None else None,
+                     fallback_command=ACTIONS[int(dec.fallback_action[j])] if dec.fallback_action is not None else None)
+        out.append(t)
+    return out
+
+
+def used_entries(dec: Decision, j: int) -> np.ndarray:
+    """Bank indices that shaped decision row ``j``: the chosen cluster's members (all accepted
+    candidates without CWS; the nearest one on a filter fallback; none when the coverage fallback flew)."""
+    if dec.coverage_fallback[j]:
+        return np.zeros(0, dtype=dec.indices.dtype)
+    member = dec.accepted[j] & ((dec.cluster[j] == dec.chosen[j]) if dec.chosen[j] >= 0 else True)
+    return dec.indices[j][member & (dec.indices[j] >= 0)]
+
+
+def used_weights(dec: Decision) -> tuple[np.ndarray, np.ndarray]:
+    """Which candidates the fused action averages, and their weights renormalised over them:
+    ``(used [n,k] bool, weight [n,k])``, each used row summing to 1 (the fusion's own rule:
+    members of zero total weight count equally)."""
+    if not len(dec.rows):
+        return np.zeros(dec.accepted.shape, bool), np.zeros(dec.accepted.shape)
+    valid = (dec.indices >= 0) & ~dec.coverage_fallback[:, None]
+    member = dec.accepted & valid & np.where(dec.chosen[:, None] >= 0, dec.cluster == dec.chosen[:, None], True)
+    return member, fused_weights(dec.weights, dec.accepted, dec.cluster, dec.chosen, valid)
+

@@ -1,0 +1,272 @@
+"""The bank's index backends, all with FAISS's shape: ``search(q [B,D], k, z) -> (d² [B,k], rows [B,k])``.
+
+``exact`` is brute force with :func:`faiss.knn` (FAISS's SIMD scan with a heap, or its BLAS path
+for large batches), ties at the k-th distance ordered by bank row; ``faiss-flat`` (``IndexFlatL2``)
+gives the same neighbours. ``hnsw``, ``ivf``, ``ivf-pq``, ``hnsw-sq8`` (8-bit codes per dimension)
+and ``sq-fp16`` (float16 codes) trade recall for speed or memory; ``ivf-pq`` and ``hnsw-sq8`` are
+re-ranked exactly on the float32 latents.
+
+Replacing an entry costs O(1) amortised: ``exact`` scans the latents themselves; a FAISS index
+gets the new latent under a fresh internal id and a tombstone on the old one (a bitmap the search
+skips through FAISS's ``IDSelectorBitmap``, and a map internal id -> bank row), and is rebuilt
+once tombstones exceed ``IndexConfig.compact_tombstones`` of the live entries.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from era.errors import InputError
+from era.retrieval.config import IndexConfig
+
+HNSW_KINDS = ("hnsw", "hnsw-sq8")
+#: Indexes over compressed codes: their top ``k · rerank_factor`` candidates are re-ranked exactly.
+RERANKED_KINDS = ("ivf-pq", "hnsw-sq8")
+
+
+def recall_at_k(found: np.ndarray, q: np.ndarray, z: np.ndarray, true_d: np.ndarray) -> float:
+    """recall@k: the share of each query's k nearest entries that ``found`` [Q,k] holds, an entry
+    exactly as near as the k-th nearest counting as one of them (banks hold duplicate latents,
+    whose order among equals is arbitrary). Distances of ``found`` are recomputed exactly from
+    ``z``; ``true_d`` [Q,k] are exact search's squared distances."""
+    safe = np.maximum(found, 0)
+    diff = z[safe].astype(np.float64) - q[:, None, :].astype(np.float64)
+    d = np.einsum("qkd,qkd->qk", diff, diff)
+    kth = true_d[:, -1:].astype(np.float64)
+    near = (found >= 0) & (d <= kth * (1 + 1e-5) + 1e-9)
+    return float(np.minimum(near.sum(axis=1), true_d.shape[1]).sum() / true_d.size)
+
+
+def exact_recall(found: np.ndarray, q: np.ndarray, z: np.ndarray, cfg: IndexConfig) -> float:
+    """:func:`recall_at_k` of ``found`` [Q,k] against exact search of ``q`` [Q,D] over ``z``."""
+    return recall_at_k(found, q, z, ExactIndex(z.shape[1], cfg).search(q, found.shape[1], z)[0])
+
+
+def probe_queries(z: np.ndarray, seed: int = 0) -> np.ndarray:
+    """A recall check's queries: up to 256 of the latents ``z`` (seeded), each jittered by N(0, 10⁻⁶)."""
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(z), min(256, len(z)), replace=False)
+    return z[pick] + rng.normal(0.0, 1e-3, (len(pick), z.shape[1])).astype(np.float32)
+
+
+class ExactIndex:
+    """Brute force with :func:`faiss.knn`, one pass over the latents (FAISS's SIMD scan with a heap,
+    or its BLAS path for large batches), then the candidates ordered by distance, ties by bank row."""
+
+    #: extra candidates fetched so that ties at the k-th distance are still ordered by index
+    TIE_MARGIN = 8
+
+    def __init__(self, dim: int, cfg: IndexConfig):
+        import faiss
+
+        faiss.omp_set_num_threads(cfg.threads)  # one thread: a single query's scan is memory-bound
+        self.dim = dim
+
+    def reset(self, z: np.ndarray) -> None:
+        pass
+
+    def add(self, z_new: np.ndarray) -> None:
+        pass
+
+    def replace(self, row: int, z_row: np.ndarray, z: np.ndarray) -> None:
+        pass
+
+    def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import faiss
+
+        kk = min(len(z), k + self.TIE_MARGIN)
+        d, idx = faiss.knn(q, z, kk)
+        order = np.lexsort((idx, d), axis=1)[:, :k]
+        return np.maximum(np.take_along_axis(d, order, axis=1), 0.0), np.take_along_axis(idx, order, axis=1)
+
+
+class FaissIndex:
+    """A FAISS index kept in step with the bank: built on the first rows, grown by ``add``.
+
+    Until the first replacement internal ids are bank rows. From it on, ``rows`` maps internal
+    id -> bank row (-1: a tombstone), ``ids`` bank row -> internal id, and ``live`` is the bitmap
+    of live internal ids that searches filter through; ``reset`` (a rebuild) returns to the identity.
+    """
+
+    def __init__(self, dim: int, kind: str, cfg: IndexConfig):
+        import faiss
+
+        faiss.omp_set_num_threads(cfg.threads)
+        self.dim, self.kind, self.cfg = dim, kind, cfg
+        self.index = None
+        self.builds = 0  # full (re)builds of the index, for tests and diagnostics
+        self._identity()
+
+    def _identity(self) -> None:
+        self.rows = self.ids = self.live = None  # None: internal id == bank row, no tombstones
+        self.dead = 0
+        self._params = None
+
+    def _make(self, z: np.ndarray):
+        import faiss
+
+        self.builds += 1
+        cfg, d = self.cfg, self.dim
+        if self.kind == "faiss-flat":
+            return faiss.IndexFlatL2(d)
+        if self.kind in HNSW_KINDS:
+            if self.kind == "hnsw":
+                index = faiss.IndexHNSWFlat(d, cfg.hnsw_m)
+            else:  # 8-bit codes, each dimension's range trained on the first rows (re-ranked exactly)
+                index = faiss.IndexHNSWSQ(d, faiss.ScalarQuantizer.QT_8bit, cfg.hnsw_m)
+                index.train(np.ascontiguousarray(z, dtype=np.float32))
+            index.hnsw.efConstruction = cfg.hnsw_ef_construction
+            index.hnsw.efSearch = cfg.hnsw_ef_search
+            return index
+        if self.kind == "sq-fp16":
+            return faiss.IndexScalarQuantizer(d, faiss.ScalarQuantizer.QT_fp16)
+        nlist = max(1, min(cfg.ivf_nlist, len(z) // 39))
+        quantizer = faiss.IndexFlatL2(d)
+        if self.kind == "ivf":
+            index = faiss.IndexIVFFlat(quantizer, d, nlist)
+        else:
+            if d % cfg.pq_m:
+                raise InputError(f"pq_m: {cfg.pq_m} does not divide the latent dimension {d}")
+            index = faiss.IndexIVFPQ(quantizer, d, nlist, cfg.pq_m, cfg.pq_bits)
+        index.cp.max_points_per_centroid = cfg.ivf_train_per_list
+        index.train(z)
+        index.nprobe = min(cfg.ivf_nprobe, nlist)
+        self._quantizer = quantizer  # the index only borrows it
+        return index
+
+    @property
+    def size(self) -> int:
+        """Live entries (bank rows) the index holds."""
+        return 0 if self.index is None else self.index.ntotal - self.dead
+
+    def reset(self, z: np.ndarray) -> None:
+        """Rebuild from the bank's latents: internal ids are bank rows again, no tombstones."""
+        self.index = None
+        self._identity()
+        if len(z):
+            self.add(z)
+
+    def _reserve(self, n_ids: int, n_rows: int) -> None:
+        """Room for ``n_ids`` internal ids and ``n_rows`` bank rows (grown geometrically)."""
+        if n_ids > len(self.rows):
+            cap = max(n_ids, int(len(self.rows) * 1.5) + 64)
+            self.rows = np.concatenate([self.rows, np.full(cap - len(self.rows), -1, np.int64)])
+            self.live = np.concatenate([self.live, np.zeros((cap + 7) // 8 - len(self.live), np.uint8)])
+            self._params = None  # the selector points into the old bitmap
+        if n_rows > len(self.ids):
+            cap = max(n_rows, int(len(self.ids) * 1.5) + 64)
+            self.ids = np.concatenate([self.ids, np.full(cap - len(self.ids), -1, np.int64)])
+
+    def _set_map(self, rows: np.ndarray) -> None:
+        """Take ``rows`` (internal id -> bank row, -1 dead) as the map, with ``ids`` and ``live``
+        derived from it."""
+        n_ids = len(rows)
+        self.rows, self.ids, self.live = np.full(0, -1, np.int64), np.full(0, -1, np.int64), np.zeros(0, np.uint8)
+        self._params = None
+        alive = np.flatnonzero(rows >= 0)
+        self._reserve(n_ids, len(alive))
+        self.rows[:n_ids] = rows
+        self.ids[rows[alive]] = alive
+        self.live[: (n_ids + 7) // 8] = np.packbits(rows >= 0, bitorder="little")
+        self.dead = n_ids - len(alive)
+
+    def add(self, z_new: np.ndarray) -> None:
+        if self.index is None:
+            self.index = self._make(z_new)
+        if self.rows is not None:  # new rows after the live ones, under fresh internal ids
+            first_id, first_row, n = self.index.ntotal, self.size, len(z_new)
+            self._reserve(first_id + n, first_row + n)
+            new = np.arange(first_id, first_id + n)
+            self.rows[new], self.ids[first_row: first_row + n] = np.arange(first_row, first_row + n), new
+            np.bitwise_or.at(self.live, new >> 3, (1 << (new & 7)).astype(np.uint8))
+        self.index.add(np.ascontiguousarray(z_new, dtype=np.float32))
+        self._tune()
+
+    def replace(self, row: int, z_row: np.ndarray, z: np.ndarray) -> None:
+        """Bank row ``row`` now holds ``z_row`` (``z``: all the bank's latents, the new one
+        included): tombstone its old internal id, add the new latent under a fresh one, and
+        rebuild once tombstones exceed ``compact_tombstones`` of the live entries."""
+        if self.rows is None:  # the first replacement since a (re)build: start the map
+            self._set_map(np.arange(self.index.ntotal, dtype=np.int64))
+        old = int(self.ids[row])
+        self.rows[old] = -1
+        self.live[old >> 3] &= np.uint8(~(1 << (old & 7)) & 0xFF)
+        self.dead += 1
+        if self.dead > self.cfg.compact_tombstones * len(z):
+            self.reset(z)
+            return
+        new = self.index.ntotal
+        self._reserve(new + 1, row + 1)
+        self.rows[new], self.ids[row] = row, new
+        self.live[new >> 3] |= np.uint8(1 << (new & 7))
+        self.index.add(np.ascontiguousarray(z_row, dtype=np.float32).reshape(1, -1))
+        self._tune()
+
+    def _search_params(self):
+        """FAISS search parameters that skip tombstones (built once per bitmap buffer), with this
+        index's own efSearch / nprobe, which parameters would otherwise override."""
+        import faiss
+
+        if self._params is None:
+            sel = faiss.IDSelectorBitmap(len(self.live), faiss.swig_ptr(self.live))
+            if self.kind in HNSW_KINDS:
+                params = faiss.SearchParametersHNSW(sel=sel)
+            elif self.kind in ("ivf", "ivf-pq"):
+                params = faiss.SearchParametersIVF(sel=sel, nprobe=self.index.nprobe)
+            else:
+                params = faiss.SearchParameters(sel=sel)
+            self._params = (params, sel, self.live)  # the bitmap and selector must outlive the parameters
+            self._tune()
+        return self._params[0]
+
+    def _tune(self) -> None:
+        """HNSW: efSearch scaled by ids / live ids, since tombstones still take places in the
+        candidate list and would otherwise leave fewer for live entries (recall kept)."""
+        if self.kind in HNSW_KINDS and self._params is not None:
+            self._params[0].efSearch = -(-self.index.hnsw.efSearch * self.index.ntotal // max(self.size, 1))
+
+    def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rerank = self.kind in RERANKED_KINDS
+        kk = min(len(z), k * self.cfg.rerank_factor) if rerank else k
+        if self.rows is None:  # no replacement since the last build: internal ids are bank rows
+            d, i = self.index.search(q, kk)
+        else:
+            d, ids = self.index.search(q, kk, params=self._params[0] if self._params else self._search_params())
+            i = np.where(ids >= 0, self.rows[np.maximum(ids, 0)], -1)
+        if rerank:  # exact distances of the candidates, then the best k
+            safe = np.maximum(i, 0)
+            diff = z[safe] - q[:, None, :]
+            d = np.where(i >= 0, np.einsum("bkd,bkd->bk", diff, diff), np.inf)
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]
+            d, i = np.take_along_axis(d, order, 1), np.take_along_axis(i, order, 1)
+        d = np.where(i < 0, np.inf, d)
+        return np.maximum(d, 0.0), i
+
+    def serialize(self) -> np.ndarray:
+        import faiss
+
+        return faiss.serialize_index(self.index)
+
+    def mapping(self) -> np.ndarray:
+        """Internal id -> bank row (-1: tombstone), for every id the index holds."""
+        if self.rows is None:
+            return np.arange(self.index.ntotal, dtype=np.int64)
+        return self.rows[: self.index.ntotal].copy()
+
+    def deserialize(self, blob: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Take a serialised index and its map (None: the identity)."""
+        import faiss
+
+        self._identity()
+        self.index = faiss.deserialize_index(np.ascontiguousarray(blob, dtype=np.uint8))
+        if rows is not None and not np.array_equal(rows, np.arange(len(rows))):
+            self._set_map(rows)
+        if self.kind in HNSW_KINDS:
+            self.index.hnsw.efSearch = self.cfg.hnsw_ef_search
+        elif self.kind in ("ivf", "ivf-pq"):
+            self.index.nprobe = min(self.cfg.ivf_nprobe, self.index.nlist)
+
+
+def make_index(dim: int, kind: str, cfg: IndexConfig) -> "ExactIndex | FaissIndex":
+    """An empty index of backend ``kind`` (not ``auto``) over ``dim``-dimensional latents."""
+    return ExactIndex(dim, cfg) if kind == "exact" else FaissIndex(dim, kind, cfg)

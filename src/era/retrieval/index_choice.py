@@ -1,0 +1,116 @@
+"""``auto`` retrieval: the index whose measured single-query latency is lowest at recall@5 ≥ 0.99.
+
+When an ``auto`` bank reaches ``IndexConfig.auto_threshold`` entries (and again each time it has
+doubled since), :func:`choose_index` measures, on this machine, one top-5 query at a time:
+
+* exact search (recall 1 by definition),
+* HNSW at the smallest ``efSearch``, and IVF-Flat at the smallest ``nprobe``, of :data:`LADDERS`
+  whose recall@5 against exact search (:func:`era.retrieval.index.recall_at_k`: duplicate latents tie) is
+  at least :data:`RECALL_FLOOR` (an index is no candidate if none is),
+
+on :data:`QUERIES` of the bank's own latents with jitter (:func:`jittered_queries`: from a
+twentieth to eight times the median coordinate spread, because decisions query from far off
+the bank), interleaved so that all see the same machine load; the latency is the median. The
+fastest is chosen, except that HNSW is preferred when within :data:`MARGIN` of it (so the
+choice does not flip between two runs on the same machine when the two are close; HNSW keeps
+its speed as the bank grows, a scan does not). The choice (backend, its setting, bank
+size, recall) is cached in the checkpoint's index file, so loading a checkpoint does not
+measure again; it is deterministic for a bank unless two candidates' medians are within noise.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from era.retrieval.index import ExactIndex, FaissIndex, recall_at_k
+
+RECALL_FLOOR = 0.99
+#: The fastest median wins, but HNSW is kept when within this fraction of it (so that close
+#: calls do not flip between runs; HNSW also grows best with the bank).
+MARGIN = 0.5
+QUERIES, WARMUP, K = 256, 32, 5
+#: IVF is a candidate from this many inverted lists on (``IndexConfig.ivf_nlist``, capped at size/39).
+IVF_MIN_LISTS = 64
+#: Query jitter, in units of the bank's median coordinate standard deviation: from near entries
+#: to as far as ERA's own flights query from (ERA-0 in the benchmark: nearest-entry d² median
+#: 2.8, p90 25; latents jittered by 5 % sit at 0.0007, where HNSW looks far better than it is).
+JITTER = (0.05, 1.0, 2.0, 4.0, 8.0)
+#: The settings tried for each approximate index, cheapest first: the first reaching the floor counts.
+LADDERS = {"hnsw": ("hnsw_ef_search", (16, 32, 64, 128, 256, 512, 1024)),
+           "ivf": ("ivf_nprobe", (4, 8, 16, 32, 64, 128, 256))}
+
+
+def jittered_queries(z: np.ndarray, n: int = QUERIES, seed: int = 0, jitter: tuple[float, ...] = JITTER
+                     ) -> np.ndarray:
+    """``n`` rows of ``z`` (sampled without replacement) plus N(0, σ²) jitter, σ cycling through
+    ``jitter`` × the median coordinate standard deviation of ``z``."""
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(z), min(n, len(z)), replace=False)
+    sd = float(np.sqrt(np.median(z.var(axis=0))))
+    sigma = sd * np.resize(np.asarray(jitter, np.float64), len(pick))[:, None]
+    return (z[pick] + sigma * rng.standard_normal((len(pick), z.shape[1]))).astype(np.float32)
+
+
+def _set(index: Any, kind: str, value: int) -> None:
+    if kind == "hnsw":
+        index.index.hnsw.efSearch = value
+    else:
+        index.index.nprobe = min(value, index.index.nlist)
+
+
+def holds(choice: dict | None, size: int) -> bool:
+    """Whether a choice measured on a bank still holds for it at ``size`` entries: until it has doubled since."""
+    return choice is not None and isinstance(choice.get("size"), int) and choice["size"] <= size < 2 * choice["size"]
+
+
+def choose_index(bank: Any) -> tuple[dict[str, Any], FaissIndex | None, dict[str, Any]]:
+    """Measure exact search, HNSW and IVF on ``bank`` (a :class:`era.retrieval.bank.KnowledgeBank`:
+    its ``z``, ``dim`` and ``index_config``); returns ``(choice, index, measurement)``:
+    the choice to cache (``backend``, ``setting`` and ``value`` — the IndexConfig field and the
+    value it needs —, ``size``, ``recall_at_5``), the built index if an approximate one won (else
+    None), and what was measured (each candidate's setting, recall and median ms; not cached)."""
+    z = bank.z
+    cfg = bank.index_config
+    k = min(K, len(z))
+    q = jittered_queries(z)
+    exact = ExactIndex(bank.dim, cfg)
+    true_d = exact.search(q, k, z)[0]
+    candidates: dict[str, Any] = {"exact": exact}
+    measured: dict[str, Any] = {"exact": {"recall_at_5": 1.0}}
+    for kind, (field, ladder) in LADDERS.items():
+        if kind == "ivf" and min(cfg.ivf_nlist, len(z) // 39) < IVF_MIN_LISTS:
+            continue  # a few lists: a partitioned scan, no index
+        index = FaissIndex(bank.dim, kind, cfg)
+        index.reset(z)
+        for value in ladder:
+            _set(index, kind, value)
+            recall = recall_at_k(index.search(q, k, z)[1], q, z, true_d)
+            if recall >= RECALL_FLOOR:
+                index.cfg = replace(cfg, **{field: value})
+                candidates[kind] = index
+                measured[kind] = {"setting": field, "value": value, "recall_at_5": recall}
+                break
+        else:
+            measured[kind] = {"setting": field, "value": None, "recall_at_5": recall}
+    times = {name: np.empty(len(q)) for name in candidates}
+    for i in range(-WARMUP, len(q)):  # interleaved: every candidate sees the same load
+        qi = q[i % len(q): i % len(q) + 1]
+        for name, index in candidates.items():
+            tic = time.perf_counter()
+            index.search(qi, k, z)
+            if i >= 0:
+                times[name][i] = time.perf_counter() - tic
+    for name, t in times.items():
+        measured[name]["p50_ms"] = float(np.median(t) * 1e3)
+    best = min(candidates, key=lambda n: measured[n]["p50_ms"])
+    if "hnsw" in candidates and measured["hnsw"]["p50_ms"] <= (1.0 + MARGIN) * measured[best]["p50_ms"]:
+        best = "hnsw"
+    if best == "exact":
+        return {"backend": "exact", "setting": None, "value": None, "size": len(z), "recall_at_5": 1.0}, None, measured
+    m = measured[best]
+    return ({"backend": best, "setting": m["setting"], "value": int(m["value"]), "size": len(z),
+             "recall_at_5": float(m["recall_at_5"])}, candidates[best], measured)

@@ -1,0 +1,202 @@
+"""The training stages' configs: demonstration data, pretraining, online refinement, BC, PPO.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from era.config import require_integer, require_non_negative, require_positive
+from era.controllers.config import OracleConfig, VPFConfig
+from era.errors import ConfigError
+from era.retrieval.config import ERAConfig
+from era.world.config import EventConfig, GoalSamplingConfig, WorldConfig
+from era.world.spawners.config import PROFILES, ExpertSpawnerConfig
+
+#: ``DatasetConfig.spawner`` / ``teacher`` / ``episode_rule`` choices.
+DATASET_SPAWNERS = ("expert", "curriculum", "mix")
+
+
+DATASET_TEACHERS = ("vpf", "oracle")
+
+
+DATASET_RULES = ("reached-only", "all", "trim")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """The demonstration set ERA-0's bank is built from (DESIGN §4.2; coverage: issue 15).
+
+    The default covers what the benchmark flies: ``mix`` flies the VPF teacher under the expert
+    spawner in a fifth of the episodes and in the curriculum's medium and extreme profiles (the
+    benchmark's blocks) in the rest, up to the benchmark's step limit, and keeps every step of every
+    episode (``episode_rule``: measured against the alternatives in the README). :meth:`paper` is the
+    paper's gentle expert set (50 episodes, 1000 steps, expert spawner, VPF, goal-reaching
+    episodes only), bit for bit the set earlier versions made.
+    """
+
+    episodes: int = 100
+    """Teacher episodes to fly."""
+    max_steps: int = 2000
+    """Step limit per episode (the benchmark's)."""
+    seed: int = 0
+    """Base seed. Expert episode ``j`` has seed ``derive_seed(seed, j)`` (the paper set's) and the default
+    goal; curriculum episode ``j`` of profile ``p`` has seed ``derive_seed(seed, "dataset/p", j)`` and the
+    goal :func:`era.world.goals.sample_goal` draws for block ``"dataset/p"``, episode ``j``: names no benchmark
+    (``medium``, ``extreme``) or refinement (``refine``) episode uses."""
+    spawner: str = "mix"
+    """``expert`` (every episode under the expert spawner), ``curriculum`` (episodes alternate over
+    ``profiles``) or ``mix`` (the first ``round(mix_expert_share · episodes)`` expert, the rest curriculum)."""
+    teacher: str = "vpf"
+    """``vpf`` (the VPF teacher, settings ``vpf``) or ``oracle`` (era's privileged planner, settings
+    ``oracle``, planning only against what the event trigger admits: its sensing radius is set to
+    ``events.sensing_radius``, so its actions depend only on what ERA sees)."""
+    profiles: tuple[str, ...] = ("medium", "extreme")
+    """Curriculum profiles the curriculum episodes alternate over (the benchmark's blocks)."""
+    mix_expert_share: float = 0.2
+    """``mix``: share of the episodes flown under the expert spawner."""
+    episode_rule: str = "all"
+    """Which pairs are kept: ``reached-only`` (the paper's: goal-reaching episodes, whole), ``all`` (every
+    step of every episode, the default) or ``trim`` (every episode, less the decisions whose own or next
+    ``trim_horizon − 1`` outcomes include a collision). Measured with one encoder on 30 + 30 benchmark
+    episodes: ``all`` and ``reached-only`` alike, ``trim`` much worse (it drops the teacher's recoveries
+    from the ground, and ERA then sinks through it), so ``all`` keeps the failing episodes' scenes too."""
+    trim_horizon: int = 5
+    """H of ``trim`` (as refinement's ``growth_horizon``)."""
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+    expert: ExpertSpawnerConfig = field(default_factory=ExpertSpawnerConfig)
+    """The expert spawner's settings."""
+    vpf: VPFConfig = field(default_factory=VPFConfig)
+    """The VPF teacher's settings."""
+    oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=5.0))
+    """The oracle teacher's settings (its ``sensing_radius`` is replaced by ``events.sensing_radius``)."""
+    goals: GoalSamplingConfig = field(default_factory=lambda: GoalSamplingConfig())
+    """Goal sampling of the curriculum episodes (the benchmark's)."""
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "episodes", "max_steps", "trim_horizon")
+        require_integer(self, 0, "seed")
+        if self.spawner not in DATASET_SPAWNERS:
+            raise ConfigError("spawner", self.spawner, f"one of {', '.join(DATASET_SPAWNERS)}")
+        if self.teacher not in DATASET_TEACHERS:
+            raise ConfigError("teacher", self.teacher, f"one of {', '.join(DATASET_TEACHERS)}")
+        if self.episode_rule not in DATASET_RULES:
+            raise ConfigError("episode_rule", self.episode_rule, f"one of {', '.join(DATASET_RULES)}")
+        p = self.profiles
+        if not (isinstance(p, tuple) and p and all(x in PROFILES for x in p)):
+            raise ConfigError("profiles", p, f"a non-empty tuple of profiles among {', '.join(PROFILES)}")
+        s = self.mix_expert_share
+        if not (isinstance(s, (int, float)) and not isinstance(s, bool) and 0.0 <= s <= 1.0):
+            raise ConfigError("mix_expert_share", s, "a share in [0, 1]")
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> "DatasetConfig":
+        """The paper's gentle expert set: 50 VPF episodes of at most 1000 steps under the expert
+        spawner, goal-reaching episodes kept whole (``era dataset --mode paper``)."""
+        return cls(**{"episodes": 50, "max_steps": 1000, "spawner": "expert", "teacher": "vpf",
+                      "episode_rule": "reached-only", **overrides})
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank (DESIGN §4.3–6)."""
+
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    hidden: int = 128
+    latent_dim: int = 128
+    lambda_metric: float = 1.0
+    lambda_imitation: float = 1.0
+    holdout: float = 0.1
+    """Fraction of episodes held out for validation."""
+    seed: int = 0
+    threads: int = 2
+    """Torch intra-op threads (fixed, so runs repeat exactly)."""
+    dphys_nearest: int = 3
+    """D_phys compares the nearest this many intruders of each list ..."""
+    dphys_radius: float = 5.0
+    """... with proximity ``1 − d/radius`` (m) ..."""
+    dphys_speed_scale: float = 5.0
+    """... relative velocities divided by this (m/s) ..."""
+    dphys_context_weight: float = 0.5
+    """... and the ego velocity / goal direction terms weighted by this."""
+    ridge: float = 1e-3
+    """Ridge factor (times the sample count) of the Ψ, Γ fit."""
+    era: ERAConfig = field(default_factory=ERAConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "epochs", "batch_size", "hidden", "latent_dim", "threads", "dphys_nearest")
+        require_integer(self, 0, "seed")
+        require_positive(self, "lr", "dphys_radius", "dphys_speed_scale", "ridge")
+        require_non_negative(self, "weight_decay", "lambda_metric", "lambda_imitation", "dphys_context_weight")
+        if not (0.0 < self.holdout < 1.0):
+            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
+
+
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """BC training settings."""
+
+    nearest: int = 8
+    """Events in the fixed-width observation."""
+    goal_range: float | None = 10.0
+    """Goal offsets in the observation are shortened to this length (m); None keeps them raw."""
+    hidden: tuple[int, ...] = (256, 256)
+    epochs: int = 30
+    batch_size: int = 512
+    lr: float = 1e-3
+    holdout: float = 0.1
+    seed: int = 0
+    threads: int = 2
+    fraction: float = 1.0
+    """Share of the expert episodes used (the paper's 25 % / 50 % rows)."""
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "nearest", "epochs", "batch_size", "threads")
+        require_integer(self, 0, "seed")
+        require_positive(self, "lr")
+        if not (0.0 < self.fraction <= 1.0):
+            raise ConfigError("fraction", self.fraction, "a value in (0, 1]")
+        if not (0.0 < self.holdout < 1.0):
+            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
+
+
+#: ~1 hour on 2 cores at the throughput measured here (see README).
+DEFAULT_PPO_TIMESTEPS = 2_500_000
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    timesteps: int = DEFAULT_PPO_TIMESTEPS
+    n_envs: int = 4
+    nearest: int = 8
+    goal_range: float | None = 10.0
+    max_steps: int = 1000
+    """Episode length in training."""
+    n_steps: int = 1024
+    batch_size: int = 256
+    n_epochs: int = 10
+    lr: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    hidden: tuple[int, ...] = (256, 256)
+    eval_every: int = 100_000
+    eval_episodes: int = 5
+    checkpoint_every: int = 250_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "timesteps", "n_envs", "nearest", "max_steps", "n_steps", "batch_size", "n_epochs",
+                 "eval_every", "eval_episodes", "checkpoint_every")
+        require_integer(self, 0, "seed")
+        require_positive(self, "lr", "gamma", "gae_lambda")
+        if self.ent_coef < 0:
+            raise ConfigError("ent_coef", self.ent_coef, "a number >= 0")

@@ -1,0 +1,38 @@
+"""``era latency`` times ERAController.act, stage by stage inside the same calls (no timed assertions)."""
+
+import numpy as np
+
+from era.controllers.era import ERAController
+from era.eval.latency import STAGES, act_table, engaged_observations, stage_timers
+from era.retrieval import decide as policy
+
+
+def test_stage_timers_wrap_the_policy_stages_and_restore_them(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    before = {n: getattr(policy, n) for fns in STAGES.values() for n in fns}
+    acc = dict.fromkeys(STAGES, 0.0)
+    obs = engaged_observations(2)
+    with stage_timers(acc):
+        with_timers = ERAController(ckpt).act(obs)
+    assert all(acc[s] > 0 for s in ("validation", "encoder", "knowledge_bank", "stabilizer", "action_fusion"))
+    assert {n: getattr(policy, n) for n in before} == before
+    np.testing.assert_array_equal(with_timers, ERAController(ckpt).act(obs))  # timers change nothing
+
+
+def test_the_stages_and_the_glue_sum_to_the_instrumented_call(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    table = act_table(ckpt, engaged_observations(1), warmup=2, iters=20)
+    parts = [s for s in (*STAGES, "glue") if s in table]
+    assert abs(sum(table[s]["mean_ms"] for s in parts) - table["instrumented_total"]["mean_ms"]) < 1e-9
+    assert all(0 <= t["p50_ms"] <= t["p99_ms"] for k, t in table.items() if k != "glue")
+
+
+def test_latency_cycles_through_distinct_scenes_each_trimmed_to_its_own_events(tiny_checkpoint):
+    from era.eval.latency import engaged_scenes
+
+    _, ckpt, _ = tiny_checkpoint
+    scenes = engaged_scenes(1, 8)
+    assert len(scenes) == 8 and all(s.batch_size == 1 and s.mask.any() and s.mask.all() for s in scenes)
+    assert len({s.events.tobytes() for s in scenes}) == 8  # no two alike: caches are as cold as in flight
+    table = act_table(ckpt, scenes, warmup=2, iters=16)
+    assert table["end_to_end"]["p50_ms"] > 0 and "encoder" in table

@@ -1,0 +1,168 @@
+"""``era replay``: a self-contained page, checked as a file and in a real browser (Chromium)."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import time
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from era.cli.main import main
+from era.eval.recording import Recording
+from era.eval.replay.page import render_page, write_replay
+
+
+@pytest.fixture(scope="module")
+def replay_dir(tiny_checkpoint, tmp_path_factory):
+    """ERA and VPF on the same seed, run and recorded by the one-step form of ``era replay``."""
+    out = tmp_path_factory.mktemp("replay") / "page"
+    assert main(["replay", "--checkpoint", str(tiny_checkpoint[0]), "--methods", "era,vpf", "--blocks", "medium",
+                 "--episode", "0", "--max-steps", "200", "--out", str(out)]) == 0
+    return out
+
+
+def test_the_vendored_library_is_package_data_with_its_licence():
+    vendor = resources.files("era.eval.replay") / "vendor"
+    three = (vendor / "three.module.min.js").read_text(encoding="utf-8")
+    assert three.lstrip().startswith("/**") and "@license" in three[:200] and "MIT" in three[:200]
+    assert "MIT License" in (vendor / "three.LICENSE").read_text(encoding="utf-8")
+    for name in ("template.html", "app.js"):
+        assert (resources.files("era.eval.replay") / name).is_file()
+
+
+def test_the_page_is_self_contained(replay_dir):
+    html = (replay_dir / "replay.html").read_text(encoding="utf-8")
+    marker = json.loads((replay_dir / "replay.json").read_text())
+    assert marker["format"] == "era-replay" and [r["name"] for r in marker["runs"]] == ["era", "vpf"]
+    assert marker["page_bytes"] == len(html.encode())
+    size = len(html.encode())
+    print(f"replay.html: {size / 1e6:.2f} MB for {sum(r['steps'] for r in marker['runs'])} steps")
+    assert size < 2.5e6
+    # nothing is fetched: no external script, stylesheet, image or module
+    assert not re.search(r"<(script|link|img|iframe)[^>]+(src|href)\s*=", html, re.I)
+    assert not re.search(r"""(import\s*\(|from)\s*['"]https?:""", html)
+    assert html.count("</script>") == 3  # data, three.js, the app
+    recordings = sorted((replay_dir / "recordings").glob("*.npz"))
+    assert [p.name for p in recordings] == ["era_medium_000.npz", "vpf_medium_000.npz"]
+
+
+def test_replay_from_recordings_and_refusals(replay_dir, tmp_path, capsys):
+    recs = [str(p) for p in sorted((replay_dir / "recordings").glob("*.npz"))]
+    out = tmp_path / "again"
+    assert main(["replay", *recs, "--out", str(out)]) == 0
+    assert (out / "replay.html").read_text(encoding="utf-8") == (replay_dir / "replay.html").read_text(encoding="utf-8")
+    assert main(["replay", *recs, "--out", str(out)]) == 2  # its own earlier output: needs --force
+    assert main(["replay", *recs, "--out", str(out), "--force"]) == 0
+    assert main(["replay", "--out", str(tmp_path / "x")]) == 2  # neither recordings nor a checkpoint
+    assert "--checkpoint" in capsys.readouterr().err
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK not a recording")
+    assert main(["replay", str(bad), "--out", str(tmp_path / "y")]) == 2
+
+
+def test_one_recording_and_a_scenario(tiny_checkpoint, tmp_path):
+    scenario = tmp_path / "s.json"
+    scenario.write_text(json.dumps({"start": [0, 0, 1.5], "goal": [20, 0, 1.5], "steps": 120,
+                                    "intruders": [{"type": "drone", "position": [10, 0, 1.5], "velocity": [-2, 0, 0]}]}))
+    out = tmp_path / "s"
+    assert main(["replay", "--checkpoint", str(tiny_checkpoint[0]), "--methods", "era", "--scenario", str(scenario),
+                 "--out", str(out)]) == 0
+    rec = Recording.load(next((out / "recordings").glob("*.npz")))
+    assert rec.meta["block"].startswith("scenario:") and rec.arrays["active"][0].sum() == 1
+    html = render_page([rec])
+    assert "era (seed" in html
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
+
+
+def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    from conftest import BROWSER_ARGS
+
+    tic = time.perf_counter()
+    problems: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 820})
+            page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+            page.on("request", lambda r: problems.append(f"request: {r.url}")
+                    if not r.url.startswith(("file:", "blob:", "data:")) else None)
+            page.goto((replay_dir / "replay.html").as_uri())
+            page.wait_for_function("window.eraReplay && window.eraReplay.ready", timeout=30_000)
+            state = page.evaluate("({runs: eraReplay.runs, steps: eraReplay.steps, rendered: eraReplay.rendered})")
+            assert state["runs"] == ["era", "vpf"] and state["steps"] > 10 and state["rendered"] >= 1
+
+            # moving the slider moves the scene: a moving intruder's rendered sphere
+            page.evaluate("eraReplay.setStep(0)")
+            slots = page.evaluate("eraReplay.activeSlots(0, 0)")
+            later = min(state["steps"], 40)
+            moving = [s for s in slots if s in page.evaluate(f"eraReplay.activeSlots(0, {later})")]
+            assert moving
+            before = [page.evaluate(f"eraReplay.intruder(0, {s})") for s in moving]
+            ego_before = page.evaluate("eraReplay.ego(0)")
+            page.locator("#slider").fill(str(later))  # as a user drags it: an input event
+            assert page.evaluate("eraReplay.step") == later
+            after = [page.evaluate(f"eraReplay.intruder(0, {s})") for s in moving]
+            assert all(a["visible"] for a in after)
+            shift = max(np.hypot(a["x"] - b["x"], a["y"] - b["y"]) for a, b in zip(after, before))
+            assert shift > 0.1
+            ego_after = page.evaluate("eraReplay.ego(0)")
+            assert np.hypot(ego_after["x"] - ego_before["x"], ego_after["y"] - ego_before["y"]) > 0.1
+
+            # clicking a retrieved entry shows the scene stored with it
+            steps = page.evaluate("eraReplay.retrievingSteps(0)")
+            assert steps
+            page.evaluate(f"eraReplay.setStep({steps[len(steps) // 2]})")
+            rows = page.locator("#cands tbody tr")
+            assert rows.count() == 5
+            rows.nth(1).click()
+            sel = page.evaluate("eraReplay.selected")
+            assert sel["rank"] == 1 and sel["found"] and sel["source"] == "expert" and sel["events"] >= 1
+            assert page.evaluate("eraReplay.ghosts") == sel["events"]
+            assert "sel" in rows.nth(1).get_attribute("class")
+
+            # the other run (VPF: no retrieval) in focus, then back
+            page.check("input[name=focus][value='1']")
+            assert page.evaluate("eraReplay.focus") == 1 and page.locator("#cands tbody tr").count() == 0
+            assert "retrieves nothing" in page.locator("#candnote").inner_text()
+            page.check("input[name=focus][value='0']")
+
+            # playback advances, the side-by-side layout renders
+            page.click("#play")
+            page.wait_for_function(f"eraReplay.step > {steps[len(steps) // 2]}", timeout=10_000)
+            page.click("#play")
+            assert not page.evaluate("eraReplay.playing")
+            page.check("#side")
+            page.wait_for_timeout(100)
+            assert page.evaluate("eraReplay.layout") == "side"
+            page.uncheck("#side")
+            page.wait_for_timeout(100)
+
+            # the 3-D view is drawn (not blank), and so is the whole page
+            view = _pixels(page.locator("#view canvas").screenshot())
+            assert view.std() > 8 and len(np.unique(view.reshape(-1, 3), axis=0)) > 50
+            shot = tmp_path / "replay.png"
+            page.screenshot(path=str(shot))
+            assert _pixels(shot.read_bytes()).std() > 8
+        finally:
+            browser.close()
+    assert not problems, problems
+    print(f"browser test: {time.perf_counter() - tic:.1f} s")
+
+
+def test_write_replay_refuses_nothing_to_show(tmp_path):
+    from era.errors import InputError
+
+    with pytest.raises(InputError, match="recordings"):
+        write_replay([], tmp_path)

@@ -1,0 +1,59 @@
+"""``era robustness``: methods x blocks x conditions, pooled intervals, the CWS diagnosis, the files."""
+
+import json
+
+import pytest
+
+from era.cli.main import main
+from era.config import ConfigError
+from era.eval.config import RobustnessConfig
+from era.eval.protocol import MethodSpec
+from era.eval.robustness import condition_config, cws_diagnosis, default_methods, run_robustness, write_robustness
+
+TINY = RobustnessConfig(blocks=("fork",), conditions=("clean/point", "degraded/quadrotor"), episodes=2, max_steps=60,
+                        workers=1, bootstrap_resamples=200)
+
+
+def test_conditions_set_perception_and_dynamics():
+    b = condition_config(TINY, "degraded/quadrotor")
+    assert b.perception == "degraded" and b.world.dynamics == "quadrotor" and b.blocks == ("fork",)
+    with pytest.raises(ConfigError, match="conditions"):
+        RobustnessConfig(conditions=("foggy/point",))
+    with pytest.raises(ConfigError, match="blocks"):
+        RobustnessConfig(blocks=("nowhere",))
+
+
+def test_default_methods_are_every_available_one():
+    assert [s.label for s in default_methods(None)] == ["vpf", "mpc", "oracle"]
+    labels = [s.label for s in default_methods("CK", {"bc": "M"})]
+    assert labels == ["era", "era-nocws", "vpf", "bc", "mpc", "oracle"]
+
+
+def test_run_and_write(tmp_path, tiny_checkpoint):
+    path = str(tiny_checkpoint[0])
+    specs = [MethodSpec("vpf", "vpf"), MethodSpec("era", "era", {"checkpoint": path})]
+    data = run_robustness(specs, TINY, progress=False, checkpoint=path)
+    assert {(r["method"], r["condition"]) for r in data["rows"]} == {
+        (m, c) for m in ("vpf", "era") for c in TINY.conditions}
+    ref = [p for p in data["pooled"] if p["condition"] == "clean/point"]
+    assert all(p["crash_free_change"] == 0.0 for p in ref)
+    assert all(p["n_episodes"] == TINY.episodes for p in data["pooled"])
+    cws = data["cws"]
+    assert cws["episodes_per_block"] == TINY.episodes and cws["all"]["retrievals"] >= cws["all"]["multi_cluster"]
+    write_robustness(data, tmp_path)
+    for name in ("robustness.json", "robustness.csv", "robustness.md", "robustness.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert json.loads((tmp_path / "robustness.json").read_text())["format"] == "era-robustness"
+
+
+def test_cws_diagnosis_is_deterministic(tiny_checkpoint):
+    bench = condition_config(TINY, "clean/point")
+    a = cws_diagnosis(str(tiny_checkpoint[0]), bench, ("fork",))
+    assert a == cws_diagnosis(str(tiny_checkpoint[0]), bench, ("fork",))
+
+
+def test_cli(tmp_path):
+    out = tmp_path / "rob"
+    assert main(["robustness", "--methods", "vpf", "--blocks", "fork", "--conditions", "clean/point,noisy/point",
+                 "--episodes", "1", "--max-steps", "40", "--workers", "1", "--out", str(out), "--quiet"]) == 0
+    assert (out / "robustness.md").exists()

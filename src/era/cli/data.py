@@ -11,7 +11,7 @@ from era.cli.flags import Flag, add_flags, config_from_args, param_default
 from era.errors import InputError
 from era.train.build import build_and_save
 from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, BCConfig, DatasetConfig, PPOConfig, PretrainConfig
-from era.train.refine_config import REFINE_LABELS, REFINE_MODES, RefineConfig, refine_mode
+from era.train.refine_config import REFINE_LABELS, REFINE_MODES, REPLACEMENT_RULES, RefineConfig, refine_mode
 
 _D, _P = DatasetConfig(), DatasetConfig.paper()
 _DATASET = {
@@ -125,7 +125,7 @@ _REFINE = {
 _REFINE_BANK = {
     "capacity": Flag("bank capacity; a full bank replaces an entry by --replacement (default: unbounded)",
                      positive=True),
-    "replacement": Flag("which entry a full bank gives up", choices=("least-reliable", "fifo", "nearest")),
+    "replacement": Flag("which entry a full bank gives up", choices=REPLACEMENT_RULES),
 }
 _REFINE_LEVERS = {
     "recalibrate_every": Flag("recompute the coverage calibration of the growing bank every this many episodes "

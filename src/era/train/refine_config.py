@@ -10,6 +10,9 @@ from era.controllers.config import OracleConfig, VPFConfig
 from era.errors import ConfigError
 from era.world.config import EventConfig, GoalSamplingConfig, RewardConfig, WorldConfig
 
+#: Which entry a full bank gives up for a new one (``RefineConfig.replacement``).
+REPLACEMENT_RULES = ("least-reliable", "fifo", "nearest")
+
 
 @dataclass(frozen=True)
 class RefineConfig:
@@ -108,8 +111,8 @@ class RefineConfig:
                       "success_gain", "schedule_sharpness")
         if self.capacity is not None:
             require_integer(self, 1, "capacity")
-        if self.replacement not in ("least-reliable", "fifo", "nearest"):
-            raise ConfigError("replacement", self.replacement, "'least-reliable', 'fifo' or 'nearest'")
+        if self.replacement not in REPLACEMENT_RULES:
+            raise ConfigError("replacement", self.replacement, f"one of {', '.join(REPLACEMENT_RULES)}")
         e = self.profile_edges
         if not (isinstance(e, tuple) and len(e) == 3 and 0 <= e[0] <= e[1] <= e[2] <= 1):
             raise ConfigError("profile_edges", e, "three increasing difficulties in [0, 1]")

@@ -9,10 +9,10 @@ import pytest
 
 from era.artifacts import checkpoint
 from era.artifacts.io import read_json, write_json
+from era.artifacts.translog import TransitionLog
 from era.controllers.mlp import load_policy
 from era.errors import DataFormatError
 from era.train import dataset
-from era.train.translog import TransitionLog
 
 
 def truncate(path):

@@ -185,7 +185,7 @@ def test_online_scenes_come_from_the_refinement_log(tiny_checkpoint, tmp_path):
     online = np.flatnonzero(ckpt.bank.source == SOURCE_ONLINE)
     if not len(online):
         pytest.skip("this refinement episode appended no online entry")
-    from era.train.translog import TransitionLog
+    from era.artifacts.translog import TransitionLog
 
     with TransitionLog(run / "transitions.sqlite") as log:
         events = log.transitions(0)["events"]

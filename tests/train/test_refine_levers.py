@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from era.artifacts import checkpoint
+from era.artifacts.translog import TransitionLog
 from era.codes import COLLISION, SAFE, WARNING
 from era.errors import ConfigError
 from era.retrieval.bank import (
@@ -24,7 +25,6 @@ from era.retrieval.decide import decide, used_entries
 from era.train.refine import refine
 from era.train.refine_config import RefineConfig, refine_mode
 from era.train.refine_learner import EpisodeLearner as _EpisodeLearner
-from era.train.translog import TransitionLog
 from era.world.events import from_lists
 from era.world.rewards import step_reward
 from era.world.sim import StepOutcome

@@ -24,12 +24,12 @@ from era.artifacts.checkpoint import load
 from era.artifacts.io import write_json
 from era.artifacts.plots import pyplot, save_figure
 from era.artifacts.tables import text_table
+from era.artifacts.translog import TransitionLog
 from era.errors import InputError
 from era.retrieval.config import INDEX_KINDS
 from era.train.refine import refine_episode
 from era.train.refine_config import RefineConfig
 from era.train.refine_state import RefineState
-from era.train.translog import TransitionLog
 
 FORMAT, VERSION = "era-soak", 2  # 2: index, minutes, max_episodes, wall_s; rows' tombstones
 

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.retrieval.confidence import (
     ACTION_BRAKE,
     ACTION_TEACHER,
@@ -37,6 +36,9 @@ from era.retrieval.encoder import encode_arrays
 from era.retrieval.selection import fuse, retrieval_weights
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.events import Observation, validate
+
+if TYPE_CHECKING:  # annotations only: a checkpoint holds the bank, so it sits above retrieval
+    from era.artifacts.checkpoint import Checkpoint
 
 
 @dataclass(frozen=True)

@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 
 from era.artifacts.io import load_arrays, save_arrays
+from era.artifacts.translog import TransitionLog
 from era.errors import DataFormatError
 from era.retrieval.bank import ONLINE_SOURCES, SOURCE_EXPERT
-from era.train.translog import TransitionLog
 from era.world.events import EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE
 
 SCENES_FILE = "scenes.npz"

@@ -44,6 +44,7 @@ from era.artifacts import checkpoint as ckpt_io
 from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import read_json, read_manifest, write_json
 from era.artifacts.outputs import check_output
+from era.artifacts.translog import TransitionLog
 from era.config import to_dict
 from era.controllers.era import ERAController
 from era.errors import InputError
@@ -57,7 +58,6 @@ from era.train.refine_learner import EpisodeLearner as _EpisodeLearner  # a modu
 from era.train.refine_learner import TruthTap
 from era.train.refine_outputs import write_training_outputs
 from era.train.refine_state import RefineState, recalibrate, save_run_checkpoint, start_or_resume
-from era.train.translog import TransitionLog
 from era.world.events import observe
 from era.world.goals import sample_goal
 from era.world.rollout import run_episode

@@ -12,10 +12,10 @@ import numpy as np
 from era.artifacts import checkpoint as ckpt_io
 from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import load_arrays, save_arrays
+from era.artifacts.translog import TransitionLog
 from era.retrieval.calibration import refreshed
 from era.retrieval.confidence import Calibration
 from era.train.refine_config import RefineConfig
-from era.train.translog import TransitionLog
 
 STATE_FILE = "refine_state.npz"
 #: The coverage calibration the run flies with (``RefineConfig.recalibrate_every``), beside each run checkpoint.

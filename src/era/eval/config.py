@@ -97,7 +97,7 @@ class RobustnessConfig:
 
 #: ``era ablate``'s rows: the paper's refinement, each lever of issue #15 alone on top of it, our
 #: ``improved`` mode (its refinement levers together) and ``all`` (with the covering oracle data
-#: and the coverage fallback too). ``era.ablation.VARIANTS`` says what each one changes.
+#: and the coverage fallback too). ``era.eval.ablation_variants.VARIANTS`` says what each one changes.
 ABLATION_ROWS = ("paper", "data-vpf", "data-oracle", "progress", "reliability", "teacher", "hindsight", "fallback",
                  "improved", "all")
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from era.config import require_integer, require_non_negative, require_positive, require_vector3
 from era.controllers.config import VPFConfig
 from era.errors import ConfigError
-from era.world.config import V_MAX, NominalConfig
+from era.world.config import V_MAX, NominalConfig, WorldConfig
 
 INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "hnsw-sq8", "ivf", "ivf-pq", "sq-fp16", "auto")
 
@@ -57,7 +57,7 @@ class IndexConfig:
 
 @dataclass(frozen=True)
 class FallbackConfig:
-    """The coverage fallback of an ERA decision (``era.confidence``): the on-board teacher, or a brake."""
+    """The coverage fallback of an ERA decision (``era.retrieval.confidence``): the on-board teacher, or a brake."""
 
     teacher: VPFConfig = field(default_factory=VPFConfig)
     """The VPF teacher flown on the same observation (its command clipped to ERA's ``v_max``)."""
@@ -65,13 +65,13 @@ class FallbackConfig:
     """The teacher's command is *unsafe* when, held for this long (s) ..."""
     samples: int = 10
     """... and checked at this many evenly spaced instants of it ..."""
-    a_max: float = 10.0
+    a_max: float = WorldConfig().a_max
     """... with the ego tracking it under this acceleration limit (m/s^2; the world's) and every intruder
     keeping its observed velocity, a predicted surface distance is below 0; then the fallback brakes
     (commands zero velocity) if braking is predicted to keep a larger clearance."""
-    ego_radius: float = 0.25
+    ego_radius: float = WorldConfig().ego_radius
     """Ego radius (m; the world's) ..."""
-    intruder_radius: tuple[float, float, float] = (0.30, 0.15, 0.30)
+    intruder_radius: tuple[float, float, float] = WorldConfig().intruder_radius
     """... and intruder radii by type code, drone / bird / static (m; the world's)."""
 
     def __post_init__(self) -> None:
@@ -111,7 +111,7 @@ class ERAConfig:
     """Candidates whose reliability ρ is below this are gated out before the softmax; a decision with
     none left flies the coverage fallback (0: no gate)."""
     confidence_fallback: bool = True
-    """A decision whose confidence (``era.confidence``) is below the checkpoint's calibrated threshold
+    """A decision whose confidence (``era.retrieval.confidence``) is below the checkpoint's calibrated threshold
     flies the coverage fallback (``fallback``) instead of the retrieved action."""
     confidence_quantile: float = 0.05
     """The calibrated threshold: this quantile of the confidence of held-out bank scenes (each sampled

@@ -69,7 +69,7 @@ class DatasetConfig:
     """The expert spawner's settings."""
     vpf: VPFConfig = field(default_factory=VPFConfig)
     """The VPF teacher's settings."""
-    oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=5.0))
+    oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=EventConfig().sensing_radius))
     """The oracle teacher's settings (its ``sensing_radius`` is replaced by ``events.sensing_radius``)."""
     goals: GoalSamplingConfig = field(default_factory=lambda: GoalSamplingConfig())
     """Goal sampling of the curriculum episodes (the benchmark's)."""

@@ -57,7 +57,7 @@ class RefineConfig:
     H-step window held a warning or a collision; safe ones grow with ERA's own action) or ``all``."""
     teacher: VPFConfig = field(default_factory=VPFConfig)
     """The teacher of ``label = teacher``."""
-    oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=5.0))
+    oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=EventConfig().sensing_radius))
     """The planner of ``label = hindsight``: it sees only intruders within the event trigger's 5 m."""
     min_growth_speed: float = 0.0
     """Progress-aware growth: no entry whose command ``‖clip(v_nominal + a)‖`` is below this is appended

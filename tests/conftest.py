@@ -73,6 +73,24 @@ def controller_options(tiny_checkpoint, tiny_models):
     return options
 
 
+def busy_observations(batch=5, steps=25):
+    """Observations of ``steps`` steps of a curriculum world flown straight: scenes with intruders."""
+    import numpy as np
+
+    from era.world.config import WorldConfig
+    from era.world.events import observe
+    from era.world.sim import World
+    from era.world.spawners.curriculum import CurriculumSpawner
+
+    world = World(WorldConfig(), batch, CurriculumSpawner())
+    world.reset(np.random.default_rng(4))
+    out = []
+    for _ in range(steps):
+        world.step(np.tile([3.0, 1.0, 0.0], (batch, 1)))
+        out.append(observe(world.state))
+    return out
+
+
 CHROMIUM = "/usr/bin/chromium"
 BROWSER_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 

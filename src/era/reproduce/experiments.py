@@ -145,7 +145,7 @@ def figures(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]
     main = [s.label for s in main_specs(lay, cfg)]
     i6 = _common_reached(eps, main, "medium", n)
     rec6 = _records(main_specs(lay, cfg), cfg, "medium", i6, progress)
-    plot_distances(rec6, out / "fig6_distances.png", f"medium episode {i6}")
+    plot_distances(rec6, out / "fig6_distances.png", f"medium episode {i6}", cfg.bench.world)
     plot_trajectories(rec6, out / "fig7_trajectories.png", f"medium episode {i6}: all methods")
     plot_quality_boxes(eps, main, "extreme", out / "fig8_quality.png")
     same = bool((rec5[sel].positions.shape == rec5["era-norphys"].positions.shape)

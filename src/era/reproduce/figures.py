@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from era.artifacts.plots import pyplot, save_figure
+from era.world.config import WorldConfig
 from era.world.rollout import EpisodeRecord
 
 #: The four trajectory-quality metrics of Figs. 5 and 8 (goal-reached episodes only).
@@ -63,8 +64,10 @@ def plot_trajectories(records: dict[str, EpisodeRecord], path: str | os.PathLike
     return save_figure(fig, path)
 
 
-def plot_distances(records: dict[str, EpisodeRecord], path: str | os.PathLike, title: str) -> Path:
-    """Fig. 6: minimum centre distance and surface clearance to the intruders, one panel per method."""
+def plot_distances(records: dict[str, EpisodeRecord], path: str | os.PathLike, title: str,
+                   world: WorldConfig = WorldConfig()) -> Path:
+    """Fig. 6: minimum centre distance and surface clearance to the intruders, one panel per method
+    (steps of ``world.dt``, the warning line at ``world.warning_distance``)."""
     plt = pyplot()
     n = len(records)
     fig, axes = plt.subplots(n, 1, figsize=(9, 1.9 * n + 0.6), sharex=True, squeeze=False)
@@ -73,12 +76,13 @@ def plot_distances(records: dict[str, EpisodeRecord], path: str | os.PathLike, t
         ax.plot(t, np.where(np.isfinite(rec.min_centre), rec.min_centre, np.nan), lw=0.9, label="centre")
         ax.plot(t, np.where(np.isfinite(rec.min_surface), rec.min_surface, np.nan), lw=0.9, label="surface")
         ax.axhline(0.0, color="black", ls="--", lw=0.8)
-        ax.axhline(1.0, color="gray", ls=":", lw=0.8)
+        ax.axhline(world.warning_distance, color="gray", ls=":", lw=0.8)
         ax.set_ylabel(f"{label}\n(m)", fontsize=8)
         ax.set_ylim(-0.5, 12)
     axes[0, 0].legend(fontsize=7, loc="upper right")
-    axes[0, 0].set_title(f"distance to the nearest intruder, {title} (0 m: collision, 1 m: warning)", fontsize=9)
-    axes[-1, 0].set_xlabel("step (dt = 0.05 s)")
+    axes[0, 0].set_title(f"distance to the nearest intruder, {title} (0 m: collision, "
+                       f"{world.warning_distance:g} m: warning)", fontsize=9)
+    axes[-1, 0].set_xlabel(f"step (dt = {world.dt:g} s)")
     fig.tight_layout()
     return save_figure(fig, path)
 

@@ -6,11 +6,19 @@ import pytest
 
 from era.errors import ConfigError
 from era.reproduce.config import REPRODUCE_PROFILES, reproduce_profile
+from era.retrieval.config import ERAConfig
 
 
 @pytest.mark.parametrize("name", REPRODUCE_PROFILES)
 def test_the_named_profiles_fly_one_world(name):
     assert reproduce_profile(name).profile == name
+
+
+@pytest.mark.parametrize("name", REPRODUCE_PROFILES)
+def test_every_profile_reproduces_the_papers_era_not_our_extensions(name):
+    era = reproduce_profile(name).pretrain.era  # ERA-0's settings, which every ERA row inherits
+    assert era.confidence_fallback is False and era.reliability_floor == 0.0
+    assert era == ERAConfig.paper() and ERAConfig().confidence_fallback  # the library's default keeps them
 
 
 def test_a_stage_in_another_world_is_refused_with_its_field_path():

@@ -48,11 +48,12 @@ from era.config import to_dict
 from era.errors import InputError
 from era.eval import protocol
 from era.eval.ablation_table import compare, format_ablation
-from era.eval.ablation_variants import PAPER_ERA, VARIANTS, Variant, era0_label, source_data, source_name, variant_label
+from era.eval.ablation_variants import VARIANTS, Variant, era0_label, source_data, source_name, variant_label
 from era.eval.config import AblationConfig, BenchConfig
 from era.eval.metrics import block_row, episodes_of
 from era.eval.report import write_results
 from era.retrieval.calibration import calibrate
+from era.retrieval.config import PAPER_ERA
 from era.train import dataset, pretrain
 from era.train import refine as refinement
 from era.train.refine_state import checkpoint_name

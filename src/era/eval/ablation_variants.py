@@ -9,9 +9,6 @@ from typing import Any
 from era.eval.config import AblationConfig
 from era.train.refine_config import IMPROVED_REFINEMENT
 
-#: The ERA settings of the paper's pipeline: reliability only inside the softmax, no coverage fallback.
-PAPER_ERA = {"reliability_floor": 0.0, "confidence_fallback": False}
-
 
 @dataclass(frozen=True)
 class Variant:
@@ -22,7 +19,7 @@ class Variant:
     (``DatasetConfig.paper``); ``vpf`` / ``oracle``: on a covering data set of that teacher
     (``AblationConfig.dataset``)."""
     era: dict[str, Any] = field(default_factory=dict)
-    """ERAConfig fields on top of :data:`PAPER_ERA` (the coverage fallback)."""
+    """ERAConfig fields on top of :data:`era.retrieval.config.PAPER_ERA` (the coverage fallback)."""
     levers: dict[str, Any] = field(default_factory=dict)
     """RefineConfig fields on top of the paper's refinement."""
     what: str = ""

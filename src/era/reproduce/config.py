@@ -10,7 +10,7 @@ from typing import Any, Iterator
 from era.config import require_integer
 from era.errors import ConfigError
 from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP, AblationConfig, BenchConfig, RobustnessConfig
-from era.retrieval.config import INDEX_KINDS
+from era.retrieval.config import INDEX_KINDS, ERAConfig
 from era.train.config import BCConfig, DatasetConfig, PPOConfig, PretrainConfig
 from era.train.refine_config import RefineConfig
 from era.world.config import EventConfig, WorldConfig
@@ -27,7 +27,10 @@ class ReproduceConfig:
     profile: str = "full"
     dataset: DatasetConfig = field(default_factory=DatasetConfig.paper)
     """The paper's expert set (``DatasetConfig.paper()``): this pipeline reproduces the paper."""
-    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    pretrain: PretrainConfig = field(default_factory=lambda: PretrainConfig(era=ERAConfig.paper()))
+    """ERA-0's pretraining; its ERA is the paper's (``ERAConfig.paper()``: no reliability gate, no coverage
+    fallback), so that every ERA row of the report is the paper's pipeline (our extensions have their
+    own rows: the ablation's ``fallback``, ``improved`` and ``all``)."""
     refine: RefineConfig = field(default_factory=RefineConfig)
     """The main refinement run; it checkpoints every ``save_every`` episodes (paper: Ep. 0 … 700)."""
     ablation_episodes: int = 100
@@ -125,7 +128,7 @@ def reproduce_profile(name: str) -> ReproduceConfig:
     if name == "tiny":
         return ReproduceConfig(
             profile="tiny", dataset=DatasetConfig.paper(episodes=4, seed=2),
-            pretrain=PretrainConfig(epochs=2, hidden=32, latent_dim=16, batch_size=128),
+            pretrain=PretrainConfig(epochs=2, hidden=32, latent_dim=16, batch_size=128, era=ERAConfig.paper()),
             refine=RefineConfig(episodes=2, save_every=1, max_steps=60), ablation_episodes=1,
             bc=BCConfig(epochs=2, hidden=(32,)),
             ppo=PPOConfig(timesteps=256, n_envs=2, n_steps=128, batch_size=64, n_epochs=1, hidden=(16,),

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from era.config import require_integer, require_non_negative, require_positive, require_vector3
 from era.controllers.config import VPFConfig
@@ -84,6 +85,11 @@ class FallbackConfig:
             raise ConfigError("teacher", self.teacher, "a VPFConfig")
 
 
+#: The paper's ERA (§II): reliability acts only inside the softmax (no gate) and there is no coverage
+#: fallback; the retrieved action always flies. ``era reproduce`` and the ablation's rows fly it.
+PAPER_ERA: dict[str, Any] = {"reliability_floor": 0.0, "confidence_fallback": False}
+
+
 @dataclass(frozen=True)
 class ERAConfig:
     """The deployed ERA pipeline: retrieve, gate, filter, fuse, and the coverage fallback (DESIGN §4.5–8)."""
@@ -120,6 +126,12 @@ class ERAConfig:
     """... on this many sampled entries (also the sample of nearest-neighbour distances stored)."""
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     """What the coverage fallback flies."""
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> ERAConfig:
+        """The paper's ERA (:data:`PAPER_ERA`): our extensions, the reliability gate and the coverage
+        fallback, off; ``overrides`` on top."""
+        return cls(**{**PAPER_ERA, **overrides})
 
     def __post_init__(self) -> None:
         require_integer(self, 1, "k", "confidence_samples")

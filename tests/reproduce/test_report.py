@@ -1,4 +1,8 @@
+from dataclasses import replace
+
+from era.reproduce.config import reproduce_profile
 from era.reproduce.report import elapsed_s, report_images, to_html, to_markdown
+from era.reproduce.report_sections import era_settings_block
 
 BLOCKS = [("h1", "Title"), ("p", "**bold** and `code` & <escaped>"), ("ul", ["one", "two"]),
           ("table", ["a", "b"], [[1, "x"], [2, "y"]]), ("img", "fig.png", "a figure"), ("pre", "raw\n")]
@@ -18,3 +22,14 @@ def test_wall_time_counts_parallel_runs_once_and_not_the_pause_before_a_resumpti
              "table2": (1000.0, 1030.0)}  # resumed after a pause of 840 s
     assert elapsed_s(spans) == 10.0 + 150.0 + 30.0
     assert elapsed_s({}) == 0.0
+
+
+def test_the_report_says_which_era_flew_and_how_often_the_fallback_did():
+    cfg = reproduce_profile("tiny")
+    rows = [{"method": "era@ep0", "coverage_fallback_rate": 0.0}, {"method": "vpf", "coverage_fallback_rate": None}]
+    assert "the paper's ERA" in era_settings_block(rows, cfg)[1]
+    ours = replace(cfg, pretrain=replace(cfg.pretrain, era=replace(cfg.pretrain.era, confidence_fallback=True)))
+    rows = [{"method": "era@ep0", "coverage_fallback_rate": 0.881}, {"method": "era@ep100", "coverage_fallback_rate": 1.0},
+            {"method": "vpf", "coverage_fallback_rate": None}]
+    text = era_settings_block(rows, ours)[1]
+    assert "not the paper's ERA" in text and "coverage fallback on" in text and "88.1–100.0 %" in text

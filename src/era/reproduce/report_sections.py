@@ -17,6 +17,7 @@ from era.reproduce import paper
 from era.reproduce.config import ReproduceConfig
 from era.reproduce.findings import Finding
 from era.reproduce.layout import Layout
+from era.retrieval.config import PAPER_ERA
 
 Block = tuple  # ("h1"|"h2"|"h3"|"p"|"pre"|"ul"|"table"|"img", ...)
 
@@ -44,11 +45,26 @@ def _paper_label(label: str, cfg: ReproduceConfig) -> str | None:
     return label
 
 
+def era_settings_block(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> Block:
+    """Which ERA the ERA rows fly: the paper's, or ours with the coverage fallback, and how often the
+    fallback flew (a fallback that flies most steps makes an ERA row measure the fallback)."""
+    era = cfg.pretrain.era
+    shares = [r["coverage_fallback_rate"] for r in rows if r.get("coverage_fallback_rate") is not None]
+    flown = f"{100 * min(shares):.1f}–{100 * max(shares):.1f} %" if shares else "–"
+    if all(getattr(era, k) == v for k, v in PAPER_ERA.items()):
+        return ("p", "The ERA rows fly the paper's ERA (`ERAConfig.paper()`): reliability acts only inside the "
+                     "softmax and there is no coverage fallback, so the retrieved action always flies.")
+    return ("p", f"The ERA rows fly ERA with our extensions, not the paper's ERA (reliability gate "
+                 f"{era.reliability_floor:g}, coverage fallback {'on' if era.confidence_fallback else 'off'}): the "
+                 f"coverage fallback flew {flown} of the ERA rows' engaged steps, and where it flies, a row measures "
+                 "the fallback rather than retrieval.")
+
+
 def table2_blocks(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> list[Block]:
     cols = [("success_rate", "Success"), ("collision_rate", "Collision"), ("warning_rate", "Warning"),
             ("goal_reach_rate", "Goal reach"), ("avg_steps", "Avg steps"), ("reaction_time_ms", "React. ms"),
             ("bank_size", "Bank")]
-    out: list[Block] = []
+    out: list[Block] = [era_settings_block(rows, cfg)]
     for block in dict.fromkeys(r["block"] for r in rows):
         head = ["Method", "Ep."] + [f"{h} (ours / paper)" for _, h in cols]
         body = []

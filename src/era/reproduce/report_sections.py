@@ -49,11 +49,11 @@ def era_settings_block(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> Bloc
     """Which ERA the ERA rows fly: the paper's, or ours with the coverage fallback, and how often the
     fallback flew (a fallback that flies most steps makes an ERA row measure the fallback)."""
     era = cfg.pretrain.era
-    shares = [r["coverage_fallback_rate"] for r in rows if r.get("coverage_fallback_rate") is not None]
-    flown = f"{100 * min(shares):.1f}–{100 * max(shares):.1f} %" if shares else "–"
     if all(getattr(era, k) == v for k, v in PAPER_ERA.items()):
         return ("p", "The ERA rows fly the paper's ERA (`ERAConfig.paper()`): reliability acts only inside the "
                      "softmax and there is no coverage fallback, so the retrieved action always flies.")
+    shares = [r["coverage_fallback_rate"] for r in rows if r.get("coverage_fallback_rate") is not None]
+    flown = f"{100 * min(shares):.1f}–{100 * max(shares):.1f} %" if shares else "–"
     return ("p", f"The ERA rows fly ERA with our extensions, not the paper's ERA (reliability gate "
                  f"{era.reliability_floor:g}, coverage fallback {'on' if era.confidence_fallback else 'off'}): the "
                  f"coverage fallback flew {flown} of the ERA rows' engaged steps, and where it flies, a row measures "

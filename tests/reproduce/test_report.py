@@ -28,6 +28,11 @@ def test_the_report_says_which_era_flew_and_how_often_the_fallback_did():
     cfg = reproduce_profile("tiny")
     rows = [{"method": "era@ep0", "coverage_fallback_rate": 0.0}, {"method": "vpf", "coverage_fallback_rate": None}]
     assert "the paper's ERA" in era_settings_block(rows, cfg)[1]
+    assert "ERA+" not in era_settings_block(rows, cfg)[1]
+    gated = rows + [{"method": "era+@ep100", "coverage_fallback_rate": 0.002},
+                    {"method": "era+@ep100", "coverage_fallback_rate": 0.009}]
+    text = era_settings_block(gated, cfg)[1]
+    assert "the paper's ERA" in text and "except the ERA+ rows" in text and "0.2–0.9 %" in text
     ours = replace(cfg, pretrain=replace(cfg.pretrain, era=replace(cfg.pretrain.era, confidence_fallback=True)))
     rows = [{"method": "era@ep0", "coverage_fallback_rate": 0.881}, {"method": "era@ep100", "coverage_fallback_rate": 1.0},
             {"method": "vpf", "coverage_fallback_rate": None}]

@@ -18,6 +18,7 @@ from era.reproduce.config import ReproduceConfig
 from era.reproduce.findings import Finding
 from era.reproduce.layout import Layout
 from era.retrieval.config import PAPER_ERA
+from era.train.refine_config import IMPROVED_REFINEMENT
 
 Block = tuple  # ("h1"|"h2"|"h3"|"p"|"pre"|"ul"|"table"|"img", ...)
 
@@ -49,15 +50,25 @@ def era_settings_block(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> Bloc
     """Which ERA the ERA rows fly: the paper's, or ours with the coverage fallback, and how often the
     fallback flew (a fallback that flies most steps makes an ERA row measure the fallback)."""
     era = cfg.pretrain.era
+    ours = [r for r in rows if r["method"].startswith("era+")]  # our improved refinement: it adds a gate
     if all(getattr(era, k) == v for k, v in PAPER_ERA.items()):
-        return ("p", "The ERA rows fly the paper's ERA (`ERAConfig.paper()`): reliability acts only inside the "
-                     "softmax and there is no coverage fallback, so the retrieved action always flies.")
-    shares = [r["coverage_fallback_rate"] for r in rows if r.get("coverage_fallback_rate") is not None]
-    flown = f"{100 * min(shares):.1f}–{100 * max(shares):.1f} %" if shares else "–"
+        text = ("The ERA rows fly the paper's ERA (`ERAConfig.paper()`): reliability acts only inside the "
+                "softmax and there is no coverage fallback, so the retrieved action always flies")
+        if not ours:
+            return ("p", text + ".")
+        return ("p", f"{text}; except the ERA+ rows (our improved refinement), whose reliability gate "
+                     f"({IMPROVED_REFINEMENT['reliability_gate']:g}) hands a scene whose retrieved entries are all "
+                     f"gated out to the on-board fallback: it flew {_share_range(ours)} of their engaged steps.")
     return ("p", f"The ERA rows fly ERA with our extensions, not the paper's ERA (reliability gate "
                  f"{era.reliability_floor:g}, coverage fallback {'on' if era.confidence_fallback else 'off'}): the "
-                 f"coverage fallback flew {flown} of the ERA rows' engaged steps, and where it flies, a row measures "
-                 "the fallback rather than retrieval.")
+                 f"coverage fallback flew {_share_range(rows)} of the ERA rows' engaged steps, and where it flies, a "
+                 "row measures the fallback rather than retrieval.")
+
+
+def _share_range(rows: list[dict[str, Any]]) -> str:
+    """The range of the rows' coverage-fallback shares of engaged steps, e.g. ``0.2–0.9 %``."""
+    shares = [r["coverage_fallback_rate"] for r in rows if r.get("coverage_fallback_rate") is not None]
+    return f"{100 * min(shares):.1f}–{100 * max(shares):.1f} %" if shares else "–"
 
 
 def table2_blocks(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> list[Block]:

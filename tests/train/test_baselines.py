@@ -132,6 +132,27 @@ def test_mpc_solver_is_cached_and_reused_by_another_process():
     assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "False"
 
 
+def test_an_mpc_in_the_process_leaves_faiss_its_own_blas():
+    """Table IV builds the MPC and Table V then searches FAISS indices in the same process: acados's
+    libraries must not lend FAISS qpOASES's naive sgemm_ (it crashed the full reproduction)."""
+    code = """
+import numpy as np
+from era.controllers.mpc import MPCController
+MPCController()
+import faiss
+rng = np.random.default_rng(0)
+xb, xq = rng.standard_normal((3000, 32), dtype=np.float32), rng.standard_normal((5000, 32), dtype=np.float32)
+index = faiss.IndexFlatL2(32)
+index.add(xb)
+_, found = index.search(xq, 5)  # 5000 queries: FAISS's BLAS path, in blocks of 4096
+d2 = (xq ** 2).sum(1)[:, None] + (xb ** 2).sum(1)[None] - 2 * xq @ xb.T
+print((found == np.argsort(d2, 1)[:, :5]).mean())
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=os.environ, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert float(r.stdout.split()[-1]) > 0.999
+
+
 def test_mpc_failed_solve_brakes_and_is_counted():
     from era.controllers.mpc import MPCController
 

@@ -69,8 +69,13 @@ def _prepare_acados() -> None:
     os.environ.setdefault("TERA_PATH", str(tera))
     if tera.exists() and not os.access(tera, os.X_OK):
         tera.chmod(0o755)
+    # RTLD_LOCAL, never RTLD_GLOBAL: qpOASES (a dependency of libacados) exports its own naive
+    # ``sgemm_`` / ``dgemm_`` / ``spotrf_`` / ``dpotrf_``; in the global symbol scope they replace the
+    # real BLAS of every library bound later (FAISS's exact and IVF search then computed with them and
+    # crashed on large query blocks). Loaded locally, each still satisfies the dependencies of the
+    # solver libraries acados opens (matched by soname), and its symbols stay private to them.
     for lib in ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so", "libacados.so"):
-        ctypes.CDLL(str(install / "lib" / lib), mode=ctypes.RTLD_GLOBAL)
+        ctypes.CDLL(str(install / "lib" / lib), mode=ctypes.RTLD_LOCAL)
 
 
 def cache_root() -> Path:

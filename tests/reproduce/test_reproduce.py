@@ -32,6 +32,12 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     assert done == set(TRAINING) | {"table2", "powered", "fig3", "fig4", "figures"}
     assert not (out / "report.md").exists()
 
+    # while it is unfinished, --report-only writes what is there and says what is still to come
+    partial = reproduce(cfg, out, report_only=True)
+    text = partial.report.read_text()
+    assert partial.ran == [] and "A partial report" in text and "table4, table5, robustness, ablation are still" in text
+    assert "judged on the powered table" in text and text.count("Not finished yet in this run") == 4
+
     # the re-run performs only what is left
     monkeypatch.undo()
     result = reproduce(cfg, out, progress=False)
@@ -40,6 +46,7 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
 
     # every table and figure the report names exists, in both renderings
     md, html = (out / "report.md").read_text(), (out / "report.html").read_text()
+    assert "partial report" not in md and "Not finished yet" not in md
     for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
                     "Table V", "Findings", "Wall time", "powered", "refinement ablation", "collision steps / flight vs VPF"):
         assert heading in md and heading in html
@@ -93,6 +100,14 @@ def test_a_folder_of_another_run_or_of_anything_else_is_refused(tmp_path):
     (tmp_path / "b" / "precious.txt").write_text("not ours")
     with pytest.raises(InputError, match="not empty"):
         StageStore.open(tmp_path / "b", tiny)
+
+
+def test_a_partial_report_needs_a_run_with_its_table_ii(tmp_path):
+    cfg = reproduce_profile("tiny")
+    with pytest.raises(InputError, match="holds no era reproduce run"):
+        reproduce(cfg, tmp_path / "none", report_only=True)
+    with pytest.raises(InputError, match="--only has nothing to select"):
+        reproduce(cfg, tmp_path / "none", only=("table2",), report_only=True)
 
 
 def test_unknown_experiments_are_refused_before_anything_runs(tmp_path):

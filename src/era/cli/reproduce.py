@@ -91,7 +91,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         cfg = replace(cfg, bench=replace(cfg.bench, workers=args.workers))
     only = tuple(args.only) if args.only else None
     check_output(args.out, "reproduce")
-    result = reproduce(cfg, args.out, backend=args.executor, address=args.address, only=only, progress=not args.quiet)
+    result = reproduce(cfg, args.out, backend=args.executor, address=args.address, only=only, progress=not args.quiet,
+                       report_only=args.report_only)
     print(f"ran {len(result.ran)} stage(s) ({', '.join(result.ran) or 'none'}), "
           f"skipped {len(result.skipped)} already done; {result.wall_s:.0f} s")
     if result.report is not None:
@@ -121,6 +122,9 @@ def add_reproduce(sub) -> None:
     common.out(rp, "output folder; re-running the same command resumes it", required=False,
                default="runs/reproduce", force=False)
     rp.add_argument("--only", type=comma_list, help=f"comma-separated experiments among {', '.join(EXPERIMENTS)}")
+    rp.add_argument("--report-only", action="store_true",
+                    help="run nothing: write report.md / report.html from the experiments finished so far (each "
+                         "unfinished one says so), e.g. while a long profile is still running")
     common.executor(rp)
     rp.add_argument("--workers", type=non_negative_int, help="local worker processes (0: every core)")
     common.quiet(rp)

@@ -173,11 +173,16 @@ class ReproduceResult:
 
 
 def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "local", address: str | None = None,
-              only: tuple[str, ...] | None = None, progress: bool = True) -> ReproduceResult:
-    """Run (or resume) the reproduction into ``out``; see the module docstring."""
+              only: tuple[str, ...] | None = None, progress: bool = True, report_only: bool = False) -> ReproduceResult:
+    """Run (or resume) the reproduction into ``out``; see the module docstring. ``report_only``
+    runs nothing and writes the report of what has finished (see :func:`partial_report`)."""
     for name in only or ():
         if name not in EXPERIMENTS:
             raise InputError(f"--only: unknown experiment {name!r}; expected some of {', '.join(EXPERIMENTS)}")
+    if report_only:
+        if only:
+            raise InputError("--report-only runs nothing, so --only has nothing to select; give one of them")
+        return partial_report(cfg, out)
     tic = time.perf_counter()
     store = StageStore.open(out, cfg)
     lay = Layout(Path(out))
@@ -196,6 +201,24 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
 
             report = write_report(lay, cfg, spans=store.timings())
     return ReproduceResult(Path(out), store.ran, store.skipped, report, time.perf_counter() - tic)
+
+
+def partial_report(cfg: ReproduceConfig, out: str | os.PathLike) -> ReproduceResult:
+    """The report of a run that has not finished (a multi-hour profile, or one that was stopped):
+    every finished experiment's section, a line for each unfinished one. Runs no stage; the run's
+    Table II must be done (it is what the report is built on)."""
+    tic = time.perf_counter()
+    if not (Path(out) / "manifest.json").is_file():
+        raise InputError(f"--report-only: {out} holds no era reproduce run")
+    store = StageStore.open(out, cfg)
+    if not store.done("table2"):
+        raise InputError(f"--report-only: {out} has not finished Table II yet, and the report is built on it; "
+                         "re-run without --report-only to go on")
+    from era.reproduce.report import write_report
+
+    unfinished = tuple(e for e in EXPERIMENTS if not store.done(e))
+    report = write_report(Layout(Path(out)), cfg, spans=store.timings(), unfinished=unfinished)
+    return ReproduceResult(Path(out), [], [], report, time.perf_counter() - tic)
 
 
 def _prepare(store: StageStore, lay: Layout, cfg: ReproduceConfig, needs: set[str], progress: bool) -> None:

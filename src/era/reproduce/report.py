@@ -46,22 +46,49 @@ def _wall_blocks(spans: dict[str, tuple[float, float]], cfg: ReproduceConfig) ->
                   "times are those of the process that performed each stage.")]
 
 
-def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float, float]]) -> list[Block]:
+def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float, float]],
+                 unfinished: tuple[str, ...] = ()) -> list[Block]:
+    """The report's blocks; an experiment named in ``unfinished`` (a partial report, written while
+    the run is not done) is one line that says so instead of its section."""
     table = load_table2(lay)
     rows = table["rows"]
-    powered = load_powered(lay)
-    fig_info = load_figures(lay)
+    powered = None if "powered" in unfinished else load_powered(lay)
     if powered is not None:
         findings = evaluate_findings(powered["rows"], cfg, lay, powered["episodes"], cfg.powered)
         decided_by = f"They are judged on the powered table ({cfg.powered.episodes} episodes per block, unseen seeds)."
     else:
         findings = evaluate_findings(rows, cfg, lay, table["episodes"], cfg.bench)
-        decided_by = (f"This profile has no powered protocol, so they are judged on the {cfg.bench.episodes}-episode "
-                      "table, whose intervals are wide.")
+        why = ("The powered table is not finished yet" if "powered" in unfinished else
+               "This profile has no powered protocol")
+        decided_by = f"{why}, so they are judged on the {cfg.bench.episodes}-episode table, whose intervals are wide."
     sel = selected_label(cfg)
     eps = refinement_checkpoints(cfg)
+    resume = (f"Not finished yet in this run: re-running `era reproduce --profile {cfg.profile} --out "
+              f"{lay.out}` resumes it.")
+
+    def section(name: str, make) -> list[Block]:
+        return [("p", resume)] if name in unfinished else make()
+
+    def figures() -> list[Block]:
+        fig_info = load_figures(lay)
+        return [
+            ("h2", "Fig. 5: ablation"),
+            ("p", f"Extreme episode {fig_info['fig5_episode']}; ERA and ERA w/o R_phys fly "
+                  f"{'identical' if fig_info['fig5_norphys_identical_path'] else 'different'} paths "
+                  "(the paper: point-for-point identical)."),
+            ("img", "experiments/figures/fig5_ablation_trajectories.png", "Fig. 5 trajectories"),
+            ("img", "experiments/figures/fig5_ablation_quality.png", "Fig. 5 quality"),
+            ("h2", "Fig. 6: distance to intruders"), ("p", f"Medium episode {fig_info['fig6_episode']}."),
+            ("img", "experiments/figures/fig6_distances.png", "Fig. 6"),
+            ("h2", "Fig. 7: 3D trajectories"), ("img", "experiments/figures/fig7_trajectories.png", "Fig. 7"),
+            ("h2", "Fig. 8: trajectory quality across methods (extreme, goal-reached)"),
+            ("img", "experiments/figures/fig8_quality.png", "Fig. 8")]
+
+    partial = ([("p", f"**A partial report**, written with `--report-only` while the run is not finished: "
+                      f"{', '.join(unfinished)} {'is' if len(unfinished) == 1 else 'are'} still to come.")]
+               if unfinished else [])
     blocks: list[Block] = [
-        ("h1", f"ERA reproduction report (profile {cfg.profile})"),
+        ("h1", f"ERA reproduction report (profile {cfg.profile})"), *partial,
         ("p", f"Every number below was produced by `era reproduce --profile {cfg.profile}` on this machine, from the "
               f"files under this folder; the paper's values (Isaac Sim, their hardware) stand beside ours. Our simulator "
               f"is not Isaac Sim, so absolute numbers differ; orderings and effects are what we compare. Refinement "
@@ -70,27 +97,22 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
               f"episodes per block, {cfg.bench.max_steps}-step limit (paper: {paper.BENCH_EPISODES} episodes, "
               f"{paper.BENCH_MAX_STEPS} steps)."),
         ("h2", "Findings"), *sections.findings_blocks(findings, decided_by),
-        ("h2", "Table II, powered: the table that decides the findings"), *sections.powered_blocks(powered, cfg),
+        ("h2", "Table II, powered: the table that decides the findings"),
+        *section("powered", lambda: sections.powered_blocks(powered, cfg)),
         ("h2", "Table II: unified metrics (the paper's protocol)"), *sections.table2_blocks(rows, cfg),
         ("img", "experiments/table2/results.png", "safe / warning / collision fractions per method"),
         ("h2", "Table III: goal-reached episodes only"), *sections.table3_blocks(rows, cfg),
-        ("h2", "Fig. 3: latent-model validation"), *sections.validation_blocks(lay),
-        ("h2", "Fig. 4: knowledge-bank scaling"), ("img", "experiments/fig4/fig4.png", "Fig. 4"),
-        ("h2", "Fig. 5: ablation"),
-        ("p", f"Extreme episode {fig_info['fig5_episode']}; ERA and ERA w/o R_phys fly "
-              f"{'identical' if fig_info['fig5_norphys_identical_path'] else 'different'} paths "
-              "(the paper: point-for-point identical)."),
-        ("img", "experiments/figures/fig5_ablation_trajectories.png", "Fig. 5 trajectories"),
-        ("img", "experiments/figures/fig5_ablation_quality.png", "Fig. 5 quality"),
-        ("h2", "Fig. 6: distance to intruders"), ("p", f"Medium episode {fig_info['fig6_episode']}."),
-        ("img", "experiments/figures/fig6_distances.png", "Fig. 6"),
-        ("h2", "Fig. 7: 3D trajectories"), ("img", "experiments/figures/fig7_trajectories.png", "Fig. 7"),
-        ("h2", "Fig. 8: trajectory quality across methods (extreme, goal-reached)"),
-        ("img", "experiments/figures/fig8_quality.png", "Fig. 8"),
-        ("h2", "Table IV: latency breakdown"), *sections.latency_blocks(lay),
-        ("h2", "Table V and Fig. 9: knowledge-bank scalability"), *sections.scale_blocks(lay, cfg),
-        ("h2", "Beyond the paper: its limitations as benchmark blocks"), *sections.robustness_blocks(lay, cfg),
-        ("h2", "Beyond the paper: the refinement ablation (issue #15)"), *sections.ablation_blocks(lay, cfg),
+        ("h2", "Fig. 3: latent-model validation"), *section("fig3", lambda: sections.validation_blocks(lay)),
+        ("h2", "Fig. 4: knowledge-bank scaling"),
+        *section("fig4", lambda: [("img", "experiments/fig4/fig4.png", "Fig. 4")]),
+        *(figures() if "figures" not in unfinished else [("h2", "Figs. 5–8"), ("p", resume)]),
+        ("h2", "Table IV: latency breakdown"), *section("table4", lambda: sections.latency_blocks(lay)),
+        ("h2", "Table V and Fig. 9: knowledge-bank scalability"),
+        *section("table5", lambda: sections.scale_blocks(lay, cfg)),
+        ("h2", "Beyond the paper: its limitations as benchmark blocks"),
+        *section("robustness", lambda: sections.robustness_blocks(lay, cfg)),
+        ("h2", "Beyond the paper: the refinement ablation (issue #15)"),
+        *section("ablation", lambda: sections.ablation_blocks(lay, cfg)),
         ("h2", "Wall time"), *_wall_blocks(spans, cfg),
     ]
     return blocks
@@ -156,9 +178,11 @@ def report_images(blocks: list[Block]) -> list[str]:
     return [b[1] for b in blocks if b[0] == "img"]
 
 
-def write_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float, float]]) -> Path:
-    """Write ``report.md``, ``report.html`` and ``report.json``; ``spans`` are the stages' (start, end)."""
-    blocks = build_report(lay, cfg, spans)
+def write_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float, float]],
+                 unfinished: tuple[str, ...] = ()) -> Path:
+    """Write ``report.md``, ``report.html`` and ``report.json``; ``spans`` are the stages' (start, end),
+    ``unfinished`` the experiments a partial report leaves out (:func:`build_report`)."""
+    blocks = build_report(lay, cfg, spans, unfinished)
     missing = [p for p in report_images(blocks) if not (lay.out / p).is_file()]
     if missing:
         raise FileNotFoundError(f"report: figures missing: {missing}")
@@ -166,5 +190,6 @@ def write_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
     write_text(lay.out / "report.html", to_html(blocks, f"ERA reproduction ({cfg.profile})"))
     shown = ["report.md", "report.html", *report_images(blocks)]
     write_json(lay.out / "report.json", {"format": "era-reproduce-report", "version": 1, "profile": cfg.profile,
+                                         "unfinished": list(unfinished),
                                          "files": {p: file_sha256(lay.out / p) for p in shown}})
     return lay.out / "report.md"

@@ -6,9 +6,20 @@ import pytest
 
 from era.cli.main import main
 from era.config import ConfigError
+from era.errors import DataFormatError
 from era.eval.config import RobustnessConfig
 from era.eval.protocol import MethodSpec
-from era.eval.robustness import condition_config, cws_diagnosis, default_methods, run_robustness, write_robustness
+from era.eval.robustness import (
+    condition_config,
+    cws_diagnosis,
+    default_methods,
+    read_robustness,
+    run_robustness,
+    write_robustness,
+)
+from era.reproduce.config import reproduce_profile
+from era.reproduce.layout import Layout
+from era.reproduce.report_sections import robustness_blocks
 
 TINY = RobustnessConfig(blocks=("fork",), conditions=("clean/point", "degraded/quadrotor"), episodes=2, max_steps=60,
                         workers=1, bootstrap_resamples=200)
@@ -43,7 +54,20 @@ def test_run_and_write(tmp_path, tiny_checkpoint):
     write_robustness(data, tmp_path)
     for name in ("robustness.json", "robustness.csv", "robustness.md", "robustness.png"):
         assert (tmp_path / name).stat().st_size > 0
-    assert json.loads((tmp_path / "robustness.json").read_text())["format"] == "era-robustness"
+    back = read_robustness(tmp_path / "robustness.json")
+    assert back["rows"] == json.loads(json.dumps(data["rows"], default=float)) and back["format"] == "era-robustness"
+
+    # the reproduction report's section reads it back (from a run folder's experiments/robustness)
+    write_robustness(data, tmp_path / "run" / "experiments" / "robustness")
+    blocks = robustness_blocks(Layout(tmp_path / "run"), reproduce_profile("full"))
+    table = next(b for b in blocks if b[0] == "table")
+    assert {row[0] for row in table[2]} == {"vpf", "era"} and len(table[2]) == len(data["pooled"])
+
+    # a truncated file is refused, never half read
+    path = tmp_path / "robustness.json"
+    path.write_text(path.read_text()[:-40])
+    with pytest.raises(DataFormatError):
+        read_robustness(path)
 
 
 def test_cws_diagnosis_is_deterministic(tiny_checkpoint):

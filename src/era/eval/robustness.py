@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts.io import write_text
+from era.artifacts.io import read_json, write_json, write_text
 from era.artifacts.plots import pyplot, save_figure
 from era.artifacts.tables import markdown_table
 from era.config import to_dict
@@ -247,8 +247,14 @@ def write_robustness(data: dict[str, Any], out_dir: str | os.PathLike) -> Path:
     plot_crash_free(data, out / "robustness.png")
     write_text(out / "robustness.csv", rows_to_csv(data["rows"]))
     write_text(out / "robustness.md", format_markdown(data))
-    write_text(out / "robustness.json", json.dumps(data, indent=1, default=float))
-    return out / "robustness.json"
+    # NumPy scalars as plain numbers; written with its hash, so a truncated or edited file is refused
+    return write_json(out / "robustness.json", json.loads(json.dumps(data, default=float)))
+
+
+def read_robustness(path: str | os.PathLike) -> dict[str, Any]:
+    """A ``robustness.json`` written by :func:`write_robustness` (another format, version or a
+    corrupt file is refused)."""
+    return read_json(path, FORMAT, VERSION, "robustness report")
 
 
 def default_methods(checkpoint: str | None, models: dict[str, str] | None = None) -> list[MethodSpec]:
@@ -265,4 +271,4 @@ def default_methods(checkpoint: str | None, models: dict[str, str] | None = None
 
 
 __all__ = ["FORMAT", "condition_config", "cws_diagnosis", "default_methods", "format_markdown", "plot_crash_free",
-           "pooled_rows", "run_robustness", "write_robustness"]
+           "pooled_rows", "read_robustness", "run_robustness", "write_robustness"]

@@ -11,6 +11,7 @@ from era.eval.ablation_table import ablation_table, comparison_table
 from era.eval.ablation_variants import VARIANTS
 from era.eval.latency import read_latency
 from era.eval.report import read_results
+from era.eval.robustness import read_robustness
 from era.eval.scale import read_scale
 from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
 from era.reproduce import paper
@@ -207,7 +208,7 @@ def robustness_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
     if cfg.robustness is None or not path.exists():
         return [("p", f"Not run in profile {cfg.profile} (`era reproduce --profile full` runs it; `era robustness` "
                       "runs it alone).")]
-    data = read_json(path)
+    data = read_robustness(path)
     rc = data["config"]
     body = [[r["method"], r["condition"], f"{r['crash_free_rate']:.2f}{_interval_text(r['crash_free_rate_ci95'])}",
              "" if r["crash_free_change"] is None else f"{r['crash_free_change']:+.2f}",

@@ -38,3 +38,13 @@ def test_the_report_says_which_era_flew_and_how_often_the_fallback_did():
             {"method": "vpf", "coverage_fallback_rate": None}]
     text = era_settings_block(rows, ours)[1]
     assert "not the paper's ERA" in text and "coverage fallback on" in text and "88.1–100.0 %" in text
+
+
+def test_the_findings_count_reads_as_a_sentence():
+    from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
+    from era.reproduce.findings import Finding
+    from era.reproduce.report_sections import findings_blocks
+
+    verdicts = [HOLDS, HOLDS, DOES_NOT_HOLD, INCONCLUSIVE]
+    text = findings_blocks([Finding(f"claim {i}", HOLDS, v, "", "") for i, v in enumerate(verdicts)], "")[0][1]
+    assert text.startswith("Of the paper's 4 checked findings, 2 hold on our simulator, 1 does not, 1 is inconclusive")

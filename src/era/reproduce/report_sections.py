@@ -108,9 +108,12 @@ def findings_blocks(findings: list[Finding], decided_by: str) -> list[Block]:
     groups = {HOLDS: [], DOES_NOT_HOLD: [], INCONCLUSIVE: [], None: []}
     for f in findings:
         groups[f.ours].append(f)
-    out: list[Block] = [("p", f"Of the paper's {len(findings)} checked findings, {len(groups[HOLDS])} hold on our "
-                              f"simulator, {len(groups[DOES_NOT_HOLD])} do not, {len(groups[INCONCLUSIVE])} are "
-                              f"inconclusive, {len(groups[None])} cannot be tested in this profile. {decided_by} Every "
+    n = {k: len(v) for k, v in groups.items()}
+    out: list[Block] = [("p", f"Of the paper's {len(findings)} checked findings, {n[HOLDS]} "
+                              f"{'holds' if n[HOLDS] == 1 else 'hold'} on our simulator, {n[DOES_NOT_HOLD]} "
+                              f"{'does' if n[DOES_NOT_HOLD] == 1 else 'do'} not, {n[INCONCLUSIVE]} "
+                              f"{'is' if n[INCONCLUSIVE] == 1 else 'are'} inconclusive, {n[None]} cannot be tested in "
+                              f"this profile. {decided_by} Every "
                               "ordering is judged from the 95 % interval of a paired bootstrap comparison over the same "
                               "seeded episodes: it holds when the interval lies on the claimed side of 0, does not "
                               "hold when it lies on the other side, and is inconclusive otherwise. The paper's own "

@@ -117,7 +117,8 @@ def add_reproduce(sub) -> None:
     rp = common.command(sub, "reproduce", "every table and figure of the paper, side by side with it "
                         "(report.md/.html)", cmd_reproduce)
     rp.add_argument("--profile", default="quick", choices=list(REPRODUCE_PROFILES),
-                    help="quick (about 20 min here), full (the paper's protocol, about an hour) or tiny (the tests' "
+                    help="quick (about an hour on 2 cores), full (the paper's protocol, the powered table, robustness and "
+                         "the ablation: several hours) or tiny (the tests' "
                          "size)")
     common.out(rp, "output folder; re-running the same command resumes it", required=False,
                default="runs/reproduce", force=False)

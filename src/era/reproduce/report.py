@@ -66,8 +66,10 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
     resume = (f"Not finished yet in this run: re-running `era reproduce --profile {cfg.profile} --out "
               f"{lay.out}` resumes it.")
 
-    def section(name: str, make) -> list[Block]:
-        return [("p", resume)] if name in unfinished else make()
+    def section(name: str, make, heading: str | None = None) -> list[Block]:
+        """``make()``'s blocks, or (under ``heading``, if the section has none of its own) the line
+        saying the experiment is unfinished."""
+        return [*([("h2", heading)] if heading else []), ("p", resume)] if name in unfinished else make()
 
     def figures() -> list[Block]:
         fig_info = load_figures(lay)
@@ -105,7 +107,7 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
         ("h2", "Fig. 3: latent-model validation"), *section("fig3", lambda: sections.validation_blocks(lay)),
         ("h2", "Fig. 4: knowledge-bank scaling"),
         *section("fig4", lambda: [("img", "experiments/fig4/fig4.png", "Fig. 4")]),
-        *(figures() if "figures" not in unfinished else [("h2", "Figs. 5–8"), ("p", resume)]),
+        *section("figures", figures, heading="Figs. 5–8"),
         ("h2", "Table IV: latency breakdown"), *section("table4", lambda: sections.latency_blocks(lay)),
         ("h2", "Table V and Fig. 9: knowledge-bank scalability"),
         *section("table5", lambda: sections.scale_blocks(lay, cfg)),

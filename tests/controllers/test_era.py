@@ -24,11 +24,11 @@ def test_empty_event_list_flies_nominal_without_retrieval(tiny_checkpoint):
 def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
     obs = [o for o in busy_observations() if o.mask.any(axis=1).all()][0]
-    ctrl = ERAController(ckpt)
+    ctrl = ERAController(ckpt, verify=False)  # the paper's pipeline; the check after it: tests/retrieval/test_verify.py
     ctrl.reset(0, obs.batch_size)
     cmd, traces = ctrl.act_with_trace(obs)
     assert np.isfinite(cmd).all() and np.all(np.linalg.norm(cmd, axis=1) <= ckpt.era.v_max + 1e-9)
-    retrieved = decide(ckpt, replace(ckpt.era, confidence_fallback=False), obs)
+    retrieved = decide(ckpt, replace(ckpt.era, confidence_fallback=False, verify=False), obs)
     for b, t in enumerate(traces):
         assert t["engaged"] and len(t["candidates"]) == ckpt.era.k
         w = [c["weight"] for c in t["candidates"]]

@@ -93,14 +93,14 @@ def test_prediction_matches_the_world_step_by_step():
     for _ in range(7):
         copies.step(np.tile([2.0, 1.0, 0.5], (C, 1)))
     seen = []
-    for _ in range(pred["steps"][-1]):
+    for _ in range(pred.steps[-1]):
         seen.append(copies.step(cmds[0]).min_surface_distance)
-    seen = np.array(seen)[pred["steps"] - 1]  # [K,C]
+    seen = np.array(seen)[pred.steps - 1]  # [K,C]
     # the intruders the oracle leaves out cannot reach the warning line: below it, the prediction is exact
     line = truth.warning_distance
-    np.testing.assert_allclose(np.minimum(pred["clearance"][0], line), np.minimum(seen, line), atol=2e-5)
+    np.testing.assert_allclose(np.minimum(pred.clearance[0], line), np.minimum(seen, line), atol=2e-5)
     assert (seen < line).mean() > 0.1 and (seen < 0).any()  # near passes and collisions among the candidates
-    assert pred["considered"][0] == 4
+    assert pred.considered[0] == 4
     assert copies.state.intr_pos[0, 3, 2] == wcfg.ceiling - wcfg.intruder_floor  # held under the ceiling
 
 

@@ -393,3 +393,20 @@ def test_improved_mode_grows_no_hover_entries_and_reaches_the_goal(tiny_checkpoi
     assert learner.counts["skipped_slow"] + learner.counts["skipped_no_progress"] > 0
     assert learner.counts["stalled"] > 0 and (ckpt.bank.reliability[:20] < cfg.reliability_gate).any()
     assert rec.reached  # the stalled hover entries fell below the gate, the ones left and the fallback took it home
+
+
+def test_corrections_become_entries_with_their_provenance(tiny_checkpoint, tmp_path):
+    """A verifying ERA learns from every override: one entry per correction, named ``verified`` or
+    ``searched``, and the rates of the check per episode in training.csv."""
+    cfg = RefineConfig(episodes=2, save_every=1, max_steps=120, difficulty_base=0.9, corrections=True,
+                       override_factor=0.5)
+    episodes = refine(tiny_checkpoint[0], cfg, tmp_path / "run", progress=False)
+    c = checkpoint.load(tmp_path / "run" / "ep002")
+    names = [c.bank.provenance(i).source for i in range(len(c.bank))]
+    grown = sum(e["grown_verified"] + e["grown_searched"] for e in episodes)
+    assert grown > 0 and names.count("verified") + names.count("searched") == grown
+    assert all(e["overrides"] <= e["verified"] and e["override_rate"] == e["overrides"] / e["verified"]
+               for e in episodes)
+    assert sum(e["overrides"] for e in episodes) >= grown  # merged corrections are not appended
+    header = (tmp_path / "run" / "training.csv").read_text().splitlines()[0].split(",")
+    assert {"unsafe_proposal_rate", "override_rate", "search_rate", "grown_verified"} <= set(header)

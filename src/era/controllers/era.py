@@ -13,6 +13,7 @@ from era.artifacts.checkpoint import Checkpoint
 from era.controllers.base import Controller
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.decide import Decision, traces, validate_and_decide
+from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
 
 
@@ -21,14 +22,23 @@ class ERAController(Controller):
 
     Args:
         checkpoint: the deployed model.
-        cws, stability_filter, confidence_fallback: override the checkpoint's settings (ablations).
+        cws, stability_filter, confidence_fallback, verify, search: override the checkpoint's settings
+            (ablations; ``search``: the verification's wide search).
         name: the method name rows carry.
+        world, events: what the verification's forecast knows of the world (radii, limits, planes,
+            sensing radius; the defaults when None).
     """
 
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
-                 name: str = "era", confidence_fallback: bool | None = None):
+                 name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
+                 search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None):
         self.checkpoint = checkpoint
+        self.world, self.events = world, events
         cfg = checkpoint.era
+        if verify is not None:
+            cfg = replace(cfg, verify=verify)
+        if search is not None:
+            cfg = replace(cfg, verification=replace(cfg.verification, search=search))
         if cws is not None:
             cfg = replace(cfg, cws=cws)
         if stability_filter is not None:
@@ -46,7 +56,7 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        obs, dec = validate_and_decide(self.checkpoint, self.config, obs)  # an Observation, or the environment's dict
+        obs, dec = validate_and_decide(self.checkpoint, self.config, obs, self.world, self.events)  # or the env's dict
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size
@@ -63,6 +73,13 @@ class ERAController(Controller):
             c["brakes"] += int((dec.fallback_action == ACTION_BRAKE).sum())
             c["engaged_decisions"] += int(engaged.sum())
             c["engaged_coverage_fallbacks"] += int((cover & engaged).sum())
+            ver = dec.verification
+            if ver is not None:
+                c["verified_decisions"] += int(engaged.sum())
+                c["unsafe_proposals"] += int((ver.unsafe_proposal & engaged).sum())
+                c["overrides"] += int((ver.overridden & engaged).sum())
+                c["searches"] += int((ver.searched & engaged).sum())
+                c["candidates_scored"] += int(ver.scored[engaged].sum())
             if dec.confidence is not None:
                 c["confidence_decisions"] += int(engaged.sum())
                 c["confidence_sum"] += float(dec.confidence[engaged].sum())
@@ -83,10 +100,12 @@ class ERAController(Controller):
     def stats(self) -> dict[str, int]:
         """Counts since reset: decisions, retrievals, candidates, filter rejections, (filter) fallbacks,
         gated candidates, coverage fallbacks (and brakes among them), engaged decisions (an intruder in
-        the list) and the coverage fallbacks among them, and the summed confidence of engaged decisions."""
+        the list) and the coverage fallbacks among them, the summed confidence of engaged decisions, and of the
+        verified engaged decisions: how many, their unsafe proposals, overrides, wide searches and candidates scored."""
         return dict(self._counts)
 
 
 #: ERAController's counters (see :meth:`ERAController.stats`).
 _COUNTERS = ("decisions", "retrievals", "candidates", "rejected", "fallbacks", "gated", "coverage_fallbacks",
-             "brakes", "engaged_decisions", "engaged_coverage_fallbacks", "confidence_decisions", "confidence_sum")
+             "brakes", "engaged_decisions", "engaged_coverage_fallbacks", "confidence_decisions", "confidence_sum",
+             "verified_decisions", "unsafe_proposals", "overrides", "searches", "candidates_scored")

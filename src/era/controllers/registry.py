@@ -21,6 +21,7 @@ from era.controllers.era import ERAController
 from era.controllers.mlp import MLPController, MLPPolicy, load_policy
 from era.controllers.mpc import MPCController
 from era.controllers.oracle import OracleController
+from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError, UnknownNameError
 
@@ -107,9 +108,14 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
                    doc="ERA without cluster-weighted selection", ignores=frozenset()),
     ControllerSpec("era-nofilter", partial(_era, name="era-nofilter", stability_filter=False), _ERA,
                    needs="checkpoint", doc="ERA without the stability filter", ignores=frozenset()),
+    ControllerSpec("era-unverified", partial(_era, name="era-unverified", verify=False), _ERA, needs="checkpoint",
+                   doc="ERA without the forecast's check of its candidates", ignores=frozenset()),
+    ControllerSpec("era-nosearch", partial(_era, name="era-nosearch", search=False), _ERA, needs="checkpoint",
+                   doc="ERA verified without the wide search", ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),
+    ControllerSpec("planner", PlannerController, doc="the oracle's search on the event list's forecast (deployable)"),
     ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,
                    doc="privileged planner on the true state: the ceiling, never deployable"),
 )}

@@ -31,6 +31,7 @@ from era.artifacts.io import read_json, write_json, write_text
 from era.artifacts.tables import text_table
 from era.controllers.era import ERAController
 from era.controllers.mpc import AcadosUnavailable, MPCController
+from era.controllers.planner import PlannerController
 from era.errors import InputError
 from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
 from era.eval.scale import queries_from
@@ -50,7 +51,7 @@ FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no 
 #: Table IV's stages: the :mod:`era.retrieval.decide` functions each one times (``confidence``: every
 #: function policy takes from :mod:`era.retrieval.confidence`).
 STAGES = {"validation": ("validate",), "encoder": ("stage_encode",), "knowledge_bank": ("stage_retrieve",),
-          "stabilizer": ("stage_filter",), "action_fusion": ("fuse",), "confidence": ()}
+          "stabilizer": ("stage_filter",), "action_fusion": ("fuse",), "confidence": (), "verification": ("verify",)}
 
 
 @contextlib.contextmanager
@@ -115,7 +116,7 @@ def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup:
                     per[stage][j] = v
                 per["glue"][j] = total - sum(acc.values())
                 per["instrumented_total"][j] = total
-    out.update({stage: summary_ms(t) for stage, t in per.items() if stage != "confidence" or t.any()})
+    out.update({stage: summary_ms(t) for stage, t in per.items() if stage not in ("confidence", "verification") or t.any()})
     return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
 
 
@@ -204,6 +205,12 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
             for name, model in models.items():
                 out["results"][f"{name}/batch{b}"] = act_table(model, scenes, warmup, iters)
                 bar.update()
+            # on the same scenes: ERA without its check (what verification costs), and the planner
+            first = next(iter(models.values()))
+            if first.era.verify:
+                out.setdefault("unverified", {})[f"batch{b}"] = act_timings(ERAController(first, verify=False), scenes,
+                                                                            warmup, iters)
+            out.setdefault("planner", {})[f"batch{b}"] = act_timings(PlannerController(), scenes, warmup, iters)
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
@@ -227,6 +234,14 @@ def index_recall(ckpt: Checkpoint) -> float:
     return float(ckpt.bank.recall(queries_from(ckpt.bank), 5))
 
 
+def act_timings(controller, scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
+                ) -> dict[str, float]:
+    """A controller's ``act`` on ``scenes`` in turn, end to end."""
+    scene = cycling(scenes)
+    controller.reset(0, scene().batch_size)
+    return timings(lambda: controller.act(scene()), warmup, iters)
+
+
 def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
                 ) -> dict[str, float] | None:
     """The acados MPC's decision time on the same scenes (None if acados is unavailable)."""
@@ -234,9 +249,7 @@ def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, i
         mpc = MPCController()
     except AcadosUnavailable:
         return None
-    scene = cycling(scenes)
-    mpc.reset(0, scene().batch_size)
-    return timings(lambda: mpc.act(scene()), warmup, iters)
+    return act_timings(mpc, scenes, warmup, iters)
 
 
 def write_latency(report: dict[str, Any], out: str | os.PathLike) -> None:
@@ -268,6 +281,10 @@ def format_latency(report: dict[str, Any]) -> str:
                      f"uninstrumented end to end")
     for key, rate in report.get("decisions_per_s", {}).items():
         lines.append(f"decisions/s at {key} (float32): {rate:,.0f}")
+    for key, t in report.get("unverified", {}).items():
+        lines.append(f"ERA without verification, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for key, t in report.get("planner", {}).items():
+        lines.append(f"planner (the search on the forecast), {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     mpc = report.get("mpc_batch1")
     if mpc:
         lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "

@@ -41,7 +41,8 @@ ROW_COLUMNS = (
     "cond_avg_final_distance", "cond_episodes",
     "goal_projection_efficiency", "excess_path_ratio", "mean_jerk", "mean_abs_curvature",
     "min_clearance", "filter_rejection_rate", "fallback_rate", "coverage_fallback_rate", "mean_confidence",
-    "solver_failure_rate", "failsafe_rate",
+    "solver_failure_rate", "failsafe_rate", "unsafe_proposal_rate", "override_rate", "search_rate",
+    "candidates_scored_per_decision",
 )
 
 #: The metrics that carry a 95 % bootstrap interval (``<metric>_ci95``): per engaged step, then per flight.
@@ -255,7 +256,19 @@ def block_row(method: str, block: str, eps: list[EpisodeMetrics], bank_size: int
         "mean_confidence": _ratio(eps, "confidence_sum", "confidence_decisions"),
         "solver_failure_rate": _ratio(eps, "failures", "solves"),
         "failsafe_rate": _ratio(eps, "failsafe_steps", "failsafe_decisions"),
+        # ERA's verified retrieval (era.retrieval.verify), per verified engaged decision: proposals predicted to make
+        # contact, decisions where another candidate flew, wide searches, and the candidates the forecast scored
+        "unsafe_proposal_rate": _ratio(eps, "unsafe_proposals", "verified_decisions"),
+        "override_rate": _ratio(eps, "overrides", "verified_decisions"),
+        "search_rate": _ratio(eps, "searches", "verified_decisions"),
+        "candidates_scored_per_decision": _first(_ratio(eps, "candidates_scored", "verified_decisions"),
+                                                 _ratio(eps, "scored", "plans")),
     }
+
+
+def _first(*values: float | None) -> float | None:
+    """The first value that is not None."""
+    return next((v for v in values if v is not None), None)
 
 
 def _ratio(eps: list[EpisodeMetrics], num: str, den: str) -> float | None:

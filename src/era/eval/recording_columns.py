@@ -21,7 +21,8 @@ CANDIDATE_COLUMNS = {  # trace key -> (column, dtype, missing value)
     "used": ("cand_used", bool, False), "cluster": ("cand_cluster", np.int8, -1),
 }
 #: era.retrieval.bank.SOURCE_NAMES
-_SOURCES = {"expert": 0, "online": 1, "online-self": 1, "online-teacher": 2, "online-oracle": 3}
+_SOURCES = {"expert": 0, "online": 1, "online-self": 1, "online-teacher": 2, "online-oracle": 3, "verified": 4,
+            "searched": 5}
 
 
 def f32(a: Any) -> np.ndarray:

@@ -25,14 +25,17 @@ SOURCE_EXPERT, SOURCE_ONLINE = 0, 1
 #: Online entries by label (issue #15): ERA's own action (code 1, the paper's ``online``, so old
 #: banks load unchanged), the VPF teacher's at the visited state, the sensing-limited oracle's.
 SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER, SOURCE_ONLINE_ORACLE = SOURCE_ONLINE, 2, 3
-ONLINE_SOURCES = (SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER, SOURCE_ONLINE_ORACLE)
+#: Corrections: a verified decision whose proposal another retrieved candidate (``verified``) or the
+#: wide search (``searched``) replaced, stored with the residual of the command that flew.
+SOURCE_VERIFIED, SOURCE_SEARCHED = 4, 5
+ONLINE_SOURCES = (SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER, SOURCE_ONLINE_ORACLE, SOURCE_VERIFIED, SOURCE_SEARCHED)
 SOURCE_NAMES = {SOURCE_EXPERT: "expert", SOURCE_ONLINE_SELF: "online-self", SOURCE_ONLINE_TEACHER: "online-teacher",
-                SOURCE_ONLINE_ORACLE: "online-oracle"}
+                SOURCE_ONLINE_ORACLE: "online-oracle", SOURCE_VERIFIED: "verified", SOURCE_SEARCHED: "searched"}
 
 
 @dataclass(frozen=True)
 class Provenance:
-    """Where an entry came from: its source (``SOURCE_NAMES``: expert, online-self / -teacher / -oracle), episode and step."""
+    """Where an entry came from: its source (``SOURCE_NAMES``: expert, online-self / -teacher / -oracle, verified, searched), episode and step."""
 
     source: str
     episode: int

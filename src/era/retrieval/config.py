@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from era.config import require_integer, require_non_negative, require_positive, require_vector3
-from era.controllers.config import VPFConfig
+from era.controllers.config import OracleConfig, VPFConfig
 from era.errors import ConfigError
 from era.world.config import V_MAX, NominalConfig, WorldConfig
 
@@ -85,9 +85,32 @@ class FallbackConfig:
             raise ConfigError("teacher", self.teacher, "a VPFConfig")
 
 
-#: The paper's ERA (§II): reliability acts only inside the softmax (no gate) and there is no coverage
-#: fallback; the retrieved action always flies. ``era reproduce`` and the ablation's rows fly it.
-PAPER_ERA: dict[str, Any] = {"reliability_floor": 0.0, "confidence_fallback": False}
+@dataclass(frozen=True)
+class VerifyConfig:
+    """Verified retrieval: every decision's candidates checked against the event list's forecast
+    (:mod:`era.retrieval.verify`) before one flies."""
+
+    slack: float = 1.0
+    """The fused action flies while its predicted safety cost (the collision and warning terms) is within
+    this of the safest candidate's, and it is predicted contact-free whenever some candidate is ..."""
+    search: bool = True
+    """... when every retrieved candidate is predicted to collide, the planner's wide search decides
+    (false: the safer of the nominal and a brake)."""
+    planner: OracleConfig = field(default_factory=OracleConfig)
+    """The forecast's horizon and cost weights, and the wide search's candidates (the oracle's)."""
+
+    def __post_init__(self) -> None:
+        require_non_negative(self, "slack")
+        if not isinstance(self.search, bool):
+            raise ConfigError("search", self.search, "true or false")
+        if not isinstance(self.planner, OracleConfig):
+            raise ConfigError("planner", self.planner, "an OracleConfig")
+
+
+#: The paper's ERA (§II): reliability acts only inside the softmax (no gate), there is no coverage
+#: fallback and no verification; the retrieved action always flies. ``era reproduce`` and the
+#: ablation's rows fly it.
+PAPER_ERA: dict[str, Any] = {"reliability_floor": 0.0, "confidence_fallback": False, "verify": False}
 
 
 @dataclass(frozen=True)
@@ -126,6 +149,11 @@ class ERAConfig:
     """... on this many sampled entries (also the sample of nearest-neighbour distances stored)."""
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     """What the coverage fallback flies."""
+    verify: bool = True
+    """Check every candidate against the event list's forecast after fusion (``verification``); false
+    flies the fused action unchecked, as the paper's ERA does."""
+    verification: VerifyConfig = field(default_factory=VerifyConfig)
+    """How the check decides."""
 
     @classmethod
     def paper(cls, **overrides: Any) -> ERAConfig:
@@ -140,6 +168,8 @@ class ERAConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v < 1.0):
                 raise ConfigError(name, v, "a number in [0, 1)")
+        if not isinstance(self.verify, bool):
+            raise ConfigError("verify", self.verify, "true or false")
         if not isinstance(self.confidence_fallback, bool):
             raise ConfigError("confidence_fallback", self.confidence_fallback, "true or false")
         if not (-1.0 <= self.cws_threshold <= 1.0):

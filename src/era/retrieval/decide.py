@@ -1,5 +1,5 @@
-"""ERA's decision, one batch at a time: encode → retrieve (reliability gate) → filter → fuse → confidence,
-with a trace of every decision.
+"""ERA's decision, one batch at a time: encode → retrieve (reliability gate) → filter → fuse → confidence
+→ verify, with a trace of every decision.
 
 :func:`decide` is the one pipeline that refinement, the benchmark, ``era latency``, ``era explain``
 and deployment (:class:`era.controllers.era.ERAController`, through :func:`validate_and_decide`)
@@ -7,7 +7,8 @@ all call. Empty event lists fly the nominal velocity and retrieve nothing. Candi
 ``ERAConfig.reliability_floor`` are gated out before the softmax; a decision whose confidence
 (:mod:`era.retrieval.confidence`) is below the checkpoint's calibrated threshold, or that has no
 candidate left, flies the coverage fallback (the on-board VPF teacher, or a brake) instead, flagged
-in the decision and its trace.
+in the decision and its trace. With ``ERAConfig.verify`` the command that would fly is then checked,
+with every retrieved alternative, against the event list's forecast (:mod:`era.retrieval.verify`).
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import stability_mask
 from era.retrieval.encoder import encode_arrays
 from era.retrieval.selection import fuse, retrieval_weights
+from era.retrieval.verify import Verification, passed_over, verification_trace, verify
 from era.world.actions import nominal_velocity, speed_clip
+from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation, validate
 
 if TYPE_CHECKING:  # annotations only: a checkpoint holds the bank, so it sits above retrieval
@@ -46,7 +49,7 @@ class Decision:
     """One batched decision. Retrieval arrays cover the engaged rows only (``rows``)."""
 
     command: np.ndarray  # [B,3] executed velocity
-    residual: np.ndarray  # [B,3] fused residual action (0 where not engaged)
+    residual: np.ndarray  # [B,3] fused residual action (0 where not engaged; the flown command's where verification overrode it)
     nominal: np.ndarray  # [B,3]
     rows: np.ndarray  # [n] indices of the engaged environments
     z: np.ndarray  # [n,D]
@@ -62,6 +65,8 @@ class Decision:
     confidence: np.ndarray | None = None  # [n] (None: the checkpoint has no calibration)
     fallback_reason: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.REASONS (0: none)
     fallback_action: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.ACTIONS (0: retrieved)
+    proposal: np.ndarray | None = None  # [B,3] the command before verification (None: not verified)
+    verification: Verification | None = None  # the forecast's check of the engaged rows (None: off)
 
     @property
     def coverage_fallback(self) -> np.ndarray:
@@ -117,8 +122,10 @@ def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, idx: np.ndarra
     return dv, accepted, fallback
 
 
-def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
-    """Run the ERA pipeline on a batch of observations."""
+def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfig | None = None,
+           events: EventConfig | None = None) -> Decision:
+    """Run the ERA pipeline on a batch of observations; ``world`` / ``events``: the radii, limits,
+    planes and sensing radius the verification's forecast uses (the defaults when None)."""
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
     B = obs.batch_size
     residual = np.zeros((B, 3))
@@ -166,8 +173,16 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation) -> Decision:
         chosen = np.zeros(0, np.int64)
         conf = None if ckpt.calibration is None else np.zeros(0)
     command = speed_clip(nominal + residual, cfg.v_max)
+    proposal = ver = None
+    if cfg.verify and n:
+        ver = verify(obs, rows, command[rows], nominal[rows], actions, w, accepted, cluster, cfg.verification,
+                     cfg.v_max, world, events)
+        proposal = command.copy()
+        over = rows[ver.overridden]
+        command[over] = ver.command[ver.overridden]
+        residual[over] = command[over] - nominal[over]
     return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, fallback, cluster, chosen,
-                    gated, conf, reason, action)
+                    gated, conf, reason, action, proposal, ver)
 
 
 def _take(obs: Observation, rows: np.ndarray) -> Observation:
@@ -175,11 +190,12 @@ def _take(obs: Observation, rows: np.ndarray) -> Observation:
     return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
 
 
-def validate_and_decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation | Mapping) -> tuple[Observation, Decision]:
+def validate_and_decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation | Mapping, world: WorldConfig | None = None,
+                        events: EventConfig | None = None) -> tuple[Observation, Decision]:
     """The deployed call: validate ``obs`` (an Observation, or the environment's observation dict),
     then :func:`decide`; returns the validated observation and the decision."""
     obs = validate(obs)
-    return obs, decide(ckpt, cfg, obs)
+    return obs, decide(ckpt, cfg, obs, world, events)
 
 
 def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") -> list[dict[str, Any]]:
@@ -201,6 +217,8 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
                              "residual": dec.residual[b].tolist(), "command": dec.command[b].tolist()}
         j = where.get(b)
         if j is None:
+            if dec.verification is not None:
+                t["verification"] = None
             t.update(engaged=False, candidates=[], chosen_cluster=None, fallback=False, confidence=None,
                      fallback_reason=None, fallback_command=None)
         else:
@@ -218,6 +236,14 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
                     "used": bool(used[j, r]), "used_weight": float(used_w[j, r]),
                     "action": ckpt.bank.action[i].tolist(),
                 })
+            ver = dec.verification
+            if ver is not None:
+                for cand, r in zip(cands, (r for r, i in enumerate(dec.indices[j]) if i >= 0)):
+                    c = 1 + r  # the entry's column in the verification's layout
+                    cand.update(verified=bool(ver.valid[j, c]), predicted_min_clearance=float(ver.min_clearance[j, c]),
+                                predicted_contact_s=float(ver.contact_time[j, c]),
+                                passed_over=passed_over(ver, j, c) if ver.valid[j, c] else None)
+                t["verification"] = verification_trace(ver, j)
             t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,
                      chosen_cluster=int(dec.chosen[j]), fallback=bool(dec.fallback[j]),
                      confidence=None if dec.confidence is None else float(dec.confidence[j]),
@@ -227,13 +253,31 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
     return out
 
 
-def used_entries(dec: Decision, j: int) -> np.ndarray:
-    """Bank indices that shaped decision row ``j``: the chosen cluster's members (all accepted
-    candidates without CWS; the nearest one on a filter fallback; none when the coverage fallback flew)."""
+def proposal_entries(dec: Decision, j: int) -> np.ndarray:
+    """Bank indices that shaped the proposal of decision row ``j`` (what flies without verification):
+    the chosen cluster's members (all accepted candidates without CWS; the nearest one on a filter
+    fallback; none when the coverage fallback flew)."""
     if dec.coverage_fallback[j]:
         return np.zeros(0, dtype=dec.indices.dtype)
     member = dec.accepted[j] & ((dec.cluster[j] == dec.chosen[j]) if dec.chosen[j] >= 0 else True)
     return dec.indices[j][member & (dec.indices[j] >= 0)]
+
+
+def used_entries(dec: Decision, j: int) -> np.ndarray:
+    """Bank indices that shaped the command that flew on decision row ``j``: the proposal's
+    (:func:`proposal_entries`), or, where verification flew another candidate, that entry or that
+    cluster's members (none for the nominal, the brake or the wide search)."""
+    ver = dec.verification
+    if ver is None or not ver.overridden[j]:
+        return proposal_entries(dec, j)
+    k = dec.indices.shape[1]
+    c = int(ver.flown[j])
+    if 1 <= c <= k:
+        return dec.indices[j, c - 1:c]
+    if k < c <= 2 * k:
+        member = dec.accepted[j] & (dec.cluster[j] == c - 1 - k)
+        return dec.indices[j][member & (dec.indices[j] >= 0)]
+    return np.zeros(0, dtype=dec.indices.dtype)
 
 
 def used_weights(dec: Decision) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,7 @@ from era.world.spawners.config import PROFILES, ExpertSpawnerConfig
 DATASET_SPAWNERS = ("expert", "curriculum", "mix")
 
 
-DATASET_TEACHERS = ("vpf", "oracle")
+DATASET_TEACHERS = ("vpf", "oracle", "planner")
 
 
 DATASET_RULES = ("reached-only", "all", "trim")
@@ -50,7 +50,8 @@ class DatasetConfig:
     teacher: str = "vpf"
     """``vpf`` (the VPF teacher, settings ``vpf``) or ``oracle`` (era's privileged planner, settings
     ``oracle``, planning only against what the event trigger admits: its sensing radius is set to
-    ``events.sensing_radius``, so its actions depend only on what ERA sees)."""
+    ``events.sensing_radius``, so its actions depend only on what ERA sees) or ``planner`` (the same search
+    on the event list's forecast alone, settings ``oracle``: the deployable planner's commands)."""
     profiles: tuple[str, ...] = ("medium", "extreme")
     """Curriculum profiles the curriculum episodes alternate over (the benchmark's blocks)."""
     mix_expert_share: float = 0.2

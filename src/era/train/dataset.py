@@ -39,6 +39,7 @@ from era.codes import COLLISION
 from era.config import from_dict, to_dict
 from era.controllers.base import Controller
 from era.controllers.oracle import OracleController
+from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import DataFormatError, InputError
 from era.parallel import parallel_map
@@ -169,6 +170,8 @@ def make_teacher(cfg: DatasetConfig) -> tuple[Controller, Any]:
     """The teacher and its nominal-velocity settings (residuals are taken against them)."""
     if cfg.teacher == "vpf":
         return VPFController(cfg.vpf), cfg.vpf.nominal
+    if cfg.teacher == "planner":
+        return PlannerController(cfg.oracle, cfg.world, cfg.events), cfg.oracle.nominal
     return (OracleController(cfg.oracle, sensing_radius=cfg.events.sensing_radius, v_max=cfg.world.v_max),
             cfg.oracle.nominal)
 

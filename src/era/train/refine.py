@@ -55,7 +55,7 @@ from era.seeding import derive_seed
 from era.train.curriculum import difficulty, profile_for
 from era.train.refine_config import REFINE_LEVERS, RefineConfig
 from era.train.refine_learner import EpisodeLearner as _EpisodeLearner  # a module global: tests fly their own learner
-from era.train.refine_learner import TruthTap
+from era.train.refine_learner import TruthTap, verification_rates
 from era.train.refine_outputs import write_training_outputs
 from era.train.refine_state import RefineState, recalibrate, save_run_checkpoint, start_or_resume
 from era.world.events import observe
@@ -77,7 +77,7 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
     seed = derive_seed(cfg.seed, "refine", ep)
     goal = sample_goal(cfg.goals, cfg.world, cfg.seed, "refine", ep)
     world = World(cfg.world, 1, CurriculumSpawner(CurriculumConfig(profile=profile), difficulty=d))
-    ctrl = ERAController(ckpt)
+    ctrl = ERAController(ckpt, world=cfg.world, events=cfg.events)
     start_goal = float(np.linalg.norm(goal - np.asarray(cfg.world.start)))
     learner = _EpisodeLearner(ckpt, cfg, ctrl, ep, start_goal)
     actor = TruthTap(ctrl, learner.truths) if cfg.label == "hindsight" else ctrl
@@ -117,7 +117,9 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
         "decision_ms_p50": float(np.percentile(rec.decision_s, 50) * 1e3) if rec.steps else None,
         "decision_ms_p99": float(np.percentile(rec.decision_s, 99) * 1e3) if rec.steps else None,
     }
-    extras = None if cfg.mode == "paper" else {**learner.counts, "relabel_s": learner.relabel_s}
+    extras = None  # the paper's refinement of the paper's ERA logs no extras
+    if cfg.mode != "paper" or learner.counts["verified"]:
+        extras = {**learner.counts, "relabel_s": learner.relabel_s, **verification_rates(learner.counts)}
     log.write_episode(summary, learner.obs, final, np.array(learner.a), rewards, outcomes, extras)
     state.episodes_done += 1
     state.total_steps += rec.steps

@@ -76,6 +76,13 @@ class RefineConfig:
     """Absolute reliability: the ERA being refined (and the refined checkpoint) gates out candidates
     below this reliability before the softmax (``ERAConfig.reliability_floor``; 0: no gate, the paper:
     reliability acts only inside the softmax)."""
+    corrections: bool = False
+    """Learning from corrections (with a verifying ERA, ``ERAConfig.verify``): every engaged decision whose
+    proposal the forecast's check overrode adds a bank entry at once, its latent with the residual of the
+    command that flew (provenance ``verified``, or ``searched`` when the wide search chose it) ..."""
+    override_factor: float = 1.0
+    """... and the entries that shaped the overridden proposal have their reliability multiplied by this
+    (1: unchanged)."""
     psi_window: int = 20000
     """Ψ is refit on the most recent this many engaged transitions ..."""
     psi_ridge: float = 1e-2
@@ -131,6 +138,11 @@ class RefineConfig:
         v = self.stall_factor
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1):
             raise ConfigError("stall_factor", v, "a number in (0, 1]")
+        v = self.override_factor
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1):
+            raise ConfigError("override_factor", v, "a number in (0, 1]")
+        if not isinstance(self.corrections, bool):
+            raise ConfigError("corrections", self.corrections, "true or false")
         v = self.reliability_gate
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1):
             raise ConfigError("reliability_gate", v, "a number in [0, 1) (ERAConfig.reliability_floor's range)")
@@ -171,16 +183,17 @@ DEMO_REFINE_EPISODES = 100
 
 #: The fields the two modes differ in (every other one is shared).
 REFINE_LEVERS = ("label", "relabel", "teacher", "oracle", "min_growth_speed", "min_growth_progress", "stall_steps",
-                 "stall_progress", "stall_factor", "reliability_gate")
+                 "stall_progress", "stall_factor", "reliability_gate", "corrections", "override_factor")
 
 
 #: ``RefineConfig.improved()``: hindsight labels from the sensing-limited oracle for the decisions
 #: whose window was unsafe; no hover or no-progress entries; stalls cost reliability; candidates
-#: below reliability 0.05 (one collision, or five warnings) are gated out. Chosen by design (README,
-#: "Online refinement"), not by the benchmark.
+#: below reliability 0.05 (one collision, or five warnings) are gated out; every decision the
+#: verification overrode becomes an entry, and the entries of its proposal lose half their reliability
+#: (the warning factor). Chosen by design (README, "Online refinement"), not by the benchmark.
 IMPROVED_REFINEMENT: dict[str, Any] = {
     "label": "hindsight", "min_growth_speed": 0.5, "min_growth_progress": 0.05, "stall_steps": 40,
-    "reliability_gate": 0.05,
+    "reliability_gate": 0.05, "corrections": True, "override_factor": 0.5,
 }
 
 

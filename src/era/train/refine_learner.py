@@ -16,8 +16,14 @@ from era.controllers.base import Controller
 from era.controllers.era import ERAController
 from era.controllers.oracle import OracleController
 from era.controllers.vpf import VPFController
-from era.retrieval.bank import SOURCE_ONLINE_ORACLE, SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER
-from era.retrieval.decide import used_entries
+from era.retrieval.bank import (
+    SOURCE_ONLINE_ORACLE,
+    SOURCE_ONLINE_SELF,
+    SOURCE_ONLINE_TEACHER,
+    SOURCE_SEARCHED,
+    SOURCE_VERIFIED,
+)
+from era.retrieval.decide import proposal_entries, used_entries
 from era.retrieval.encoder import encode
 from era.train.refine_config import RefineConfig
 from era.world.actions import nominal_velocity, speed_clip
@@ -26,8 +32,20 @@ from era.world.successor import kinematic_successor
 
 #: Per-episode lever counters (the log's episode extras; none in the paper's mode).
 LEVER_COUNTERS = ("grown_self", "grown_teacher", "grown_oracle", "relabelled", "skipped_slow", "skipped_no_progress",
-                  "stalled")
-_GROWN = {SOURCE_ONLINE_SELF: "grown_self", SOURCE_ONLINE_TEACHER: "grown_teacher", SOURCE_ONLINE_ORACLE: "grown_oracle"}
+                  "stalled", "grown_verified", "grown_searched", "verified", "unsafe_proposals", "overrides", "searches")
+_GROWN = {SOURCE_ONLINE_SELF: "grown_self", SOURCE_ONLINE_TEACHER: "grown_teacher", SOURCE_ONLINE_ORACLE: "grown_oracle",
+          SOURCE_VERIFIED: "grown_verified", SOURCE_SEARCHED: "grown_searched"}
+
+
+#: An episode's verification rates (``training.csv``) and the counters they divide by ``verified``.
+VERIFICATION_RATES = {"unsafe_proposal_rate": "unsafe_proposals", "override_rate": "overrides", "search_rate": "searches"}
+
+
+def verification_rates(counts: dict[str, int]) -> dict[str, float | None]:
+    """An episode's share of verified decisions whose proposal was predicted to make contact, was
+    overridden, or went to the wide search (None: no decision was verified)."""
+    n = counts["verified"]
+    return {rate: counts[c] / n if n else None for rate, c in VERIFICATION_RATES.items()}
 
 
 class TruthTap(Controller):
@@ -91,6 +109,8 @@ class EpisodeLearner:
         self.a.append(dec.residual[0].astype(np.float32))
         self.engaged_dec.append(on)
         self.used.append(used_entries(dec, 0) if on else np.zeros(0, np.int64))
+        if on and dec.verification is not None:
+            self._correct(t, dec)
         o = int(out.outcome[0])
         self.outcome.append(o)
         engaged = bool(is_engaged(obs.intruder_mask.any(), o))  # as the benchmark counts (the ground alone: no)
@@ -120,6 +140,25 @@ class EpisodeLearner:
         c = t - cfg.growth_horizon + 1
         if c >= 0 and self.engaged_dec[c]:
             self._settle(c, t)
+
+    def _correct(self, t: int, dec) -> None:
+        """Learning from the verification's correction of decision ``t`` (its counters always; the entry and
+        the proposal's reliability with ``RefineConfig.corrections``)."""
+        ver, cfg, counts = dec.verification, self.cfg, self.counts
+        counts["verified"] += 1
+        counts["unsafe_proposals"] += int(ver.unsafe_proposal[0])
+        counts["searches"] += int(ver.searched[0])
+        if not ver.overridden[0]:
+            return
+        counts["overrides"] += 1
+        if not cfg.corrections:
+            return
+        proposal = proposal_entries(dec, 0)
+        if cfg.override_factor < 1.0 and proposal.size:
+            self.ckpt.bank.downweight(proposal, cfg.override_factor, cfg.rho_min)
+            self.downweighted += int(proposal.size)
+        a = self.a[t]
+        self._grow(t, a, self._successor(t, a), SOURCE_SEARCHED if ver.searched[0] else SOURCE_VERIFIED)
 
     def _settle(self, c: int, t: int) -> None:
         """Grow (or not) the entry of settled decision ``c`` (its window: steps ``c … t``)."""

@@ -12,7 +12,7 @@ import numpy as np
 
 from era.artifacts.io import write_text
 from era.artifacts.plots import pyplot, save_figure
-from era.train.refine_learner import LEVER_COUNTERS
+from era.train.refine_learner import LEVER_COUNTERS, VERIFICATION_RATES
 
 TRAINING_COLUMNS = ("episode", "profile", "difficulty", "steps", "reached", "engaged_steps", "success_rate",
                     "collision_rate", "warning_rate", "r_phys", "j_perf", "bank_size", "appended", "merged",
@@ -22,7 +22,8 @@ TRAINING_COLUMNS = ("episode", "profile", "difficulty", "steps", "reached", "eng
 def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
     """``training.csv`` and the paper's Fig. 2 (``training_dynamics.png``)."""
     buf = io.StringIO()
-    levers = [c for c in LEVER_COUNTERS if any(c in e for e in episodes)]  # none in paper mode (timings: the log)
+    # none for the paper's refinement of the paper's ERA (timings: the log)
+    levers = [c for c in (*LEVER_COUNTERS, *VERIFICATION_RATES) if any(c in e for e in episodes)]
     w = csv.DictWriter(buf, fieldnames=[*TRAINING_COLUMNS, *levers], extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     w.writerows(episodes)
@@ -49,6 +50,9 @@ def write_training_outputs(episodes: list[dict[str, Any]], run: Path) -> None:
     a2.set_ylabel("share of engaged steps; difficulty (0–1)")
     a2.set_ylim(0, 1)
     a2.legend(fontsize=8, loc="upper right")
+    for k, c in (("unsafe_proposal_rate", "tab:purple"), ("override_rate", "tab:blue"), ("search_rate", "black")):
+        if any(e.get(k) is not None for e in episodes):  # a verifying ERA: how often the check intervened
+            a2.plot(ep, [np.nan if e.get(k) is None else e[k] for e in episodes], color=c, ls=":", label=k[:-5])
     a2.set_title("episode rates under the curriculum")
     fig.suptitle("online refinement: training dynamics", fontsize=10)
     fig.tight_layout()

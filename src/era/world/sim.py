@@ -61,6 +61,16 @@ class StepOutcome:
     plane_distance: np.ndarray | None = None  # [B] ego surface to the ground / ceiling (negative: through it; inf: none)
 
 
+def altitude_bands(config: WorldConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest centre altitude (m) per intruder type code, [3] each: drones and birds keep
+    ``intruder_floor`` off the ground (and below a ceiling), statics stand on it (centre one radius up);
+    ±inf without a ground / ceiling."""
+    keep = np.array([config.intruder_floor, config.intruder_floor, config.intruder_radius[2]], dtype=np.float64)
+    floor = keep if config.ground else np.full(3, -np.inf)
+    top = np.full(3, np.inf) if config.ceiling is None else config.ceiling - keep
+    return floor, top
+
+
 class World:
     """B environments of one ego and up to ``config.max_intruders`` intruders each.
 
@@ -79,11 +89,7 @@ class World:
         self.rng = np.random.default_rng(0)
         self.state = self._empty_state()
         self._radius_of_type = np.asarray(config.intruder_radius, dtype=np.float64)
-        # lowest / highest centre altitude per intruder type: drones and birds keep to the floor band,
-        # statics stand on the ground (centre at least one radius up) or below a ceiling
-        keep = np.array([config.intruder_floor, config.intruder_floor, self._radius_of_type[2]])
-        self._floor_of_type = keep if config.ground else np.full(3, -np.inf)
-        self._top_of_type = np.full(3, np.inf) if config.ceiling is None else config.ceiling - keep
+        self._floor_of_type, self._top_of_type = altitude_bands(config)
         # the ego's motion model: the point model inline in step(), or a quadrotor (era.world.quadrotor)
         self.quadrotor = Quadrotor(config.quadrotor, config.dt, self.batch_size) if config.dynamics == "quadrotor" else None
 

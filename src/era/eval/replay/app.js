@@ -31,7 +31,7 @@ const TYPE_COLOURS = ['#e53935', '#fb8c00', '#757575', '#5d7a3a', '#5d7a3a'];
 const OUTCOME = ['safe', 'warning', 'collision'];
 const OUTCOME_COLOURS = ['#2e9e5b', '#e39b1b', '#d23b3b'];
 const GHOST = '#d81b60';
-const SOURCES = {0: 'expert', 1: 'online-self', 2: 'online-teacher', 3: 'online-oracle'};  // era.bank.SOURCE_NAMES
+const SOURCES = {0: 'expert', 1: 'online-self', 2: 'online-teacher', 3: 'online-oracle', 4: 'verified', 5: 'searched'};  // era.bank.SOURCE_NAMES
 const TYPE_NAMES = DATA.type_names;
 const TYPE_RADIUS = DATA.type_radius;
 

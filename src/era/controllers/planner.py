@@ -1,0 +1,83 @@
+"""The ``planner``: the oracle's search on the event list's forecast alone, the deployable baseline.
+
+It sees exactly what ERA sees: each listed body at its listed position, moving at its listed
+velocity (``Δv + v_ego``; statics at rest), the ground and ceiling from their events, the radii from
+the type code, and the ego's own velocity and goal (:func:`era.retrieval.forecast.scene_from_events`).
+On that forecast it runs the privileged oracle's sampling search: the same candidates (nominal,
+hold, brake and 246 sampled commands by default), horizon and cost (:class:`OracleConfig`). Nothing
+is privileged: where the forecast is wrong (a bird's sway, a turning drone, a body beyond the
+sensing radius) the planner is wrong with it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from era.controllers.base import Controller
+from era.controllers.config import OracleConfig
+from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, scene_from_events, search
+from era.world.config import EventConfig, WorldConfig
+from era.world.events import Observation, validate
+
+
+class PlannerController(Controller):
+    """The search on the event list's forecast (deployable).
+
+    Args:
+        config: the search's candidates, horizon and cost weights (the oracle's).
+        world: the radii, ``a_max``, ``dt``, warning distance and planes the forecast uses.
+        events: the sensing radius (the ego's altitude when no ground event is listed).
+    """
+
+    name = "planner"
+
+    def __init__(self, config: OracleConfig | None = None, world: WorldConfig | None = None,
+                 events: EventConfig | None = None):
+        self.config = config or OracleConfig()
+        self.world = world or WorldConfig()
+        self.events = events or EventConfig()
+        self.v_max = float(self.world.v_max)
+        self._pattern = direction_pattern(self.config)
+        self._prev: np.ndarray | None = None
+        self._counts = {"plans": 0, "infeasible": 0, "scored": 0}
+
+    def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
+        super().reset(seed, batch_size)
+        self._prev = None
+        self._counts = dict.fromkeys(self._counts, 0)
+
+    def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any]]:
+        obs = validate(obs)
+        cmd, info = search(scene_from_events(obs, self.world, self.events), self.config, self._pattern, self.v_max,
+                           self._prev)
+        self._prev = cmd.copy()
+        c = self._counts
+        c["plans"] += obs.batch_size
+        c["infeasible"] += int((info["free"] == 0).sum())
+        c["scored"] += obs.batch_size * int(info["n_candidates"])
+        return cmd, info
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return self._decide(obs)[0]
+
+    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        cmd, info = self._decide(obs)
+        traces = []
+        for b in range(len(cmd)):
+            k = int(info["index"][b])
+            traces.append({
+                "controller": self.name, "candidate": k,
+                "candidate_kind": SEARCH_KINDS[k] if k < len(SEARCH_KINDS) else "sampled",
+                "candidates": int(info["n_candidates"]), "bodies_considered": int(info["considered"][b]),
+                "collision_free_candidates": int(info["free"][b]),
+                "predicted_min_clearance": float(info["min_clearance"][b]), "cost": float(info["cost"][b]),
+                "command": cmd[b].tolist(),
+            })
+        return cmd, traces
+
+    def stats(self) -> dict[str, int]:
+        """Decisions planned, those where every candidate predicted a contact (``infeasible``), and the
+        candidates scored, since reset."""
+        return dict(self._counts)

@@ -1,0 +1,300 @@
+"""The forecast: where every body will be, and what each candidate command would meet over a horizon.
+
+One implementation serves three callers:
+
+- the privileged ``oracle``, on a :class:`Scene` made from the world's true state
+  (:func:`scene_from_truth`: every intruder's base velocity and oscillation, exactly);
+- the deployable ``planner`` and ERA's verified retrieval, on a :class:`Scene` made from the event
+  list alone (:func:`scene_from_events`): each listed body keeps its listed velocity
+  (``Δv + v_ego``; statics at rest), the ground and ceiling events give the planes, radii come from
+  the type code, and the ego's altitude from the ground event (without one the ego is at least the
+  sensing radius up, and the forecast puts it there: the nearest the ground can be).
+
+:func:`predict` holds each candidate command over the horizon; the ego tracks it exactly as the
+world steps it (``v ← v + clip(v_cmd − v, a_max·dt)``, ``p ← p + v·dt``, in closed form) and every
+physics step is checked. :func:`score` turns the predicted clearances into the planner's cost
+(:class:`~era.controllers.config.OracleConfig`'s weights), and :func:`search` is the planner's
+sampling search over a fixed pattern of commands. Everything is batched over environments ×
+candidates × predicted steps × bodies; no loop over any of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from era.codes import GROUND, STATIC
+from era.controllers.config import OracleConfig
+from era.world.actions import nominal_velocity, speed_clip
+from era.world.config import EventConfig, WorldConfig
+from era.world.events import REL_POS, REL_VEL, TYPE, Observation
+from era.world.sim import altitude_bands
+
+#: Candidate kinds of the search, in the order they come first in its candidate set.
+NOMINAL, HOLD, BRAKE = 0, 1, 2
+SEARCH_KINDS = ("nominal", "hold", "brake")
+
+#: ``Prediction.body`` codes for the planes (bodies are indexed 0, 1, ... by their slot or event row).
+BODY_GROUND, BODY_CEILING, BODY_NONE = -1, -2, -3
+
+
+@dataclass(frozen=True)
+class Scene:
+    """B environments as a forecast sees them, in the ego's frame (positions relative to the ego).
+
+    A body moves as ``q(t) = rel_pos + vel·t + amp·(sin(φ + ω t) − sin φ)·lat`` (``amp = 0``: constant
+    velocity), its altitude held inside ``[z_min, z_max]`` as the world holds intruders.
+    """
+
+    rel_pos: np.ndarray  # [B,M,3] body centre minus ego position (m)
+    vel: np.ndarray  # [B,M,3] base velocity (m/s)
+    radius: np.ndarray  # [B,M] (m)
+    active: np.ndarray  # [B,M] bool
+    kind: np.ndarray  # [B,M] int type code (drone, bird, static)
+    z_min: np.ndarray  # [B,M] lowest centre altitude the body is held at (m; -inf: none)
+    z_max: np.ndarray  # [B,M] highest (m; inf: none)
+    ego_z: np.ndarray  # [B] ego altitude (m)
+    ego_vel: np.ndarray  # [B,3] (m/s)
+    goal_delta: np.ndarray  # [B,3] goal minus ego position (m)
+    ego_radius: float
+    v_max: float
+    a_max: float
+    dt: float
+    warning_distance: float
+    ground: bool
+    ceiling: float | None
+    amp: np.ndarray | None = None  # [B,M] oscillation amplitude (m); None: no body oscillates
+    omega: np.ndarray | None = None  # [B,M] (rad/s)
+    osc_sin: np.ndarray | None = None  # [B,M] sin of the current phase
+    osc_cos: np.ndarray | None = None  # [B,M]
+    lat: np.ndarray | None = None  # [B,M,3] unit direction of the oscillation
+
+    @property
+    def batch_size(self) -> int:
+        return self.rel_pos.shape[0]
+
+
+def scene_from_truth(truth, sensing_radius: float | None = None) -> Scene:
+    """The world's true state (an :class:`era.world.state.Truth`); ``sensing_radius``: keep only the
+    intruders whose centre is closer than this (m; None: all)."""
+    rel = truth.intr_pos - truth.ego_pos[:, None, :]
+    active = truth.active.copy()
+    if sensing_radius is not None:
+        active &= np.einsum("bmk,bmk->bm", rel, rel) < sensing_radius ** 2
+    osc = truth.oscillating
+    return Scene(rel, truth.intr_base_vel, truth.intr_radius, active, truth.intr_type, truth.intr_z_min,
+                 truth.intr_z_max, truth.ego_pos[:, 2].copy(), truth.ego_vel, truth.goal - truth.ego_pos,
+                 float(truth.ego_radius), float(truth.v_max), float(truth.a_max), float(truth.dt),
+                 float(truth.warning_distance), bool(truth.ground), truth.ceiling,
+                 truth.intr_amp if osc else None, truth.intr_omega if osc else None,
+                 truth.osc_sin if osc else None, truth.osc_cos if osc else None, truth.intr_lat if osc else None)
+
+
+def scene_from_events(obs: Observation, world: WorldConfig | None = None, events: EventConfig | None = None) -> Scene:
+    """What an event list alone says (a validated :class:`Observation`): every intruder row a body at
+    its listed position with velocity ``Δv + v_ego`` (statics at rest), its radius by type from
+    ``world``; the ego at the ground event's altitude (at ``events.sensing_radius`` without one)."""
+    world = world or WorldConfig()
+    sensing = (events or EventConfig()).sensing_radius
+    ev, mask = obs.events, obs.mask
+    code = ev[..., TYPE]
+    kind = np.where(mask & (code < GROUND), code, STATIC).astype(np.intp)
+    active = mask & (code < GROUND)
+    vel = np.where((active & (kind != STATIC))[..., None], ev[..., REL_VEL] + obs.ego_velocity[:, None, :], 0.0)
+    radius = np.asarray(world.intruder_radius, np.float64)[kind]
+    ground_row = mask & (code == GROUND)
+    # the ground event is the plane's point straight below the ego: Δp = (0, 0, −z)
+    ego_z = np.where(ground_row.any(axis=1), -np.where(ground_row, ev[..., REL_POS][..., 2], 0.0).sum(axis=1),
+                     float(sensing))
+    lo, hi = altitude_bands(world)
+    return Scene(np.where(active[..., None], ev[..., REL_POS], 0.0), vel, radius, active, kind, lo[kind], hi[kind],
+                 ego_z, obs.ego_velocity, obs.goal_delta, float(world.ego_radius), float(world.v_max), float(world.a_max),
+                 float(world.dt), float(world.warning_distance), bool(world.ground),
+                 None if world.ceiling is None else float(world.ceiling))
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Candidates [B,C,3] held over the horizon (:func:`predict`)."""
+
+    steps: np.ndarray  # [K] physics steps checked
+    t: np.ndarray  # [K] (s)
+    ego: np.ndarray  # [B,K,C,3] ego position relative to the current one (m)
+    clearance: np.ndarray  # [B,K,C] min surface distance over the bodies that matter and the planes, less the margin (m)
+    considered: np.ndarray  # [B] bodies that can matter
+    body: np.ndarray | None = None  # [B,K,C] the nearest body (its slot / event row; BODY_* for planes and none)
+
+    @property
+    def min_clearance(self) -> np.ndarray:
+        """[B,C] the smallest predicted clearance over the horizon (m)."""
+        return self.clearance.min(axis=1)
+
+    def contact(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(time, body)`` [B,C] of the first predicted contact (clearance below 0): its time (s; inf:
+        none) and the body met (BODY_NONE: none)."""
+        hit = self.clearance < 0.0
+        first = np.argmax(hit, axis=1)  # [B,C]
+        any_hit = hit.any(axis=1)
+        time = np.where(any_hit, self.t[first], np.inf)
+        if self.body is None:
+            return time, np.full(time.shape, BODY_NONE)
+        body = np.take_along_axis(self.body, first[:, None, :], axis=1)[:, 0]
+        return time, np.where(any_hit, body, BODY_NONE)
+
+
+def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float | None = None,
+            bodies: bool = False) -> Prediction:
+    """Predict every command [B,C,3] held over ``config.horizon`` against every body's motion.
+
+    Bodies that cannot come within the warning distance of any reachable ego position are left out
+    first; every physics step is checked, the distances in float32 relative to the ego. ``v_max``:
+    the fastest command the caller may fly (m/s; the reach bound uses the larger of it and the
+    scene's); ``bodies``: also say which body is nearest at each step.
+    """
+    dt, a_max = scene.dt, scene.a_max
+    v0 = scene.ego_vel
+    n_steps = max(1, int(round(config.horizon / dt)))
+    ks = np.arange(config.check_every, n_steps + 1, config.check_every)
+    if ks[-1] != n_steps:
+        ks = np.append(ks, n_steps)
+    t = ks * dt  # [K]
+
+    # ego: v_j = v0 + min(j·a·dt, |Δ|)·û, p_k = p0 + dt·(k·v0 + Σ_{j≤k} min(j·a·dt, |Δ|)·û)
+    delta = cmds - v0[:, None, :]
+    dn = np.sqrt(np.einsum("bck,bck->bc", delta, delta))
+    u = delta / np.maximum(dn, 1e-12)[..., None]
+    ramp = np.minimum(np.arange(1, n_steps + 1) * (a_max * dt), dn[..., None])  # [B,C,N]
+    S = np.cumsum(ramp, axis=2)[:, :, ks - 1]  # [B,C,K]
+    ego = dt * (ks[None, :, None, None] * v0[:, None, None, :]
+                + S.transpose(0, 2, 1)[..., None] * u[:, None, :, :])  # [B,K,C,3] relative to p0
+
+    # bodies, relative to p0; only those that can matter
+    live = scene.active.copy()
+    q = scene.rel_pos[:, None] + t[None, :, None, None] * scene.vel[:, None]  # [B,K,M,3]
+    if scene.amp is not None:
+        wt = scene.omega[:, None, :] * t[None, :, None]  # [B,K,M]
+        sin_t = scene.osc_sin[:, None] * np.cos(wt) + scene.osc_cos[:, None] * np.sin(wt)
+        q = q + (scene.amp[:, None] * (sin_t - scene.osc_sin[:, None]))[..., None] * scene.lat[:, None]
+    # bodies are held inside their altitude band (off the ground, below a ceiling)
+    z0 = scene.ego_z[:, None]
+    q[..., 2] = np.clip(q[..., 2], (scene.z_min - z0)[:, None], (scene.z_max - z0)[:, None])
+    # a body matters if it can come within the warning distance of a reachable ego position:
+    # ‖p_k − p0‖ ≤ v_max·t and ‖p_k − p0 − v0·t‖ ≤ a_max·t·(t + dt)/2 (the discrete tracking)
+    v_reach = max(scene.v_max if v_max is None else float(v_max), scene.v_max,
+                  float(np.sqrt((v0 * v0).sum(axis=1)).max(initial=0.0)))
+    drift = q - t[None, :, None, None] * v0[:, None, None, :]
+    gap = np.maximum(np.sqrt(np.einsum("bkmj,bkmj->bkm", q, q)) - v_reach * t[None, :, None],
+                     np.sqrt(np.einsum("bkmj,bkmj->bkm", drift, drift))
+                     - (0.5 * a_max * t * (t + dt))[None, :, None]) - scene.radius[:, None]
+    live &= gap.min(axis=1) < scene.ego_radius + scene.warning_distance + config.margin
+    n_live = live.sum(axis=1)
+    Mp = int(n_live.max(initial=0))
+
+    # min surface distance per candidate and predicted step over the bodies that matter
+    # (‖e − q‖² expanded into one batched product; float32, the positions being relative to p0)
+    body = None
+    if Mp:
+        order = np.argsort(~live, axis=1, kind="stable")[:, :Mp]  # [B,Mp] live slots first
+        qs = np.take_along_axis(q, order[:, None, :, None], axis=2).astype(np.float32)  # [B,K,Mp,3]
+        reach_r = scene.ego_radius + np.take_along_axis(scene.radius, order, axis=1)
+        reach_r = np.where(np.take_along_axis(live, order, axis=1), reach_r, -np.inf).astype(np.float32)
+        e32 = ego.astype(np.float32)
+        d2 = np.matmul(qs, e32.transpose(0, 1, 3, 2))  # [B,K,Mp,C]: candidates innermost, so the
+        d2 *= -2.0  # reduction over bodies below runs along whole rows
+        d2 += np.einsum("bkmj,bkmj->bkm", qs, qs)[..., None]
+        d2 += np.einsum("bkcj,bkcj->bkc", e32, e32)[:, :, None, :]
+        np.maximum(d2, 0.0, out=d2)
+        np.sqrt(d2, out=d2)
+        d2 -= reach_r[:, None, :, None]
+        d = d2.min(axis=2).astype(np.float64)  # [B,K,C]
+        if bodies:
+            nearest = np.argmin(d2, axis=2)  # [B,K,C] into the live slots
+            body = np.take_along_axis(order[:, None, :], nearest.reshape(nearest.shape[0], -1)[:, None, :],
+                                      axis=2)[:, 0].reshape(nearest.shape)
+            body = np.where(np.isfinite(d), body, BODY_NONE)
+    else:
+        d = np.full(ego.shape[:3], np.inf)
+        if bodies:
+            body = np.full(d.shape, BODY_NONE)
+    z = scene.ego_z[:, None, None] + ego[..., 2]
+    for on, plane, code in ((scene.ground, lambda: z - scene.ego_radius, BODY_GROUND),
+                            (scene.ceiling is not None, lambda: scene.ceiling - z - scene.ego_radius, BODY_CEILING)):
+        if on:
+            dp = plane()
+            if bodies:
+                body = np.where(dp < d, code, body)
+            d = np.minimum(d, dp)
+    return Prediction(ks, t, ego, d - config.margin, n_live, body)
+
+
+def safety_cost(pred: Prediction, config: OracleConfig, warning_distance: float) -> np.ndarray:
+    """[B,C] the collision and warning terms of the cost, each predicted step weighted ``discount ** t``."""
+    d, wd = pred.clearance, float(warning_distance)
+    w = (config.discount ** pred.t * np.diff(np.concatenate([[0], pred.steps])))[None, :, None]  # steps per check
+    per_step = (config.collision_cost * (d < 0.0) + config.collision_depth_cost * np.maximum(-d, 0.0)
+                + config.warning_cost * (d < wd) + config.warning_depth_cost * np.maximum(wd - d, 0.0))
+    return (w * per_step).sum(axis=1)
+
+
+def score(scene: Scene, pred: Prediction, cmds: np.ndarray, nominal: np.ndarray, config: OracleConfig,
+          prev: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(safety, cost)`` [B,C]: the safety terms, and the planner's whole cost (safety, the goal
+    distance left at the horizon's end, the distance to the ``nominal`` [B,3] velocity and, with
+    ``prev`` [B,3] and a smoothness weight, to the previous command)."""
+    safety = safety_cost(pred, config, scene.warning_distance)
+    end = pred.ego[:, -1] - scene.goal_delta[:, None, :]
+    goal_left = np.sqrt(np.einsum("bck,bck->bc", end, end))
+    off = cmds - nominal[:, None, :]
+    cost = safety + config.progress_cost * goal_left + config.nominal_cost * np.sqrt(np.einsum("bck,bck->bc", off, off))
+    if config.smoothness_cost and prev is not None and prev.shape == (scene.batch_size, 3):
+        jump = cmds - prev[:, None, :]
+        cost = cost + config.smoothness_cost * np.sqrt(np.einsum("bck,bck->bc", jump, jump))
+    return safety, cost
+
+
+def direction_pattern(config: OracleConfig) -> np.ndarray:
+    """Unit directions [Nd,3] in a heading frame (forward, left, up): one ring per elevation."""
+    rings = []
+    for elevation, n in zip(config.elevations_deg, config.ring_sizes):
+        e = np.deg2rad(elevation)
+        az = 2.0 * np.pi * np.arange(n) / n
+        rings.append(np.stack([np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.full(n, np.sin(e))], axis=1))
+    return np.concatenate(rings)
+
+
+def search_candidates(scene: Scene, config: OracleConfig, pattern: np.ndarray, v_max: float) -> np.ndarray:
+    """The search's commands [B,C,3] (m/s): nominal, hold, brake, then ``pattern`` [Nd,3] (a heading
+    frame's unit directions, :func:`direction_pattern`) at each of ``config.speeds``, clipped to ``v_max``."""
+    B = scene.batch_size
+    g = scene.goal_delta
+    yaw = np.arctan2(g[:, 1], g[:, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    zero = np.zeros(B)
+    frame = np.stack([np.stack([c, s, zero], axis=1), np.stack([-s, c, zero], axis=1),
+                      np.tile([0.0, 0.0, 1.0], (B, 1))], axis=1)  # [B,3,3]
+    dirs = np.einsum("dj,bjk->bdk", pattern, frame)  # [B,Nd,3]
+    speeds = np.asarray(config.speeds, dtype=np.float64)
+    sampled = (speeds[None, :, None, None] * dirs[:, None]).reshape(B, -1, 3)
+    fixed = np.stack([nominal_velocity(g, config.nominal), scene.ego_vel, np.zeros((B, 3))], axis=1)
+    return speed_clip(np.concatenate([fixed, sampled], axis=1), v_max)
+
+
+def search(scene: Scene, config: OracleConfig, pattern: np.ndarray, v_max: float,
+           prev: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """The planner: score every search candidate, fly the cheapest (ties: the earliest, nominal
+    first). Returns the commands [B,3] and what the search saw (``index``, ``n_candidates``,
+    ``considered``, ``free`` candidates, ``min_clearance`` and ``cost`` of the chosen)."""
+    B = scene.batch_size
+    v_lim = min(float(v_max), scene.v_max)
+    cmds = search_candidates(scene, config, pattern, v_lim)
+    pred = predict(scene, cmds, config, v_max)
+    _, cost = score(scene, pred, cmds, cmds[:, NOMINAL], config, prev)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(B)
+    d = pred.clearance
+    info = {"index": best, "n_candidates": cmds.shape[1], "considered": pred.considered,
+            "free": (d.min(axis=1) >= 0.0).sum(axis=1), "min_clearance": d[rows, :, best].min(axis=1),
+            "cost": cost[rows, best]}
+    return cmds[rows, best], info
+

@@ -1,0 +1,99 @@
+"""Verified retrieval: the forecast's check after fusion, and what it leaves alone when off."""
+
+from dataclasses import replace
+
+import numpy as np
+
+from conftest import busy_observations
+from era.controllers.era import ERAController
+from era.controllers.planner import PlannerController
+from era.retrieval.decide import decide, traces, used_entries
+from era.retrieval.forecast import predict, scene_from_events
+from era.retrieval.verify import SEARCHED
+from era.world.events import from_lists
+
+
+def _static_ahead(n=3):
+    """The ego at 4 m/s toward a static 1.6 m ahead (and the goal behind it), 3 m up: flying on
+    makes contact, a brake stops short."""
+    ev = np.zeros((1, 13))
+    ev[0, 0] = 2  # static
+    ev[0, 1:4] = [1.6, 0.0, 0.0]
+    ev[0, 4:7] = [-4.0, 0.0, 0.0]
+    ev[0, 7:10] = [4.0, 0.0, 0.0]
+    ev[0, 10:13] = [20.0, 0.0, 0.0]
+    ground = np.zeros((1, 13))
+    ground[0, 0] = 3
+    ground[0, 1:4] = [0.0, 0.0, -3.0]
+    ground[0, 4:7] = [-4.0, 0.0, 0.0]
+    ground[0, 7:10] = [4.0, 0.0, 0.0]
+    ground[0, 10:13] = [20.0, 0.0, 0.0]
+    lists = [np.concatenate([ev, ground])] * n
+    return from_lists(lists, np.tile([4.0, 0.0, 0.0], (n, 1)), np.tile([20.0, 0.0, 0.0], (n, 1)))
+
+
+def test_verification_off_is_the_unverified_pipeline_bit_for_bit(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    for obs in busy_observations(steps=6):
+        off = decide(ckpt, replace(ckpt.era, verify=False), obs)
+        on = decide(ckpt, replace(ckpt.era, verify=True), obs)
+        assert off.verification is None and off.proposal is None
+        np.testing.assert_array_equal(off.command, on.proposal)
+        for name in ("indices", "weights", "accepted", "cluster", "chosen", "distances", "z"):
+            np.testing.assert_array_equal(getattr(off, name), getattr(on, name))
+
+
+def test_a_candidate_predicted_to_collide_never_flies_while_one_predicted_free_exists(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    cfg = replace(ckpt.era, verify=True)
+    checked = 0
+    for obs in [*busy_observations(steps=10), _static_ahead()]:
+        dec = decide(ckpt, cfg, obs)
+        ver = dec.verification
+        if ver is None:
+            continue
+        free_local = (ver.valid & (ver.min_clearance >= 0)).any(axis=1)
+        sub = from_lists([obs.events[b][obs.mask[b]] for b in dec.rows], obs.ego_velocity[dec.rows],
+                         obs.goal_delta[dec.rows])
+        flown = predict(scene_from_events(sub), dec.command[dec.rows][:, None], cfg.verification.planner)
+        flown_free = flown.min_clearance[:, 0] >= 0
+        assert (flown_free | ~free_local).all()
+        local = ver.flown != SEARCHED
+        np.testing.assert_array_equal(ver.commands[local, ver.flown[local]], dec.command[dec.rows][local])
+        checked += len(dec.rows)
+    assert checked > 20
+
+
+def test_a_proposal_into_a_static_is_overridden_and_the_trace_says_why(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    obs = _static_ahead()
+    ctrl = ERAController(ckpt, verify=True)
+    ctrl.reset(0, obs.batch_size)
+    cmd, trs = ctrl.act_with_trace(obs)
+    dec = ctrl.last_decision
+    nominal_hits = predict(scene_from_events(obs), dec.nominal[:, None], ckpt.era.verification.planner)
+    assert (nominal_hits.min_clearance < 0).all()  # flying on to the goal would hit the static
+    flown = predict(scene_from_events(obs), cmd[:, None], ckpt.era.verification.planner)
+    assert (flown.min_clearance >= 0).all()
+    stats = ctrl.stats()
+    assert stats["verified_decisions"] == 3 and stats["candidates_scored"] >= 3 * 3
+    for t in trs:
+        v = t["verification"]
+        assert v["command"] == t["command"] and v["candidates_scored"] >= 3
+        hit = [c for c in v["candidates"] if c["predicted_contact_s"] is not None]
+        assert any(c["kind"] == "nominal" for c in hit)
+        assert all("contact with the static obstacle at 1.6 m" in c["passed_over"] for c in hit if not c["flown"])
+    if ver := dec.verification:
+        for j in np.nonzero(ver.overridden)[0]:  # what flew is what shaped the command
+            assert set(used_entries(dec, j)) <= set(dec.indices[j])
+    json_ready = traces(ckpt, dec, 3)
+    assert json_ready[0]["verification"]["flown"] in ("proposal", "entry", "cluster", "nominal", "brake", "search")
+
+
+def test_the_planner_stops_short_of_the_static():
+    planner = PlannerController()
+    planner.reset(0, 3)
+    obs = _static_ahead()
+    cmd = planner.act(obs)
+    assert (predict(scene_from_events(obs), cmd[:, None], planner.config).min_clearance >= 0).all()
+    assert planner.stats()["scored"] == 3 * 249

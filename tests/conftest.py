@@ -36,12 +36,15 @@ TINY_PPO = dict(timesteps=512, n_envs=2, n_steps=128, batch_size=64, n_epochs=2,
 
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tiny_dataset, tmp_path_factory):
-    """A small ERA checkpoint directory (latent dim 16) and its in-memory twin."""
+    """A small ERA checkpoint directory (latent dim 16) and its in-memory twin, flying the unverified
+    pipeline (the tests of the forecast's check turn it on: ``ERAController(ckpt, verify=True)``)."""
     from era.artifacts import checkpoint
+    from era.retrieval.config import ERAConfig
     from era.train.config import PretrainConfig
     from era.train.pretrain import build_checkpoint
 
-    ckpt, result = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)
+    cfg = PretrainConfig(**TINY_PRETRAIN, era=ERAConfig(verify=False))
+    ckpt, result = build_checkpoint(tiny_dataset, cfg, progress=False)
     path = tmp_path_factory.mktemp("ckpt") / "era0"
     checkpoint.save(ckpt, path)
     return path, ckpt, result

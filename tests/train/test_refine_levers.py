@@ -398,9 +398,13 @@ def test_improved_mode_grows_no_hover_entries_and_reaches_the_goal(tiny_checkpoi
 def test_corrections_become_entries_with_their_provenance(tiny_checkpoint, tmp_path):
     """A verifying ERA learns from every override: one entry per correction, named ``verified`` or
     ``searched``, and the rates of the check per episode in training.csv."""
+    from dataclasses import replace
+
+    ckpt = checkpoint.load(tiny_checkpoint[0])
+    checkpoint.save(replace(ckpt, era=replace(ckpt.era, verify=True)), tmp_path / "verified")
     cfg = RefineConfig(episodes=2, save_every=1, max_steps=120, difficulty_base=0.9, corrections=True,
                        override_factor=0.5)
-    episodes = refine(tiny_checkpoint[0], cfg, tmp_path / "run", progress=False)
+    episodes = refine(tmp_path / "verified", cfg, tmp_path / "run", progress=False)
     c = checkpoint.load(tmp_path / "run" / "ep002")
     names = [c.bank.provenance(i).source for i in range(len(c.bank))]
     grown = sum(e["grown_verified"] + e["grown_searched"] for e in episodes)

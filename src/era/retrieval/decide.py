@@ -35,7 +35,7 @@ from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import stability_mask
 from era.retrieval.encoder import encode_arrays
 from era.retrieval.selection import fuse, retrieval_weights
-from era.retrieval.verify import Verification, passed_over, verification_trace, verify
+from era.retrieval.verify import Verification, finite_or_none, passed_over, verification_trace, verify
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation, validate
@@ -240,8 +240,9 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
             if ver is not None:
                 for cand, r in zip(cands, (r for r, i in enumerate(dec.indices[j]) if i >= 0)):
                     c = 1 + r  # the entry's column in the verification's layout
-                    cand.update(verified=bool(ver.valid[j, c]), predicted_min_clearance=float(ver.min_clearance[j, c]),
-                                predicted_contact_s=float(ver.contact_time[j, c]),
+                    cand.update(verified=bool(ver.valid[j, c]),
+                                predicted_min_clearance=finite_or_none(ver.min_clearance[j, c]),
+                                predicted_contact_s=finite_or_none(ver.contact_time[j, c]),
                                 passed_over=passed_over(ver, j, c) if ver.valid[j, c] else None)
                 t["verification"] = verification_trace(ver, j)
             t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,

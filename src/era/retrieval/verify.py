@@ -189,6 +189,11 @@ def _pattern(planner: OracleConfig) -> np.ndarray:
     return direction_pattern(planner)
 
 
+def finite_or_none(x: float) -> float | None:
+    """``x`` as a float, None where it is not finite (traces are plain JSON)."""
+    return float(x) if np.isfinite(x) else None
+
+
 def verification_trace(ver: Verification, j: int) -> dict:
     """Row ``j``'s check as a trace: what flew and why, and every candidate's forecast."""
     k = (ver.commands.shape[1] - 3) // 2
@@ -199,10 +204,10 @@ def verification_trace(ver: Verification, j: int) -> dict:
         hit = np.isfinite(ver.contact_time[j, c])
         cands.append({
             "kind": KIND_NAMES[kind[c]], "slot": int(slot[c]), "command": ver.commands[j, c].tolist(),
-            "predicted_min_clearance": float(ver.min_clearance[j, c]),
+            "predicted_min_clearance": finite_or_none(ver.min_clearance[j, c]),
             "predicted_contact_s": float(ver.contact_time[j, c]) if hit else None,
             "predicted_contact_with": BODY_NAMES.get(int(ver.contact_kind[j, c]), "body") if hit else None,
-            "safety_cost": float(ver.safety[j, c]), "cost": float(ver.cost[j, c]),
+            "safety_cost": finite_or_none(ver.safety[j, c]), "cost": finite_or_none(ver.cost[j, c]),
             "flown": bool(c == flown), "passed_over": passed_over(ver, j, int(c)),
         })
     return {

@@ -140,9 +140,9 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
         if encoder.latent_dim != dim:
             raise DataFormatError(f"{path}: encoder latent dimension {encoder.latent_dim}, manifest says {dim}")
         cfg = json.loads((path / "config.json").read_text())
-        era = from_dict(ERAConfig, cfg["era"])
+        era = from_dict(ERAConfig, {"verify": False, **cfg["era"]})  # checkpoints from before the check fly as they did
         if backend is not None:
-            era = from_dict(ERAConfig, {**cfg["era"], "backend": backend})
+            era = from_dict(ERAConfig, {"verify": False, **cfg["era"], "backend": backend})
         if era.index.auto_threshold == LEGACY_AUTO_THRESHOLD:  # the former default: "HNSW from 50,000"
             era = replace(era, index=replace(era.index, auto_threshold=IndexConfig().auto_threshold))
         pretrain = from_dict(PretrainConfig, cfg["pretrain"])

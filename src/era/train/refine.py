@@ -118,7 +118,7 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
         "decision_ms_p99": float(np.percentile(rec.decision_s, 99) * 1e3) if rec.steps else None,
     }
     extras = None  # the paper's refinement of the paper's ERA logs no extras
-    if cfg.mode != "paper" or learner.counts["verified"]:
+    if cfg.mode != "paper" or ctrl.config.verify:
         extras = {**learner.counts, "relabel_s": learner.relabel_s, **verification_rates(learner.counts)}
     log.write_episode(summary, learner.obs, final, np.array(learner.a), rewards, outcomes, extras)
     state.episodes_done += 1

@@ -21,7 +21,7 @@ GROUND_GAIN = 4.0
 
 @dataclass(frozen=True)
 class VPFConfig:
-    """The virtual-potential-field teacher (DESIGN §4.1; the authors' gains)."""
+    """The virtual-potential-field teacher (the authors' gains)."""
 
     nominal: NominalConfig = field(default_factory=NominalConfig)
     repulsion_gain: float = 15.0
@@ -74,7 +74,7 @@ class FailsafeConfig:
 
 @dataclass(frozen=True)
 class OracleConfig:
-    """The privileged ``oracle`` planner: the ceiling of every table, never deployable (DESIGN §6).
+    """The privileged ``oracle`` planner: the ceiling of every table, never deployable.
 
     Every decision it predicts, for each candidate velocity command held over the horizon, the
     ego's tracking under the acceleration limit and every intruder's true motion, and flies the
@@ -108,7 +108,7 @@ class OracleConfig:
     nominal_cost: float = 0.5
     """Per m/s between the command and the nominal velocity. Below ``progress_cost · horizon`` (the
     default) it flies ``v_max`` toward the goal in free space; above, the nominal 3 m/s (residual 0:
-    what a teacher for DESIGN §3's residual actions wants)."""
+    what a teacher for residual actions wants)."""
     smoothness_cost: float = 0.0
     """Per m/s between the command and the previous one."""
     margin: float = 0.0

@@ -1,4 +1,4 @@
-"""The privileged ``oracle`` planner: the ceiling of every benchmark table (DESIGN §6).
+"""The privileged ``oracle`` planner: the ceiling of every benchmark table.
 
 **It cheats by design and is never a deployable controller.** Before each decision the episode
 runner hands it the world's true state (:class:`era.world.state.Truth`: every intruder's position,
@@ -69,7 +69,6 @@ class OracleController(Controller):
         self.config = cfg
         self.v_max = float(v_max)
         self._pattern = direction_pattern(cfg)  # [Nd,3] local
-        self._speeds = np.asarray(cfg.speeds, dtype=np.float64)
         self._fallback = VPFController(VPFConfig(nominal=cfg.nominal, v_max=self.v_max))
         self._truth: Any = None
         self._prev: np.ndarray | None = None

@@ -1,4 +1,4 @@
-"""The virtual-potential-field teacher (Khatib; DESIGN §4.1), batched over environments.
+"""The virtual-potential-field teacher (Khatib), batched over environments.
 
 ``v = clip(v_nominal + Σ_i g/d_i² · (−Δp̂_i) + Σ_planes g_p/h² · n̂ + push, v_max)``: attraction
 toward the goal, repulsion from every intruder within the sensing radius (``d``: centre

@@ -35,7 +35,18 @@ from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import stability_mask
 from era.retrieval.encoder import encode_arrays
 from era.retrieval.selection import fuse, retrieval_weights
-from era.retrieval.verify import Verification, finite_or_none, passed_over, verification_trace, verify
+from era.retrieval.verify import (
+    CLUSTER,
+    ENTRY,
+    SEARCHED,
+    Verification,
+    entry_column,
+    finite_or_none,
+    layout,
+    passed_over,
+    verification_trace,
+    verify,
+)
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation, validate
@@ -239,7 +250,7 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
             ver = dec.verification
             if ver is not None:
                 for cand, r in zip(cands, (r for r, i in enumerate(dec.indices[j]) if i >= 0)):
-                    c = 1 + r  # the entry's column in the verification's layout
+                    c = entry_column(r)
                     cand.update(verified=bool(ver.valid[j, c]),
                                 predicted_min_clearance=finite_or_none(ver.min_clearance[j, c]),
                                 predicted_contact_s=finite_or_none(ver.contact_time[j, c]),
@@ -271,12 +282,12 @@ def used_entries(dec: Decision, j: int) -> np.ndarray:
     ver = dec.verification
     if ver is None or not ver.overridden[j]:
         return proposal_entries(dec, j)
-    k = dec.indices.shape[1]
     c = int(ver.flown[j])
-    if 1 <= c <= k:
-        return dec.indices[j, c - 1:c]
-    if k < c <= 2 * k:
-        member = dec.accepted[j] & (dec.cluster[j] == c - 1 - k)
+    kind, slot = layout(dec.indices.shape[1])
+    if c != SEARCHED and kind[c] == ENTRY:
+        return dec.indices[j, slot[c]:slot[c] + 1]
+    if c != SEARCHED and kind[c] == CLUSTER:
+        member = dec.accepted[j] & (dec.cluster[j] == slot[c])
         return dec.indices[j][member & (dec.indices[j] >= 0)]
     return np.zeros(0, dtype=dec.indices.dtype)
 

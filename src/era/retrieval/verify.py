@@ -89,6 +89,11 @@ def layout(k: int) -> tuple[np.ndarray, np.ndarray]:
     return kind, slot
 
 
+def entry_column(r: int) -> int:
+    """The column of retrieved entry ``r`` in the candidate layout."""
+    return 1 + r
+
+
 def cluster_means(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray,
                   cluster: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each CWS cluster's weighted mean action ``[n,k,3]`` and whether it exists ``[n,k]`` (the

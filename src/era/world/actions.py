@@ -1,4 +1,4 @@
-"""Actions are residuals on a goal-directed base velocity (DESIGN §3).
+"""Actions are residuals on a goal-directed base velocity.
 
 ``a = v_teacher − v_nominal``; the executed command is ``clip(v_nominal + a, v_max)``.
 """

@@ -82,7 +82,7 @@ class QuadrotorConfig:
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """The vectorised sphere world (DESIGN §1)."""
+    """The vectorised sphere world."""
 
     dt: float = 0.05
     """Physics step (s)."""
@@ -140,7 +140,7 @@ class WorldConfig:
 
 @dataclass(frozen=True)
 class EventConfig:
-    """Event extraction and triggers (DESIGN §2)."""
+    """Event extraction and triggers."""
 
     sensing_radius: float = 5.0
     """Distance trigger: intruders whose centre is closer than this enter the event list (m); so do the
@@ -164,7 +164,7 @@ class EventConfig:
 
 @dataclass(frozen=True)
 class NominalConfig:
-    """The goal-directed base velocity that residual actions are added to (DESIGN §3)."""
+    """The goal-directed base velocity that residual actions are added to."""
 
     gain: float = 3.0
     """Attraction speed toward the goal (m/s)."""
@@ -177,7 +177,7 @@ class NominalConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Per-step reward shaping (DESIGN §5; the first four are the authors')."""
+    """Per-step reward shaping (the first four are the authors')."""
 
     progress_gain: float = 0.1
     """Times the decrease of goal distance, on safe steps."""
@@ -194,7 +194,7 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class GoalSamplingConfig:
-    """Seeded benchmark goals: the default goal rotated about the start (DESIGN §6)."""
+    """Seeded benchmark goals: the default goal rotated about the start."""
 
     yaw_deg: float = 30.0
     """Uniform yaw in ±this (deg)."""

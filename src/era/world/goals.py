@@ -1,4 +1,4 @@
-"""Seeded episode goals (DESIGN §6): the one place a goal is drawn, for the benchmark, refinement
+"""Seeded episode goals: the one place a goal is drawn, for the benchmark, refinement
 and the demonstration set alike, so that every stage flies the same goal for the same name."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""User-written encounters for ``era bench --scenario FILE`` (DESIGN §8), validated field by field."""
+"""User-written encounters for ``era bench --scenario FILE``, validated field by field."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The vectorised sphere world: B environments stepped as arrays (DESIGN §1).
+"""The vectorised sphere world: B environments stepped as arrays.
 
 Bodies are spheres. The ego tracks its commanded velocity under an acceleration limit;
 drones fly at constant velocity, birds add a sinusoidal lateral oscillation to a base

@@ -121,8 +121,9 @@ def test_demo(tmp_path):
     outs = twice(tmp_path, "demo", ["demo", "--episodes", "1", "--dataset-episodes", "3", "--epochs", "1",
                                     "--refine-episodes", "1", "--quiet"])
     rows = [strip(json.loads((o / "results.json").read_text())["rows"]) for o in outs]
-    assert rows[0] == rows[1] and [r["method"] for r in rows[0][:3]] == ["ERA-0", "ERA-1", "vpf"]
+    assert rows[0] == rows[1] and [r["method"] for r in rows[0]] == ["ERA-0", "ERA-1", "vpf", "planner"] * 2
     assert rows[0][1]["refinement_episodes"] == 1
     assert file_hashes(outs[0] / "era0") == file_hashes(outs[1] / "era0")
     assert file_hashes(outs[0] / "refine" / "ep001") == file_hashes(outs[1] / "refine" / "ep001")
-    assert "ERA-1 > vpf on success_rate" in (outs[0] / "report.md").read_text()
+    report = (outs[0] / "report.md").read_text()
+    assert "ERA-1 > vpf on success_rate" in report and "ERA-1 > planner on success_rate" in report

@@ -138,8 +138,9 @@ def add_bench(sub, methods: str) -> None:
     b.add_argument("--methods", type=comma_list, default=["vpf"], help=f"comma-separated methods among {methods}")
     b.add_argument("--checkpoint", help="ERA checkpoint folder (for the era methods), or LABEL=DIR,LABEL=DIR to fly "
                                         "several checkpoints on the same episodes (one row each, named by LABEL)")
-    b.add_argument("--paired", metavar="METHOD",
-                   help="also compare every other method with this one, episode by episode (success, collision and "
+    b.add_argument("--paired", metavar="METHOD[,METHOD]",
+                   help="also compare every other method with this one (or each of these), episode by episode "
+                        "(success, collision and "
                         "collision steps per flight: differences with 95 %% intervals and a holds / does not hold / "
                         "inconclusive verdict)")
     b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")

@@ -94,7 +94,7 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
               index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
     every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
-    other is compared with, episode by episode)."""
+    other is compared with, episode by episode; ``A,B``: each in turn)."""
     from era.eval.protocol import run_methods
     from era.eval.report import format_table, write_results
     from era.parallel import current_backend
@@ -109,16 +109,18 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
     specs = method_specs(methods, checkpoint, models, index)
-    if paired is not None and paired not in [s.label for s in specs]:
-        raise InputError(f"--paired: {paired!r} is not one of the methods ({', '.join(s.label for s in specs)})")
+    baselines = [] if paired is None else [p.strip() for p in paired.split(",") if p.strip()]
+    for p in baselines:
+        if p not in [s.label for s in specs]:
+            raise InputError(f"--paired: {p!r} is not one of the methods ({', '.join(s.label for s in specs)})")
     result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
     meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)
     table = format_table(result.rows)
-    if paired is not None:
-        table += paired_lines(result, paired, cfg)
+    for p in baselines:
+        table += paired_lines(result, p, cfg)
     if scenario is not None:
         clear = "\n".join(f"  {r['method']}: min clearance per episode "
                           + ", ".join("-" if c is None else f"{c:.3f}" for c in r["min_clearance"])

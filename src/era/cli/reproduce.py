@@ -49,7 +49,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         n = args.refine_episodes
         rcfg = refine_mode("improved", episodes=n, save_every=n)
         print(f"[3/{stages}] online refinement, improved mode ({n} curriculum episodes; hindsight labels from the "
-              "sensing-limited oracle, progress-aware growth, reliability gate)")
+              "sensing-limited oracle, progress-aware growth, reliability gate, corrections from the verification)")
         eps = refine(str(ckpt_dir), rcfg, out / "refine", progress=not args.quiet)
         checkpoints[f"ERA-{n}"] = str(out / "refine" / f"ep{n:03d}")
         refined = (f"Online refinement (improved mode, {n} episodes): bank {r['bank_size']} -> "
@@ -58,10 +58,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"      bank {r['bank_size']} -> {eps[-1]['bank_size']} entries -> {checkpoints[f'ERA-{n}']}")
     cfg = config_from_args(BenchConfig, args, {**_BENCH, **WORKERS_FLAG})
     names = " and ".join(checkpoints)
-    print(f"[{stages}/{stages}] benchmark: {names} vs VPF on {', '.join(cfg.blocks)} ({cfg.episodes} episodes each, "
-          f"{cfg.max_steps}-step limit, the same episodes for every method)")
-    table = run_bench(["era", "vpf"], cfg, out, quiet=args.quiet,
-                      checkpoint=",".join(f"{k}={v}" for k, v in checkpoints.items()), paired="vpf")
+    print(f"[{stages}/{stages}] benchmark: {names} (verified retrieval) vs the VPF teacher and the planner on "
+          f"{', '.join(cfg.blocks)} ({cfg.episodes} episodes each, {cfg.max_steps}-step limit, the same episodes for "
+          "every method)")
+    table = run_bench(["era", "vpf", "planner"], cfg, out, quiet=args.quiet,
+                      checkpoint=",".join(f"{k}={v}" for k, v in checkpoints.items()), paired="vpf,planner")
     print(table)
     wall = time.perf_counter() - tic
     write_text(out / "report.md", (
@@ -74,7 +75,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries; "
         f"max singular value of Psi {r['psi_max_singular_value']:.4f}.\n\n"
         "![pretraining losses](era0/pretrain_losses.png)\n\n" + refined +
-        f"## Benchmark (DESIGN §6): {names} against the VPF teacher\n\n```\n" + table + "```\n\n"
+        f"## Benchmark: {names} against the VPF teacher and the planner\n\n```\n" + table + "```\n\n"
         "![rates](results.png)\n\n"
         f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoints: "
         + ", ".join(f"{k}: {Path(v).relative_to(out)}/" for k, v in checkpoints.items()) + ".\n"))

@@ -8,8 +8,8 @@ import pytest
 
 from era.errors import ConfigError, InputError
 from era.eval.ablation import ablate
-from era.eval.ablation_variants import VARIANTS, era0_label, variant_label
-from era.eval.config import ABLATION_ROWS, AblationConfig, BenchConfig
+from era.eval.ablation_variants import VARIANTS, era0_label, row_label, variant_label
+from era.eval.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig, BenchConfig
 from era.train.config import DatasetConfig
 from era.train.refine_config import RefineConfig
 
@@ -36,12 +36,12 @@ def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, m
     out = tmp_path / "ab"
     result = ablate(tiny_checkpoint[0], TINY, out, progress=False)
     labels = {r["method"] for r in result.rows}
-    for row in ABLATION_ROWS:
+    for row in TINY.rows:
         assert variant_label(row, TINY) in labels and era0_label(VARIANTS[row], TINY) in labels
-    assert {"vpf", "oracle"} <= labels
+    assert {"vpf", "planner", "oracle"} <= labels
     assert len(result.rows) == len(labels) * len(TINY.bench.blocks)
     assert all("success_rate_ci95" in r and "deadlock_rate" in r for r in result.rows)
-    assert len(result.comparisons) == len(ABLATION_ROWS) * len(TINY.bench.blocks)
+    assert len(result.comparisons) == len(TINY.rows) * len(TINY.bench.blocks)
     text = (out / "ablation.md").read_text()
     assert "improved@ep1" in text and "vs its ERA-0" in text and "collision steps / flight vs VPF" in text
     assert json.loads((out / "comparisons.json").read_text())["comparisons"][0]["vs_vpf"]["other"] == "vpf"
@@ -68,10 +68,38 @@ def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, m
     assert again.rows == result.rows
     # fewer rows of the same ablation: read from what is there, nothing runs
     one = ab.ablate(tiny_checkpoint[0], AblationConfig(**{**TINY.__dict__, "rows": ("teacher",)}), out, progress=False)
-    assert {r["method"] for r in one.rows} == {"vpf", "oracle", "era-0[given]", "teacher@ep1"}
+    assert {r["method"] for r in one.rows} == {"vpf", "planner", "oracle", "era-0[given]", "teacher@ep1"}
     with pytest.raises(InputError, match="another configuration"):
         ab.ablate(tiny_checkpoint[0], AblationConfig(**{**TINY.__dict__, "references": ("vpf",)}), out,
                   progress=False)
+
+
+def test_verification_study_reads_each_row_against_the_unverified_era0_the_paper_and_the_planner(tiny_checkpoint,
+                                                                                                  tmp_path):
+    from era.artifacts import checkpoint
+
+    cfg = AblationConfig(**{**TINY.__dict__, "rows": ABLATION_STUDIES["verification"]})
+    result = ablate(tiny_checkpoint[0], cfg, tmp_path / "ab", progress=False)
+    labels = {r["method"] for r in result.rows}
+    assert {"era-0[given]", "era-0[given+fallback+gate]", "era-0[given+fallback+gate+verify]",
+            "era-0[given+fallback+gate+verify+search]", "era-0[planner+fallback+gate+verify+search]",
+            "verify+corrections@ep1", "verify+all@ep1", "vpf", "planner", "oracle"} == labels
+    # a decision-time row is its ERA-0, read against the unverified one; a refined row against its own ERA-0
+    by_row = {c["row"]: c for c in result.comparisons if c["block"] == TINY.bench.blocks[0]}
+    assert by_row["verify"]["method"] == row_label("verify", cfg) == "era-0[given+fallback+gate+verify]"
+    assert by_row["verify"]["vs_era0"]["other"] == "era-0[given+fallback+gate]"
+    assert by_row["verify+all"]["vs_era0"]["other"] == "era-0[planner+fallback+gate+verify+search]"
+    assert by_row["verify+search"]["vs_planner"]["other"] == "planner"
+    assert by_row["verify+search"]["collision_steps_vs_planner"]["verdict"] in ("holds", "does not hold", "inconclusive")
+    verified = [r for r in result.rows if r["method"] == "era-0[given+fallback+gate+verify+search]"]
+    assert all(r["unsafe_proposal_rate"] is not None for r in verified)
+    assert all(r.get("unsafe_proposal_rate") is None for r in result.rows if r["method"] == "era-0[given]")
+    assert (tmp_path / "ab" / "data" / "planner.npz").is_file()
+    nosearch = checkpoint.load(tmp_path / "ab" / "models" / "given+fallback+gate+verify")
+    assert nosearch.era.verify and not nosearch.era.verification.search and nosearch.era.confidence_fallback
+    assert not checkpoint.load(tmp_path / "ab" / "models" / "given").era.verify  # the paper's ERA
+    text = (tmp_path / "ab" / "ablation.md").read_text()
+    assert "unsafe proposals" in text and "success vs planner" in text
 
 
 def test_cli_ablate_help_and_bad_rows(tmp_path):

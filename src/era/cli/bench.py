@@ -21,7 +21,7 @@ from era.cli.flags import (
 )
 from era.cli.methods import parse_models, run_bench
 from era.errors import InputError
-from era.eval.config import ABLATION_ROWS, AblationConfig, BenchConfig, RobustnessConfig
+from era.eval.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig, BenchConfig, RobustnessConfig
 from era.eval.world_speed import measure
 from era.world.config import DYNAMICS, PERCEPTION_PRESETS, WorldConfig
 
@@ -109,8 +109,8 @@ _ABLATE_DATA = {"episodes": Flag("episodes of each covering data set", name="--d
 _ABLATE = {
     "given_data": Flag("the data the given checkpoint was built from (default: the covering VPF set, as era demo "
                        "and era pretrain build it); that data row starts from the given checkpoint itself",
-                       choices=("vpf", "paper", "oracle", "none")),
-    "rows": Flag(f"comma-separated rows among {', '.join(ABLATION_ROWS)} (default: all)", unset=True),
+                       choices=("vpf", "paper", "oracle", "planner", "none")),
+    "rows": Flag(f"comma-separated rows among {', '.join(ABLATION_ROWS)} (default: every row of --study)", unset=True),
 }
 
 
@@ -120,7 +120,7 @@ def cmd_ablate(args: argparse.Namespace) -> int:
     check_output(args.out, "ablate")
     base = AblationConfig()
     cfg = AblationConfig(
-        rows=tuple(args.rows) if args.rows else base.rows,
+        rows=tuple(args.rows) if args.rows else ABLATION_STUDIES[args.study],
         refine=config_from_args(base.refine, args, _ABLATE_REFINE, save_every=args.episodes or 1),
         dataset=config_from_args(base.dataset, args, _ABLATE_DATA),
         given_data=None if args.given_data == "none" else args.given_data,
@@ -183,8 +183,10 @@ def add_robustness(sub) -> None:
 
 def add_ablate(sub) -> None:
     base = AblationConfig()
-    ab = common.command(sub, "ablate", "every refinement lever alone and together, on the powered protocol "
-                        "(re-running resumes)", cmd_ablate)
+    ab = common.command(sub, "ablate", "every refinement or verification lever alone and together, on the powered "
+                        "protocol (re-running resumes)", cmd_ablate)
+    ab.add_argument("--study", choices=tuple(ABLATION_STUDIES), default="refinement",
+                    help="the rows to run: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in ABLATION_STUDIES.items()))
     ab.add_argument("--checkpoint", required=True,
                     help="the given ERA-0 the lever rows start from (e.g. the demo's era0); data rows pretrain as it was")
     add_flags(ab, base.refine, {"episodes": _ABLATE_REFINE["episodes"]})

@@ -1,16 +1,17 @@
-"""``era ablate``: every refinement lever of issue #15 alone and together, in one table.
+"""``era ablate``: every refinement or verification lever alone and together, in one table.
 
 From one ERA-0 checkpoint (the *given* one, e.g. the demo's, built from the default covering VPF
 data), each row of ``AblationConfig.rows`` is a variant (:data:`VARIANTS`): an ERA-0 *source* (the
 given one, or one pretrained the same way on a data set the ablation generates: the paper's gentle
 expert set, or a covering set of the VPF or the oracle teacher), the ERA settings it flies
 with (the paper's pipeline, or with the coverage fallback), and the refinement levers on top of
-the paper's refinement. Every variant is refined for ``refine.episodes`` episodes, and its ERA-0
-and ERA-N are benchmarked beside the VPF teacher and the oracle ceiling on the powered protocol
+the paper's refinement. Every variant is refined for ``refine.episodes`` episodes (a decision-time
+row, such as verification alone, is its ERA-0 and is read beside the unverified deployed ERA-0 and the
+paper's ERA), and its ERA-0 and ERA-N are benchmarked beside the VPF teacher, the deployable planner
+and the oracle ceiling on the powered protocol
 (``AblationConfig.bench``: its seed is one no training stage uses; every row carries 95 %
 intervals). Then ``ablation.md`` lists every row with its intervals, the paired comparisons of each
-ERA-N with its own ERA-0 and with the VPF on the success rate, and the share of the VPF → oracle
-gap each closes.
+row with its ERA-0, the VPF and the planner, and the share of the VPF → oracle gap each closes.
 
 One implementation of each step: :func:`era.train.dataset.generate`, :func:`era.train.pretrain.build_checkpoint`,
 :func:`era.train.refine.refine`, :func:`era.eval.protocol.run_methods`. Each step leaves its output
@@ -23,7 +24,7 @@ is there.
 Layout::
 
     OUT/ablation.json          the identity (config, source checkpoint's file hashes)
-    OUT/data/{paper,vpf,oracle}.npz  generated data sets
+    OUT/data/{paper,vpf,oracle,planner}.npz  generated data sets
     OUT/models/SOURCE/         ERA-0 checkpoints, one per (data, ERA settings)
     OUT/runs/ROW/              refinement runs (era refine's layout)
     OUT/bench/LABEL.json       each benchmarked method's rows and episodes
@@ -48,7 +49,15 @@ from era.config import to_dict
 from era.errors import InputError
 from era.eval import protocol
 from era.eval.ablation_table import compare, format_ablation
-from era.eval.ablation_variants import VARIANTS, Variant, era0_label, source_data, source_name, variant_label
+from era.eval.ablation_variants import (
+    VARIANTS,
+    Variant,
+    baselines,
+    era0_label,
+    source_data,
+    source_name,
+    variant_label,
+)
 from era.eval.config import AblationConfig, BenchConfig
 from era.eval.metrics import block_row, episodes_of
 from era.eval.report import write_results
@@ -195,11 +204,13 @@ def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.Pat
     runs: list[tuple[str, Variant, Path]] = []
     for row in cfg.rows:
         v = VARIANTS[row]
-        src = _source(out, given, v, cfg, progress)
-        if source_name(v, cfg) not in seen:
-            seen.add(source_name(v, cfg))
-            specs.append((era0_label(v, cfg), "era", {"checkpoint": str(src)}))
-        runs.append((row, v, src))
+        for w in (v, *baselines(v)):
+            src = _source(out, given, w, cfg, progress)
+            if source_name(w, cfg) not in seen:
+                seen.add(source_name(w, cfg))
+                specs.append((era0_label(w, cfg), "era", {"checkpoint": str(src)}))
+            if w is v and v.refined:
+                runs.append((row, v, src))
     for row, v, src in runs:
         final = _refine(out, row, src, v, cfg, progress)
         specs.append((variant_label(row, cfg), "era", {"checkpoint": str(final)}))

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from era.eval.config import AblationConfig
+from era.retrieval.config import PAPER_ERA, ERAConfig, VerifyConfig
 from era.train.refine_config import IMPROVED_REFINEMENT
 
 
@@ -16,7 +17,7 @@ class Variant:
 
     data: str = "given"
     """``given``: the given ERA-0; ``paper``: pretrained as it was on the paper's gentle expert set
-    (``DatasetConfig.paper``); ``vpf`` / ``oracle``: on a covering data set of that teacher
+    (``DatasetConfig.paper``); ``vpf`` / ``oracle`` / ``planner``: on a covering data set of that teacher
     (``AblationConfig.dataset``)."""
     era: dict[str, Any] = field(default_factory=dict)
     """ERAConfig fields on top of :data:`era.retrieval.config.PAPER_ERA` (the coverage fallback)."""
@@ -24,10 +25,17 @@ class Variant:
     """RefineConfig fields on top of the paper's refinement."""
     what: str = ""
     """One line for the table."""
+    refined: bool = True
+    """False: the row is its ERA-0 alone (a decision-time lever needs no refinement to be measured)."""
 
 
 _PROGRESS = {k: IMPROVED_REFINEMENT[k] for k in ("min_growth_speed", "min_growth_progress", "stall_steps")}
 _FALLBACK = {"confidence_fallback": True}
+#: The deployed ERA's settings beside the paper's (the gate and the fallback), unverified ...
+DEPLOYED_UNVERIFIED: dict[str, Any] = {**{k: getattr(ERAConfig(), k) for k in PAPER_ERA}, "verify": False}
+#: ... and verified, with or without the wide search (``ERAConfig``'s defaults).
+_VERIFIED = {**DEPLOYED_UNVERIFIED, "verify": True}
+_VERIFIED_NOSEARCH = {**_VERIFIED, "verification": VerifyConfig(search=False)}
 
 #: Every row, by name (``AblationConfig.rows`` picks them).
 VARIANTS: dict[str, Variant] = {
@@ -44,7 +52,25 @@ VARIANTS: dict[str, Variant] = {
     "improved": Variant(levers=IMPROVED_REFINEMENT, what="era refine --mode improved (hindsight + progress + gate)"),
     "all": Variant(data="oracle", era=_FALLBACK, levers=IMPROVED_REFINEMENT,
                    what="improved + covering oracle data + coverage fallback"),
+    "verify": Variant(era=_VERIFIED_NOSEARCH, refined=False,
+                      what="the deployed ERA-0, every candidate checked against the event list's forecast (no search: "
+                           "the safer of the nominal and a brake when every retrieved candidate collides)"),
+    "verify+search": Variant(era=_VERIFIED, refined=False,
+                             what="+ the planner's wide search when every retrieved candidate is predicted to collide "
+                                  "(the deployed ERA-0)"),
+    "verify+corrections": Variant(era=_VERIFIED, levers=IMPROVED_REFINEMENT,
+                                  what="+ improved refinement, whose corrections (overridden and searched decisions) "
+                                       "become entries and whose overridden proposals lose reliability"),
+    "verify+planner-data": Variant(data="planner", era=_VERIFIED, refined=False,
+                                   what="verify+search, pretrained on the planner's covering data"),
+    "verify+all": Variant(data="planner", era=_VERIFIED, levers=IMPROVED_REFINEMENT,
+                          what="verify+corrections, pretrained on the planner's covering data"),
 }
+
+#: The ERA-0s a verification row is read against: the deployed one unverified, and the paper's
+#: pipeline on the same checkpoint.
+UNVERIFIED_ERA0 = Variant(era=DEPLOYED_UNVERIFIED, what="the deployed ERA-0, unverified")
+PAPER_ERA0 = Variant(what="the paper's ERA on the given ERA-0")
 
 
 def source_data(v: Variant, cfg: AblationConfig) -> str:
@@ -54,8 +80,32 @@ def source_data(v: Variant, cfg: AblationConfig) -> str:
 
 
 def source_name(v: Variant, cfg: AblationConfig) -> str:
-    """The ERA-0 a variant starts from: its data and ERA settings (``given``, ``oracle+fallback``, ...)."""
-    return source_data(v, cfg) + ("+fallback" if v.era.get("confidence_fallback") else "")
+    """The ERA-0 a variant starts from: its data and ERA settings (``given``, ``oracle+fallback``,
+    ``given+fallback+gate+verify+search``, ...)."""
+    era = v.era
+    flags = [name for name, on in (("fallback", era.get("confidence_fallback")),
+                                   ("gate", era.get("reliability_floor", 0.0) > 0), ("verify", era.get("verify"))) if on]
+    if era.get("verify") and era.get("verification", VerifyConfig()).search:
+        flags.append("search")
+    return "+".join([source_data(v, cfg), *flags])
+
+
+def baselines(v: Variant) -> tuple[Variant, ...]:
+    """The ERA-0s benchmarked beside a row besides its own: a row without refinement is read against
+    the unverified deployed ERA-0 and the paper's ERA."""
+    return () if v.refined else (UNVERIFIED_ERA0, PAPER_ERA0)
+
+
+def baseline(v: Variant) -> Variant:
+    """The ERA-0 a row's "vs its ERA-0" verdict compares with: its own, or for a row without refinement,
+    the unverified deployed ERA-0 (what the decision-time lever adds)."""
+    return v if v.refined else UNVERIFIED_ERA0
+
+
+def row_label(row: str, cfg: AblationConfig) -> str:
+    """The results' label a row is read by: its ERA-N, or its ERA-0 for a row without refinement."""
+    v = VARIANTS[row]
+    return variant_label(row, cfg) if v.refined else era0_label(v, cfg)
 
 
 def era0_label(v: Variant, cfg: AblationConfig) -> str:

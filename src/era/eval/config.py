@@ -95,11 +95,19 @@ class RobustnessConfig:
         require_integer(self, 0, "seed", "workers", "bootstrap_resamples")
 
 
-#: ``era ablate``'s rows: the paper's refinement, each lever of issue #15 alone on top of it, our
-#: ``improved`` mode (its refinement levers together) and ``all`` (with the covering oracle data
-#: and the coverage fallback too). ``era.eval.ablation_variants.VARIANTS`` says what each one changes.
-ABLATION_ROWS = ("paper", "data-vpf", "data-oracle", "progress", "reliability", "teacher", "hindsight", "fallback",
-                 "improved", "all")
+#: ``era ablate``'s studies and their rows (``era.eval.ablation_variants.VARIANTS`` says what each one
+#: changes):
+#:
+#: * ``refinement``: the paper's refinement, each refinement lever alone on top of it, our ``improved``
+#:   mode (its levers together) and ``all`` (with the covering oracle data and the coverage fallback too);
+#: * ``verification``: the deployed ERA-0 checked against the event list's forecast without and with the
+#:   wide search, refined with its corrections, pretrained on the planner's data, and all of these.
+ABLATION_STUDIES: dict[str, tuple[str, ...]] = {
+    "refinement": ("paper", "data-vpf", "data-oracle", "progress", "reliability", "teacher", "hindsight", "fallback",
+                   "improved", "all"),
+    "verification": ("verify", "verify+search", "verify+corrections", "verify+planner-data", "verify+all"),
+}
+ABLATION_ROWS = tuple(row for rows in ABLATION_STUDIES.values() for row in rows)
 
 
 #: The ablation's default benchmark seed: the powered protocol's (no training stage uses it).
@@ -108,10 +116,10 @@ ABLATION_SEED = 1_000_003
 
 @dataclass(frozen=True)
 class AblationConfig:
-    """``era ablate``: each refinement lever alone and together, on the powered protocol (issue #15)."""
+    """``era ablate``: each refinement or verification lever alone and together, on the powered protocol."""
 
-    rows: tuple[str, ...] = ABLATION_ROWS
-    """The variants to build, refine and benchmark (``ABLATION_ROWS``; ERA-0 of each source comes too)."""
+    rows: tuple[str, ...] = ABLATION_STUDIES["refinement"]
+    """The variants to build, refine and benchmark (any of ``ABLATION_ROWS``; ERA-0 of each source comes too)."""
     refine: RefineConfig = field(default_factory=lambda: RefineConfig(episodes=100, save_every=100))
     """The paper-mode refinement every variant starts from (its budget and seed); a row changes its levers."""
     dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig())
@@ -124,16 +132,17 @@ class AblationConfig:
     starts from the given checkpoint itself."""
     bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=100, seed=ABLATION_SEED))
     """The powered protocol: at least 100 episodes per block (tests: fewer) on a seed no training uses."""
-    references: tuple[str, ...] = ("vpf", "oracle")
-    """Methods benchmarked beside the variants: the VPF teacher and the privileged ceiling."""
+    references: tuple[str, ...] = ("vpf", "planner", "oracle")
+    """Methods benchmarked beside the variants: the VPF teacher, the deployable planner on the event list's
+    forecast, and the privileged ceiling."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rows, tuple) and self.rows and all(r in ABLATION_ROWS for r in self.rows)):
             raise ConfigError("rows", self.rows, f"a non-empty tuple among {', '.join(ABLATION_ROWS)}")
         if len(set(self.rows)) != len(self.rows):
             raise ConfigError("rows", self.rows, "distinct rows")
-        if self.given_data not in (None, "paper", "vpf", "oracle"):
-            raise ConfigError("given_data", self.given_data, "paper, vpf, oracle or None")
+        if self.given_data not in (None, "paper", "vpf", "oracle", "planner"):
+            raise ConfigError("given_data", self.given_data, "paper, vpf, oracle, planner or None")
         if not isinstance(self.references, tuple) or "vpf" not in self.references:
             raise ConfigError("references", self.references, "a tuple of method names holding 'vpf'")
         for name, seed in (("refine.seed", self.refine.seed), ("dataset.seed", self.dataset.seed)):

@@ -48,7 +48,7 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     md, html = (out / "report.md").read_text(), (out / "report.html").read_text()
     assert "partial report" not in md and "Not finished yet" not in md
     for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
-                    "Table V", "Findings", "Wall time", "powered", "refinement ablation", "collision steps / flight vs VPF"):
+                    "Table V", "Findings", "Wall time", "powered", "ablation of the refinement", "collision steps / flight vs VPF"):
         assert heading in md and heading in html
     spans = StageStore.open(out, cfg).timings()
     assert set(spans) == set(TRAINING) | set(EXPERIMENTS) and all(end >= start for start, end in spans.values())
@@ -58,16 +58,19 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     assert all(p in md and p in html for p in images)
     rows = json.loads((out / "experiments" / "table2" / "results.json").read_text())["rows"]
     labels = {r["method"] for r in rows}
-    assert labels == {"era@ep0", "era@ep1", "era@ep2", "era+@ep1", "era-norphys", "era-nocws", "vpf", "bc", "ppo",
-                      "mpc", "oracle", "era-25pct", "bc-25pct", "era-50pct", "bc-50pct"}
+    assert labels == {"era@ep0", "era@ep1", "era@ep2", "era+@ep1", "era-norphys", "era-nocws", "era-verified@ep1", "vpf",
+                      "bc", "ppo", "mpc", "planner", "oracle", "era-25pct", "bc-25pct", "era-50pct", "bc-50pct"}
     powered = json.loads((out / "experiments" / "powered" / "results.json").read_text())["rows"]
     assert {r["method"] for r in powered} == labels and all(r["n_episodes"] == cfg.powered.episodes for r in powered)
     assert "judged on the powered table" in md and "success_rate_ci95" in powered[0]
     assert {r["block"] for r in rows} == {"medium", "extreme"}
     assert "0.5323" in md  # the paper's ERA-100 medium success stands beside ours
     ablation = json.loads((out / "experiments" / "ablation" / "results.json").read_text())["rows"]
-    assert {r["method"] for r in ablation} == {"vpf", "oracle", "era-0[given]", "era-0[oracle]", "paper@ep1",
-                                               "data-oracle@ep1"}
+    assert {r["method"] for r in ablation} == {"vpf", "planner", "oracle", "era-0[given]", "era-0[oracle]", "paper@ep1",
+                                               "data-oracle@ep1", "era-0[given+fallback+gate]",
+                                               "era-0[given+fallback+gate+verify+search]"}
+    # the paper's ERA and the verified one side by side, in Table II and in the ablation
+    assert "era-verified@ep1" in md and "era-0[given+fallback+gate+verify+search]" in md
     assert "data-oracle@ep1" in md and "data-oracle@ep1" in html
 
     # a third run has nothing to do

@@ -9,7 +9,15 @@ from typing import Any, Iterator
 
 from era.config import require_integer
 from era.errors import ConfigError
-from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP, AblationConfig, BenchConfig, RobustnessConfig
+from era.eval.config import (
+    ABLATION_ROWS,
+    LATENCY_BATCHES,
+    LATENCY_ITERATIONS,
+    LATENCY_WARMUP,
+    AblationConfig,
+    BenchConfig,
+    RobustnessConfig,
+)
 from era.retrieval.config import INDEX_KINDS, ERAConfig
 from era.train.config import BCConfig, DatasetConfig, PPOConfig, PretrainConfig
 from era.train.refine_config import RefineConfig
@@ -55,7 +63,8 @@ class ReproduceConfig:
     robustness: RobustnessConfig | None = None
     """The robustness experiment (fork blocks, imperfect perception, quadrotor dynamics; None: skipped)."""
     ablation: AblationConfig | None = None
-    """The refinement ablation of issue #15 (``era ablate``) from this run's ERA-0, which is the
+    """The ablation (``era ablate``: the full profile runs both studies, refinement and verification) from
+    this run's ERA-0, which is the
     ``paper`` row's source (``given_data = "paper"``, ``paper_dataset`` = ``dataset``; None: skipped)."""
 
     def __post_init__(self) -> None:
@@ -119,7 +128,7 @@ def reproduce_profile(name: str) -> ReproduceConfig:
     if name == "full":
         powered = BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED)
         return ReproduceConfig(powered=powered, robustness=RobustnessConfig(),
-                               ablation=AblationConfig(given_data="paper", bench=powered))
+                               ablation=AblationConfig(rows=ABLATION_ROWS, given_data="paper", bench=powered))
     if name == "quick":  # the paper's data and pretraining; shorter refinement, fewer and shorter runs
         return ReproduceConfig(
             profile="quick", refine=RefineConfig(episodes=100, save_every=50), ablation_episodes=50,
@@ -137,7 +146,7 @@ def reproduce_profile(name: str) -> ReproduceConfig:
             validation_max_steps=60,
             latency_batches=(1, 4), latency_iterations=5, latency_warmup=1, latency_precisions=("float32",),
             scale_sizes=(3000,), scale_backends=("exact", "hnsw"),
-            ablation=AblationConfig(rows=("paper", "data-oracle"), given_data="paper",
+            ablation=AblationConfig(rows=("paper", "data-oracle", "verify+search"), given_data="paper",
                                     refine=RefineConfig(episodes=1, save_every=1, max_steps=40),
                                     dataset=DatasetConfig(episodes=2, max_steps=40, mix_expert_share=0.5),
                                     paper_dataset=DatasetConfig.paper(episodes=4, seed=2),

@@ -21,7 +21,15 @@ from era.eval.validate import validate, write_validation
 from era.parallel import parallel_map
 from era.reproduce.config import ReproduceConfig
 from era.reproduce.figures import plot_bank_scaling, plot_distances, plot_quality_boxes, plot_trajectories
-from era.reproduce.layout import FIGURES_FORMAT, Layout, improved_label, pct, refinement_checkpoints, selected_label
+from era.reproduce.layout import (
+    FIGURES_FORMAT,
+    Layout,
+    improved_label,
+    pct,
+    refinement_checkpoints,
+    selected_label,
+    verified_label,
+)
 from era.train.refine_state import checkpoint_name
 
 #: The five methods of the paper's Figs. 6–8, by row label.
@@ -37,10 +45,12 @@ def method_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
         MethodSpec(improved_label(cfg), "era", {"checkpoint": str(lay.improved_run / ab)}),
         MethodSpec("era-norphys", "era", {"checkpoint": str(lay.norphys_run / ab)}),
         MethodSpec("era-nocws", "era-nocws", {"checkpoint": str(lay.main_run / ab)}),
+        MethodSpec(verified_label(cfg), "era-verified", {"checkpoint": str(lay.main_run / ab)}),
         MethodSpec("vpf", "vpf"),
         MethodSpec("bc", "bc", {"model": str(lay.bc())}),
         MethodSpec("ppo", "ppo", {"model": str(lay.ppo)}),
         MethodSpec("mpc", "mpc"),
+        MethodSpec("planner", "planner"),  # the oracle's search on the event list's forecast: deployable
         MethodSpec("oracle", "oracle"),  # the privileged ceiling, never deployable
     ]
     for f in cfg.fractions:
@@ -195,7 +205,7 @@ def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, A
 
 
 def ablation(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
-    """The refinement ablation of issue #15, as ``era ablate``, from this run's ERA-0 (the paper row's)."""
+    """The ablation (``era ablate``, every row of the profile's config) from this run's ERA-0 (the paper row's)."""
     if cfg.ablation is None:
         return {"skipped": f"profile {cfg.profile} has no ablation experiment"}
     ab = replace(cfg.ablation, bench=replace(cfg.ablation.bench, workers=cfg.bench.workers))

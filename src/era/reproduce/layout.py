@@ -64,6 +64,12 @@ def improved_label(cfg: ReproduceConfig) -> str:
     return f"era+@ep{cfg.ablation_episodes}"
 
 
+def verified_label(cfg: ReproduceConfig) -> str:
+    """The row label of the deployed checkpoint flown with every candidate checked against the event
+    list's forecast (``era-verified``): the paper's ERA and ours, side by side, on one checkpoint."""
+    return f"era-verified@ep{cfg.ablation_episodes}"
+
+
 def load_figures(lay: Layout) -> dict[str, Any]:
     """What the episode figures recorded (their episodes, whether the Fig. 5 paths coincide)."""
     return read_json(lay.figures_record, FIGURES_FORMAT, 1, "figure record")

@@ -5,7 +5,7 @@ main run with checkpoints every ``save_every`` episodes, our improved refinement
 beside it for ``ablation_episodes`` episodes (rows ``era+@epN``), the "w/o R_phys" run and the
 subset runs) → baselines (BC 100/50/25 %, PPO; the MPC solver is built once) → experiments (Table II /
 III, Fig. 3 validation, Fig. 4 bank scaling, Figs. 5–8 episode figures, Table IV latency,
-Table V / Fig. 9 scalability, the robustness blocks, the refinement ablation of issue #15) →
+Table V / Fig. 9 scalability, the robustness blocks, the ablation of the refinement and verification levers) →
 ``report.md`` / ``report.html``.
 
 Episodes and training runs are tasks handed to :func:`era.parallel.parallel_map`, so the same

@@ -113,7 +113,7 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
         *section("table5", lambda: sections.scale_blocks(lay, cfg)),
         ("h2", "Beyond the paper: its limitations as benchmark blocks"),
         *section("robustness", lambda: sections.robustness_blocks(lay, cfg)),
-        ("h2", "Beyond the paper: the refinement ablation (issue #15)"),
+        ("h2", "Beyond the paper: the ablation of the refinement and verification levers"),
         *section("ablation", lambda: sections.ablation_blocks(lay, cfg)),
         ("h2", "Wall time"), *_wall_blocks(spans, cfg),
     ]

@@ -17,7 +17,7 @@ from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
 from era.reproduce import paper
 from era.reproduce.config import ReproduceConfig
 from era.reproduce.findings import Finding
-from era.reproduce.layout import Layout
+from era.reproduce.layout import Layout, verified_label
 from era.retrieval.config import PAPER_ERA
 from era.train.refine_config import IMPROVED_REFINEMENT
 
@@ -54,7 +54,9 @@ def era_settings_block(rows: list[dict[str, Any]], cfg: ReproduceConfig) -> Bloc
     ours = [r for r in rows if r["method"].startswith("era+")]  # our improved refinement: it adds a gate
     if all(getattr(era, k) == v for k, v in PAPER_ERA.items()):
         text = ("The ERA rows fly the paper's ERA (`ERAConfig.paper()`): reliability acts only inside the "
-                "softmax and there is no coverage fallback, so the retrieved action always flies")
+                "softmax and there is no coverage fallback, so the retrieved action always flies; "
+                f"`{verified_label(cfg)}` is the same checkpoint with every candidate checked against the event "
+                "list's forecast before one flies (`era-verified`, ERA's deployed decision)")
         if not ours:
             return ("p", text + ".")
         return ("p", f"{text}; except the ERA+ rows (our improved refinement), whose reliability gate "
@@ -236,7 +238,7 @@ def robustness_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
 
 
 def ablation_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
-    """The refinement ablation (issue #15): every row with its intervals, then the paired verdicts
+    """The ablation (``era ablate``): every row with its intervals, then the paired verdicts
     (the cells of ``ablation.md``)."""
     folder = lay.experiments / "ablation"
     if cfg.ablation is None or not (folder / "comparisons.json").exists():
@@ -246,9 +248,10 @@ def ablation_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
     comparisons = read_json(folder / "comparisons.json", "era-ablation-comparisons", 1, "ablation comparisons")
     out: list[Block] = [
         ("p", f"Each row refined for {ab.refine.episodes} episodes from an ERA-0 (`era-0[given]`: this run's, on "
-              f"the paper's data; the others pretrained as it was on the covering data sets) and benchmarked on "
+              f"the paper's data; the others pretrained as it was on the covering data sets; a decision-time row "
+              f"such as `verify` is its ERA-0, read against the unverified one) and benchmarked on "
               f"{ab.bench.episodes} episodes per block (seed {ab.bench.seed}, which no training stage uses) beside "
-              "the VPF teacher and the oracle; 95 % bootstrap intervals over episodes."),
+              "the VPF teacher, the deployable planner and the oracle; 95 % bootstrap intervals over episodes."),
         ("ul", [f"`{row}`: {VARIANTS[row].what}" for row in ab.rows])]
     for block in ab.bench.blocks:
         out += [("h3", f"Ablation, {block}"), ("table", *ablation_table(rows, block))]

@@ -83,7 +83,8 @@ def test_verification_study_reads_each_row_against_the_unverified_era0_the_paper
     labels = {r["method"] for r in result.rows}
     assert {"era-0[given]", "era-0[given+fallback+gate]", "era-0[given+fallback+gate+verify]",
             "era-0[given+fallback+gate+verify+search]", "era-0[planner+fallback+gate+verify+search]",
-            "verify+corrections@ep1", "verify+all@ep1", "vpf", "planner", "oracle"} == labels
+            "era-0[given+fallback+gate+verify+search+retrain2]", "verify+corrections@ep1", "verify+all@ep1", "vpf",
+            "planner", "oracle"} == labels
     # a decision-time row is its ERA-0, read against the unverified one; a refined row against its own ERA-0
     by_row = {c["row"]: c for c in result.comparisons if c["block"] == TINY.bench.blocks[0]}
     assert by_row["verify"]["method"] == row_label("verify", cfg) == "era-0[given+fallback+gate+verify]"
@@ -95,11 +96,37 @@ def test_verification_study_reads_each_row_against_the_unverified_era0_the_paper
     assert all(r["unsafe_proposal_rate"] is not None for r in verified)
     assert all(r.get("unsafe_proposal_rate") is None for r in result.rows if r["method"] == "era-0[given]")
     assert (tmp_path / "ab" / "data" / "planner.npz").is_file()
+    # each DAgger round's corrections are a data set, and its ERA-0 is pretrained on them and the given data
+    for r in (1, 2):
+        assert (tmp_path / "ab" / "data" / f"given+fallback+gate+verify+search+retrain{r}.npz").is_file()
+    from era.train import dataset
+
+    retrained = checkpoint.load(tmp_path / "ab" / "models" / "given+fallback+gate+verify+search+retrain2")
+    parts = ["vpf", "given+fallback+gate+verify+search+retrain1", "given+fallback+gate+verify+search+retrain2"]
+    engaged = sum(int((dataset.load(tmp_path / "ab" / "data" / f"{p}.npz").counts > 0).sum()) for p in parts)
+    assert retrained.era.verify and len(retrained.bank) == engaged
     nosearch = checkpoint.load(tmp_path / "ab" / "models" / "given+fallback+gate+verify")
     assert nosearch.era.verify and not nosearch.era.verification.search and nosearch.era.confidence_fallback
     assert not checkpoint.load(tmp_path / "ab" / "models" / "given").era.verify  # the paper's ERA
     text = (tmp_path / "ab" / "ablation.md").read_text()
     assert "unsafe proposals" in text and "success vs planner" in text
+
+
+def test_a_folder_made_before_a_config_field_existed_resumes_while_that_field_is_at_its_default(tiny_checkpoint,
+                                                                                                  tmp_path):
+    from era.eval.ablation import _open
+
+    _open(tmp_path, tiny_checkpoint[0], TINY)
+    path = tmp_path / "ablation.json"
+    identity = json.loads(path.read_text())
+    del identity["config"]["dataset"]["teacher_checkpoint"]  # as written before the field was added
+    identity.pop("sha256", None)
+    from era.artifacts.io import write_json
+
+    write_json(path, identity)
+    _open(tmp_path, tiny_checkpoint[0], TINY)  # the field at its default: the same ablation
+    with pytest.raises(InputError, match="another configuration"):
+        _open(tmp_path, tiny_checkpoint[0], AblationConfig(**{**TINY.__dict__, "dataset": DatasetConfig(episodes=3)}))
 
 
 def test_cli_ablate_help_and_bad_rows(tmp_path):

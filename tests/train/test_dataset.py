@@ -184,6 +184,33 @@ def test_the_oracle_teacher_sees_only_the_event_trigger(tmp_path):
     np.testing.assert_allclose(ds.nominal_velocity, nominal_velocity(ds.goal - ds.ego_position, nominal))
 
 
+def test_a_verified_era_teacher_gives_its_corrections_labelled_with_what_flew(tiny_checkpoint, small):
+    base = DatasetConfig(episodes=1, max_steps=60, spawner="curriculum", profiles=("extreme",), teacher="era",
+                         teacher_checkpoint=str(tiny_checkpoint[0]))
+    every = dataset.generate(replace(base, episode_rule="all"), workers=1, progress=False)
+    fixes = dataset.generate(replace(base, episode_rule="corrections"), workers=1, progress=False)
+    # the same flight; the corrections are the steps the check overrode, with the command that flew
+    teacher, _ = dataset.make_teacher(base)
+    from era.world.rollout import run_episode
+
+    world, seed, goal = dataset.episode_setup(base, "extreme", 0)
+    run_episode(world, teacher, seed, base.max_steps, base.events, goal=goal)
+    corrected = np.array(teacher.corrected)
+    assert 0 < corrected.sum() < len(corrected) == len(every)
+    np.testing.assert_array_equal(fixes.step, np.nonzero(corrected)[0])
+    np.testing.assert_allclose(fixes.teacher_velocity, every.teacher_velocity[corrected])
+    np.testing.assert_allclose(fixes.action, fixes.teacher_velocity - fixes.nominal_velocity)
+    # aggregated with another set: every pair of both, episodes renumbered after the first set's
+    both = dataset.merge([small, fixes])
+    assert len(both) == len(small) + len(fixes) and len(both.episode_seed) == len(small.episode_seed) + 1
+    assert set(both.episode[len(small):]) == {len(small.episode_seed)}
+    np.testing.assert_array_equal(both.event_list(len(small)), fixes.event_list(0))
+    with pytest.raises(ConfigError, match="teacher_checkpoint"):
+        DatasetConfig(teacher="era")
+    with pytest.raises(ConfigError, match="episode_rule"):
+        DatasetConfig(episode_rule="corrections")
+
+
 def test_cli_modes(tmp_path, capsys):
     from era.cli.main import main
 

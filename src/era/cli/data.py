@@ -22,12 +22,15 @@ _DATASET = {
                       unset=True),
     "spawner": Flag(f"expert, curriculum (alternating medium / extreme) or mix (default: {_D.spawner}; paper: "
                     f"{_P.spawner})", choices=DATASET_SPAWNERS, unset=True),
-    "teacher": Flag("vpf, oracle (era's planner, seeing only what the 5 m event trigger admits; much slower) "
-                    "or planner (the same search on the event list's forecast alone) "
-                    f"(default: {_D.teacher})", choices=DATASET_TEACHERS, unset=True),
-    "episode_rule": Flag("pairs kept: reached-only (goal-reaching episodes), all (every step), or trim (every step "
-                         f"less the H = 5 decisions up to each collision) (default: {_D.episode_rule}; paper: "
-                         f"{_P.episode_rule})", name="--rule", choices=DATASET_RULES, unset=True),
+    "teacher": Flag("vpf, oracle (era's planner, seeing only what the 5 m event trigger admits; much slower), "
+                    "planner (the same search on the event list's forecast alone) or era (--teacher-checkpoint, "
+                    f"verified) (default: {_D.teacher})", choices=DATASET_TEACHERS, unset=True),
+    "teacher_checkpoint": Flag("with --teacher era: the ERA checkpoint folder that flies, verified", unset=True),
+    "episode_rule": Flag("pairs kept: reached-only (goal-reaching episodes), all (every step), trim (every step "
+                         "less the H = 5 decisions up to each collision) or corrections (--teacher era: the "
+                         "decisions its forecast's check corrected, labelled with what flew) "
+                         f"(default: {_D.episode_rule}; paper: {_P.episode_rule})", name="--rule",
+                         choices=DATASET_RULES, unset=True),
 }
 
 

@@ -24,7 +24,7 @@ is there.
 Layout::
 
     OUT/ablation.json          the identity (config, source checkpoint's file hashes)
-    OUT/data/{paper,vpf,oracle,planner}.npz  generated data sets
+    OUT/data/{paper,vpf,oracle,planner}.npz  generated data sets (SOURCE.npz: a DAgger round's corrections)
     OUT/models/SOURCE/         ERA-0 checkpoints, one per (data, ERA settings)
     OUT/runs/ROW/              refinement runs (era refine's layout)
     OUT/bench/LABEL.json       each benchmarked method's rows and episodes
@@ -86,6 +86,8 @@ def _open(out: Path, source: Path, cfg: AblationConfig) -> None:
     if path.is_file():
         existing = read_json(path, FORMAT, VERSION, "ablation")
         existing.pop("sha256", None)
+        existing["config"] = _adopt_new_defaults(existing["config"], identity["config"],
+                                                 json.loads(json.dumps(to_dict(AblationConfig()))))
         if _comparable(existing) != _comparable(identity):
             raise InputError(f"--out {out}: holds an ablation of another configuration or checkpoint; use a new folder")
     else:
@@ -99,6 +101,22 @@ def _comparable(identity: dict) -> dict:
     config = {k: v for k, v in identity["config"].items() if k != "rows"}
     config["bench"] = {k: v for k, v in config["bench"].items() if k != "workers"}
     return {**identity, "config": config}
+
+
+def _adopt_new_defaults(existing: Any, current: Any, default: Any) -> Any:
+    """``existing`` with every config field it predates filled in, where this run leaves that field at
+    its default: a field added since changes no number of a folder that never set it."""
+    if not (isinstance(existing, dict) and isinstance(current, dict)):
+        return existing
+    out = dict(existing)
+    for key, value in current.items():
+        d = default.get(key) if isinstance(default, dict) else None
+        if key not in existing:
+            if value == d:
+                out[key] = value
+        else:
+            out[key] = _adopt_new_defaults(existing[key], value, d)
+    return out
 
 
 def _data(out: Path, source: str, cfg: AblationConfig, progress: bool) -> Path:
@@ -121,25 +139,63 @@ def _source(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: b
     path = out / "models" / source_name(v, cfg)
     if (path / "manifest.json").is_file():
         return path
+    if v.retrain_rounds:
+        return _retrained(out, given, v, cfg, progress)
     tic = time.perf_counter()
-    data = None
+    data: tuple[Path, ...] = ()
     if source_data(v, cfg) != "given":
-        data = _data(out, v.data, cfg, progress)
-        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
-            size = pool.submit(_build_source, path, given, data, v, cfg, progress).result()
-    else:
-        size = _build_source(path, given, data, v, cfg, progress)
+        data = (_data(out, v.data, cfg, progress),)
+    size = _build(path, given, data, v, cfg, progress)
     _log(f"ERA-0 {source_name(v, cfg)}: bank {size} in {time.perf_counter() - tic:.0f} s")
     return path
 
 
-def _build_source(path: Path, given: Path, data: Path | None, v: Variant, cfg: AblationConfig,
+def _retrained(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress: bool) -> Path:
+    """DAgger on the variant's ERA-0: round r flies the last ERA-0 (verified) on the data set's
+    episodes under seed ``dataset.seed + r``, keeps the decisions its check corrected
+    (``OUT/data/SOURCE.npz``), and pretrains ``OUT/models/SOURCE`` anew on the given checkpoint's data
+    plus every round's corrections. Returns the last round's checkpoint."""
+    if cfg.given_data is None:
+        raise InputError(f"ablation row with {v.retrain_rounds} re-pretraining rounds: it needs the data the given "
+                         "checkpoint was built from (given_data), not None")
+    prev = _source(out, given, replace(v, retrain_rounds=0), cfg, progress)
+    data = [_data(out, cfg.given_data, cfg, progress)]
+    for r in range(1, v.retrain_rounds + 1):
+        name = source_name(replace(v, retrain_rounds=r), cfg)
+        corrections = out / "data" / f"{name}.npz"
+        if not corrections.is_file():
+            tic = time.perf_counter()
+            config = replace(cfg.dataset, teacher="era", teacher_checkpoint=str(prev), episode_rule="corrections",
+                             seed=cfg.dataset.seed + r)
+            ds = dataset.generate(config, workers=cfg.bench.workers, progress=progress)
+            dataset.save(ds, corrections)
+            _log(f"round {r}: {len(ds)} corrections in {time.perf_counter() - tic:.0f} s")
+        data.append(corrections)
+        path = out / "models" / name
+        if not (path / "manifest.json").is_file():
+            tic = time.perf_counter()
+            size = _build(path, given, tuple(data), v, cfg, progress)
+            _log(f"ERA-0 {name}: bank {size} in {time.perf_counter() - tic:.0f} s")
+        prev = path
+    return prev
+
+
+def _build(path: Path, given: Path, data: tuple[Path, ...], v: Variant, cfg: AblationConfig, progress: bool) -> int:
+    """:func:`_build_source`, in a fresh interpreter when it pretrains."""
+    if not data:
+        return _build_source(path, given, data, v, cfg, progress)
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(_build_source, path, given, data, v, cfg, progress).result()
+
+
+def _build_source(path: Path, given: Path, data: tuple[Path, ...], v: Variant, cfg: AblationConfig,
                   progress: bool) -> int:
     """Write the variant's ERA-0 to ``path``: the given checkpoint, or one pretrained exactly as it was
-    on ``data``, with the variant's ERA settings; returns its bank size."""
+    on ``data`` (several: their pairs together), with the variant's ERA settings; returns its bank size."""
     ckpt = ckpt_io.load(given)
-    if data is not None:
-        ckpt, _ = pretrain.build_checkpoint(dataset.load(data), ckpt.pretrain, progress=progress)
+    if data:
+        pairs = dataset.merge([dataset.load(p) for p in data])
+        ckpt, _ = pretrain.build_checkpoint(pairs, ckpt.pretrain, progress=progress)
     ckpt.era = replace(ckpt.era, **{**PAPER_ERA, **v.era})
     if ckpt.era.confidence_fallback and ckpt.calibration is None:  # a checkpoint from before the calibration
         ckpt.calibration = calibrate(ckpt.bank, ckpt.dynamics, ckpt.tau, ckpt.era, ckpt.pretrain.seed)

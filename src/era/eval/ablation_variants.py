@@ -27,6 +27,9 @@ class Variant:
     """One line for the table."""
     refined: bool = True
     """False: the row is its ERA-0 alone (a decision-time lever needs no refinement to be measured)."""
+    retrain_rounds: int = 0
+    """DAgger rounds on its ERA-0: each flies the last ERA-0, verified, on new data-set episodes, adds the
+    decisions the check corrected (labelled with what flew) to the data, and pretrains anew on all of it."""
 
 
 _PROGRESS = {k: IMPROVED_REFINEMENT[k] for k in ("min_growth_speed", "min_growth_progress", "stall_steps")}
@@ -63,6 +66,9 @@ VARIANTS: dict[str, Variant] = {
                                        "become entries and whose overridden proposals lose reliability"),
     "verify+planner-data": Variant(data="planner", era=_VERIFIED, refined=False,
                                    what="verify+search, pretrained on the planner's covering data"),
+    "verify+retrain": Variant(era=_VERIFIED, refined=False, retrain_rounds=2,
+                              what="verify+search, re-pretrained (encoder, bank, dynamics) on its data plus its own "
+                                   "corrections, 2 DAgger rounds"),
     "verify+all": Variant(data="planner", era=_VERIFIED, levers=IMPROVED_REFINEMENT,
                           what="verify+corrections, pretrained on the planner's covering data"),
 }
@@ -87,6 +93,8 @@ def source_name(v: Variant, cfg: AblationConfig) -> str:
                                    ("gate", era.get("reliability_floor", 0.0) > 0), ("verify", era.get("verify"))) if on]
     if era.get("verify") and era.get("verification", VerifyConfig()).search:
         flags.append("search")
+    if v.retrain_rounds:
+        flags.append(f"retrain{v.retrain_rounds}")
     return "+".join([source_data(v, cfg), *flags])
 
 

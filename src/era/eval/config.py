@@ -101,11 +101,13 @@ class RobustnessConfig:
 #: * ``refinement``: the paper's refinement, each refinement lever alone on top of it, our ``improved``
 #:   mode (its levers together) and ``all`` (with the covering oracle data and the coverage fallback too);
 #: * ``verification``: the deployed ERA-0 checked against the event list's forecast without and with the
-#:   wide search, refined with its corrections, pretrained on the planner's data, and all of these.
+#:   wide search, refined with its corrections, re-pretrained on them (DAgger rounds), pretrained on the
+#:   planner's data, and the planner's data with refinement.
 ABLATION_STUDIES: dict[str, tuple[str, ...]] = {
     "refinement": ("paper", "data-vpf", "data-oracle", "progress", "reliability", "teacher", "hindsight", "fallback",
                    "improved", "all"),
-    "verification": ("verify", "verify+search", "verify+corrections", "verify+planner-data", "verify+all"),
+    "verification": ("verify", "verify+search", "verify+corrections", "verify+retrain", "verify+planner-data",
+                     "verify+all"),
 }
 ABLATION_ROWS = tuple(row for rows in ABLATION_STUDIES.values() for row in rows)
 

@@ -17,10 +17,10 @@ from era.world.spawners.config import PROFILES, ExpertSpawnerConfig
 DATASET_SPAWNERS = ("expert", "curriculum", "mix")
 
 
-DATASET_TEACHERS = ("vpf", "oracle", "planner")
+DATASET_TEACHERS = ("vpf", "oracle", "planner", "era")
 
 
-DATASET_RULES = ("reached-only", "all", "trim")
+DATASET_RULES = ("reached-only", "all", "trim", "corrections")
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,10 @@ class DatasetConfig:
     """``vpf`` (the VPF teacher, settings ``vpf``) or ``oracle`` (era's privileged planner, settings
     ``oracle``, planning only against what the event trigger admits: its sensing radius is set to
     ``events.sensing_radius``, so its actions depend only on what ERA sees) or ``planner`` (the same search
-    on the event list's forecast alone, settings ``oracle``: the deployable planner's commands)."""
+    on the event list's forecast alone, settings ``oracle``: the deployable planner's commands) or ``era``
+    (the checkpoint ``teacher_checkpoint``, verified: what flew after the check of its candidates)."""
+    teacher_checkpoint: str | None = None
+    """``teacher = "era"``: the ERA checkpoint folder that flies."""
     profiles: tuple[str, ...] = ("medium", "extreme")
     """Curriculum profiles the curriculum episodes alternate over (the benchmark's blocks)."""
     mix_expert_share: float = 0.2
@@ -61,7 +64,9 @@ class DatasetConfig:
     step of every episode, the default) or ``trim`` (every episode, less the decisions whose own or next
     ``trim_horizon − 1`` outcomes include a collision). Measured with one encoder on 30 + 30 benchmark
     episodes: ``all`` and ``reached-only`` alike, ``trim`` much worse (it drops the teacher's recoveries
-    from the ground, and ERA then sinks through it), so ``all`` keeps the failing episodes' scenes too."""
+    from the ground, and ERA then sinks through it), so ``all`` keeps the failing episodes' scenes too.
+    ``corrections`` (teacher ``era`` only) keeps the decisions the forecast's check corrected: those whose
+    fused action was overridden or handed to the wide search, labelled with what flew instead."""
     trim_horizon: int = 5
     """H of ``trim`` (as refinement's ``growth_horizon``)."""
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -84,6 +89,11 @@ class DatasetConfig:
             raise ConfigError("teacher", self.teacher, f"one of {', '.join(DATASET_TEACHERS)}")
         if self.episode_rule not in DATASET_RULES:
             raise ConfigError("episode_rule", self.episode_rule, f"one of {', '.join(DATASET_RULES)}")
+        if (self.teacher == "era") != isinstance(self.teacher_checkpoint, str):
+            raise ConfigError("teacher_checkpoint", self.teacher_checkpoint,
+                              "a checkpoint folder with teacher 'era', and None with any other teacher")
+        if self.episode_rule == "corrections" and self.teacher != "era":
+            raise ConfigError("episode_rule", self.episode_rule, "'corrections' with teacher 'era' only")
         p = self.profiles
         if not (isinstance(p, tuple) and p and all(x in PROFILES for x in p)):
             raise ConfigError("profiles", p, f"a non-empty tuple of profiles among {', '.join(PROFILES)}")

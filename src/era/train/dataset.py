@@ -1,7 +1,7 @@
 """The demonstration data set ERA-0's bank is built from (DESIGN §4.2; coverage: issue 15).
 
-A teacher (``vpf``, or the ``oracle`` planner limited to the event trigger's radius) flies seeded
-episodes under a spawner, and every step becomes a pair: the event list ``E_t`` (ragged, stored
+A teacher (``vpf``, the ``oracle`` planner limited to the event trigger's radius, the deployable
+``planner``, or a verified ``era`` checkpoint) flies seeded episodes under a spawner, and every step becomes a pair: the event list ``E_t`` (ragged, stored
 as one events array plus offsets), the teacher's command, the nominal velocity, the residual
 action ``a* = v_teacher − v_nominal``, the step's outcome, the ego state and ids.
 
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,7 @@ from era.artifacts.io import load_arrays, save_arrays
 from era.codes import COLLISION
 from era.config import from_dict, to_dict
 from era.controllers.base import Controller
+from era.controllers.era import ERAController
 from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
@@ -166,8 +168,42 @@ def episode_setup(cfg: DatasetConfig, spawner: str, j: int) -> tuple[World, int,
     return world, derive_seed(cfg.seed, name, j), sample_goal(cfg.goals, cfg.world, cfg.seed, name, j)
 
 
+class CorrectionLog(Controller):
+    """A verified ERA teacher that remembers, step by step, whether the forecast's check corrected its
+    decision (the fused action overridden or handed to the wide search): the ``corrections`` rule's
+    labels."""
+
+    def __init__(self, era: ERAController):
+        self.era, self.name, self.v_max = era, era.name, era.v_max
+        self.corrected: list[bool] = []
+
+    def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
+        super().reset(seed, batch_size)
+        self.era.reset(seed, batch_size)
+        self.corrected = []
+
+    def act(self, obs: Observation) -> np.ndarray:
+        command = self.era.act(obs)
+        dec = self.era.last_decision
+        flag = np.zeros(len(command), bool)
+        if dec.verification is not None:
+            flag[dec.rows] = dec.verification.overridden
+        self.corrected.append(bool(flag[0]))
+        return command
+
+
+@lru_cache(maxsize=2)
+def _era_checkpoint(path: str):
+    from era.artifacts.checkpoint import load
+
+    return load(path)
+
+
 def make_teacher(cfg: DatasetConfig) -> tuple[Controller, Any]:
     """The teacher and its nominal-velocity settings (residuals are taken against them)."""
+    if cfg.teacher == "era":
+        ckpt = _era_checkpoint(cfg.teacher_checkpoint)
+        return CorrectionLog(ERAController(ckpt, verify=True, world=cfg.world, events=cfg.events)), ckpt.era.nominal
     if cfg.teacher == "vpf":
         return VPFController(cfg.vpf), cfg.vpf.nominal
     if cfg.teacher == "planner":
@@ -176,9 +212,13 @@ def make_teacher(cfg: DatasetConfig) -> tuple[Controller, Any]:
             cfg.oracle.nominal)
 
 
-def kept_steps(cfg: DatasetConfig, outcome: np.ndarray, reached: bool) -> np.ndarray:
-    """[T] bool: the steps of one episode whose pairs ``cfg.episode_rule`` keeps."""
+def kept_steps(cfg: DatasetConfig, outcome: np.ndarray, reached: bool,
+               corrected: np.ndarray | None = None) -> np.ndarray:
+    """[T] bool: the steps of one episode whose pairs ``cfg.episode_rule`` keeps (``corrected`` [T]:
+    the decisions the ``era`` teacher's check corrected)."""
     T = len(outcome)
+    if cfg.episode_rule == "corrections":
+        return np.asarray(corrected, bool)[:T]
     if cfg.episode_rule == "reached-only":
         return np.full(T, bool(reached))
     if cfg.episode_rule == "all":
@@ -195,7 +235,7 @@ def _episode_task(args: tuple[DatasetConfig, str, int]) -> dict[str, Any]:
     world, seed, goal = episode_setup(cfg, spawner, j)
     teacher, nominal = make_teacher(cfg)
     rec = run_episode(world, teacher, seed, cfg.max_steps, cfg.events, goal=goal, keep_observations=True)
-    keep = kept_steps(cfg, rec.outcome, rec.reached)
+    keep = kept_steps(cfg, rec.outcome, rec.reached, getattr(teacher, "corrected", None))
     out: dict[str, Any] = {"seed": seed, "steps": rec.steps, "reached": rec.reached,
                            "spawner": SPAWNER_NAMES.index(spawner), "kept": bool(keep.any())}
     if keep.any():
@@ -241,6 +281,23 @@ def generate(config: DatasetConfig | None = None, workers: int = 0, progress: bo
         episode_spawner=np.array([r["spawner"] for r in results], dtype=np.int8),
         config=cfg,
     )
+
+
+def merge(datasets: list[ExpertDataset]) -> ExpertDataset:
+    """The pairs of several data sets as one (episodes renumbered in order; the first one's config,
+    which describes its base): the aggregated data of a DAgger round."""
+    if not datasets:
+        raise InputError("merge: no data sets given")
+    first_episode = np.cumsum([0] + [len(d.episode_seed) for d in datasets[:-1]])
+    counts = np.concatenate([d.counts for d in datasets])
+    cat = lambda name: np.concatenate([getattr(d, name) for d in datasets])  # noqa: E731
+    return ExpertDataset(
+        events=cat("events"), offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        **{name: cat(name) for name in _PAIR_FIELDS}, outcome=cat("outcome"),
+        episode=np.concatenate([d.episode + e for d, e in zip(datasets, first_episode)]).astype(np.int32),
+        step=cat("step"), episode_seed=cat("episode_seed"), episode_kept=cat("episode_kept"),
+        episode_steps=cat("episode_steps"), episode_reached=cat("episode_reached"),
+        episode_spawner=cat("episode_spawner"), config=datasets[0].config)
 
 
 # -- files --------------------------------------------------------------------------------------

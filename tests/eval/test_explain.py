@@ -90,3 +90,14 @@ def test_format_step_reads_the_trace():
                                       "accepted": False, "cluster": -1, "action": [1, 0, 0]}]}}
     text = format_step(item)
     assert "[warning, rejection]" in text and "ground" in text and "w used" in text and "1.000" in text
+
+
+def test_format_step_says_why_the_forecast_passed_an_entry_over():
+    cand = {"index": 7, "source": "expert", "episode": 0, "step": 4, "distance": 0.1, "weight": 1.0, "used_weight": 1.0,
+            "used": True, "delta_v": -0.1, "accepted": True, "cluster": 0, "action": [0, 1, 0],
+            "passed_over": "contact with the drone at 3.1 m in 0.60 s"}
+    trace = {"engaged": True, "latent_energy": 1.0, "chosen_cluster": 0, "fallback": False, "candidates": [cand],
+             "verification": {"flown": "nominal", "flown_slot": 0, "candidates_scored": 5, "unsafe_proposal": True}}
+    text = format_step({"step": 1, "outcome": "safe", "min_surface_distance": 2.0, "events": [], "trace": trace})
+    assert "forecast check: nominal flew (5 candidates scored; the fused action was predicted to make contact)" in text
+    assert "entry 7 (rank 0) passed over: contact with the drone at 3.1 m in 0.60 s" in text

@@ -101,6 +101,29 @@ def test_stored_scenes_are_the_expert_event_lists_behind_the_entries(era_recordi
     np.testing.assert_array_equal(keys, np.stack([a["cand_episode"], a["cand_step"]], -1)[a["cand_index"] >= 0])
 
 
+def test_a_verified_recording_says_why_each_entry_was_passed_over(tiny_checkpoint, tmp_path):
+    from era.eval.recording_columns import VERIFY_COLUMNS
+
+    rec, r = _record(tiny_checkpoint[0], method="era-verified")
+    a = Recording.load(r.save(tmp_path / "v.npz")).arrays
+    assert {col for col, _, _ in VERIFY_COLUMNS.values()} | {"verify_flown", "verify_unsafe"} <= set(a)
+    checked = a["cand_verified"]
+    assert checked.any() and not (checked & (a["cand_index"] < 0)).any()
+    # an entry flew only where the check flew an entry, and at most one per step
+    assert (a["cand_flown"].sum(axis=1) <= (a["verify_flown"] == 1)).all()
+    # every candidate checked and not flown carries its forecast; a contact, its time, range and body
+    hit = checked & np.isfinite(a["cand_contact_s"])
+    assert np.isfinite(a["cand_clearance"][checked]).all()
+    assert (a["cand_contact_code"][hit] > -3).all() and np.isfinite(a["cand_contact_range"][hit]).all()
+    assert (a["cand_contact_code"][checked & ~hit] == -3).all()
+    for t, tr in enumerate(rec.traces):  # the same words as the trace
+        for j, c in enumerate(tr.get("candidates") or []):
+            text = c.get("passed_over") or ""
+            assert text.startswith("contact with") == bool(hit[t, j] and not a["cand_flown"][t, j])
+    # an unverified recording has none of these columns
+    assert "cand_verified" not in _record(tiny_checkpoint[0])[1].arrays
+
+
 def test_a_baseline_recording_has_no_candidates_and_decomposes_its_command(tiny_checkpoint):
     rec, r = _record(tiny_checkpoint[0], "vpf")
     a = r.arrays

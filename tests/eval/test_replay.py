@@ -18,9 +18,9 @@ from era.eval.replay.page import render_page, write_replay
 
 @pytest.fixture(scope="module")
 def replay_dir(tiny_checkpoint, tmp_path_factory):
-    """ERA and VPF on the same seed, run and recorded by the one-step form of ``era replay``."""
+    """ERA (verified) and VPF on the same seed, run and recorded by the one-step form of ``era replay``."""
     out = tmp_path_factory.mktemp("replay") / "page"
-    assert main(["replay", "--checkpoint", str(tiny_checkpoint[0]), "--methods", "era,vpf", "--blocks", "medium",
+    assert main(["replay", "--checkpoint", str(tiny_checkpoint[0]), "--methods", "era-verified,vpf", "--blocks", "medium",
                  "--episode", "0", "--max-steps", "200", "--out", str(out)]) == 0
     return out
 
@@ -37,7 +37,7 @@ def test_the_vendored_library_is_package_data_with_its_licence():
 def test_the_page_is_self_contained(replay_dir):
     html = (replay_dir / "replay.html").read_text(encoding="utf-8")
     marker = json.loads((replay_dir / "replay.json").read_text())
-    assert marker["format"] == "era-replay" and [r["name"] for r in marker["runs"]] == ["era", "vpf"]
+    assert marker["format"] == "era-replay" and [r["name"] for r in marker["runs"]] == ["era-verified", "vpf"]
     assert marker["page_bytes"] == len(html.encode())
     size = len(html.encode())
     print(f"replay.html: {size / 1e6:.2f} MB for {sum(r['steps'] for r in marker['runs'])} steps")
@@ -47,7 +47,7 @@ def test_the_page_is_self_contained(replay_dir):
     assert not re.search(r"""(import\s*\(|from)\s*['"]https?:""", html)
     assert html.count("</script>") == 3  # data, three.js, the app
     recordings = sorted((replay_dir / "recordings").glob("*.npz"))
-    assert [p.name for p in recordings] == ["era_medium_000.npz", "vpf_medium_000.npz"]
+    assert [p.name for p in recordings] == ["era-verified_medium_000.npz", "vpf_medium_000.npz"]
 
 
 def test_replay_from_recordings_and_refusals(replay_dir, tmp_path, capsys):
@@ -101,7 +101,7 @@ def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
             page.goto((replay_dir / "replay.html").as_uri())
             page.wait_for_function("window.eraReplay && window.eraReplay.ready", timeout=30_000)
             state = page.evaluate("({runs: eraReplay.runs, steps: eraReplay.steps, rendered: eraReplay.rendered})")
-            assert state["runs"] == ["era", "vpf"] and state["steps"] > 10 and state["rendered"] >= 1
+            assert state["runs"] == ["era-verified", "vpf"] and state["steps"] > 10 and state["rendered"] >= 1
 
             # moving the slider moves the scene: a moving intruder's rendered sphere
             page.evaluate("eraReplay.setStep(0)")
@@ -131,6 +131,17 @@ def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
             assert sel["rank"] == 1 and sel["found"] and sel["source"] == "expert" and sel["events"] >= 1
             assert page.evaluate("eraReplay.ghosts") == sel["events"]
             assert "sel" in rows.nth(1).get_attribute("class")
+
+            # the forecast column says what the check made of each entry, and the note what flew
+            said = [page.locator("#cands tbody tr").nth(i).locator("td.check").inner_text() for i in range(5)]
+            assert all(x == "flew" or x.startswith(("passed over", "predicted clearance")) or x == "–" for x in said)
+            assert "Forecast check:" in page.locator("#candnote").inner_text()
+            contact = page.evaluate("eraReplay.contactSteps(0)")
+            assert contact  # the tiny ERA's proposals often head into something
+            page.evaluate(f"eraReplay.setStep({contact[0]})")
+            cells = [page.locator("#cands tbody tr").nth(i).locator("td.check").inner_text()
+                     for i in range(page.locator("#cands tbody tr").count())]
+            assert any(x.startswith("passed over: contact with the") and " m in " in x for x in cells), cells
 
             # the other run (VPF: no retrieval) in focus, then back
             page.check("input[name=focus][value='1']")

@@ -162,6 +162,16 @@ def format_step(item: dict[str, Any]) -> str:
                          f"{str(c['accepted']):<8} {c['cluster']:<7} {np.round(c['action'], 2).tolist()}")
         lines.append("    (weight: the retrieval softmax; w used: after the filter, renormalised over the used "
                      "candidates, summing to 1)")
+        check = tr.get("verification")
+        if isinstance(check, dict):
+            what = "the wide search" if check["flown"] == "search" else (
+                f"{check['flown']} {check['flown_slot']}" if check["flown"] in ("entry", "cluster") else check["flown"])
+            lines.append(f"    forecast check: {what} flew ({check['candidates_scored']} candidates scored"
+                         + ("; the fused action was predicted to make contact" if check["unsafe_proposal"] else "")
+                         + ")")
+            for r, c in enumerate(tr["candidates"]):
+                if c.get("passed_over"):
+                    lines.append(f"    entry {c['index']} (rank {r}) passed over: {c['passed_over']}")
     if "residual" in tr:
         lines.append(f"    residual {np.round(tr['residual'], 2).tolist()} + nominal {np.round(tr['nominal'], 2).tolist()}"
                      f" -> command {np.round(tr['command'], 2).tolist()} m/s")

@@ -51,6 +51,18 @@ Decision trace (ERA; other controllers leave the candidate columns empty, k = 0)
     cand_action     [T,k,3]   f32   the entry's residual action
     cand_scene      [T,k]     i32   row of the entry's stored scene below (-1: not available)
 
+The forecast's check (only when some decision was verified; older recordings lack these)::
+
+    verify_flown    [T]       i8    what flew: 0 proposal, 1 an entry, 2 a cluster, 3 nominal, 4 brake,
+                                    -1 the wide search (-2: not verified)
+    verify_unsafe   [T]       bool  the proposal was predicted to make contact
+    cand_verified   [T,k]     bool  the entry's action was checked (an accepted entry)
+    cand_flown      [T,k]     bool  the entry's own action flew
+    cand_clearance  [T,k]     f32   its smallest predicted clearance over the horizon (m)
+    cand_contact_s  [T,k]     f32   its first predicted contact (s; nan: none)
+    cand_contact_range [T,k]  f32   the body met's centre distance now (m; the altitude for the ground)
+    cand_contact_code [T,k]   i8    the body met: its type code, -1 ground, -2 ceiling (-3: none)
+
 Stored scenes (one per distinct retrieved entry; see :mod:`era.retrieval.scenes` for where they come from)::
 
     scene_source, scene_episode, scene_step  [N]  i8/i32/i32  provenance

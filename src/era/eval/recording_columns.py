@@ -20,6 +20,18 @@ CANDIDATE_COLUMNS = {  # trace key -> (column, dtype, missing value)
     "delta_v": ("cand_delta_v", np.float32, np.nan), "accepted": ("cand_accepted", bool, False),
     "used": ("cand_used", bool, False), "cluster": ("cand_cluster", np.int8, -1),
 }
+#: The verified ERA's candidate columns (trace key -> column, dtype, missing), kept only when some
+#: decision was verified: recordings made before or without the check have none of them.
+VERIFY_COLUMNS = {
+    "verified": ("cand_verified", bool, False), "flown": ("cand_flown", bool, False),
+    "predicted_min_clearance": ("cand_clearance", np.float32, np.nan),
+    "predicted_contact_s": ("cand_contact_s", np.float32, np.nan),
+    "predicted_contact_range": ("cand_contact_range", np.float32, np.nan),
+    "predicted_contact_code": ("cand_contact_code", np.int8, -3),
+}
+#: ``verify_flown``: what flew after the check, by code (-2: not verified).
+VERIFY_FLOWN = {"proposal": 0, "entry": 1, "cluster": 2, "nominal": 3, "brake": 4, "search": -1}
+
 #: era.retrieval.bank.SOURCE_NAMES
 _SOURCES = {"expert": 0, "online": 1, "online-self": 1, "online-teacher": 2, "online-oracle": 3, "verified": 4,
             "searched": 5}
@@ -57,6 +69,12 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
     energy = np.full(T, np.nan, np.float32)
     confidence = np.full(T, np.nan, np.float32)
     failsafe = np.full(T, -1, np.int8)
+    verified = any(isinstance(tr.get("verification"), dict) for tr in traces)
+    columns = {**CANDIDATE_COLUMNS, **(VERIFY_COLUMNS if verified else {})}
+    if verified:
+        out.update({col: np.full((T, k), miss, dtype=dt) for col, dt, miss in VERIFY_COLUMNS.values()})
+        out["verify_flown"] = np.full(T, -2, np.int8)
+        out["verify_unsafe"] = np.zeros(T, bool)
     for t, tr in enumerate(traces):  # a Python loop over the recorded steps (not a flight path)
         flag = tr.get("failsafe")
         if flag in FAILSAFE_FLAGS:
@@ -68,6 +86,10 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
         if not tr.get("engaged") or not cands:
             continue
         retrieved[t] = True
+        check = tr.get("verification")
+        if verified and isinstance(check, dict):
+            out["verify_flown"][t] = VERIFY_FLOWN.get(check.get("flown"), -2)
+            out["verify_unsafe"][t] = bool(check.get("unsafe_proposal"))
         fallback[t] = bool(tr.get("fallback"))
         coverage[t] = tr.get("fallback_command") is not None
         ch = tr.get("chosen_cluster")
@@ -75,8 +97,8 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
         if tr.get("latent_energy") is not None:
             energy[t] = tr["latent_energy"]
         for r, cand in enumerate(cands[:k]):
-            for key, (col, _, _) in CANDIDATE_COLUMNS.items():
-                if key in cand:
+            for key, (col, _, _) in columns.items():
+                if cand.get(key) is not None:
                     v = cand[key]
                     out[col][t, r] = _SOURCES.get(v, -1) if key == "source" else v
             out["cand_action"][t, r] = cand.get("action", (0.0, 0.0, 0.0))

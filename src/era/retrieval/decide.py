@@ -251,9 +251,12 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
             if ver is not None:
                 for cand, r in zip(cands, (r for r, i in enumerate(dec.indices[j]) if i >= 0)):
                     c = entry_column(r)
-                    cand.update(verified=bool(ver.valid[j, c]),
+                    hit = bool(ver.valid[j, c] and np.isfinite(ver.contact_time[j, c]))
+                    cand.update(verified=bool(ver.valid[j, c]), flown=bool(ver.flown[j] == c),
                                 predicted_min_clearance=finite_or_none(ver.min_clearance[j, c]),
                                 predicted_contact_s=finite_or_none(ver.contact_time[j, c]),
+                                predicted_contact_code=int(ver.contact_kind[j, c]) if hit else None,
+                                predicted_contact_range=finite_or_none(ver.contact_range[j, c]) if hit else None,
                                 passed_over=passed_over(ver, j, c) if ver.valid[j, c] else None)
                 t["verification"] = verification_trace(ver, j)
             t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,

@@ -360,9 +360,25 @@ function decision(r, s) {
                 step: c.cand_step[i], distance: c.cand_distance[i], weight: c.cand_weight[i],
                 used_weight: c.cand_used_weight[i], delta_v: c.cand_delta_v[i], accepted: c.cand_accepted[i] === 1,
                 used: c.cand_used[i] === 1, cluster: c.cand_cluster[i], action: v3(c.cand_action, i),
-                scene: c.cand_scene[i], reliability: c.cand_reliability[i]});
+                scene: c.cand_scene[i], reliability: c.cand_reliability[i], check: checkOf(c, i)});
   }
   return cands;
+}
+
+// era.retrieval.verify.BODY_NAMES by the recording's cand_contact_code; VERIFY_FLOWN by verify_flown
+const CONTACT = {0: 'drone', 1: 'bird', 2: 'static obstacle', '-1': 'ground', '-2': 'ceiling'};
+const FLOWN = {0: 'the fused action', 1: 'an entry', 2: 'a cluster', 3: 'the nominal', 4: 'a brake', '-1': 'the wide search'};
+
+// What the forecast's check said of candidate slot i (null: no check recorded, or not checked).
+function checkOf(c, i) {
+  if (!c.cand_verified || c.cand_verified[i] !== 1) return null;
+  if (c.cand_flown[i] === 1) return {flown: true, text: 'flew'};
+  const t = c.cand_contact_s[i];
+  if (Number.isFinite(t)) {
+    return {flown: false, text: `passed over: contact with the ${CONTACT[c.cand_contact_code[i]] || 'body'} at `
+      + `${fmt(c.cand_contact_range[i], 1)} m in ${fmt(t, 2)} s`};
+  }
+  return {flown: false, text: `predicted clearance ${fmt(c.cand_clearance[i], 2)} m`};
 }
 
 function eventsAt(r, s) {
@@ -410,12 +426,16 @@ function updatePanel() {
   if (r.k === 0) note.textContent = `${r.name} retrieves nothing (no knowledge bank).`;
   else if (!decided) note.textContent = 'no decision at the final state.';
   else if (!cands.length) note.textContent = 'no retrieval: the event list is empty, the nominal velocity is flown.';
-  else note.textContent = `chosen cluster ${c.chosen_cluster[s]}; bold rows are used (w used sums to 1); grey rows were rejected by the filter. Click a row.`;
+  else {
+    const checked = c.verify_flown && c.verify_flown[s] !== -2
+      ? ` Forecast check: ${FLOWN[c.verify_flown[s]]} flew${c.verify_unsafe[s] ? ' (the fused action was predicted to make contact)' : ''}.` : '';
+    note.textContent = `chosen cluster ${c.chosen_cluster[s]}; bold rows are used (w used sums to 1); grey rows were rejected by the filter. Click a row.${checked}`;
+  }
   const body = document.querySelector('#cands tbody');
   body.innerHTML = cands.map(e => `<tr data-rank="${e.rank}" class="${e.used ? 'used' : ''} ${e.accepted ? '' : 'rejected'} ${state.selected && state.selected.rank === e.rank ? 'sel' : ''}">`
     + `<td>${e.rank}</td><td>${e.source}</td><td>${e.episode}</td><td>${e.step}</td><td>${fmt(e.distance, 3)}</td>`
     + `<td>${fmt(e.weight, 3)}</td><td>${e.used ? fmt(e.used_weight, 3) : '–'}</td><td>${fmt(e.delta_v, 4)}</td>`
-    + `<td>${e.accepted ? '✓' : '✗'}</td><td>${e.cluster}</td></tr>`).join('');
+    + `<td>${e.accepted ? '✓' : '✗'}</td><td>${e.cluster}</td><td class="check">${e.check ? e.check.text : '–'}</td></tr>`).join('');
   body.querySelectorAll('tr').forEach(tr => tr.addEventListener('click', () => select(Number(tr.dataset.rank))));
   drawScenes(r, s, events, cands);
 }
@@ -605,6 +625,18 @@ const api = {
   ego: run => { const m = runs[run].ego; return {x: m.position.x, y: m.position.y, z: m.position.z}; },
   activeSlots: (run, t) => { const r = runs[run], s = Math.min(t, r.T), out = []; for (let j = 0; j < r.S; j++) if (r.c.active[s * r.S + j]) out.push(j); return out; },
   retrievingSteps: run => { const r = runs[run], out = []; for (let t = 0; t < r.T; t++) if (r.c.retrieved[t]) out.push(t); return out; },
+  // steps where the forecast's check passed over an entry predicted to make contact (a verified ERA)
+  contactSteps: run => {
+    const r = runs[run], c = r.c, out = [];
+    if (!c.cand_verified) return out;
+    for (let t = 0; t < r.T; t++) {
+      for (let j = 0; j < r.k; j++) {
+        const i = t * r.k + j;
+        if (c.cand_verified[i] === 1 && c.cand_flown[i] === 0 && Number.isFinite(c.cand_contact_s[i])) { out.push(t); break; }
+      }
+    }
+    return out;
+  },
 };
 window.eraReplay = api;
 

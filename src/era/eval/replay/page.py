@@ -91,11 +91,16 @@ _RUN_COLUMNS = (
 )
 
 
+#: The forecast's check, in recordings of a verified ERA only.
+_VERIFY_RUN_COLUMNS = ("verify_flown", "verify_unsafe", "cand_verified", "cand_flown", "cand_clearance",
+                       "cand_contact_s", "cand_contact_range", "cand_contact_code")
+
+
 def run_data(rec: Any, blob: _Blob) -> dict[str, Any]:
     """One recording as the page reads it (its arrays packed into ``blob``)."""
     a = rec.arrays
     slots = np.flatnonzero(a["active"].any(axis=0))
-    cols = {name: blob.add(a[name]) for name in _RUN_COLUMNS}
+    cols = {name: blob.add(a[name]) for name in (*_RUN_COLUMNS, *_VERIFY_RUN_COLUMNS) if name in a}
     cols.update(intr_pos=blob.add(a["intr_pos"][:, slots]), intr_type=blob.add(a["intr_type"][:, slots]),
                 intr_radius=blob.add(a["intr_radius"][:, slots]), active=blob.add(a["active"][:, slots]))
     meta = {k: v for k, v in rec.meta.items() if isinstance(v, (str, int, float, bool, list, type(None)))}

@@ -209,3 +209,26 @@ def test_a_grown_auto_bank_keeps_its_choice_until_it_doubles_across_saves(tiny_c
     assert back.bank.auto_choice == choice and back.bank.backend == bank.backend and len(back.bank) == len(bank)
     q = bank.z[:20] + 1e-3
     np.testing.assert_array_equal(back.bank.search(q, 5)[1], bank.search(q, 5)[1])
+
+
+def test_auto_judged_by_decisions_takes_an_index_whose_decisions_are_exact_searchs(tiny_checkpoint):
+    from dataclasses import replace as dc_replace
+
+    from era.retrieval.decide import decide
+    from era.retrieval.index_choice import MATCH_FLOOR
+    from era.retrieval.index_match import MATCH_TOLERANCE, decision_match, probe_scenes
+
+    _, ckpt, _ = tiny_checkpoint
+    scenes = probe_scenes(32)
+    assert scenes.batch_size == 32 and scenes.mask.any(axis=1).all()  # every probe decision retrieves
+    cfg = replace(ckpt.era, index=replace(ckpt.era.index, auto_threshold=100))
+    c = dc_replace(ckpt, era=cfg, bank=ckpt.bank.with_backend("exact", cfg.index))
+    choice = c.bank.choose_auto(decision_match(c, scenes))
+    assert choice["criterion"] == "decisions" and choice["match_rate"] >= MATCH_FLOOR
+    assert 0.0 <= choice["recall_at_5"] <= 1.0  # still reported
+    exact = dc_replace(c, bank=c.bank.with_backend("exact"))
+    unverified = replace(cfg, verify=False)
+    got, ref = decide(c, unverified, scenes).command, decide(exact, unverified, scenes).command
+    assert np.mean(np.abs(got - ref).max(axis=1) <= MATCH_TOLERANCE) >= MATCH_FLOOR
+    # an index that changes every decision is never taken: exact search is
+    assert c.bank.choose_auto(lambda index: 0.0)["backend"] == "exact"

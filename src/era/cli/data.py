@@ -75,6 +75,12 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     print(f"  bank {r['bank_size']} entries, tau {r['tau']:.4g}, max singular value of Psi "
           f"{r['psi_max_singular_value']:.4f}, one-step latent MSE {r['dynamics_one_step_mse']:.4g}, "
           f"bank actions the filter would reject {r['bank_own_action_rejected_fraction']:.1%}")
+    c = r.get("index_choice")
+    if c and c.get("criterion") == "decisions":
+        names = {"hnsw_ef_search": "efSearch", "ivf_nprobe": "nprobe"}
+        setting = f" {names.get(c['setting'], c['setting'])} {c['value']}" if c.get("setting") else ""
+        print(f"  index {c['backend']}{setting}: {c['match_rate']:.3f} of the probe's decisions fly exact search's "
+              f"fused command (recall@5 {c['recall_at_5']:.3f})")
     return 0
 
 

@@ -39,10 +39,8 @@ from era.eval.timing import summary_ms, timings
 from era.retrieval import confidence
 from era.retrieval import decide as policy
 from era.world.config import WorldConfig
-from era.world.events import Observation, observe
-from era.world.sim import World
-from era.world.spawners.config import CurriculumConfig
-from era.world.spawners.curriculum import CurriculumSpawner
+from era.world.events import Observation
+from era.world.probe import engaged_observations
 
 WARMUP, ITERS, SCENES = LATENCY_WARMUP, LATENCY_ITERATIONS, 64
 FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
@@ -118,19 +116,6 @@ def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup:
                 per["instrumented_total"][j] = total
     out.update({stage: summary_ms(t) for stage, t in per.items() if stage not in ("confidence", "verification") or t.any()})
     return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
-
-
-def engaged_observations(batch: int, seed: int = 0, block: str = "extreme", steps: int = 40) -> Observation:
-    """A batch of real, non-empty event lists from the benchmark's curriculum."""
-    world = World(WorldConfig(), batch, CurriculumSpawner(CurriculumConfig(profile=block)))
-    world.reset(np.random.default_rng(seed))
-    obs = observe(world.state)
-    for _ in range(steps):
-        world.step(np.tile([3.0, 1.2, 0.2], (batch, 1)))
-        obs = observe(world.state)
-        if obs.mask.any(axis=1).all():
-            break
-    return obs
 
 
 def engaged_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme") -> list[Observation]:

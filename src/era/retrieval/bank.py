@@ -10,7 +10,9 @@ bank and index files :mod:`era.retrieval.bank_file`.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -63,6 +65,10 @@ class KnowledgeBank:
         #: ``auto``: the last measured choice (era.retrieval.index_choice; cached in the index file) and its timings
         self.auto_choice: dict | None = None
         self.auto_measurement: dict | None = None
+        #: ``auto``: what a candidate index is judged by: ``match(index)``, the share of a probe's
+        #: decisions it leaves unchanged (:func:`era.retrieval.index_match.decision_match`, set where
+        #: the checkpoint is assembled); None: recall@5 against exact search
+        self.match = None
 
     def _maybe_switch(self) -> None:
         """``auto``: from ``auto_threshold`` entries on, the index measured fastest at recall@5 ≥ 0.99
@@ -71,8 +77,32 @@ class KnowledgeBank:
             return
         if index_choice.holds(self.auto_choice, self._n):  # not yet doubled since it was measured
             return
-        choice, index, self.auto_measurement = index_choice.choose_index(self)
+        self.rechoose()
+
+    def rechoose(self) -> dict | None:
+        """``auto``: measure the index choice now (at any size from ``auto_threshold`` on) and take it;
+        returns the choice (None: not an ``auto`` bank, or below the threshold)."""
+        if self.requested != "auto" or self._n < self.index_config.auto_threshold:
+            return None
+        choice, index, self.auto_measurement = index_choice.choose_index(self, self.match)
         self._adopt(choice, index)
+        return choice
+
+    def choose_auto(self, match) -> dict | None:
+        """Make this an ``auto`` bank judged by ``match`` (see :attr:`match`) and measure its choice now."""
+        self.requested, self.match = "auto", match
+        return self.rechoose()
+
+    @contextlib.contextmanager
+    def using(self, index) -> Iterator[None]:
+        """Search through ``index`` (built on this bank's latents) inside the block: what a candidate
+        index would make of the decisions."""
+        kept = self._index
+        self._index = index
+        try:
+            yield
+        finally:
+            self._index = kept
 
     def _adopt(self, choice: dict, index=None) -> None:
         """Take an ``auto`` choice: its backend (and HNSW efSearch), with ``index`` already built

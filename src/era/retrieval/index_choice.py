@@ -1,12 +1,21 @@
-"""``auto`` retrieval: the index whose measured single-query latency is lowest at recall@5 ≥ 0.99.
+"""``auto`` retrieval: the fastest index whose decisions are exact search's.
 
 When an ``auto`` bank reaches ``IndexConfig.auto_threshold`` entries (and again each time it has
 doubled since), :func:`choose_index` measures, on this machine, one top-5 query at a time:
 
-* exact search (recall 1 by definition),
+* exact search (what every other candidate is judged against),
 * HNSW at the smallest ``efSearch``, and IVF-Flat at the smallest ``nprobe``, of :data:`LADDERS`
-  whose recall@5 against exact search (:func:`era.retrieval.index.recall_at_k`: duplicate latents tie) is
-  at least :data:`RECALL_FLOOR` (an index is no candidate if none is),
+  that passes the bank's criterion (an index is no candidate if none does):
+
+  - **decisions** (the bank's ``match``, set where a checkpoint is assembled:
+    :func:`era.retrieval.index_match.decision_match`): at least :data:`MATCH_FLOOR` of a probe's
+    decisions fly the same fused command as with exact search, within
+    :data:`era.retrieval.index_match.MATCH_TOLERANCE`;
+  - **recall**, for a bank alone: recall@5 against exact search (:func:`era.retrieval.index.recall_at_k`:
+    duplicate latents tie) of at least :data:`RECALL_FLOOR`. Recall@5 is measured and reported
+    either way; it decides only without a probe. It asks for far more than the decisions need:
+    on the default ERA-0 (99,281 entries) recall@5 ≥ 0.99 took efSearch 512, while every decision
+    of the probe matched from efSearch 32 on,
 
 on :data:`QUERIES` of the bank's own latents with jitter (:func:`jittered_queries`: from a
 twentieth to eight times the median coordinate spread, because decisions query from far off
@@ -22,13 +31,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from era.retrieval.index import ExactIndex, FaissIndex, recall_at_k
 
 RECALL_FLOOR = 0.99
+#: The share of a probe's decisions a candidate index must leave unchanged.
+MATCH_FLOOR = 0.99
 #: The fastest median wins, but HNSW is kept when within this fraction of it (so that close
 #: calls do not flip between runs; HNSW also grows best with the bank).
 MARGIN = 0.5
@@ -67,12 +78,15 @@ def holds(choice: dict | None, size: int) -> bool:
     return choice is not None and isinstance(choice.get("size"), int) and choice["size"] <= size < 2 * choice["size"]
 
 
-def choose_index(bank: Any) -> tuple[dict[str, Any], FaissIndex | None, dict[str, Any]]:
+def choose_index(bank: Any, match: Callable[[Any], float] | None = None
+                 ) -> tuple[dict[str, Any], FaissIndex | None, dict[str, Any]]:
     """Measure exact search, HNSW and IVF on ``bank`` (a :class:`era.retrieval.bank.KnowledgeBank`:
-    its ``z``, ``dim`` and ``index_config``); returns ``(choice, index, measurement)``:
-    the choice to cache (``backend``, ``setting`` and ``value`` — the IndexConfig field and the
-    value it needs —, ``size``, ``recall_at_5``), the built index if an approximate one won (else
-    None), and what was measured (each candidate's setting, recall and median ms; not cached)."""
+    its ``z``, ``dim`` and ``index_config``); ``match(index)``: the share of a probe's decisions the
+    candidate index leaves unchanged (None: judge by recall@5). Returns ``(choice, index,
+    measurement)``: the choice to cache (``backend``, ``setting`` and ``value`` — the IndexConfig
+    field and the value it needs —, ``size``, ``recall_at_5``, ``match_rate``, ``criterion``), the
+    built index if an approximate one won (else None), and what was measured (each candidate's
+    setting, recall, match rate and median ms; not cached)."""
     z = bank.z
     cfg = bank.index_config
     k = min(K, len(z))
@@ -80,7 +94,7 @@ def choose_index(bank: Any) -> tuple[dict[str, Any], FaissIndex | None, dict[str
     exact = ExactIndex(bank.dim, cfg)
     true_d = exact.search(q, k, z)[0]
     candidates: dict[str, Any] = {"exact": exact}
-    measured: dict[str, Any] = {"exact": {"recall_at_5": 1.0}}
+    measured: dict[str, Any] = {"exact": {"recall_at_5": 1.0, "match_rate": None if match is None else 1.0}}
     for kind, (field, ladder) in LADDERS.items():
         if kind == "ivf" and min(cfg.ivf_nlist, len(z) // 39) < IVF_MIN_LISTS:
             continue  # a few lists: a partitioned scan, no index
@@ -88,14 +102,15 @@ def choose_index(bank: Any) -> tuple[dict[str, Any], FaissIndex | None, dict[str
         index.reset(z)
         for value in ladder:
             _set(index, kind, value)
+            index.cfg = replace(cfg, **{field: value})
             recall = recall_at_k(index.search(q, k, z)[1], q, z, true_d)
-            if recall >= RECALL_FLOOR:
-                index.cfg = replace(cfg, **{field: value})
+            rate = None if match is None else float(match(index))
+            if (recall >= RECALL_FLOOR) if match is None else (rate >= MATCH_FLOOR):
                 candidates[kind] = index
-                measured[kind] = {"setting": field, "value": value, "recall_at_5": recall}
+                measured[kind] = {"setting": field, "value": value, "recall_at_5": recall, "match_rate": rate}
                 break
         else:
-            measured[kind] = {"setting": field, "value": None, "recall_at_5": recall}
+            measured[kind] = {"setting": field, "value": None, "recall_at_5": recall, "match_rate": rate}
     times = {name: np.empty(len(q)) for name in candidates}
     for i in range(-WARMUP, len(q)):  # interleaved: every candidate sees the same load
         qi = q[i % len(q): i % len(q) + 1]
@@ -109,8 +124,11 @@ def choose_index(bank: Any) -> tuple[dict[str, Any], FaissIndex | None, dict[str
     best = min(candidates, key=lambda n: measured[n]["p50_ms"])
     if "hnsw" in candidates and measured["hnsw"]["p50_ms"] <= (1.0 + MARGIN) * measured[best]["p50_ms"]:
         best = "hnsw"
+    criterion = "recall" if match is None else "decisions"
     if best == "exact":
-        return {"backend": "exact", "setting": None, "value": None, "size": len(z), "recall_at_5": 1.0}, None, measured
+        return ({"backend": "exact", "setting": None, "value": None, "size": len(z), "recall_at_5": 1.0,
+                 "match_rate": measured["exact"]["match_rate"], "criterion": criterion}, None, measured)
     m = measured[best]
     return ({"backend": best, "setting": m["setting"], "value": int(m["value"]), "size": len(z),
-             "recall_at_5": float(m["recall_at_5"])}, candidates[best], measured)
+             "recall_at_5": float(m["recall_at_5"]), "match_rate": m["match_rate"], "criterion": criterion},
+            candidates[best], measured)

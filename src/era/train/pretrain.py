@@ -25,6 +25,7 @@ from era.retrieval.bank import SOURCE_EXPERT, KnowledgeBank
 from era.retrieval.calibration import calibrate, event_ranges
 from era.retrieval.dynamics import fit_dynamics
 from era.retrieval.encoder import EncoderParams, encode_arrays
+from era.retrieval.index_match import decision_match
 from era.retrieval.scenes import SceneStore
 from era.train.config import PretrainConfig
 from era.train.curves import write_curves
@@ -189,7 +190,8 @@ def expert_bank(dataset: ExpertDataset, params: EncoderParams, cfg: PretrainConf
     command = speed_clip(nominal_velocity(obs.goal_delta, cfg.era.nominal) + dataset.action[idx], cfg.world.v_max)
     nxt = kinematic_successor(obs, command, cfg.world.dt, cfg.world.a_max, cfg.events.sensing_radius)
     z_next = encode_in_chunks(params, nxt)
-    bank = KnowledgeBank(params.latent_dim, cfg.era.backend)
+    # ``auto`` chooses its index once the checkpoint can decide (build_checkpoint): exact until then
+    bank = KnowledgeBank(params.latent_dim, "exact" if cfg.era.backend == "auto" else cfg.era.backend)
     bank.add(z, dataset.action[idx], z_next, SOURCE_EXPERT, dataset.episode[idx], dataset.step[idx])
     return bank
 
@@ -232,6 +234,9 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
                       {"refinement_episodes": 0, "pretrain": report},
                       scenes=SceneStore.from_dataset(ds, np.nonzero(ds.counts > 0)[0]),  # the bank's pairs
                       calibration=calibration)
+    if cfg.era.backend == "auto":  # the cheapest index whose decisions are exact search's
+        choice = bank.choose_auto(decision_match(ckpt))
+        report["index_choice"] = choice or {"backend": "exact", "criterion": "below the auto threshold"}
     return ckpt, PretrainResult(result.encoder, result.history, report)
 
 

@@ -33,7 +33,7 @@ def cmd_latency(args: argparse.Namespace) -> int:
     report["checkpoint"] = args.checkpoint
     write_latency(report, args.out)
     print(format_latency(report))
-    print(f"-> {args.out}/latency.json")
+    print(f"-> {args.out}/latency.json, latency.txt, latency.png")
     return 0
 
 

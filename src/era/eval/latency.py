@@ -32,6 +32,7 @@ from era.artifacts.tables import text_table
 from era.controllers.era import ERAController
 from era.controllers.mpc import AcadosUnavailable, MPCController
 from era.controllers.planner import PlannerController
+from era.controllers.vpf import VPFController
 from era.errors import InputError
 from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
 from era.eval.scale import queries_from
@@ -196,6 +197,7 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
                 out.setdefault("unverified", {})[f"batch{b}"] = act_timings(ERAController(first, verify=False), scenes,
                                                                             warmup, iters)
             out.setdefault("planner", {})[f"batch{b}"] = act_timings(PlannerController(), scenes, warmup, iters)
+            out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
@@ -238,9 +240,10 @@ def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, i
 
 
 def write_latency(report: dict[str, Any], out: str | os.PathLike) -> None:
-    """``latency.json`` and ``latency.txt`` (the printed table) under ``out``."""
+    """``latency.json``, ``latency.txt`` (the printed table) and ``latency.png`` (:func:`plot_latency`) under ``out``."""
     write_json(Path(out) / "latency.json", report)
     write_text(Path(out) / "latency.txt", format_latency(report))
+    plot_latency(report, Path(out) / "latency.png")
 
 
 def read_latency(path: str | os.PathLike) -> dict[str, Any]:
@@ -270,8 +273,62 @@ def format_latency(report: dict[str, Any]) -> str:
         lines.append(f"ERA without verification, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("planner", {}).items():
         lines.append(f"planner (the search on the forecast), {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for key, t in report.get("vpf", {}).items():
+        lines.append(f"VPF, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     mpc = report.get("mpc_batch1")
     if mpc:
         lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "
                      f"ERA is {report['era_speedup_over_mpc']:.1f}x faster")
     return "\n".join(lines)
+
+
+def latency_rows(report: dict[str, Any]) -> list[tuple[str, str, dict[str, float]]]:
+    """``(controller, batch, timings)`` of every ``act()`` the report timed on the same scenes: ERA as
+    deployed (its checkpoint's settings), ERA without the check, the planner, VPF and the MPC."""
+    verified = "verified" if any(k.endswith("batch1") for k in report.get("unverified", {})) else "as deployed"
+    rows = [(f"ERA ({verified})", key.split("/")[-1], t["end_to_end"]) for key, t in report["results"].items()
+            if key.startswith("float32/")]
+    for name, label in (("unverified", "ERA (unverified)"), ("planner", "planner"), ("vpf", "VPF")):
+        rows += [(label, key, t) for key, t in report.get(name, {}).items()]
+    if report.get("mpc_batch1"):
+        rows.append(("MPC (acados)", "batch1", report["mpc_batch1"]))
+    return rows
+
+
+def plot_latency(report: dict[str, Any], path: str | os.PathLike) -> Path:
+    """``latency.png``: p50 and p99 of ``act()`` per controller at batch 1, and decisions per second at
+    each larger batch, every bar labelled with its value."""
+    from era.artifacts.plots import pyplot, save_figure
+
+    plt = pyplot()
+    rows = latency_rows(report)
+    batches = sorted({b for _, b, _ in rows}, key=lambda b: int(b[5:]))
+    fig, axes = plt.subplots(1, len(batches), figsize=(5.2 * len(batches), 3.6), squeeze=False)
+    for ax, batch in zip(axes[0], batches):
+        mine = [(name, t) for name, b, t in rows if b == batch]
+        names = [n for n, _ in mine]
+        y = np.arange(len(mine))
+        if batch == "batch1":
+            for off, key, label in ((-0.2, "p50_ms", "p50"), (0.2, "p99_ms", "p99")):
+                values = [t[key] for _, t in mine]
+                ax.barh(y + off, values, 0.4, label=label)
+                for yi, v in zip(y, values):
+                    ax.text(v, yi + off, f" {v:.2f}", va="center", fontsize=7)
+            ax.set_xlabel("act() time (ms), one decision")
+            ax.legend(loc="best", fontsize=8)
+        else:
+            n = int(batch[5:])
+            values = [n / (t["mean_ms"] / 1e3) for _, t in mine]
+            ax.barh(y, values, 0.6, color="tab:green")
+            for yi, v in zip(y, values):
+                ax.text(v, yi, f" {v:,.0f}", va="center", fontsize=7)
+            ax.set_xlabel(f"decisions per second at batch {n}")
+        ax.margins(x=0.18)
+        ax.set_yticks(y, names, fontsize=8)
+        ax.invert_yaxis()
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_title(f"{batch.replace('batch', 'batch ')}, the same engaged scenes", fontsize=9)
+    fig.suptitle(f"era latency: {report['footprint']['bank_size']:,} entries, index {report['backend']}, "
+                 f"{report['threads']} thread(s)", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)

@@ -137,3 +137,13 @@ def test_engaged_steps_and_their_rates_are_defined_here():
     m = episode_metrics(rec, 0.1)
     row = block_row("m", "b", [m])
     assert {k: row[k] for k in ("success_rate", "collision_rate", "warning_rate")} == step_rates(outcome, eng)
+
+
+def test_a_counter_a_controller_does_not_keep_is_no_rate_not_a_zero():
+    from dataclasses import replace as dc_replace
+
+    from era.eval.metrics import _ratio
+
+    ep = episode_metrics(record([SAFE, WARNING], [True, True]), 0.05)
+    assert _ratio([dc_replace(ep, controller_stats={"plans": 10})], "scored", "plans") is None
+    assert _ratio([dc_replace(ep, controller_stats={"plans": 10, "scored": 0})], "scored", "plans") == 0.0

@@ -72,7 +72,7 @@ class OracleController(Controller):
         self._fallback = VPFController(VPFConfig(nominal=cfg.nominal, v_max=self.v_max))
         self._truth: Any = None
         self._prev: np.ndarray | None = None
-        self._counts = {"plans": 0, "no_truth": 0, "infeasible": 0}
+        self._counts = {"plans": 0, "no_truth": 0, "infeasible": 0, "scored": 0}
 
     # -- contract ----------------------------------------------------------------------------
 
@@ -80,15 +80,15 @@ class OracleController(Controller):
         super().reset(seed, batch_size)
         self._truth = None
         self._prev = None
-        self._counts = {"plans": 0, "no_truth": 0, "infeasible": 0}
+        self._counts = {"plans": 0, "no_truth": 0, "infeasible": 0, "scored": 0}
 
     def see(self, truth: Any) -> None:
         """Take the true state for the next decision (used once, then dropped)."""
         self._truth = truth
 
     def stats(self) -> dict[str, int]:
-        """Planned decisions, VPF fallbacks for want of a truth snapshot, and decisions where
-        every candidate predicted a collision (``infeasible``), since reset."""
+        """Planned decisions, VPF fallbacks for want of a truth snapshot, decisions where every
+        candidate predicted a collision (``infeasible``) and candidates scored, since reset."""
         return dict(self._counts)
 
     def act(self, obs: Observation) -> np.ndarray:
@@ -130,6 +130,7 @@ class OracleController(Controller):
                              f"{obs.batch_size}")
         cmd, info = self.plan(truth)
         self._counts["plans"] += obs.batch_size
+        self._counts["scored"] += obs.batch_size * int(info["n_candidates"])
         self._counts["infeasible"] += int((info["free"] == 0).sum())
         return cmd, info
 

@@ -272,9 +272,12 @@ def _first(*values: float | None) -> float | None:
 
 
 def _ratio(eps: list[EpisodeMetrics], num: str, den: str) -> float | None:
-    """Pooled ratio of two controller counters (None if the controller has no such counters)."""
+    """Pooled ratio of two controller counters (None if the controller keeps no such counters: a
+    counter it does not keep is not a zero)."""
     d = sum(e.controller_stats.get(den, 0) for e in eps)
-    return sum(e.controller_stats.get(num, 0) for e in eps) / d if d else None
+    if not d or not any(num in e.controller_stats for e in eps):
+        return None
+    return sum(e.controller_stats.get(num, 0) for e in eps) / d
 
 
 def episodes_of(episodes: list[dict[str, Any]], method: str, block: str) -> tuple[list[int], list[EpisodeMetrics]]:

@@ -65,6 +65,12 @@ def test_pretrain_bench_and_explain_an_era_checkpoint(tmp_path, tiny_dataset):
     assert main(["pretrain", "--data", str(data), "--out", str(ckpt), "--epochs", "1", "--quiet"]) == 0
     assert (ckpt / "manifest.json").is_file() and (ckpt / "pretrain_losses.png").is_file()
     assert (ckpt / "pretrain_losses.csv").read_text().startswith("epoch,train_loss")
+    # several data sets: their pairs together (a DAgger round's corrections beside the covering set)
+    from era.artifacts import checkpoint
+
+    both = tmp_path / "both"
+    assert main(["pretrain", "--data", f"{data},{data}", "--out", str(both), "--epochs", "1", "--quiet"]) == 0
+    assert len(checkpoint.load(both).bank) == 2 * len(checkpoint.load(ckpt).bank)
     out = tmp_path / "bench"
     assert main(["bench", "--methods", "era,era-nocws,vpf", "--checkpoint", str(ckpt), "--blocks", "medium",
                  "--episodes", "1", "--max-steps", "80", "--out", str(out), "--quiet", "--workers", "1"]) == 0

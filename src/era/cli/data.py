@@ -61,7 +61,11 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     check_output(args.out, "pretrain", args.force)
     tic = time.perf_counter()
-    _, result = build_and_save(args.data, args.out, config_from_args(PretrainConfig, args, _TRAINING),
+    from era.train import dataset
+
+    files = [f for f in args.data.split(",") if f]
+    data = dataset.merge([dataset.load(f) for f in files]) if len(files) > 1 else files[0]
+    _, result = build_and_save(data, args.out, config_from_args(PretrainConfig, args, _TRAINING),
                                progress=not args.quiet, fraction=args.fraction)
     r, f = result.report, result.report["final"]
     print(f"pretrained in {time.perf_counter() - tic:.1f} s on {r['train_pairs']} pairs "
@@ -179,7 +183,8 @@ def add_dataset(sub) -> None:
 
 def add_pretrain(sub) -> None:
     t = common.command(sub, "pretrain", "pretrain the encoder, build the bank, fit the latent dynamics", cmd_pretrain)
-    t.add_argument("--data", required=True, help="expert data set from `era dataset`")
+    t.add_argument("--data", required=True, help="expert data set from `era dataset`, or several (A.npz,B.npz: their "
+                                                "pairs together, e.g. the covering set and a DAgger round's corrections)")
     common.out(t, "checkpoint folder")
     add_flags(t, PretrainConfig, _TRAINING)
     t.add_argument("--fraction", type=float, default=param_default(build_and_save, "fraction"),

@@ -37,7 +37,6 @@ from era.retrieval.confidence import CAL_FILE, Calibration
 from era.retrieval.config import ERAConfig, IndexConfig
 from era.retrieval.dynamics import LatentDynamics
 from era.retrieval.encoder import EncoderParams
-from era.retrieval.index_match import decision_match
 from era.retrieval.scenes import SCENES_FILE, SceneStore
 from era.train.config import PretrainConfig
 
@@ -164,7 +163,5 @@ def load(path: str | os.PathLike, backend: str | None = None) -> Checkpoint:
     if not (isinstance(tau, (int, float)) and tau > 0):
         raise DataFormatError(f"{path}: tau {tau!r} is not a positive number")
     calibration = Calibration.load(path / CAL_FILE) if CAL_FILE in files else None
-    ckpt = Checkpoint(encoder, bank, dynamics, era, float(tau), pretrain, cfg.get("meta", {}), SceneStore.attach(path),
+    return Checkpoint(encoder, bank, dynamics, era, float(tau), pretrain, cfg.get("meta", {}), SceneStore.attach(path),
                       calibration)
-    bank.match = decision_match(ckpt)  # a re-choice as the bank grows judges indexes by decisions
-    return ckpt

@@ -66,8 +66,8 @@ class KnowledgeBank:
         self.auto_choice: dict | None = None
         self.auto_measurement: dict | None = None
         #: ``auto``: what a candidate index is judged by: ``match(index)``, the share of a probe's
-        #: decisions it leaves unchanged (:func:`era.retrieval.index_match.decision_match`, set where
-        #: the checkpoint is assembled); None: recall@5 against exact search
+        #: decisions it leaves unchanged (:func:`era.retrieval.index_match.decision_match`, set by
+        #: ``era pretrain`` and by refinement on the checkpoint it grows); None: recall@5 against exact search
         self.match = None
 
     def _maybe_switch(self) -> None:

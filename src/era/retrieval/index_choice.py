@@ -7,7 +7,7 @@ doubled since), :func:`choose_index` measures, on this machine, one top-5 query 
 * HNSW at the smallest ``efSearch``, and IVF-Flat at the smallest ``nprobe``, of :data:`LADDERS`
   that passes the bank's criterion (an index is no candidate if none does):
 
-  - **decisions** (the bank's ``match``, set where a checkpoint is assembled:
+  - **decisions** (the bank's ``match``, set by ``era pretrain`` and by refinement:
     :func:`era.retrieval.index_match.decision_match`): at least :data:`MATCH_FLOOR` of a probe's
     decisions fly the same fused command as with exact search, within
     :data:`era.retrieval.index_match.MATCH_TOLERANCE`;

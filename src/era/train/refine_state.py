@@ -15,6 +15,7 @@ from era.artifacts.io import load_arrays, save_arrays
 from era.artifacts.translog import TransitionLog
 from era.retrieval.calibration import refreshed
 from era.retrieval.confidence import Calibration
+from era.retrieval.index_match import decision_match
 from era.train.refine_config import RefineConfig
 
 STATE_FILE = "refine_state.npz"
@@ -94,12 +95,14 @@ def start_or_resume(source: str | os.PathLike, cfg: RefineConfig, run: Path,
     latest = latest_checkpoint(run)
     if latest is None:
         ckpt = with_reliability_gate(ckpt_io.load(source), cfg)
+        ckpt.bank.match = decision_match(ckpt)  # a bank that doubles re-chooses its index by decisions
         state = RefineState(window_z=np.zeros((0, ckpt.encoder.latent_dim), np.float32),
                             window_zn=np.zeros((0, ckpt.encoder.latent_dim), np.float32))
         log.truncate(0)
         save_run_checkpoint(run, ckpt, state)
         return ckpt, state
     ckpt = ckpt_io.load(latest)
+    ckpt.bank.match = decision_match(ckpt)
     state = RefineState.load(latest / STATE_FILE)
     if (latest / FLIGHT_CALIBRATION_FILE).is_file():  # the calibration the run was flying with
         ckpt.calibration = Calibration.load(latest / FLIGHT_CALIBRATION_FILE)

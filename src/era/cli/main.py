@@ -1,4 +1,4 @@
-"""The ``era`` command (DESIGN §8): every subcommand, in the order ``era --help`` lists them. Every
+"""The ``era`` command: every subcommand, in the order ``era --help`` lists them. Every
 subcommand has ``--help``; bad usage or bad input exits non-zero with one line on stderr."""
 
 from __future__ import annotations

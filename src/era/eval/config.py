@@ -19,7 +19,7 @@ LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP = (1, 256), 200, 30
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """The benchmark protocol (DESIGN §6)."""
+    """The benchmark protocol."""
 
     blocks: tuple[str, ...] = ("medium", "extreme")
     episodes: int = 10

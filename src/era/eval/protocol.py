@@ -1,4 +1,4 @@
-"""The benchmark protocol (DESIGN §6): seeded blocks, the same episodes for every method.
+"""The benchmark protocol: seeded blocks, the same episodes for every method.
 
 Each (method, block, episode) is an independent task with its own seeds, so results do not
 depend on how many worker processes run them or in which order.

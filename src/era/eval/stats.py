@@ -1,4 +1,4 @@
-"""Uncertainty over episodes: bootstrap intervals of pooled rates, and paired verdicts (DESIGN §6).
+"""Uncertainty over episodes: bootstrap intervals of pooled rates, and paired verdicts.
 
 Every rate of a result row is a pooled ratio over the block's episodes, ``Σ num_i / Σ den_i``
 (:func:`era.eval.metrics.rate_terms` says what ``num`` and ``den`` are for each rate): the

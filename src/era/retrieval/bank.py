@@ -1,4 +1,4 @@
-"""The knowledge bank ``M = {(z_i, a_i, ρ_i)}`` with ``z_next`` and provenance (DESIGN §4.4–5).
+"""The knowledge bank ``M = {(z_i, a_i, ρ_i)}`` with ``z_next`` and provenance.
 
 Retrieval has FAISS's shape: ``search(z [B,D], k) -> (distances [B,k], indices [B,k])``,
 batched, nearest first, distances **squared** L2 (as ``IndexFlatL2``), ``-1`` for a missing

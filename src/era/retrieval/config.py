@@ -115,7 +115,7 @@ PAPER_ERA: dict[str, Any] = {"reliability_floor": 0.0, "confidence_fallback": Fa
 
 @dataclass(frozen=True)
 class ERAConfig:
-    """The deployed ERA pipeline: retrieve, gate, filter, fuse, and the coverage fallback (DESIGN §4.5–8)."""
+    """The deployed ERA pipeline: retrieve, gate, filter, fuse, and the coverage fallback."""
 
     k: int = 5
     """Candidates retrieved per decision."""

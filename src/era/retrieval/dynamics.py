@@ -1,4 +1,4 @@
-"""Latent dynamics ``z' = Ψ z + Γ a`` and the Lyapunov stability filter (DESIGN §4.6–7)."""
+"""Latent dynamics ``z' = Ψ z + Γ a`` and the Lyapunov stability filter."""
 
 from __future__ import annotations
 

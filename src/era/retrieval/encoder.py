@@ -1,4 +1,4 @@
-"""The DeepSets event encoder ``z = f(E)`` used at decision time (DESIGN §4.3).
+"""The DeepSets event encoder ``z = f(E)`` used at decision time.
 
 ``z = ρ(Σ_i φ(norm(e_i))) − ρ(0)``: a per-event MLP ``φ: 13 → 128 → 128`` (ReLU), masked sum
 pooling (permutation-invariant, and the count of threats matters), an MLP ``ρ: 128 → 128 → 128``,

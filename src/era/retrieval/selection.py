@@ -1,5 +1,5 @@
 """Weighting and fusing the retrieved candidates: the retrieval softmax, then clustered weighted
-selection (CWS) or the plain weighted mean (the paper's "w/o CWS" ablation), DESIGN §4.8.
+selection (CWS) or the plain weighted mean (the paper's "w/o CWS" ablation).
 
 One implementation for every batch size: a compiled (numba) loop over the rows and, inside a
 row, over the k candidates in float64. A single decision costs a few microseconds there; the

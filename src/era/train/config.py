@@ -25,7 +25,7 @@ DATASET_RULES = ("reached-only", "all", "trim", "corrections")
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    """The demonstration set ERA-0's bank is built from (DESIGN §4.2; coverage: issue 15).
+    """The demonstration set ERA-0's bank is built from (the covering default: README, Definitions).
 
     The default covers what the benchmark flies: ``mix`` flies the VPF teacher under the expert
     spawner in a fifth of the episodes and in the curriculum's medium and extreme profiles (the
@@ -111,7 +111,7 @@ class DatasetConfig:
 
 @dataclass(frozen=True)
 class PretrainConfig:
-    """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank (DESIGN §4.3–6)."""
+    """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank."""
 
     epochs: int = 30
     batch_size: int = 256

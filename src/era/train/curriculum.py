@@ -1,4 +1,4 @@
-"""The adversarial curriculum's schedule (DESIGN §5), shared by online refinement and PPO: how hard
+"""The adversarial curriculum's schedule, shared by online refinement and PPO: how hard
 the next episode is, from the steps flown so far and the recent success, and which profile (and so
 how many intruders) that difficulty flies."""
 

@@ -1,4 +1,4 @@
-"""The demonstration data set ERA-0's bank is built from (DESIGN §4.2; coverage: issue 15).
+"""The demonstration data set ERA-0's bank is built from (the covering default: README, Definitions).
 
 A teacher (``vpf``, the ``oracle`` planner limited to the event trigger's radius, the deployable
 ``planner``, or a verified ``era`` checkpoint) flies seeded episodes under a spawner, and every step becomes a pair: the event list ``E_t`` (ragged, stored

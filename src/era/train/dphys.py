@@ -1,5 +1,5 @@
 """``D_phys``, the physical distance between two event lists that the encoder's latent distance is
-trained to follow (DESIGN §4.3).
+trained to follow.
 
 ``D_phys`` is permutation-invariant: each list is described by its ``dphys_nearest`` nearest
 events (intruders, and the ground or a ceiling alike, whose ``|Δp|`` is the ego's distance to

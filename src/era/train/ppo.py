@@ -2,7 +2,7 @@
 
 The agent sees the fixed-width nearest-8 observation (goal offsets shortened to 10 m, as BC),
 outputs a normalised residual in [-1, 1]³ (times v_max, on the nominal velocity, none when
-nothing is in range), is rewarded by DESIGN §5's shaping, and trains under the curriculum:
+nothing is in range), is rewarded by :mod:`era.world.rewards`' shaping, and trains under the curriculum:
 every rollout, each environment's profile and difficulty follow the refinement schedule over
 the training budget (ramp over the first half), nudged by recent success. Observations are
 normalised by ``VecNormalize``; periodic evaluation on the medium profile, policy snapshots

@@ -1,6 +1,6 @@
 """Offline stage of ERA (Algorithm 1, lines 1–2): pretrain the encoder, build the bank, fit Ψ, Γ.
 
-The encoder is trained with ``λ_m L_metric + λ_i L_imitation`` (DESIGN §4.3):
+The encoder is trained with ``λ_m L_metric + λ_i L_imitation``:
 
 * ``L_imitation = ‖head(z) − a*‖²`` (the teacher's residual action);
 * ``L_metric = | ‖z_i − z_j‖ − D_phys(E_i, E_j) |`` over random pairs of a batch, plus the same

@@ -1,4 +1,4 @@
-"""Online refinement (Algorithm 1, lines 9–10; DESIGN §5): ERA improves itself while it flies.
+"""Online refinement (the paper's Algorithm 1, lines 9–10): ERA improves itself while it flies.
 
 Episodes run under the adversarial curriculum with the ERA controller acting. Online, after
 every step: the entries that shaped a warning or collision decision lose reliability; an

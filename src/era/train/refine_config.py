@@ -16,7 +16,7 @@ REPLACEMENT_RULES = ("least-reliable", "fifo", "nearest")
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Online refinement under the adversarial curriculum (DESIGN §5)."""
+    """Online refinement under the adversarial curriculum."""
 
     episodes: int = 700
     save_every: int = 100

@@ -1,4 +1,4 @@
-"""The per-step online updates of one refinement episode (Algorithm 1, line 10; DESIGN §5):
+"""The per-step online updates of one refinement episode (the paper's Algorithm 1, line 10):
 reliability down-weighting, bank growth from settled decisions (ERA's own safe actions, or the
 levers' relabels) and stalls, with the records the episode's summary and log are made from."""
 

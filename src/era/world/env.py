@@ -3,7 +3,7 @@
 Actions are velocity commands (m/s, clipped to ``v_max``). Observations are either the
 padded event list (``observation="events"``: a Dict of events, mask and ego terms, padded to
 the world's intruder slots plus one row per plane, the ground and a ceiling) or the fixed-width
-nearest-N vector RL baselines use (``observation="nearest"``). The reward is DESIGN §5's; its
+nearest-N vector RL baselines use (``observation="nearest"``). The reward is :mod:`era.world.rewards`' shaping; its
 "nothing in range" bonus and the ``engaged`` flag look at intruders (the ground is in view
 whenever the ego is below the sensing radius; getting close to it is a warning step anyway).
 """
@@ -123,7 +123,7 @@ class UAVAvoidEnv(gym.Env):
         if self.observation is None:
             raise RuntimeError("call reset() before step()")
         in_range = bool(self.observation.mask.any())  # anything, the ground included, in range
-        engaged_before = bool(self.observation.intruder_mask.any())  # an intruder in range (DESIGN §1)
+        engaged_before = bool(self.observation.intruder_mask.any())  # an intruder in range
         a = np.asarray(action, dtype=np.float64).reshape(1, 3)
         if self.action_mode == "residual":
             residual = np.clip(a, -1.0, 1.0) * self.world_config.v_max * in_range

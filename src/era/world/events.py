@@ -1,4 +1,4 @@
-"""Event lists: what a controller sees of the world (DESIGN §2).
+"""Event lists: what a controller sees of the world.
 
 An event ``e_i = [c_i, Δp_i (3), Δv_i (3), v_ego (3), Δg (3)]`` describes one intruder that a
 trigger fired on, or one plane of the world: the ground (``c = GROUND = 3``) enters as its point

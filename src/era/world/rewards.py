@@ -1,4 +1,4 @@
-"""Per-step reward shaping (DESIGN §5), shared by the Gymnasium env and online refinement."""
+"""Per-step reward shaping, shared by the Gymnasium env and online refinement."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The kinematic successor of an event list: the lists one step later, predicted from the events alone
-(DESIGN §4.4), for training targets that need no simulator."""
+(a one-step kinematic update of every listed body and the ego), for training targets that need no simulator."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from era.world.events import EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE, Observation,
 
 def kinematic_successor(obs: Observation, command: np.ndarray, dt: float, a_max: float,
                         sensing_radius: float) -> Observation:
-    """The event lists one step later, predicted from the events alone (DESIGN §4.4).
+    """The event lists one step later, predicted from the events alone.
 
     The ego tracks ``command`` [B,3] (already clipped to v_max) under the acceleration limit;
     each intruder keeps its velocity; events that leave the sensing radius drop out. A plane's

@@ -1,4 +1,4 @@
-"""Event triggers: which intruders enter the event list (DESIGN §2). The paper's distance trigger, and
+"""Event triggers: which intruders enter the event list. The paper's distance trigger, and
 a semantic one that sees a collision course before it is close; :func:`triggers_from_config` picks them."""
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ from era.errors import ConfigError
 
 @dataclass(frozen=True)
 class ExpertSpawnerConfig:
-    """Intruders for the expert demonstrations (DESIGN §4.2): few, ahead, intercepting."""
+    """Intruders for the expert demonstrations: few, ahead, intercepting."""
 
     max_active: int = 5
     spawn_distance: tuple[float, float] = (7.0, 12.0)
@@ -54,7 +54,7 @@ class ExpertSpawnerConfig:
         require_non_negative(self, "aim_noise", "pass_margin", "cone_deg")
 
 
-#: Curriculum profiles: name -> (active intruders, default difficulty). DESIGN §5 / §6.
+#: Curriculum profiles: name -> (active intruders, default difficulty).
 PROFILES: dict[str, tuple[int, float]] = {
     "easy": (6, 0.2),
     "medium": (10, 0.5),
@@ -69,7 +69,7 @@ ENCOUNTER_MODES = ("collision-course", "near-miss", "crossing", "multi-conflict"
 
 @dataclass(frozen=True)
 class CurriculumConfig:
-    """The adversarial curriculum spawner (DESIGN §5)."""
+    """The adversarial curriculum spawner."""
 
     profile: str = "medium"
     """``easy`` / ``medium`` / ``hard`` / ``extreme``: sets the active count and default difficulty."""

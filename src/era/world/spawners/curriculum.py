@@ -1,5 +1,5 @@
 """The curriculum family (blocks ``easy`` … ``extreme``, the profiles of ``PROFILES``): the adversarial
-curriculum of DESIGN §5, persistent density in four encounter modes, its difficulty set per profile."""
+curriculum: persistent density in four encounter modes, its difficulty set per profile."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ COLLISION_COURSE, NEAR_MISS, CROSSING, MULTI_CONFLICT = range(4)
 
 
 class CurriculumSpawner:
-    """The adversarial curriculum (DESIGN §5): persistent density, four encounter modes.
+    """The adversarial curriculum: persistent density, four encounter modes.
 
     Every encounter aims at where the ego will be after a time to collision ``T``: a
     collision-course intruder passes through that point, a near-miss one misses it by an

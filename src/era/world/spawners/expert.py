@@ -1,5 +1,5 @@
 """The expert family (``expert``): up to ``max_active`` intruders ahead of the ego on intercept courses,
-the demonstrations' traffic (DESIGN §4.2). Spawns keep to the world's altitude band: one below the floor
+the demonstrations' traffic. Spawns keep to the world's altitude band: one below the floor
 (above a ceiling) comes from the mirrored elevation, as far away."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from era.world.spawners.config import ExpertSpawnerConfig
 
 class ExpertSpawner:
     """Up to ``max_active`` intruders ahead of the ego, spawned 7–12 m away on intercept courses,
-    respawned once passed (DESIGN §4.2)."""
+    respawned once passed."""
 
     def __init__(self, config: ExpertSpawnerConfig | None = None):
         self.config = config or ExpertSpawnerConfig()

@@ -117,13 +117,21 @@ def test_soak(ckpts, tmp_path):
     assert rows[0] == rows[1]
 
 
-def test_demo(tmp_path):
+def test_demo_deploys_a_dagger_round_refines_it_and_reads_every_checkpoint_against_vpf_and_the_planner(tmp_path):
     outs = twice(tmp_path, "demo", ["demo", "--episodes", "1", "--dataset-episodes", "3", "--epochs", "1",
-                                    "--refine-episodes", "1", "--quiet"])
+                                    "--dagger-rounds", "1", "--refine-episodes", "1", "--quiet"])
     rows = [strip(json.loads((o / "results.json").read_text())["rows"]) for o in outs]
-    assert rows[0] == rows[1] and [r["method"] for r in rows[0]] == ["ERA-0", "ERA-1", "vpf", "planner"] * 2
-    assert rows[0][1]["refinement_episodes"] == 1
-    assert file_hashes(outs[0] / "era0") == file_hashes(outs[1] / "era0")
-    assert file_hashes(outs[0] / "refine" / "ep001") == file_hashes(outs[1] / "refine" / "ep001")
+    methods = ["ERA-0", "ERA-DAgger1", "ERA-DAgger1+1", "vpf", "planner"]
+    assert rows[0] == rows[1] and [r["method"] for r in rows[0]] == methods * 2
+    assert rows[0][2]["refinement_episodes"] == 1
+    for part in ("era0", "dagger/round1", "refine/ep001"):
+        assert file_hashes(outs[0] / part) == file_hashes(outs[1] / part)
+    # the round is pretrained on the expert data and the corrections its verified ERA-0 flew
+    from era.artifacts import checkpoint
+    from era.train import dataset
+
+    engaged = sum(int((dataset.load(outs[0] / p).counts > 0).sum()) for p in ("expert.npz", "dagger/corrections1.npz"))
+    assert len(checkpoint.load(outs[0] / "dagger" / "round1").bank) == engaged
     report = (outs[0] / "report.md").read_text()
-    assert "ERA-1 > vpf on success_rate" in report and "ERA-1 > planner on success_rate" in report
+    assert "DAgger (1 round(s)): round 1 kept" in report and "deployed checkpoint is dagger/round1/" in report
+    assert "ERA-DAgger1+1 > vpf on success_rate" in report and "ERA-DAgger1 > planner on success_rate" in report

@@ -15,7 +15,7 @@ from era.cli.methods import run_bench
 from era.eval.config import BenchConfig
 from era.reproduce.config import REPRODUCE_PROFILES
 from era.reproduce.pipeline import EXPERIMENTS
-from era.train.config import DatasetConfig, PretrainConfig
+from era.train.config import DEMO_DAGGER_ROUNDS, DatasetConfig, PretrainConfig
 from era.train.refine_config import DEMO_REFINE_EPISODES, refine_mode
 
 _BENCH = {"episodes": Flag("benchmark episodes per block", positive=True)}
@@ -27,38 +27,59 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from era.artifacts.io import write_text
     from era.train import dataset
     from era.train.build import build_and_save
+    from era.train.dagger import dagger, in_fresh_process, pretrain_on
     from era.train.refine import refine
 
     out = check_output(args.out, "demo", args.force)
     tic = time.perf_counter()
-    stages = 4 if args.refine_episodes else 3
-    print(f"ERA demo -> {out}\n[1/{stages}] expert data set ({args.dataset_episodes} VPF episodes)")
-    ds = dataset.generate(config_from_args(DatasetConfig, args, _DATA), workers=args.workers, progress=not args.quiet)
+    rounds, n = args.dagger_rounds, args.refine_episodes
+    stages = 3 + bool(rounds) + bool(n)
+    stage = iter(range(1, stages + 1))
+    print(f"ERA demo -> {out}\n[{next(stage)}/{stages}] expert data set ({args.dataset_episodes} VPF episodes)")
+    data_cfg = config_from_args(DatasetConfig, args, _DATA)
+    ds = dataset.generate(data_cfg, workers=args.workers, progress=not args.quiet)
     dataset.save(ds, out / "expert.npz")
     print(f"      {len(ds)} pairs ({int((ds.counts > 0).sum())} engaged) from {int(ds.episode_kept.sum())} "
           f"episodes kept of {len(ds.episode_kept)} ({int(ds.episode_reached.sum())} reached the goal)")
-    print(f"[2/{stages}] pretraining ({args.epochs} epochs), bank and latent dynamics")
+    print(f"[{next(stage)}/{stages}] pretraining ({args.epochs} epochs), bank and latent dynamics")
     ckpt_dir = out / "era0"
-    _, result = build_and_save(ds, ckpt_dir, config_from_args(PretrainConfig, args, _PRETRAIN), progress=not args.quiet)
+    pretrain_cfg = config_from_args(PretrainConfig, args, _PRETRAIN)
+    _, result = build_and_save(ds, ckpt_dir, pretrain_cfg, progress=not args.quiet)
     r, f = result.report, result.report["final"]
     print(f"      held-out losses: metric {f['heldout_metric']:.4f}, imitation {f['heldout_imitation']:.4f}; "
           f"Pearson(latent distance, D_phys) {r['heldout_latent_dphys_pearson']:.3f}; bank {r['bank_size']}")
     checkpoints = {"ERA-0": str(ckpt_dir)}
-    refined = ""
-    if args.refine_episodes:
-        n = args.refine_episodes
+    deployed, extra = "ERA-0", ""
+    if rounds:
+        print(f"[{next(stage)}/{stages}] DAgger, {rounds} round(s): fly the verified ERA on the data set's episodes, "
+              "keep the decisions its forecast check corrected (labelled with what flew), pretrain anew with them")
+        done = dagger(ckpt_dir, [out / "expert.npz"], rounds, data_cfg,
+                      corrections_path=lambda i: out / "dagger" / f"corrections{i}.npz",
+                      checkpoint_path=lambda i: out / "dagger" / f"round{i}",
+                      build=lambda sets, path: in_fresh_process(pretrain_on, sets, path, pretrain_cfg,
+                                                                not args.quiet),
+                      workers=args.workers, progress=not args.quiet, log=lambda m: print(f"      {m}"))
+        deployed = f"ERA-DAgger{rounds}"
+        checkpoints[deployed] = str(done[-1].checkpoint)
+        extra += (f"DAgger ({rounds} round(s)): "
+                  + "; ".join(f"round {d.round} kept {d.pairs} corrections, bank {d.bank_size}" for d in done)
+                  + f"; the deployed checkpoint is {Path(done[-1].checkpoint).relative_to(out)}/.\n\n")
+    if n:
         rcfg = refine_mode("improved", episodes=n, save_every=n)
-        print(f"[3/{stages}] online refinement, improved mode ({n} curriculum episodes; hindsight labels from the "
-              "sensing-limited oracle, progress-aware growth, reliability gate, corrections from the verification)")
-        eps = refine(str(ckpt_dir), rcfg, out / "refine", progress=not args.quiet)
-        checkpoints[f"ERA-{n}"] = str(out / "refine" / f"ep{n:03d}")
-        refined = (f"Online refinement (improved mode, {n} episodes): bank {r['bank_size']} -> "
-                   f"{eps[-1]['bank_size']} entries; checkpoint refine/ep{n:03d}/, curves refine/training_dynamics.png."
-                   "\n\n")
-        print(f"      bank {r['bank_size']} -> {eps[-1]['bank_size']} entries -> {checkpoints[f'ERA-{n}']}")
+        start = checkpoints[deployed]
+        print(f"[{next(stage)}/{stages}] online refinement of {deployed}, improved mode ({n} curriculum episodes; "
+              "hindsight labels from the sensing-limited oracle, progress-aware growth, reliability gate, corrections "
+              "from the verification)")
+        eps = refine(start, rcfg, out / "refine", progress=not args.quiet)
+        before = done[-1].bank_size if rounds else r["bank_size"]
+        checkpoints[f"{deployed}+{n}"] = str(out / "refine" / f"ep{n:03d}")
+        extra += (f"Online refinement of {deployed} (improved mode, {n} episodes): bank {before} -> "
+                  f"{eps[-1]['bank_size']} entries; checkpoint refine/ep{n:03d}/, curves refine/training_dynamics.png."
+                  "\n\n")
+        print(f"      bank {before} -> {eps[-1]['bank_size']} entries -> {checkpoints[f'{deployed}+{n}']}")
     cfg = config_from_args(BenchConfig, args, {**_BENCH, **WORKERS_FLAG})
     names = " and ".join(checkpoints)
-    print(f"[{stages}/{stages}] benchmark: {names} (verified retrieval) vs the VPF teacher and the planner on "
+    print(f"[{next(stage)}/{stages}] benchmark: {names} (verified retrieval) vs the VPF teacher and the planner on "
           f"{', '.join(cfg.blocks)} ({cfg.episodes} episodes each, {cfg.max_steps}-step limit, the same episodes for "
           "every method)")
     table = run_bench(["era", "vpf", "planner"], cfg, out, quiet=args.quiet,
@@ -74,7 +95,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"{f['heldout_imitation']:.4f}, Pearson(latent distance, D_phys) on held-out pairs "
         f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries; "
         f"max singular value of Psi {r['psi_max_singular_value']:.4f}.\n\n"
-        "![pretraining losses](era0/pretrain_losses.png)\n\n" + refined +
+        "![pretraining losses](era0/pretrain_losses.png)\n\n" + extra +
         f"## Benchmark: {names} against the VPF teacher and the planner\n\n```\n" + table + "```\n\n"
         "![rates](results.png)\n\n"
         f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoints: "
@@ -108,8 +129,12 @@ def add_demo(sub) -> None:
     add_flags(m, DatasetConfig, _DATA)
     add_flags(m, PretrainConfig, _PRETRAIN)
     m.add_argument("--refine-episodes", type=non_negative_int, default=DEMO_REFINE_EPISODES,
-                   help="episodes of online refinement (improved mode) after pretraining; the benchmark then flies "
-                        "ERA-0 and the refined checkpoint (0: no refinement)")
+                   help="episodes of online refinement (improved mode) of the deployed checkpoint; the benchmark "
+                        "then flies the refined one too (0: no refinement)")
+    m.add_argument("--dagger-rounds", type=non_negative_int, default=DEMO_DAGGER_ROUNDS,
+                   help="DAgger rounds after pretraining: each flies the verified ERA, keeps the decisions its forecast "
+                        "check corrected and pretrains anew with them; the last round's checkpoint is the one the demo "
+                        "deploys and refines (0: ERA-0)")
     common.workers(m)
     common.quiet(m)
 

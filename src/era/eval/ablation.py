@@ -34,10 +34,8 @@ Layout::
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -65,6 +63,7 @@ from era.retrieval.calibration import calibrate
 from era.retrieval.config import PAPER_ERA
 from era.train import dataset, pretrain
 from era.train import refine as refinement
+from era.train.dagger import dagger, in_fresh_process
 from era.train.refine_state import checkpoint_name
 
 FORMAT, VERSION = "era-ablation", 1
@@ -158,34 +157,26 @@ def _retrained(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress
     if cfg.given_data is None:
         raise InputError(f"ablation row with {v.retrain_rounds} re-pretraining rounds: it needs the data the given "
                          "checkpoint was built from (given_data), not None")
-    prev = _source(out, given, replace(v, retrain_rounds=0), cfg, progress)
-    data = [_data(out, cfg.given_data, cfg, progress)]
-    for r in range(1, v.retrain_rounds + 1):
-        name = source_name(replace(v, retrain_rounds=r), cfg)
-        corrections = out / "data" / f"{name}.npz"
-        if not corrections.is_file():
-            tic = time.perf_counter()
-            config = replace(cfg.dataset, teacher="era", teacher_checkpoint=str(prev), episode_rule="corrections",
-                             seed=cfg.dataset.seed + r)
-            ds = dataset.generate(config, workers=cfg.bench.workers, progress=progress)
-            dataset.save(ds, corrections)
-            _log(f"round {r}: {len(ds)} corrections in {time.perf_counter() - tic:.0f} s")
-        data.append(corrections)
-        path = out / "models" / name
-        if not (path / "manifest.json").is_file():
-            tic = time.perf_counter()
-            size = _build(path, given, tuple(data), v, cfg, progress)
-            _log(f"ERA-0 {name}: bank {size} in {time.perf_counter() - tic:.0f} s")
-        prev = path
-    return prev
+    start = _source(out, given, replace(v, retrain_rounds=0), cfg, progress)
+
+    def name(r: int) -> str:
+        return source_name(replace(v, retrain_rounds=r), cfg)
+
+    def build(data: tuple[Path, ...], path: Path) -> int:
+        return _build(path, given, data, v, cfg, progress)
+
+    rounds = dagger(start, [_data(out, cfg.given_data, cfg, progress)], v.retrain_rounds, cfg.dataset,
+                    corrections_path=lambda r: out / "data" / f"{name(r)}.npz",
+                    checkpoint_path=lambda r: out / "models" / name(r), build=build, workers=cfg.bench.workers,
+                    progress=progress, log=_log)
+    return rounds[-1].checkpoint
 
 
 def _build(path: Path, given: Path, data: tuple[Path, ...], v: Variant, cfg: AblationConfig, progress: bool) -> int:
     """:func:`_build_source`, in a fresh interpreter when it pretrains."""
     if not data:
         return _build_source(path, given, data, v, cfg, progress)
-    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
-        return pool.submit(_build_source, path, given, data, v, cfg, progress).result()
+    return in_fresh_process(_build_source, path, given, data, v, cfg, progress)
 
 
 def _build_source(path: Path, given: Path, data: tuple[Path, ...], v: Variant, cfg: AblationConfig,

@@ -87,7 +87,7 @@ class Decision:
         return self.fallback_action != 0
 
 
-# The four stages, each a leaf that only decide() joins (and era latency times one by one).
+# The stages, each a leaf that only decide() joins (and era latency times one by one).
 
 
 def stage_encode(ckpt: Checkpoint, obs: Observation, rows: np.ndarray) -> np.ndarray:
@@ -97,40 +97,47 @@ def stage_encode(ckpt: Checkpoint, obs: Observation, rows: np.ndarray) -> np.nda
     return encode_arrays(ckpt.encoder, obs.events[rows], obs.mask[rows])
 
 
-def gate(ckpt: Checkpoint, cfg: ERAConfig, idx: np.ndarray) -> np.ndarray | None:
-    """[n,k] candidates below the reliability floor (None: the gate is off or nothing is below it)."""
-    if cfg.reliability_floor <= 0:
-        return None
-    low = (ckpt.bank.reliability[np.maximum(idx, 0)] < cfg.reliability_floor) & (idx >= 0)
-    return low if low.any() else None
-
-
 def stage_retrieve(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Top-k neighbours and their weights: (distances, indices, weights, actions [n,k,3]); gated
-    candidates (below the reliability floor) get weight 0, outside the softmax."""
+    """Top-k neighbours and their weights: (distances, indices, weights, actions [n,k,3], reliability
+    [n,k], gated [n,k] or None). Gated candidates (below the reliability floor) get weight 0,
+    outside the softmax; ``gated`` is None when the gate is off or nothing is below it."""
     d, idx = ckpt.bank.search(z, min(cfg.k, len(ckpt.bank)))
     safe_idx = np.maximum(idx, 0)
-    gated = gate(ckpt, cfg, idx)
-    w = retrieval_weights(d if gated is None else np.where(gated, np.inf, d), ckpt.bank.reliability[safe_idx], ckpt.tau)
-    return d, idx, w, ckpt.bank.action[safe_idx]
+    rel = ckpt.bank.reliability[safe_idx]
+    gated = None
+    if cfg.reliability_floor > 0:
+        low = (rel < cfg.reliability_floor) & (idx >= 0)
+        gated = low if low.any() else None
+    w = retrieval_weights(d if gated is None else np.where(gated, np.inf, d), rel, ckpt.tau)
+    return d, idx, w, ckpt.bank.action[safe_idx], rel, gated
 
 
-def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, idx: np.ndarray,
-                 actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ΔV of every candidate and the accept / fallback masks (gated candidates are never accepted;
-    a row with no candidate left accepts its nearest, flagged as a fallback, for the fusion to run:
-    :func:`decide` replaces it by the coverage fallback)."""
+def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, actions: np.ndarray,
+                 valid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ΔV of every candidate and the accept / forced-nearest masks over the ``valid`` ones (found and
+    not gated). Without the filter every valid candidate is accepted; a row with no valid candidate
+    accepts none (:func:`decide` flies the coverage fallback there)."""
     dv = ckpt.dynamics.energy_change(z, actions)
-    valid = idx >= 0
-    gated = gate(ckpt, cfg, idx)
-    if gated is not None:
-        valid = valid & ~gated
     if cfg.stability_filter:
         accepted, fallback = stability_mask(dv, valid)
     else:
-        accepted, fallback = valid.copy(), ~valid.any(axis=1)
-        accepted[fallback, 0] = True
+        accepted, fallback = valid.copy(), np.zeros(len(valid), bool)
     return dv, accepted, fallback
+
+
+def stage_fuse(actions: np.ndarray, w: np.ndarray, accepted: np.ndarray, cfg: ERAConfig,
+               none_left: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CWS (or the weighted mean) over the rows with an accepted candidate; the ``none_left`` rows
+    get no fused action (0), no cluster and no chosen one (-1)."""
+    if not none_left.any():
+        return fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
+    n, k = accepted.shape
+    fused, cluster, chosen = np.zeros((n, 3)), np.full((n, k), -1, np.int64), np.full(n, -1, np.int64)
+    live = np.flatnonzero(~none_left)
+    if len(live):
+        fused[live], cluster[live], chosen[live] = fuse(actions[live], w[live], accepted[live], cfg.cws,
+                                                        cfg.cws_threshold)
+    return fused, cluster, chosen
 
 
 def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfig | None = None,
@@ -140,38 +147,31 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
     B = obs.batch_size
     residual = np.zeros((B, 3))
-    rows = np.nonzero(obs.mask.any(axis=1))[0] if obs.mask.shape[1] else np.zeros(0, np.int64)
+    rows = np.flatnonzero(obs.mask.any(axis=1)) if obs.mask.shape[1] else np.zeros(0, np.int64)
     n, k = len(rows), min(cfg.k, len(ckpt.bank))
     conf = gated = None
     reason, action = np.zeros(n, np.int8), np.zeros(n, np.int8)
     if n:
         z = stage_encode(ckpt, obs, rows)
-        d, idx, w, actions = stage_retrieve(ckpt, cfg, z)
-        dv, accepted, fallback = stage_filter(ckpt, cfg, z, idx, actions)
-        fused, cluster, chosen = fuse(actions, w, accepted, cfg.cws, cfg.cws_threshold)
+        d, idx, w, actions, rel, gated = stage_retrieve(ckpt, cfg, z)
+        found = idx >= 0
+        valid = found if gated is None else found & ~gated
+        dv, accepted, fallback = stage_filter(ckpt, cfg, z, actions, valid)
+        none_left = ~valid.any(axis=1)  # nothing found was reliable enough: no candidate is used
+        fused, cluster, chosen = stage_fuse(actions, w, accepted, cfg, none_left)
         residual[rows] = fused
-        gated = gate(ckpt, cfg, idx)
-        none_left = None
-        if gated is not None:
-            none_left = ~((idx >= 0) & ~gated).any(axis=1)
-            if none_left.any():  # nothing was reliable enough: no candidate is used
-                accepted[none_left] = False
-                fallback = fallback & ~none_left
-                cluster[none_left] = -1
-                chosen = np.where(none_left, -1, chosen)
         cal = ckpt.calibration
         if cal is not None:
-            conf = decision_confidence(d, ckpt.bank.reliability[np.maximum(idx, 0)], w, accepted, cluster, chosen,
-                                       idx >= 0, cal)
+            conf = decision_confidence(d, rel, w, accepted, cluster, chosen, found, cal)
             inside = cal.in_range(obs, rows)
             conf = np.where(inside, conf, 0.0)  # a value no stored scene held: not covered, whatever the latent says
             low = conf < cal.threshold
             if cfg.confidence_fallback and low.any():
                 reason = np.where(low, np.where(inside, REASON_LOW_CONFIDENCE, REASON_OUT_OF_RANGE), 0).astype(np.int8)
-        if none_left is not None and none_left.any():
+        if none_left.any():
             reason = np.where(none_left, REASON_NO_RELIABLE, reason).astype(np.int8)
         if reason.any():
-            fb = np.nonzero(reason)[0]
+            fb = np.flatnonzero(reason)
             cmd, brake = fallback_commands(_take(obs, rows[fb]), cfg)
             residual[rows[fb]] = cmd - nominal[rows[fb]]
             action[fb] = np.where(brake, ACTION_BRAKE, ACTION_TEACHER)

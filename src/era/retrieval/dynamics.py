@@ -77,15 +77,16 @@ def update_psi(dyn: LatentDynamics, z: np.ndarray, actions: np.ndarray, z_next: 
 
 def stability_mask(delta_v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Accept valid candidates with ``ΔV < 0``; where none passes, accept the nearest valid one alone
-    (column 0 unless it is invalid, e.g. gated out by the reliability floor; column 0 where none is valid).
+    (the first valid column: the filter's *forced nearest*). A row with no valid candidate accepts none.
 
     Returns:
-        accepted [B,k] bool, fallback [B] bool.
+        accepted [B,k] bool, fallback [B] bool (the forced nearest flies).
     """
     if delta_v.shape != valid.shape:
         raise InputError(f"delta_v {delta_v.shape} and valid {valid.shape} disagree")
     accepted = valid & (delta_v < 0)
-    fallback = ~accepted.any(axis=1)
-    nearest = np.argmax(valid, axis=1) if valid.shape[1] else np.zeros(len(valid), np.int64)  # first valid, else 0
-    accepted[np.flatnonzero(fallback), nearest[fallback]] = True
+    fallback = ~accepted.any(axis=1) & valid.any(axis=1)
+    if fallback.any():
+        rows = np.flatnonzero(fallback)
+        accepted[rows, np.argmax(valid[rows], axis=1)] = True
     return accepted, fallback

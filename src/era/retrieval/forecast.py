@@ -21,6 +21,7 @@ candidates × predicted steps × bodies; no loop over any of them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -95,23 +96,31 @@ def scene_from_events(obs: Observation, world: WorldConfig | None = None, events
     """What an event list alone says (a validated :class:`Observation`): every intruder row a body at
     its listed position with velocity ``Δv + v_ego`` (statics at rest), its radius by type from
     ``world``; the ego at the ground event's altitude (at ``events.sensing_radius`` without one)."""
-    world = world or WorldConfig()
-    sensing = (events or EventConfig()).sensing_radius
+    world, sensing, radius_of, lo, hi = _world_terms(world, events)
     ev, mask = obs.events, obs.mask
     code = ev[..., TYPE]
-    kind = np.where(mask & (code < GROUND), code, STATIC).astype(np.intp)
     active = mask & (code < GROUND)
+    kind = np.where(active, code, STATIC).astype(np.intp)
     vel = np.where((active & (kind != STATIC))[..., None], ev[..., REL_VEL] + obs.ego_velocity[:, None, :], 0.0)
-    radius = np.asarray(world.intruder_radius, np.float64)[kind]
     ground_row = mask & (code == GROUND)
     # the ground event is the plane's point straight below the ego: Δp = (0, 0, −z)
-    ego_z = np.where(ground_row.any(axis=1), -np.where(ground_row, ev[..., REL_POS][..., 2], 0.0).sum(axis=1),
-                     float(sensing))
-    lo, hi = altitude_bands(world)
-    return Scene(np.where(active[..., None], ev[..., REL_POS], 0.0), vel, radius, active, kind, lo[kind], hi[kind],
-                 ego_z, obs.ego_velocity, obs.goal_delta, float(world.ego_radius), float(world.v_max), float(world.a_max),
-                 float(world.dt), float(world.warning_distance), bool(world.ground),
+    ego_z = np.where(ground_row.any(axis=1), -np.where(ground_row, ev[..., REL_POS][..., 2], 0.0).sum(axis=1), sensing)
+    return Scene(np.where(active[..., None], ev[..., REL_POS], 0.0), vel, radius_of[kind], active, kind, lo[kind],
+                 hi[kind], ego_z, obs.ego_velocity, obs.goal_delta, float(world.ego_radius), float(world.v_max),
+                 float(world.a_max), float(world.dt), float(world.warning_distance), bool(world.ground),
                  None if world.ceiling is None else float(world.ceiling))
+
+
+@lru_cache(maxsize=32)
+def _world_terms(world: WorldConfig | None, events: EventConfig | None) -> tuple:
+    """``(world, sensing radius, radius per type code, lowest and highest centre altitude per type
+    code)`` for a forecast on the event list (the defaults for None), made once per setting."""
+    world = world or WorldConfig()
+    lo, hi = altitude_bands(world)
+    terms = (np.asarray(world.intruder_radius, np.float64), lo, hi)
+    for a in terms:
+        a.flags.writeable = False
+    return (world, float((events or EventConfig()).sensing_radius), *terms)
 
 
 @dataclass(frozen=True)
@@ -139,7 +148,7 @@ class Prediction:
         time = np.where(any_hit, self.t[first], np.inf)
         if self.body is None:
             return time, np.full(time.shape, BODY_NONE)
-        body = np.take_along_axis(self.body, first[:, None, :], axis=1)[:, 0]
+        body = self.body[np.arange(len(first))[:, None], first, np.arange(first.shape[1])]
         return time, np.where(any_hit, body, BODY_NONE)
 
 
@@ -154,17 +163,13 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
     """
     dt, a_max = scene.dt, scene.a_max
     v0 = scene.ego_vel
-    n_steps = max(1, int(round(config.horizon / dt)))
-    ks = np.arange(config.check_every, n_steps + 1, config.check_every)
-    if ks[-1] != n_steps:
-        ks = np.append(ks, n_steps)
-    t = ks * dt  # [K]
+    ks, t, ramp_max = _steps(config.horizon, config.check_every, dt, a_max)
 
     # ego: v_j = v0 + min(j·a·dt, |Δ|)·û, p_k = p0 + dt·(k·v0 + Σ_{j≤k} min(j·a·dt, |Δ|)·û)
     delta = cmds - v0[:, None, :]
     dn = np.sqrt(np.einsum("bck,bck->bc", delta, delta))
     u = delta / np.maximum(dn, 1e-12)[..., None]
-    ramp = np.minimum(np.arange(1, n_steps + 1) * (a_max * dt), dn[..., None])  # [B,C,N]
+    ramp = np.minimum(ramp_max, dn[..., None])  # [B,C,N]
     S = np.cumsum(ramp, axis=2)[:, :, ks - 1]  # [B,C,K]
     ego = dt * (ks[None, :, None, None] * v0[:, None, None, :]
                 + S.transpose(0, 2, 1)[..., None] * u[:, None, :, :])  # [B,K,C,3] relative to p0
@@ -196,9 +201,9 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
     body = None
     if Mp:
         order = np.argsort(~live, axis=1, kind="stable")[:, :Mp]  # [B,Mp] live slots first
-        qs = np.take_along_axis(q, order[:, None, :, None], axis=2).astype(np.float32)  # [B,K,Mp,3]
-        reach_r = scene.ego_radius + np.take_along_axis(scene.radius, order, axis=1)
-        reach_r = np.where(np.take_along_axis(live, order, axis=1), reach_r, -np.inf).astype(np.float32)
+        at = (np.arange(live.shape[0])[:, None], order)  # plain fancy indexing: the same values, less overhead
+        qs = q.transpose(0, 2, 1, 3)[at].transpose(0, 2, 1, 3).astype(np.float32)  # [B,K,Mp,3]
+        reach_r = np.where(live[at], scene.ego_radius + scene.radius[at], -np.inf).astype(np.float32)
         e32 = ego.astype(np.float32)
         d2 = np.matmul(qs, e32.transpose(0, 1, 3, 2))  # [B,K,Mp,C]: candidates innermost, so the
         d2 *= -2.0  # reduction over bodies below runs along whole rows
@@ -210,8 +215,7 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
         d = d2.min(axis=2).astype(np.float64)  # [B,K,C]
         if bodies:
             nearest = np.argmin(d2, axis=2)  # [B,K,C] into the live slots
-            body = np.take_along_axis(order[:, None, :], nearest.reshape(nearest.shape[0], -1)[:, None, :],
-                                      axis=2)[:, 0].reshape(nearest.shape)
+            body = order[at[0][:, :, None], nearest]
             body = np.where(np.isfinite(d), body, BODY_NONE)
     else:
         d = np.full(ego.shape[:3], np.inf)
@@ -226,6 +230,21 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
                 body = np.where(dp < d, code, body)
             d = np.minimum(d, dp)
     return Prediction(ks, t, ego, d - config.margin, n_live, body)
+
+
+@lru_cache(maxsize=16)
+def _steps(horizon: float, check_every: int, dt: float, a_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The physics steps a forecast checks ``ks`` [K] (every ``check_every``-th and the last), their
+    times ``t`` [K] (s) and the speed change each step can reach, ``j·a_max·dt`` for j = 1..N (m/s).
+    Made once per setting: the arrays are read-only."""
+    n_steps = max(1, int(round(horizon / dt)))
+    ks = np.arange(check_every, n_steps + 1, check_every)
+    if ks[-1] != n_steps:
+        ks = np.append(ks, n_steps)
+    out = (ks, ks * dt, np.arange(1, n_steps + 1) * (a_max * dt))
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def safety_cost(pred: Prediction, config: OracleConfig, warning_distance: float) -> np.ndarray:

@@ -114,7 +114,8 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
     """Check the engaged ``rows`` of a decision (a validated ``obs``; ``proposal`` / ``nominal`` [n,3]
     commands, ``actions`` [n,k,3], ``weights`` / ``accepted`` / ``cluster`` [n,k] of the retrieval)."""
     n, k = accepted.shape
-    sub = Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
+    every = n == obs.batch_size and bool((rows == np.arange(n)).all())
+    sub = obs if every else Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
     scene = scene_from_events(sub, world, events)
     v_lim = min(float(v_max), scene.v_max)
     means, formed = cluster_means(actions, weights, accepted, cluster)
@@ -161,9 +162,9 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
         flown[s[use]] = SEARCHED
         scored = scored + np.where(searched, wide.shape[1], 0)
     body = np.where(valid, body, BODY_NONE)
-    at = np.maximum(body, 0)
-    rel = np.take_along_axis(sub.events[..., 1:4], at[..., None], axis=1)  # [n,C,3]
-    kind = np.where(body >= 0, np.take_along_axis(sub.events[..., 0], at, axis=1).astype(np.int64), body)
+    met = sub.events[np.arange(n)[:, None], np.maximum(body, 0)]  # [n,C,13] the event row each candidate meets
+    rel = met[..., 1:4]
+    kind = np.where(body >= 0, met[..., 0].astype(np.int64), body)
     rng = np.where(body >= 0, np.sqrt(np.einsum("ncj,ncj->nc", rel, rel)), np.nan)
     rng = np.where(body == BODY_GROUND, scene.ego_z[:, None], rng)
     if scene.ceiling is not None:

@@ -23,6 +23,11 @@ DATASET_TEACHERS = ("vpf", "oracle", "planner", "era")
 DATASET_RULES = ("reached-only", "all", "trim", "corrections")
 
 
+#: DAgger rounds ``era demo`` runs after pretraining (``era.train.dagger``); its last round's
+#: checkpoint is the one the demo deploys.
+DEMO_DAGGER_ROUNDS = 2
+
+
 @dataclass(frozen=True)
 class DatasetConfig:
     """The demonstration set ERA-0's bank is built from (the covering default: README, Definitions).

@@ -62,7 +62,12 @@ class Observation:
 
 
 def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
-    """Validate and wrap arrays as an :class:`Observation`; malformed input raises InputError."""
+    """Validate and wrap arrays as an :class:`Observation`; malformed input raises InputError.
+
+    Shapes are checked first, then every value at once (finite, within ``MAX_MAGNITUDE``, padding
+    all zero, type codes legal) in a few array reductions; only input that fails that is searched
+    for the first problem to name.
+    """
     ev = np.asarray(events, dtype=np.float64)
     mk = np.asarray(mask)
     if ev.ndim != 3 or ev.shape[2] != EVENT_DIM:
@@ -79,6 +84,32 @@ def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
     for name, a in (("ego_velocity", ego), ("goal_delta", goal)):
         if a.shape != (B, 3):
             raise InputError(f"{name}: expected shape {[B, 3]}, got {list(a.shape)}")
+    if not _plausible(ev, mk, ego, goal):
+        _raise_first_problem(ev, mk, ego, goal)
+    return Observation(ev, mk, ego, goal)
+
+
+#: The legal type codes, as column 0 holds them.
+_CODES = np.asarray(EVENT_TYPES, dtype=np.float64)
+
+
+def _plausible(ev: np.ndarray, mk: np.ndarray, ego: np.ndarray, goal: np.ndarray) -> bool:
+    """Every value finite and within MAX_MAGNITUDE (a NaN fails ``<=``), padding zero, codes legal."""
+    if not (np.abs(ego).max(initial=0.0) <= MAX_MAGNITUDE and np.abs(goal).max(initial=0.0) <= MAX_MAGNITUDE):
+        return False
+    if not ev.size:
+        return True
+    a = np.abs(ev)
+    if not a.max() <= MAX_MAGNITUDE:
+        return False
+    holds_data = a.sum(axis=2) > 0.0  # [B,K] (bounded values: the sum cannot overflow)
+    legal = (ev[..., TYPE, None] == _CODES).any(axis=2)
+    return not np.any(np.where(mk, ~legal, holds_data))
+
+
+def _raise_first_problem(ev: np.ndarray, mk: np.ndarray, ego: np.ndarray, goal: np.ndarray) -> None:
+    """Raise the InputError that names the first value :func:`_plausible` refused."""
+    for name, a in (("ego_velocity", ego), ("goal_delta", goal)):
         if not np.isfinite(a).all():
             raise InputError(f"{name}: contains NaN or inf")
         if np.abs(a).max(initial=0.0) > MAX_MAGNITUDE:
@@ -90,15 +121,13 @@ def make_observation(events, mask, ego_velocity, goal_delta) -> Observation:
         b, k, j = np.argwhere(np.abs(ev) > MAX_MAGNITUDE)[0]
         raise InputError(f"events: |value| {abs(ev[b, k, j]):.3g} at [env {b}, event {k}, column {j}] exceeds "
                          f"{MAX_MAGNITUDE:g} (not a physical scene)")
-    if K:
-        if np.any(ev[~mk] != 0.0):
-            b, k = np.argwhere(~mk & np.any(ev != 0.0, axis=2))[0]
-            raise InputError(f"mask: event [env {b}, row {k}] is masked out but holds non-zero data")
-        codes = ev[..., TYPE][mk]
-        if codes.size and not np.isin(codes, EVENT_TYPES).all():
-            raise InputError(f"events: type code (column 0) must be one of {', '.join(map(str, EVENT_TYPES))} "
-                             f"(drone, bird, static, ground, ceiling), got {sorted(set(codes.tolist()))[:5]}")
-    return Observation(ev, mk, ego, goal)
+    if np.any(ev[~mk] != 0.0):
+        b, k = np.argwhere(~mk & np.any(ev != 0.0, axis=2))[0]
+        raise InputError(f"mask: event [env {b}, row {k}] is masked out but holds non-zero data")
+    codes = ev[..., TYPE][mk]
+    bad = sorted(set(codes[~np.isin(codes, EVENT_TYPES)].tolist()))[:5]
+    raise InputError(f"events: type code (column 0) must be one of {', '.join(map(str, EVENT_TYPES))} "
+                     f"(drone, bird, static, ground, ceiling), got {bad}")
 
 
 def intruder_mask(events: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -25,7 +25,8 @@ def test_the_readme_example_runs(tiny_checkpoint, capsys):
     code = readme_example()
     assert "era.load(" in code and "era/UAVAvoid-v0" in code
     assert len([line for line in code.strip().splitlines() if line.strip()]) <= 12
-    code = code.replace('"runs/demo/era0"', repr(str(tiny_checkpoint[0])))
+    code, n = re.subn(r'era\.load\("runs/demo/[^"]+"\)', f"era.load({str(tiny_checkpoint[0])!r})", code)
+    assert n == 1  # the example loads a checkpoint the demo writes
     code = code.replace('spawner="medium")', 'spawner="medium", max_steps=150)')  # a short flight for the test
     exec(compile(code, "README: Python API", "exec"), {})
     assert re.search(r"goal distance \d+\.\d m", capsys.readouterr().out)

@@ -1,4 +1,4 @@
-"""The package layout's rules (issue #19), read from the source: no import cycle, not even one that a
+"""The package layout's rules, read from the source: no import cycle, not even one that a
 function-level import would hide, and stage packages that do not reach back into the stages built on them."""
 
 from __future__ import annotations
@@ -97,3 +97,17 @@ def test_package_inits_import_nothing_heavy():
             tree = ast.parse(path.read_text())
             assert not [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))
                         and not (isinstance(n, ast.ImportFrom) and n.module == "__future__")], name
+
+
+#: What a clone of the repository does not hold: the issue tracker and the design notes it was built from.
+_OUTSIDE_REFERENCES = r"[Ii]ssue ?#?\d+|DESIGN §|shared/(?:DESIGN|STYLE|paper|notes)"
+
+
+def test_no_source_or_test_file_cites_an_issue_or_a_document_outside_the_repository():
+    import re
+
+    pattern = re.compile(_OUTSIDE_REFERENCES)
+    files = [*SRC.rglob("*.py"), *Path(__file__).parent.rglob("*.py")]
+    found = [f"{p.name}:{i}" for p in files for i, line in enumerate(p.read_text().splitlines(), 1)
+             if pattern.search(line) and "_OUTSIDE_REFERENCES" not in line]
+    assert not found, f"references a clone does not have: {found}"

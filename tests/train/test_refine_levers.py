@@ -1,4 +1,4 @@
-"""Issue #15's refinement levers: the paper's mode stays bit for bit, each lever does what it says."""
+"""The improved refinement's levers: the paper's mode stays bit for bit, each lever does what it says."""
 
 import hashlib
 import json
@@ -37,7 +37,7 @@ PAPER_RUNS = {  # the small runs the reference holds (capacity: the replacement 
 
 
 class PaperLearner:
-    """The refinement's per-step learner exactly as it was before issue #15's levers (copied verbatim
+    """The refinement's per-step learner exactly as it was before the improved refinement's levers (copied verbatim
     from ``era.train.refine``, only the source code spelled out): the definition of "the paper's mode"."""
 
     def __init__(self, ckpt, cfg, controller, episode, goal_distance):
@@ -143,8 +143,8 @@ def _paper_run(out: Path, label: str, learner=None) -> tuple[list[dict], dict[st
 
 @pytest.mark.parametrize("label", list(PAPER_RUNS))
 def test_paper_mode_is_the_refinement_before_the_levers_bit_for_bit(tmp_path, label):
-    """``--mode paper`` gives exactly the bank arrays, Ψ and log of the learner as it was before issue
-    #15 (:class:`PaperLearner`), run on the same loop."""
+    """``--mode paper`` gives exactly the bank arrays, Ψ and log of the learner as it was before the
+    improved refinement's levers (:class:`PaperLearner`), run on the same loop."""
     assert RefineConfig.paper(**PAPER_RUNS[label]).mode == "paper"
     assert _paper_run(tmp_path / "new", label) == _paper_run(tmp_path / "old", label, PaperLearner)
 

@@ -12,7 +12,7 @@ Tables::
     transitions(episode, step, n_events, events, context, action_x/y/z, reward, outcome)
     final_events(episode, n_events, events, context)   the list after the last step
     episode_extras(episode, data)            optional per-episode counters as JSON (refinement
-                                             levers, issue #15); covered by the episode's hash
+                                             levers); covered by the episode's hash
 
 ``events`` is float32 ``[n,13]`` bytes, ``context`` float32 ``[ego velocity, goal delta]``. The
 view ``transition_tuples`` pairs every transition with its successor list ``E_{t+1}``.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -31,6 +32,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from era.train.refine import refine
 
     out = check_output(args.out, "demo", args.force)
+    for stale in ("dagger", "refine"):  # an earlier demo's (checked above): they would otherwise be resumed
+        if (out / stale).is_dir():
+            shutil.rmtree(out / stale)
     tic = time.perf_counter()
     rounds, n = args.dagger_rounds, args.refine_episodes
     stages = 3 + bool(rounds) + bool(n)

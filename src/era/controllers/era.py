@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from era.artifacts.checkpoint import Checkpoint
+from era.codes import GROUND
 from era.controllers.base import Controller
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.decide import Decision, traces, validate_and_decide
@@ -60,29 +61,35 @@ class ERAController(Controller):
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size
-        c["retrievals"] += len(dec.rows)
-        c["candidates"] += int(dec.accepted.size)
-        gated = 0 if dec.gated is None else int(dec.gated.sum())
+        n = len(dec.rows)
+        if not n:
+            return dec
+        c["retrievals"] += n
+        c["candidates"] += dec.accepted.size
+        gated = 0 if dec.gated is None else count(dec.gated)
+        fallbacks = count(dec.fallback)
         c["gated"] += gated
-        c["rejected"] += int((~dec.accepted).sum() - gated + dec.fallback.sum()) if self.config.stability_filter else 0
-        c["fallbacks"] += int(dec.fallback.sum())
-        if len(dec.rows):
-            cover = dec.coverage_fallback
-            engaged = obs.intruder_mask[dec.rows].any(axis=1)  # as the benchmark counts engaged steps
-            c["coverage_fallbacks"] += int(cover.sum())
-            c["brakes"] += int((dec.fallback_action == ACTION_BRAKE).sum())
-            c["engaged_decisions"] += int(engaged.sum())
-            c["engaged_coverage_fallbacks"] += int((cover & engaged).sum())
-            ver = dec.verification
-            if ver is not None:
-                c["verified_decisions"] += int(engaged.sum())
-                c["unsafe_proposals"] += int((ver.unsafe_proposal & engaged).sum())
-                c["overrides"] += int((ver.overridden & engaged).sum())
-                c["searches"] += int((ver.searched & engaged).sum())
-                c["candidates_scored"] += int(ver.scored[engaged].sum())
-            if dec.confidence is not None:
-                c["confidence_decisions"] += int(engaged.sum())
-                c["confidence_sum"] += float(dec.confidence[engaged].sum())
+        c["rejected"] += dec.accepted.size - count(dec.accepted) - gated + fallbacks if self.config.stability_filter else 0
+        c["fallbacks"] += fallbacks
+        # engaged: an intruder in the list, as the benchmark counts engaged steps
+        engaged = (obs.mask[dec.rows] & (obs.events[dec.rows, :, 0] < GROUND)).any(axis=1)
+        n_engaged = count(engaged)
+        c["engaged_decisions"] += n_engaged
+        if dec.fallback_action is not None and dec.fallback_action.any():
+            cover = dec.fallback_action != 0
+            c["coverage_fallbacks"] += count(cover)
+            c["brakes"] += count(dec.fallback_action == ACTION_BRAKE)
+            c["engaged_coverage_fallbacks"] += count(cover & engaged)
+        ver = dec.verification
+        if ver is not None:
+            c["verified_decisions"] += n_engaged
+            c["unsafe_proposals"] += count(ver.unsafe_proposal & engaged)
+            c["overrides"] += count(ver.overridden & engaged)
+            c["searches"] += count(ver.searched & engaged)
+            c["candidates_scored"] += int(ver.scored[engaged].sum())
+        if dec.confidence is not None:
+            c["confidence_decisions"] += n_engaged
+            c["confidence_sum"] += float(dec.confidence[engaged].sum())
         return dec
 
     def act(self, obs: Observation) -> np.ndarray:
@@ -103,6 +110,11 @@ class ERAController(Controller):
         the list) and the coverage fallbacks among them, the summed confidence of engaged decisions, and of the
         verified engaged decisions: how many, their unsafe proposals, overrides, wide searches and candidates scored."""
         return dict(self._counts)
+
+
+def count(a: np.ndarray) -> int:
+    """True entries of a mask, as a plain int (the counters go into JSON rows)."""
+    return int(np.count_nonzero(a))
 
 
 #: ERAController's counters (see :meth:`ERAController.stats`).

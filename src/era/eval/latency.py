@@ -301,6 +301,8 @@ def plot_latency(report: dict[str, Any], path: str | os.PathLike) -> Path:
     from era.artifacts.plots import pyplot, save_figure
 
     plt = pyplot()
+    from matplotlib.ticker import FuncFormatter
+
     rows = latency_rows(report)
     batches = sorted({b for _, b, _ in rows}, key=lambda b: int(b[5:]))
     fig, axes = plt.subplots(1, len(batches), figsize=(5.2 * len(batches), 3.6), squeeze=False)
@@ -322,7 +324,9 @@ def plot_latency(report: dict[str, Any], path: str | os.PathLike) -> Path:
             ax.barh(y, values, 0.6, color="tab:green")
             for yi, v in zip(y, values):
                 ax.text(v, yi, f" {v:,.0f}", va="center", fontsize=7)
-            ax.set_xlabel(f"decisions per second at batch {n}")
+            ax.set_xscale("log")  # the controllers span orders of magnitude
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
+            ax.set_xlabel(f"decisions per second at batch {n} (log scale)")
         ax.margins(x=0.18)
         ax.set_yticks(y, names, fontsize=8)
         ax.invert_yaxis()

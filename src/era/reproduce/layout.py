@@ -32,7 +32,7 @@ class Layout:
     data = property(lambda self: self.out / "data" / "expert.npz")
     era0 = property(lambda self: self.out / "models" / "era0")
     main_run = property(lambda self: self.out / "runs" / "main")
-    improved_run = property(lambda self: self.out / "runs" / "improved")  # our refinement (issue #15), beside the paper's
+    improved_run = property(lambda self: self.out / "runs" / "improved")  # our improved refinement, beside the paper's
     norphys_run = property(lambda self: self.out / "runs" / "norphys")
     ppo = property(lambda self: self.out / "models" / "ppo")
     experiments = property(lambda self: self.out / "experiments")
@@ -59,7 +59,7 @@ def selected_label(cfg: ReproduceConfig) -> str:
 
 
 def improved_label(cfg: ReproduceConfig) -> str:
-    """The row label of our refinement's checkpoint (``era refine --mode improved``, issue #15), after
+    """The row label of our refinement's checkpoint (``era refine --mode improved``), after
     as many episodes as the deployed one."""
     return f"era+@ep{cfg.ablation_episodes}"
 

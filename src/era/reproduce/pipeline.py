@@ -1,7 +1,7 @@
 """``era reproduce``: the paper's whole experimental section (§III) as cached stages.
 
 Order: expert data → pretraining (all data, and the 25 % / 50 % subsets) → refinement (the
-main run with checkpoints every ``save_every`` episodes, our improved refinement of issue #15
+main run with checkpoints every ``save_every`` episodes, our improved refinement
 beside it for ``ablation_episodes`` episodes (rows ``era+@epN``), the "w/o R_phys" run and the
 subset runs) → baselines (BC 100/50/25 %, PPO; the MPC solver is built once) → experiments (Table II /
 III, Fig. 3 validation, Fig. 4 bank scaling, Figs. 5–8 episode figures, Table IV latency,

@@ -24,7 +24,7 @@ from era.retrieval.config import INDEX_KINDS, IndexConfig
 from era.retrieval.index import ExactIndex, exact_recall, make_index, probe_queries
 
 SOURCE_EXPERT, SOURCE_ONLINE = 0, 1
-#: Online entries by label (issue #15): ERA's own action (code 1, the paper's ``online``, so old
+#: Online entries by label: ERA's own action (code 1, the paper's ``online``, so old
 #: banks load unchanged), the VPF teacher's at the visited state, the sensing-limited oracle's.
 SOURCE_ONLINE_SELF, SOURCE_ONLINE_TEACHER, SOURCE_ONLINE_ORACLE = SOURCE_ONLINE, 2, 3
 #: Corrections: a verified decision whose proposal another retrieved candidate (``verified``) or the

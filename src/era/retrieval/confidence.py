@@ -1,4 +1,4 @@
-"""How far an ERA decision can be trusted, and what flies when it cannot (issue 15, items 3–4).
+"""How far an ERA decision can be trusted, and what flies when it cannot.
 
 **Confidence.** Every retrieving decision gets a confidence in [0, 1] from the candidates whose
 actions it averages (the *used* ones: those the stability filter accepted, in the chosen CWS

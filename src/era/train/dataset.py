@@ -57,12 +57,12 @@ from era.world.spawners.curriculum import CurriculumSpawner
 from era.world.spawners.expert import ExpertSpawner
 
 KIND = "expert-dataset"
-VERSION = 3  # 3: per-step outcomes, episodes from several spawners, kept by a rule (issue 15)
+VERSION = 3  # 3: per-step outcomes, episodes from several spawners, kept by a rule
 #: Versions this ERA recognises but refuses, with the reason.
 _OBSOLETE = {
     1: "made without a ground (the world let flights through z = 0 and no list held a ground event); "
        "regenerate it with `era dataset`",
-    2: "made before data sets recorded each step's outcome and spawner (issue 15); regenerate it with "
+    2: "made before data sets recorded each step's outcome and spawner; regenerate it with "
        "`era dataset` (`--mode paper` gives the paper's expert set, the same pairs as before)",
 }
 

@@ -12,8 +12,8 @@ reproduces the uninterrupted run exactly (:mod:`era.train.refine_state`). The pe
 :mod:`era.train.refine_learner`'s, the schedule :mod:`era.train.curriculum`'s, the episode's rates
 :mod:`era.eval.metrics`'s, the curves :mod:`era.train.refine_outputs`'.
 
-That is the paper's algorithm (``RefineConfig.paper()``, the field defaults). Our levers (issue
-#15, ``RefineConfig.improved()``), each a field that is off in the paper's mode:
+That is the paper's algorithm (``RefineConfig.paper()``, the field defaults). Our levers
+(``RefineConfig.improved()``), each a field that is off in the paper's mode:
 
 * **Corrected growth** (``label``): a settled engaged decision whose window was unsafe (or every
   one, ``relabel = all``) grows an entry labelled by a better actor at the visited state: the VPF

@@ -49,7 +49,7 @@ class RefineConfig:
     use_rphys: bool = True
     """Update Ψ from observed transitions (false: the paper's "w/o R_phys" ablation)."""
     label: str = "self"
-    """The action a grown entry stores (issue #15): ``self`` (ERA's own executed residual, the paper),
+    """The action a grown entry stores: ``self`` (ERA's own executed residual, the paper),
     ``teacher`` (the VPF teacher's residual at the visited state, DAgger) or ``hindsight`` (the residual
     of the sensing-limited oracle planner at the visited state, planned on the world's true state then)."""
     relabel: str = "unsafe"
@@ -165,7 +165,7 @@ class RefineConfig:
 
     @classmethod
     def improved(cls, **overrides: Any) -> "RefineConfig":
-        """Our refinement (issue #15): :data:`IMPROVED_REFINEMENT` on top of the defaults."""
+        """Our refinement: :data:`IMPROVED_REFINEMENT` on top of the defaults."""
         return cls(**{**IMPROVED_REFINEMENT, **overrides})
 
 

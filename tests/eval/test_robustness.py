@@ -35,9 +35,26 @@ def test_conditions_set_perception_and_dynamics():
 
 
 def test_default_methods_are_every_available_one():
-    assert [s.label for s in default_methods(None)] == ["vpf", "mpc", "oracle"]
+    assert [s.label for s in default_methods(None)] == ["planner", "vpf", "mpc", "oracle"]
     labels = [s.label for s in default_methods("CK", {"bc": "M"})]
-    assert labels == ["era", "era-nocws", "vpf", "bc", "mpc", "oracle"]
+    assert labels == ["era", "era-paper", "era-nocws", "planner", "vpf", "bc", "mpc", "oracle"]
+    assert {"manoeuvre", "pursuit", "gust"} <= set(RobustnessConfig().blocks)
+
+
+def test_every_method_is_read_against_the_planner_episode_by_episode(tmp_path, tiny_checkpoint):
+    from dataclasses import replace
+
+    cfg = replace(TINY, blocks=("pursuit",), conditions=("clean/point",))
+    specs = [MethodSpec("vpf", "vpf"), MethodSpec("planner", "planner"),
+             MethodSpec("era-paper", "era-paper", {"checkpoint": str(tiny_checkpoint[0])})]
+    data = run_robustness(specs, cfg, progress=False)
+    assert {(p["method"], p["metric"]) for p in data["paired"]} == {
+        (m, k) for m in ("vpf", "era-paper") for k in ("success_rate", "collision_steps_per_flight")}
+    assert all(p["reference"] == "planner" and p["block"] == "pursuit" for p in data["paired"])
+    assert all(p["verdict"] in ("holds", "does not hold", "inconclusive") for p in data["paired"])
+    write_robustness(data, tmp_path)
+    assert "## Against planner, episode by episode" in (tmp_path / "robustness.md").read_text()
+    assert run_robustness(specs[:1], cfg, progress=False)["paired"] == []  # no planner flown: no verdicts
 
 
 def test_run_and_write(tmp_path, tiny_checkpoint):

@@ -225,3 +225,17 @@ def test_cli_modes(tmp_path, capsys):
     ds2 = dataset.load(out2)
     assert ds2.config.spawner == "curriculum" and ds2.config.episode_rule == "all" and len(ds2) == 40
     assert "medium: 40 pairs from 1/1 episodes" in capsys.readouterr().out
+
+
+def test_a_data_set_can_fly_intruders_that_do_not_fly_straight():
+    from era.train.config import DatasetConfig
+    from era.train.dataset import SPAWNER_NAMES, episode_plan, generate
+
+    cfg = DatasetConfig(spawner="pursuit", episodes=2, max_steps=60)
+    assert episode_plan(cfg) == [("pursuit", 0), ("pursuit", 1)]
+    ds = generate(cfg, workers=1, progress=False)
+    assert set(ds.episode_spawner.tolist()) == {SPAWNER_NAMES.index("pursuit")} and len(ds) > 0
+    mixed = DatasetConfig(spawner="curriculum", profiles=("medium", "manoeuvre", "gust"), episodes=3)
+    assert [s for s, _ in episode_plan(mixed)] == ["medium", "manoeuvre", "gust"]
+    with pytest.raises(ConfigError, match="profiles"):
+        DatasetConfig(profiles=("medium", "expert"))

@@ -4,7 +4,7 @@ import pytest
 from era.errors import UnknownNameError
 from era.world.config import WorldConfig
 from era.world.sim import World
-from era.world.spawners.config import PROFILES
+from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES
 from era.world.spawners.forks import FORK_BLOCKS
 from era.world.spawners.registry import BLOCKS, SPAWNERS, make_spawner
 
@@ -18,8 +18,8 @@ def test_every_registered_spawner_builds_and_fills_a_world():
         assert (world.state.active.sum(axis=1) == 0).all() == (name == "none"), name
 
 
-def test_blocks_are_the_profiles_then_the_fork_blocks():
-    assert BLOCKS == (*PROFILES, *FORK_BLOCKS)
+def test_blocks_are_the_profiles_then_the_fork_blocks_then_the_behaviour_blocks():
+    assert BLOCKS == (*PROFILES, *FORK_BLOCKS, *BEHAVIOUR_BLOCKS)
     assert set(BLOCKS) <= set(SPAWNERS) and "expert" in SPAWNERS and "expert" not in BLOCKS
 
 

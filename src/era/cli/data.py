@@ -20,7 +20,8 @@ _DATASET = {
     "seed": Flag("seed of the episodes"),
     "max_steps": Flag(f"step limit per episode (default: {_D.max_steps}; paper: {_P.max_steps})", positive=True,
                       unset=True),
-    "spawner": Flag(f"expert, curriculum (alternating medium / extreme) or mix (default: {_D.spawner}; paper: "
+    "spawner": Flag(f"expert, curriculum (alternating medium / extreme), mix, or manoeuvre / gust / pursuit (every "
+                    f"episode under that block of intruders that do not fly straight) (default: {_D.spawner}; paper: "
                     f"{_P.spawner})", choices=DATASET_SPAWNERS, unset=True),
     "teacher": Flag("vpf, oracle (era's planner, seeing only what the 5 m event trigger admits; much slower), "
                     "planner (the same search on the event list's forecast alone) or era (--teacher-checkpoint, "

@@ -13,6 +13,7 @@ from era.artifacts.checkpoint import Checkpoint
 from era.codes import GROUND
 from era.controllers.base import Controller
 from era.retrieval.confidence import ACTION_BRAKE
+from era.retrieval.config import PAPER_ERA
 from era.retrieval.decide import Decision, traces, validate_and_decide
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
@@ -25,6 +26,8 @@ class ERAController(Controller):
         checkpoint: the deployed model.
         cws, stability_filter, confidence_fallback, verify, search: override the checkpoint's settings
             (ablations; ``search``: the verification's wide search).
+        paper: fly the paper's decision (:data:`~era.retrieval.config.PAPER_ERA`: no reliability gate,
+            coverage fallback or check) on the checkpoint's bank, before the overrides.
         name: the method name rows carry.
         world, events: what the verification's forecast knows of the world (radii, limits, planes,
             sensing radius; the defaults when None).
@@ -32,10 +35,11 @@ class ERAController(Controller):
 
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
                  name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
-                 search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None):
+                 search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None,
+                 paper: bool = False):
         self.checkpoint = checkpoint
         self.world, self.events = world, events
-        cfg = checkpoint.era
+        cfg = replace(checkpoint.era, **PAPER_ERA) if paper else checkpoint.era
         if verify is not None:
             cfg = replace(cfg, verify=verify)
         if search is not None:

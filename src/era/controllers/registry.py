@@ -113,6 +113,9 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("era-verified", partial(_era, name="era-verified", verify=True), _ERA, needs="checkpoint",
                    doc="ERA with the forecast's check of its candidates on, whatever the checkpoint says (the "
                        "paper's ERA, verified)", ignores=frozenset()),
+    ControllerSpec("era-paper", partial(_era, name="era-paper", paper=True), _ERA, needs="checkpoint",
+                   doc="the paper's ERA on the checkpoint's bank: no reliability gate, coverage fallback or check",
+                   ignores=frozenset()),
     ControllerSpec("era-nosearch", partial(_era, name="era-nosearch", search=False), _ERA, needs="checkpoint",
                    doc="ERA verified without the wide search", ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),

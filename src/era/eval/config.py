@@ -66,8 +66,12 @@ class BenchConfig:
 class RobustnessConfig:
     """``era robustness``: every method on the new blocks under every perception / dynamics condition."""
 
-    blocks: tuple[str, ...] = ("medium", "fork", "fork-dense")
-    """Benchmark blocks (curriculum profiles or fork blocks)."""
+    blocks: tuple[str, ...] = ("medium", "fork", "fork-dense", "manoeuvre", "pursuit", "gust")
+    """Benchmark blocks: a curriculum profile, the dilemma (fork) blocks, and the blocks whose intruders
+    do not fly straight, where a constant-velocity forecast is wrong."""
+    reference: str | None = "planner"
+    """Every other method is read against this one, episode by episode, in the first condition (None: no
+    paired verdicts; a method not flown is skipped)."""
     conditions: tuple[str, ...] = ("clean/point", "noisy/point", "degraded/point", "clean/quadrotor",
                                    "degraded/quadrotor")
     """``PERCEPTION/DYNAMICS`` pairs; the first is the reference the losses are measured from."""

@@ -1,12 +1,15 @@
-"""The paper's limitations as a table (``era robustness``): every method on the dilemma blocks and
-a curriculum block, under every perception / dynamics condition, with intervals, and how much each
-method loses from the reference condition (the first, ``clean/point``).
+"""The paper's limitations as a table (``era robustness``): every method on a curriculum block, the
+dilemma blocks and the blocks whose intruders manoeuvre, pursue or gust (where a constant-velocity
+forecast is wrong), under every perception / dynamics condition, with intervals, how much each
+method loses from the reference condition (the first, ``clean/point``), and paired verdicts
+against the planner in it.
 
 Writes into ``--out``: ``robustness.json`` (rows: one per method, block and condition, the
 benchmark's rows with ``condition``, ``perception`` and ``dynamics`` added; ``pooled``: per method
 and condition, crash-free and goal-reaching flights over every block's episodes with 95 %
 bootstrap intervals, and their change from the reference; ``cws``: the fork diagnosis of an ERA
-checkpoint), ``robustness.csv``, ``robustness.md`` and ``robustness.png`` (crash-free flights per
+checkpoint; ``paired``: every method against ``RobustnessConfig.reference``, per block and metric),
+``robustness.csv``, ``robustness.md`` and ``robustness.png`` (crash-free flights per
 method and condition, pooled over the blocks, with intervals).
 
 The CWS diagnosis (:func:`cws_diagnosis`) flies ERA (with CWS) on the fork blocks and counts, per
@@ -162,10 +165,40 @@ def run_robustness(specs: list[MethodSpec], cfg: RobustnessConfig | None = None,
     out: dict[str, Any] = {"format": FORMAT, "version": VERSION, "config": to_dict(cfg),
                            "methods": [s.label for s in specs], "rows": rows, "pooled": pooled_rows(episodes, cfg),
                            "episodes": episodes, "cws": None}
+    out["paired"] = paired_rows(episodes, cfg, [s.label for s in specs])
     forks = tuple(b for b in cfg.blocks if b in FORK_BLOCKS)
     if checkpoint and forks:
         out["cws"] = cws_diagnosis(checkpoint, condition_config(cfg, cfg.conditions[0]), forks)
     return out
+
+
+#: What the paired verdicts compare: (metric, claim): a method's success is higher, its collision steps
+#: per flight lower, than the reference's.
+PAIRED_METRICS = (("success_rate", ">"), ("collision_steps_per_flight", "<"))
+
+
+def paired_rows(episodes: list[dict[str, Any]], cfg: RobustnessConfig, methods: list[str]) -> list[dict[str, Any]]:
+    """Every method against ``cfg.reference`` on the same episodes of each block, in the first
+    condition: the difference, its 95 % interval and the verdict, per metric of :data:`PAIRED_METRICS`."""
+    if cfg.reference is None or cfg.reference not in methods:
+        return []
+    from era.eval.metrics import compare_methods
+
+    first = cfg.conditions[0]
+    eps = [e for e in episodes if e["condition"] == first]
+    bench = condition_config(cfg, first)
+    rows = []
+    for b in cfg.blocks:
+        for m in methods:
+            if m == cfg.reference:
+                continue
+            for metric, claim in PAIRED_METRICS:
+                c = compare_methods(eps, b, m, cfg.reference, metric, claim, bench)
+                rows.append({"block": b, "method": m, "reference": cfg.reference, "metric": metric, "claim": claim,
+                             "value": c.a, "reference_value": c.b, "difference": c.difference,
+                             "ci95": None if c.ci95 is None else [float(c.ci95[0]), float(c.ci95[1])],
+                             "verdict": c.verdict})
+    return rows
 
 
 def _ci(ci: list[float] | None) -> str:
@@ -199,6 +232,19 @@ def format_markdown(data: dict[str, Any]) -> str:
             per_block.append([m, b, *cells])
     lines += ["", "Per block: crash-free rate [95 % CI] / collision rate (per engaged step).", "",
               *markdown_table(["method", "block", *conds], per_block, compact_rule=True)]
+    paired = data.get("paired") or []
+    if paired:
+        ref = paired[0]["reference"]
+        num = lambda x, sign="": "-" if x is None else f"{x:{sign}.3f}"  # noqa: E731
+        body = [[r["block"], r["method"], r["metric"].replace("_", " "), num(r["value"]), num(r["reference_value"]),
+                 num(r["difference"], "+") + ("" if r["ci95"] is None else
+                                              f" [{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]"), r["verdict"]]
+                for r in paired]
+        lines += ["", f"## Against {ref}, episode by episode ({conds[0]})", "",
+                  "Paired bootstrap of the per-episode difference (method − reference), 95 %: success higher, "
+                  "collision steps per flight lower.", "",
+                  *markdown_table(["block", "method", "metric", "method", ref, "difference", "verdict"], body,
+                                  compact_rule=True)]
     cws = data.get("cws")
     if cws:
         body = [[b, s["retrievals"], s["multi_accepted"], s["multi_cluster"], s["opposite_pair"],
@@ -258,12 +304,12 @@ def read_robustness(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def default_methods(checkpoint: str | None, models: dict[str, str] | None = None) -> list[MethodSpec]:
-    """Every method available: ERA and ERA without CWS (with a checkpoint), VPF, BC / PPO (with their
-    models), MPC and the oracle."""
+    """Every method available: ERA as deployed, the paper's ERA and ERA without CWS (with a checkpoint),
+    the planner, VPF, BC / PPO (with their models), MPC and the oracle."""
     specs = []
     if checkpoint:
-        specs += [MethodSpec(m, m, {"checkpoint": checkpoint}) for m in ("era", "era-nocws")]
-    specs.append(MethodSpec("vpf", "vpf"))
+        specs += [MethodSpec(m, m, {"checkpoint": checkpoint}) for m in ("era", "era-paper", "era-nocws")]
+    specs += [MethodSpec("planner", "planner"), MethodSpec("vpf", "vpf")]
     for m, path in (models or {}).items():
         specs.append(MethodSpec(m, m, {"model": path}))
     specs += [MethodSpec("mpc", "mpc"), MethodSpec("oracle", "oracle")]
@@ -271,4 +317,4 @@ def default_methods(checkpoint: str | None, models: dict[str, str] | None = None
 
 
 __all__ = ["FORMAT", "condition_config", "cws_diagnosis", "default_methods", "format_markdown", "plot_crash_free",
-           "pooled_rows", "read_robustness", "run_robustness", "write_robustness"]
+           "paired_rows", "pooled_rows", "read_robustness", "run_robustness", "write_robustness"]

@@ -192,12 +192,15 @@ def table5(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
 
 
 def robustness(lay: Layout, cfg: ReproduceConfig, progress: bool) -> dict[str, Any]:
-    """The limitations as benchmark blocks, as ``era robustness``: the five main methods, ERA without
-    CWS and the oracle on the fork blocks under imperfect perception and quadrotor dynamics."""
+    """The limitations as benchmark blocks, as ``era robustness``: the five main methods (the paper's
+    ERA among them), the verified ERA, ERA without CWS, the planner (every row's paired reference) and
+    the oracle, on the fork blocks and the blocks whose intruders manoeuvre, pursue or gust, under
+    imperfect perception and quadrotor dynamics."""
     if cfg.robustness is None:
         return {"skipped": f"profile {cfg.profile} has no robustness experiment"}
     by_label = {s.label: s for s in method_specs(lay, cfg)}
-    specs = main_specs(lay, cfg) + [by_label["era-nocws"], by_label["oracle"]]
+    specs = main_specs(lay, cfg) + [by_label[verified_label(cfg)], by_label["era-nocws"], by_label["planner"],
+                                    by_label["oracle"]]
     rob = replace(cfg.robustness, workers=cfg.bench.workers)
     data = run_robustness(specs, rob, progress=progress, checkpoint=specs[0].options["checkpoint"])
     write_robustness(data, lay.experiments / "robustness")

@@ -226,6 +226,17 @@ def robustness_blocks(lay: Layout, cfg: ReproduceConfig) -> list[Block]:
         ("table", ["Method", "Condition", "crash-free", "change", "goal reached", "change"], body),
         ("img", "experiments/robustness/robustness.png", "crash-free flights per method and condition"),
     ]
+    paired = data.get("paired") or []
+    if paired:
+        ref = paired[0]["reference"]
+        num = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
+        out += [("p", f"Against {ref}, episode by episode ({rc['conditions'][0]}): the paired bootstrap of the "
+                      "per-episode difference, 95 %; success higher, collision steps per flight lower."),
+                ("table", ["Block", "Method", "Metric", "method", ref, "difference", "verdict"],
+                 [[r["block"], r["method"], r["metric"].replace("_", " "), num(r["value"]), num(r["reference_value"]),
+                   ("-" if r["difference"] is None else f"{r['difference']:+.3f}")
+                   + ("" if r["ci95"] is None else f" [{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]"), r["verdict"]]
+                  for r in paired])]
     cws = data.get("cws")
     if cws and cws.get("all", {}).get("retrievals"):
         a = cws["all"]

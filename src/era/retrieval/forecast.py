@@ -31,6 +31,7 @@ from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation
 from era.world.sim import altitude_bands
+from era.world.state import Manoeuvres, Pursuit, keep_in_band, pursue, steer
 
 #: Candidate kinds of the search, in the order they come first in its candidate set.
 NOMINAL, HOLD, BRAKE = 0, 1, 2
@@ -70,6 +71,8 @@ class Scene:
     osc_sin: np.ndarray | None = None  # [B,M] sin of the current phase
     osc_cos: np.ndarray | None = None  # [B,M]
     lat: np.ndarray | None = None  # [B,M,3] unit direction of the oscillation
+    manoeuvre: Manoeuvres | None = None  # bodies that turn and change speed, stepped as the world steps them
+    pursuit: Pursuit | None = None  # bodies that chase the ego, stepped along each candidate's path
 
     @property
     def batch_size(self) -> int:
@@ -89,7 +92,8 @@ def scene_from_truth(truth, sensing_radius: float | None = None) -> Scene:
                  float(truth.ego_radius), float(truth.v_max), float(truth.a_max), float(truth.dt),
                  float(truth.warning_distance), bool(truth.ground), truth.ceiling,
                  truth.intr_amp if osc else None, truth.intr_omega if osc else None,
-                 truth.osc_sin if osc else None, truth.osc_cos if osc else None, truth.intr_lat if osc else None)
+                 truth.osc_sin if osc else None, truth.osc_cos if osc else None, truth.intr_lat if osc else None,
+                 truth.manoeuvre, truth.pursuit)
 
 
 def scene_from_events(obs: Observation, world: WorldConfig | None = None, events: EventConfig | None = None) -> Scene:
@@ -170,7 +174,8 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
     dn = np.sqrt(np.einsum("bck,bck->bc", delta, delta))
     u = delta / np.maximum(dn, 1e-12)[..., None]
     ramp = np.minimum(ramp_max, dn[..., None])  # [B,C,N]
-    S = np.cumsum(ramp, axis=2)[:, :, ks - 1]  # [B,C,K]
+    S_all = np.cumsum(ramp, axis=2)
+    S = S_all[:, :, ks - 1]  # [B,C,K]
     ego = dt * (ks[None, :, None, None] * v0[:, None, None, :]
                 + S.transpose(0, 2, 1)[..., None] * u[:, None, :, :])  # [B,K,C,3] relative to p0
 
@@ -184,6 +189,8 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
     # bodies are held inside their altitude band (off the ground, below a ceiling)
     z0 = scene.ego_z[:, None]
     q[..., 2] = np.clip(q[..., 2], (scene.z_min - z0)[:, None], (scene.z_max - z0)[:, None])
+    if scene.manoeuvre is not None and scene.manoeuvre.on.any():  # stepped, not in closed form
+        q = np.where(scene.manoeuvre.on[:, None, :, None], manoeuvre_positions(scene, int(ks[-1]))[:, ks - 1], q)
     # a body matters if it can come within the warning distance of a reachable ego position:
     # ‖p_k − p0‖ ≤ v_max·t and ‖p_k − p0 − v0·t‖ ≤ a_max·t·(t + dt)/2 (the discrete tracking)
     v_reach = max(scene.v_max if v_max is None else float(v_max), scene.v_max,
@@ -193,6 +200,9 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
                      np.sqrt(np.einsum("bkmj,bkmj->bkm", drift, drift))
                      - (0.5 * a_max * t * (t + dt))[None, :, None]) - scene.radius[:, None]
     live &= gap.min(axis=1) < scene.ego_radius + scene.warning_distance + config.margin
+    chasing = scene.pursuit is not None and bool((scene.pursuit.on & scene.active).any())
+    if chasing:  # a pursuer's path depends on each candidate's: scored on its own below
+        live &= ~scene.pursuit.on
     n_live = live.sum(axis=1)
     Mp = int(n_live.max(initial=0))
 
@@ -221,6 +231,15 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
         d = np.full(ego.shape[:3], np.inf)
         if bodies:
             body = np.full(d.shape, BODY_NONE)
+    if chasing:
+        n = int(ks[-1])
+        ego_all = dt * (np.arange(1, n + 1)[None, :, None, None] * v0[:, None, None, :]
+                        + S_all.transpose(0, 2, 1)[..., None] * u[:, None, :, :])  # [B,N,C,3]
+        dp, slot = pursuer_clearance(scene, ego_all, ks)
+        n_live = n_live + (scene.pursuit.on & scene.active).sum(axis=1)
+        if bodies:
+            body = np.where(dp < d, slot, body)
+        d = np.minimum(d, dp)
     z = scene.ego_z[:, None, None] + ego[..., 2]
     for on, plane, code in ((scene.ground, lambda: z - scene.ego_radius, BODY_GROUND),
                             (scene.ceiling is not None, lambda: scene.ceiling - z - scene.ego_radius, BODY_CEILING)):
@@ -230,6 +249,65 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
                 body = np.where(dp < d, code, body)
             d = np.minimum(d, dp)
     return Prediction(ks, t, ego, d - config.margin, n_live, body)
+
+
+def manoeuvre_positions(scene: Scene, n_steps: int) -> np.ndarray:
+    """[B,N,M,3] every body's position relative to the ego's current one after each of the next
+    ``n_steps`` physics steps, stepped exactly as the world steps its intruders (move, keep in the
+    altitude band, steer: :func:`era.world.state.steer`); meaningful for the manoeuvring bodies."""
+    m = scene.manoeuvre.copy()
+    pos = scene.rel_pos.copy()
+    pos[..., 2] += scene.ego_z[:, None]  # the band is absolute
+    vel = scene.vel.copy()
+    out = np.empty((scene.batch_size, n_steps, *pos.shape[1:]))
+    for j in range(n_steps):  # a loop over time steps only: each is one batched step of every body
+        pos += vel * scene.dt
+        keep_in_band(pos, (vel,), scene.active, scene.z_min, scene.z_max)
+        steer(m, vel, scene.dt)
+        out[:, j] = pos
+    out[..., 2] -= scene.ego_z[:, None, None]
+    return out
+
+
+def pursuit_positions(scene: Scene, slots: np.ndarray, ego_all: np.ndarray) -> np.ndarray:
+    """[B,N,C,P,3] where the bodies ``slots`` [B,P] (pursuers) are after each of the next N physics
+    steps while the ego flies each candidate's path ``ego_all`` [B,N,C,3] (both relative to the ego's
+    current position), stepped as the world steps them: move, keep in the altitude band, turn
+    toward the ego (:func:`era.world.state.pursue`)."""
+    B, N, C = ego_all.shape[:3]
+    at = (np.arange(B)[:, None], slots)
+    P = slots.shape[1]
+    grow = lambda a: np.broadcast_to(a[:, None], (B, C, P, *a.shape[2:])).copy()  # noqa: E731 - one per candidate
+    pos, vel = grow(scene.rel_pos[at]), grow(scene.vel[at])
+    z0 = scene.ego_z[:, None, None]
+    pos[..., 2] += z0  # the band is absolute
+    turn, speed = grow(scene.pursuit.turn_rate[at] * scene.dt), grow(scene.pursuit.speed[at])
+    lo, hi, active = grow(scene.z_min[at]), grow(scene.z_max[at]), grow(scene.active[at])
+    out = np.empty((B, N, C, P, 3))
+    for j in range(N):  # a loop over time steps only: each is one batched step of every pursuer and candidate
+        pos += vel * scene.dt
+        keep_in_band(pos, (vel,), active, lo, hi)
+        target = ego_all[:, j, :, None, :] + np.array([0.0, 0.0, 1.0]) * z0[..., None]
+        vel = pursue(turn, speed, vel, pos, np.broadcast_to(target, pos.shape))
+        out[:, j] = pos
+    out[..., 2] -= z0[:, None]
+    return out
+
+
+def pursuer_clearance(scene: Scene, ego_all: np.ndarray, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(clearance [B,K,C], slot [B,K,C])``: the smallest surface distance to a pursuer at each checked
+    step of each candidate's path, and that pursuer's slot (BODY_NONE where no pursuer is active)."""
+    chasing = scene.pursuit.on & scene.active
+    P = int(chasing.sum(axis=1).max())
+    slots = np.argsort(~chasing, axis=1, kind="stable")[:, :P]
+    at = (np.arange(len(slots))[:, None], slots)
+    q = pursuit_positions(scene, slots, ego_all)[:, ks - 1]  # [B,K,C,P,3]
+    diff = ego_all[:, ks - 1, :, None, :] - q
+    gap = np.sqrt(np.einsum("bkcpj,bkcpj->bkcp", diff, diff)) - scene.ego_radius - scene.radius[at][:, None, None, :]
+    gap = np.where(chasing[at][:, None, None, :], gap, np.inf)
+    nearest = np.argmin(gap, axis=3)
+    d = np.take_along_axis(gap, nearest[..., None], axis=3)[..., 0]
+    return d, np.where(np.isfinite(d), slots[at[0][:, :, None], nearest], BODY_NONE)
 
 
 @lru_cache(maxsize=16)

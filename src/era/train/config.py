@@ -11,10 +11,15 @@ from era.controllers.config import OracleConfig, VPFConfig
 from era.errors import ConfigError
 from era.retrieval.config import ERAConfig
 from era.world.config import EventConfig, GoalSamplingConfig, WorldConfig
-from era.world.spawners.config import PROFILES, ExpertSpawnerConfig
+from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES, ExpertSpawnerConfig
 
 #: ``DatasetConfig.spawner`` / ``teacher`` / ``episode_rule`` choices.
-DATASET_SPAWNERS = ("expert", "curriculum", "mix")
+DATASET_SPAWNERS = ("expert", "curriculum", "mix", *BEHAVIOUR_BLOCKS)
+
+
+#: The traffic blocks ``DatasetConfig.profiles`` may name: the curriculum's profiles and the blocks whose
+#: intruders manoeuvre, gust or pursue.
+DATASET_PROFILES = (*PROFILES, *BEHAVIOUR_BLOCKS)
 
 
 DATASET_TEACHERS = ("vpf", "oracle", "planner", "era")
@@ -51,7 +56,9 @@ class DatasetConfig:
     (``medium``, ``extreme``) or refinement (``refine``) episode uses."""
     spawner: str = "mix"
     """``expert`` (every episode under the expert spawner), ``curriculum`` (episodes alternate over
-    ``profiles``) or ``mix`` (the first ``round(mix_expert_share · episodes)`` expert, the rest curriculum)."""
+    ``profiles``), ``mix`` (the first ``round(mix_expert_share · episodes)`` expert, the rest curriculum),
+    or one of the blocks whose intruders do not fly straight (``manoeuvre``, ``gust``, ``pursuit``:
+    every episode under it)."""
     teacher: str = "vpf"
     """``vpf`` (the VPF teacher, settings ``vpf``) or ``oracle`` (era's privileged planner, settings
     ``oracle``, planning only against what the event trigger admits: its sensing radius is set to
@@ -61,7 +68,8 @@ class DatasetConfig:
     teacher_checkpoint: str | None = None
     """``teacher = "era"``: the ERA checkpoint folder that flies."""
     profiles: tuple[str, ...] = ("medium", "extreme")
-    """Curriculum profiles the curriculum episodes alternate over (the benchmark's blocks)."""
+    """Blocks the curriculum episodes alternate over (the benchmark's): curriculum profiles, or
+    ``manoeuvre`` / ``gust`` / ``pursuit``."""
     mix_expert_share: float = 0.2
     """``mix``: share of the episodes flown under the expert spawner."""
     episode_rule: str = "all"
@@ -100,8 +108,8 @@ class DatasetConfig:
         if self.episode_rule == "corrections" and self.teacher != "era":
             raise ConfigError("episode_rule", self.episode_rule, "'corrections' with teacher 'era' only")
         p = self.profiles
-        if not (isinstance(p, tuple) and p and all(x in PROFILES for x in p)):
-            raise ConfigError("profiles", p, f"a non-empty tuple of profiles among {', '.join(PROFILES)}")
+        if not (isinstance(p, tuple) and p and all(x in DATASET_PROFILES for x in p)):
+            raise ConfigError("profiles", p, f"a non-empty tuple of blocks among {', '.join(DATASET_PROFILES)}")
         s = self.mix_expert_share
         if not (isinstance(s, (int, float)) and not isinstance(s, bool) and 0.0 <= s <= 1.0):
             raise ConfigError("mix_expert_share", s, "a share in [0, 1]")

@@ -15,6 +15,8 @@ Which episodes (``DatasetConfig.spawner``):
   block ``"dataset/p"``), a name that no benchmark or refinement episode uses.
 * ``mix`` (the default): the first ``round(mix_expert_share · episodes)`` episodes expert (so they
   are exactly the paper set's first episodes), the rest curriculum.
+* ``manoeuvre``, ``gust``, ``pursuit``: every episode under that block (intruders that turn, swerve
+  or chase), named ``"dataset/BLOCK"`` as a curriculum profile's are; ``profiles`` may name them too.
 
 Which pairs are kept (``DatasetConfig.episode_rule``): ``reached-only`` keeps the goal-reaching
 episodes whole (the paper's rule); ``all`` (the default) keeps every step of every episode;
@@ -52,8 +54,8 @@ from era.world.events import Observation, make_observation
 from era.world.goals import sample_goal
 from era.world.rollout import run_episode
 from era.world.sim import World
-from era.world.spawners.config import PROFILES, CurriculumConfig
-from era.world.spawners.curriculum import CurriculumSpawner
+from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES
+from era.world.spawners.registry import make_spawner
 from era.world.spawners.expert import ExpertSpawner
 
 KIND = "expert-dataset"
@@ -67,7 +69,7 @@ _OBSOLETE = {
 }
 
 #: ``episode_spawner`` codes: index into this tuple.
-SPAWNER_NAMES = ("expert", *PROFILES)
+SPAWNER_NAMES = ("expert", *PROFILES, *BEHAVIOUR_BLOCKS)
 
 _PAIR_FIELDS = ("ego_position", "ego_velocity", "goal", "teacher_velocity", "nominal_velocity", "action")
 _ROW_FIELDS = (*_PAIR_FIELDS, "outcome", "episode", "step")
@@ -139,6 +141,8 @@ class ExpertDataset:
 def episode_plan(cfg: DatasetConfig) -> list[tuple[str, int]]:
     """``(spawner, j)`` of every episode, in order: the spawner (``expert`` or a profile) and the
     episode's index among that spawner's episodes (which names its seed and goal)."""
+    if cfg.spawner in BEHAVIOUR_BLOCKS:
+        return [(cfg.spawner, j) for j in range(cfg.episodes)]
     if cfg.spawner == "expert":
         n_expert = cfg.episodes
     elif cfg.spawner == "curriculum":
@@ -164,7 +168,7 @@ def episode_setup(cfg: DatasetConfig, spawner: str, j: int) -> tuple[World, int,
     if spawner == "expert":
         return World(cfg.world, 1, ExpertSpawner(cfg.expert)), derive_seed(cfg.seed, j), None
     name = episode_name(spawner)
-    world = World(cfg.world, 1, CurriculumSpawner(CurriculumConfig(profile=spawner)))
+    world = World(cfg.world, 1, make_spawner(spawner))  # a curriculum profile, or a manoeuvre / gust / pursuit block
     return world, derive_seed(cfg.seed, name, j), sample_goal(cfg.goals, cfg.world, cfg.seed, name, j)
 
 

@@ -14,10 +14,17 @@ import numpy as np
 from era.codes import INTRUDER_TYPES, STATIC
 from era.errors import InputError
 from era.world.config import WorldConfig
-from era.world.sim import FixedIntruders
+from era.world.sim import BEHAVIOURS, FixedIntruders
 
 _KEYS = {"start", "goal", "steps", "intruders", "spawner"}
-_INTRUDER_KEYS = {"type", "position", "velocity", "amplitude", "frequency"}
+_INTRUDER_KEYS = {"type", "position", "velocity", "amplitude", "frequency", "behaviour", "turn_at", "turn_rate_deg",
+                  "turn_for", "accel", "speed"}
+#: The fields each behaviour takes (with its defaults; None: required).
+_BEHAVIOUR_KEYS: dict[str, dict[str, float | None]] = {
+    "straight": {},
+    "manoeuvre": {"turn_at": None, "turn_rate_deg": None, "turn_for": None, "accel": 0.0},
+    "pursuit": {"turn_rate_deg": None, "speed": None},
+}
 
 
 @dataclass(frozen=True)
@@ -80,7 +87,7 @@ def parse_scenario(data: Any, name: str = "scenario", world: WorldConfig | None 
     intruders = data["intruders"]
     if not isinstance(intruders, list):
         raise InputError(f"intruders: expected a list, got {type(intruders).__name__}")
-    pos, vel, kind, amp, freq = [], [], [], [], []
+    pos, vel, kind, amp, freq, moves = [], [], [], [], [], []
     for i, item in enumerate(intruders):
         where = f"intruders[{i}]"
         if not isinstance(item, dict):
@@ -105,13 +112,58 @@ def parse_scenario(data: Any, name: str = "scenario", world: WorldConfig | None 
         kind.append(INTRUDER_TYPES[t])
         amp.append(_non_negative(f"{where}.amplitude", item.get("amplitude", 0.0)))
         freq.append(_non_negative(f"{where}.frequency", item.get("frequency", 0.0)))
+        moves.append(_behaviour(where, item, t, v, wc))
     for where, p in (("start", start), ("goal", goal)):
         _check_altitude(where, float(p[2]), low + wc.ego_radius, high - wc.ego_radius, "the ego's centre")
+    move = np.array(moves, dtype=np.float64).reshape(-1, 6)  # code, turn_at, rate, accel, turn_steps, speed
     fixed = FixedIntruders(
         position=np.array(pos).reshape(-1, 3), velocity=np.array(vel).reshape(-1, 3),
         kind=np.array(kind, dtype=np.int8), amplitude=np.array(amp), frequency=np.array(freq),
+        **({} if not move[:, 0].any() else {
+            "behaviour": move[:, 0].astype(np.int8), "turn_at": move[:, 1].astype(np.int64), "turn_rate": move[:, 2],
+            "accel": move[:, 3], "turn_steps": move[:, 4].astype(np.int64), "speed": move[:, 5]}),
     )
     return Scenario(name, start, goal, steps, fixed, spawner)
+
+
+def _behaviour(where: str, item: dict, kind: str, velocity: np.ndarray, wc: WorldConfig) -> list[float]:
+    """An intruder's ``behaviour`` and its fields, validated: ``straight`` (the default), ``manoeuvre``
+    (straight for ``turn_at`` s, then a turn of ``turn_rate_deg`` deg/s for ``turn_for`` s with its speed
+    changing by ``accel`` m/s², then straight on) or ``pursuit`` (each step it turns toward the ego by at
+    most ``turn_rate_deg`` deg/s, at ``speed`` m/s, at most the ego's v_max). The row FixedIntruders holds."""
+    name = item.get("behaviour", "straight")
+    if name not in _BEHAVIOUR_KEYS:
+        raise InputError(f"{where}.behaviour: expected one of {', '.join(_BEHAVIOUR_KEYS)}, got {name!r}")
+    allowed = _BEHAVIOUR_KEYS[name]
+    extra = {k for k in ("turn_at", "turn_rate_deg", "turn_for", "accel", "speed") if k in item} - set(allowed)
+    if extra:
+        raise InputError(f"{where}: behaviour {name!r} takes no {sorted(extra)}")
+    if name == "straight":
+        return [0.0] * 6
+    if kind == "static":
+        raise InputError(f"{where}.behaviour: a static intruder cannot {name}")
+    if not np.any(velocity != 0):
+        raise InputError(f"{where}.velocity: a {name} intruder needs a non-zero velocity (its heading now)")
+    values = {}
+    for key, default in allowed.items():
+        if key not in item and default is None:
+            raise InputError(f"{where}: behaviour {name!r} needs {key!r}")
+        v = item.get(key, default)
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+            raise InputError(f"{where}.{key}: expected a finite number, got {v!r}")
+        values[key] = float(v)
+    dt = wc.dt
+    if name == "manoeuvre":
+        for key in ("turn_at", "turn_for"):
+            if values[key] < 0:
+                raise InputError(f"{where}.{key}: expected a time >= 0 (s), got {values[key]!r}")
+        return [BEHAVIOURS.index(name), max(round(values["turn_at"] / dt), 1), math.radians(values["turn_rate_deg"]),
+                values["accel"], max(round(values["turn_for"] / dt), 1), 0.0]
+    if not values["turn_rate_deg"] > 0:
+        raise InputError(f"{where}.turn_rate_deg: expected a turn rate > 0 (deg/s), got {values['turn_rate_deg']!r}")
+    if not 0 < values["speed"] <= wc.v_max:
+        raise InputError(f"{where}.speed: expected a speed in (0, v_max = {wc.v_max:g}] m/s, got {values['speed']!r}")
+    return [BEHAVIOURS.index(name), 0.0, math.radians(values["turn_rate_deg"]), 0.0, 0.0, values["speed"]]
 
 
 def load_scenario(path: str | os.PathLike, world: WorldConfig | None = None) -> Scenario:

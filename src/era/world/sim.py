@@ -1,8 +1,9 @@
 """The vectorised sphere world: B environments stepped as arrays.
 
 Bodies are spheres. The ego tracks its commanded velocity under an acceleration limit;
-drones fly at constant velocity, birds add a sinusoidal lateral oscillation to a base
-velocity, static obstacles stay put. No Python loop runs over environments or bodies.
+drones fly at constant velocity (or manoeuvre: turn and change speed in segments,
+:func:`era.world.state.steer`), birds add a sinusoidal lateral oscillation to a base velocity,
+static obstacles stay put. No Python loop runs over environments or bodies.
 
 The ground, the plane z = 0 (``WorldConfig.ground``), and an optional ceiling plane are bodies
 too: a step with the ego's surface through one is a collision, within the warning distance of
@@ -25,7 +26,18 @@ from era.world.actions import speed_clip
 from era.world.config import WorldConfig
 from era.world.geometry import cross, unit
 from era.world.quadrotor import Quadrotor
-from era.world.state import Truth, WorldState, check_finite, classify, surface_distances
+from era.world.state import (
+    Manoeuvres,
+    Pursuit,
+    Truth,
+    WorldState,
+    check_finite,
+    classify,
+    keep_in_band,
+    pursue,
+    steer,
+    surface_distances,
+)
 
 
 class Spawner(Protocol):
@@ -45,6 +57,16 @@ class FixedIntruders:
     kind: np.ndarray  # [n] type codes
     amplitude: np.ndarray  # [n] bird oscillation amplitude (m)
     frequency: np.ndarray  # [n] bird oscillation frequency (Hz)
+    behaviour: np.ndarray | None = None  # [n] int8 BEHAVIOURS code (None: every one flies straight)
+    turn_at: np.ndarray | None = None  # [n] manoeuvre: steps flown straight before the turn
+    turn_rate: np.ndarray | None = None  # [n] manoeuvre: yaw rate of the turn (rad/s); pursuit: its largest turn
+    accel: np.ndarray | None = None  # [n] manoeuvre: rate of change of speed during the turn (m/s²)
+    turn_steps: np.ndarray | None = None  # [n] manoeuvre: the turn's length in steps (then straight on)
+    speed: np.ndarray | None = None  # [n] pursuit: its speed (m/s)
+
+
+#: ``FixedIntruders.behaviour`` codes: how a scenario's intruder moves.
+BEHAVIOURS = ("straight", "manoeuvre", "pursuit")
 
 
 @dataclass(frozen=True)
@@ -136,6 +158,16 @@ class World:
             self.spawn(b, m, np.tile(fixed.position, (B, 1)), np.tile(fixed.velocity, (B, 1)),
                        np.tile(fixed.kind, B), np.tile(fixed.amplitude, B), np.tile(fixed.frequency, B),
                        0.0, pinned=True)
+            if fixed.behaviour is not None:
+                code = np.tile(fixed.behaviour, B)
+                tile = lambda a: np.tile(a, B)  # noqa: E731
+                turn = code == BEHAVIOURS.index("manoeuvre")
+                if turn.any():  # straight, then the turn, then straight on; the speed only kept >= 0
+                    self.manoeuvre(b[turn], m[turn], 0.0, 0.0, tile(fixed.turn_at)[turn], tile(fixed.turn_rate)[turn],
+                                   tile(fixed.accel)[turn], tile(fixed.turn_steps)[turn], 0.0, np.inf)
+                chase = code == BEHAVIOURS.index("pursuit")
+                if chase.any():
+                    self.pursue(b[chase], m[chase], tile(fixed.turn_rate)[chase], tile(fixed.speed)[chase])
         if self.quadrotor is not None:
             self.quadrotor.reset(self.rng)
         if self.spawner is not None:
@@ -193,6 +225,51 @@ class World:
         s.intr_mode[b, m] = mode
         s.intr_ttc[b, m] = ttc
         s.intr_clearance[b, m] = clearance
+        if s.manoeuvre is not None:
+            s.manoeuvre.on[b, m] = False
+        if s.pursuit is not None:
+            s.pursuit.on[b, m] = False
+
+    def pursue(self, b: np.ndarray, m: np.ndarray, turn_rate, speed) -> None:
+        """Make active slots ``(b[j], m[j])`` chase the ego (:class:`~era.world.state.Pursuit`): the
+        largest turn of their velocity (rad/s) and their speed (m/s, at most the ego's ``v_max``)."""
+        s = self.state
+        if len(b) == 0:
+            return
+        if not s.active[b, m].all():
+            raise InputError("pursue: every slot must hold an active intruder")
+        speed = np.broadcast_to(np.asarray(speed, np.float64), (len(b),))
+        if np.any(speed > self.config.v_max) or np.any(speed <= 0):
+            raise InputError(f"pursue: speed must be in (0, v_max = {self.config.v_max}], got {speed.max():.3g}")
+        if s.pursuit is None:
+            s.pursuit = Pursuit.empty(self.batch_size, self.config.max_intruders)
+        if s.manoeuvre is not None:
+            s.manoeuvre.on[b, m] = False
+        s.pursuit.on[b, m] = True
+        s.pursuit.turn_rate[b, m], s.pursuit.speed[b, m] = turn_rate, speed
+        s.intr_amp[b, m] = 0.0
+        s.intr_base_vel[b, m] *= (speed / np.maximum(np.linalg.norm(s.intr_base_vel[b, m], axis=-1), 1e-12))[:, None]
+        s.intr_vel[b, m] = s.intr_base_vel[b, m]
+
+    def manoeuvre(self, b: np.ndarray, m: np.ndarray, turn_rate, accel, steps, next_turn_rate, next_accel,
+                  next_steps, speed_lo, speed_hi) -> None:
+        """Make active slots ``(b[j], m[j])`` manoeuvre (:class:`~era.world.state.Manoeuvres`): the
+        current segment (yaw rate rad/s, speed change m/s², its length in steps), the next one, and
+        the speed band (m/s). A manoeuvring intruder does not oscillate (a bird drops its sine)."""
+        s = self.state
+        if len(b) == 0:
+            return
+        if not s.active[b, m].all():
+            raise InputError("manoeuvre: every slot must hold an active intruder")
+        if s.manoeuvre is None:
+            s.manoeuvre = Manoeuvres.empty(self.batch_size, self.config.max_intruders)
+        mv = s.manoeuvre
+        mv.on[b, m] = True
+        s.intr_amp[b, m] = 0.0
+        s.intr_vel[b, m] = s.intr_base_vel[b, m]
+        mv.turn_rate[b, m], mv.accel[b, m], mv.steps_left[b, m] = turn_rate, accel, steps
+        mv.next_turn_rate[b, m], mv.next_accel[b, m], mv.next_steps[b, m] = next_turn_rate, next_accel, next_steps
+        mv.speed_lo[b, m], mv.speed_hi[b, m] = speed_lo, speed_hi
 
     def altitude_band(self, kind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lowest and highest centre altitude (m) intruders of types ``kind`` (any shape) may take:
@@ -208,6 +285,10 @@ class World:
         s.intr_mode[mask] = -1
         s.intr_base_vel[mask] = 0.0  # parked: inactive slots stay put
         s.intr_amp[mask] = 0.0
+        if s.manoeuvre is not None:
+            s.manoeuvre.on[mask] = False
+        if s.pursuit is not None:
+            s.pursuit.on[mask] = False
 
     # -- stepping --------------------------------------------------------------------------
 
@@ -235,18 +316,7 @@ class World:
         cfg, s = self.config, self.state
         if not cfg.ground and cfg.ceiling is None:
             return
-        z = s.intr_pos[..., 2]
-        lo, hi = self.altitude_band(s.intr_type)
-        low = s.active & (z < lo)
-        high = s.active & (z > hi)
-        if low.any():
-            z[low] = lo[low]
-            for v in (s.intr_base_vel, s.intr_vel):
-                v[..., 2][low] = np.maximum(v[..., 2][low], 0.0)
-        if high.any():
-            z[high] = hi[high]
-            for v in (s.intr_base_vel, s.intr_vel):
-                v[..., 2][high] = np.minimum(v[..., 2][high], 0.0)
+        keep_in_band(s.intr_pos, (s.intr_base_vel, s.intr_vel), s.active, *self.altitude_band(s.intr_type))
 
     def step(self, command: np.ndarray) -> StepOutcome:
         """Advance every environment by ``dt`` under velocity commands [B,3] (m/s)."""
@@ -271,6 +341,16 @@ class World:
         else:
             s.intr_vel[:] = s.intr_base_vel
         self._keep_intruders_in_band()
+        if s.manoeuvre is not None:  # the velocity the next step flies (and the event list reports)
+            steer(s.manoeuvre, s.intr_base_vel, cfg.dt)
+            on = s.manoeuvre.on
+            s.intr_vel[on] = s.intr_base_vel[on]
+        if s.pursuit is not None and s.pursuit.on.any():  # toward where the ego is now
+            p = s.pursuit
+            on = p.on
+            s.intr_base_vel[on] = pursue(p.turn_rate[on] * cfg.dt, p.speed[on], s.intr_base_vel[on], s.intr_pos[on],
+                                         np.broadcast_to(s.ego_pos[:, None, :], s.intr_pos.shape)[on])
+            s.intr_vel[on] = s.intr_base_vel[on]
         s.intr_age += cfg.dt
         s.time += cfg.dt
         s.steps += 1

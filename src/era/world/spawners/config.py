@@ -194,3 +194,85 @@ class ForkConfig:
         require_non_negative(self, "wall_spacing", "pass_margin", "gap", "first_delay", "min_goal_distance")
         if self.background not in PROFILES:
             raise ConfigError("background", self.background, f"one of {', '.join(PROFILES)}")
+
+
+#: Shortest manoeuvre segment (s): longer than the oracle's 1.5 s horizon, so that a horizon holds at
+#: most one switch, the one to the segment drawn in advance, and the privileged oracle predicts it exactly.
+MIN_SEGMENT_S = 2.0
+
+
+@dataclass(frozen=True)
+class ManoeuvreConfig:
+    """The ``manoeuvre`` and ``gust`` blocks (``era.world.spawners.manoeuvre``): the curriculum's
+    encounters, whose drones (``manoeuvre``) or birds (``gust``) then turn and change speed at random
+    times, within a turn-rate and an acceleration limit: a seeded, smooth random walk of their
+    velocity, piecewise constant in yaw rate and speed change."""
+
+    kind: str = "drone"
+    """Which intruders manoeuvre: ``drone`` or ``bird`` (a bird that manoeuvres drops its sine)."""
+    profile: str = "medium"
+    """Curriculum profile whose encounter geometry and density the intruders are spawned on."""
+    max_turn_rate_deg: float = 45.0
+    """Largest yaw rate of a manoeuvring intruder's velocity (deg/s)."""
+    max_accel: float = 2.0
+    """Largest rate of change of its speed (m/s²)."""
+    first_segment_s: tuple[float, float] = (0.5, 3.0)
+    """How long a new intruder flies its encounter course straight before its first manoeuvre (s)."""
+    segment_s: tuple[float, float] = (MIN_SEGMENT_S, 4.0)
+    """Length of every later segment (s; each segment holds one yaw rate and one speed change)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in MANOEUVRE_KINDS:
+            raise ConfigError("kind", self.kind, f"one of {', '.join(MANOEUVRE_KINDS)}")
+        if self.profile not in PROFILES:
+            raise ConfigError("profile", self.profile, f"one of {', '.join(PROFILES)}")
+        require_positive(self, "max_turn_rate_deg", "max_accel")
+        require_range(self, "first_segment_s")
+        require_range(self, "segment_s")
+        if self.segment_s[0] < MIN_SEGMENT_S:
+            raise ConfigError("segment_s", self.segment_s, f"segments of at least {MIN_SEGMENT_S} s (the oracle's "
+                              "horizon must hold at most one switch for it to predict the motion exactly)")
+
+
+#: The intruder kinds a ManoeuvreConfig may steer.
+MANOEUVRE_KINDS = ("drone", "bird")
+
+#: Block name -> its default settings: ``manoeuvre`` steers the drones; ``gust`` the birds, harder
+#: and sooner (an irregular swerve in place of their 0.8 m sine).
+MANOEUVRE_BLOCKS: dict[str, ManoeuvreConfig] = {
+    "manoeuvre": ManoeuvreConfig(),
+    "gust": ManoeuvreConfig(kind="bird", max_turn_rate_deg=90.0, max_accel=1.0, first_segment_s=(0.2, 1.5),
+                            segment_s=(MIN_SEGMENT_S, 3.0)),
+}
+
+
+@dataclass(frozen=True)
+class PursuitConfig:
+    """The ``pursuit`` block (``era.world.spawners.pursuit``): the curriculum's traffic, a few of whose
+    drones chase the ego: each step they turn toward its position, within a turn-rate limit, at a
+    speed below the ego's ``v_max`` (so a fleeing ego can keep its distance)."""
+
+    profile: str = "medium"
+    """Curriculum profile of the traffic the pursuers come from."""
+    pursuers: int = 2
+    """Pursuers per episode and environment, at most."""
+    share: float = 0.3
+    """Chance that a new drone becomes a pursuer while the episode has fewer than ``pursuers``."""
+    speed_fraction: tuple[float, float] = (0.6, 0.9)
+    """A pursuer's speed, as a fraction of the ego's ``v_max``."""
+    max_turn_rate_deg: float = 45.0
+    """Largest turn of a pursuer's velocity (deg/s)."""
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ConfigError("profile", self.profile, f"one of {', '.join(PROFILES)}")
+        require_integer(self, 0, "pursuers")
+        if not (0.0 < self.share <= 1.0):
+            raise ConfigError("share", self.share, "a probability in (0, 1]")
+        require_range(self, "speed_fraction", 0.0, 1.0)
+        require_positive(self, "max_turn_rate_deg")
+
+
+#: The blocks whose intruders do not fly straight (``manoeuvre``, ``gust``, ``pursuit``): data sets
+#: may fly them (``DatasetConfig.spawner`` / ``profiles``), as they fly the curriculum's profiles.
+BEHAVIOUR_BLOCKS: tuple[str, ...] = (*MANOEUVRE_BLOCKS, "pursuit")

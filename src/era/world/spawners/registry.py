@@ -12,14 +12,14 @@ from typing import Any
 
 from era.errors import UnknownNameError
 from era.world.sim import Spawner
-from era.world.spawners import curriculum, expert, forks
+from era.world.spawners import curriculum, expert, forks, manoeuvre, pursuit
 from era.world.spawners.common import Family
 
 #: ``none``: no spawner, the intruders are the caller's (a scenario's, or none at all).
 NONE = Family(("none",), lambda name, difficulty, config: None, block=False)
 
 #: Every scenario family, in the order their names are listed.
-FAMILIES: tuple[Family, ...] = (expert.FAMILY, NONE, curriculum.FAMILY, forks.FAMILY)
+FAMILIES: tuple[Family, ...] = (expert.FAMILY, NONE, curriculum.FAMILY, forks.FAMILY, manoeuvre.FAMILY, pursuit.FAMILY)
 
 #: Spawner name -> its family.
 SPAWNERS: dict[str, Family] = {name: family for family in FAMILIES for name in family.names}

@@ -20,3 +20,21 @@ def test_pretraining_is_reproducible(tiny_dataset):
     np.testing.assert_array_equal(a.calibration.nn_distances, b.calibration.nn_distances)
     assert a.calibration.threshold == b.calibration.threshold == r["confidence_calibration"]["threshold"]
     assert a.calibration.bank_size == len(a.bank)
+
+
+def test_a_condensed_bank_keeps_every_kth_step_while_the_dynamics_learn_from_every_pair(tiny_dataset):
+    from conftest import TINY_PRETRAIN
+    from era.train.config import PretrainConfig
+    from era.train.pretrain import build_checkpoint
+
+    full, _ = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)
+    thin, r = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN, bank_every=3), progress=False)
+    engaged = np.nonzero(tiny_dataset.counts > 0)[0]
+    kept = engaged[tiny_dataset.step[engaged] % 3 == 0]
+    assert len(thin.bank) == len(kept) == r.report["bank_size"] < len(full.bank) and r.report["bank_every"] == 3
+    np.testing.assert_array_equal(thin.bank.step, tiny_dataset.step[kept])
+    np.testing.assert_array_equal(thin.dynamics.psi, full.dynamics.psi)  # from every pair, as before
+    assert thin.tau == full.tau and thin.calibration.bank_size == len(thin.bank)
+    # every kept entry still shows its stored scene, and it is the entry's own
+    assert len(thin.scenes) == len(thin.bank)
+    np.testing.assert_array_equal(thin.bank.z, full.bank.z[np.searchsorted(engaged, kept)])

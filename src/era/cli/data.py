@@ -56,6 +56,8 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 _TRAINING = {"epochs": Flag("training epochs", positive=True), "seed": Flag("training seed")}
+_PRETRAIN = {**_TRAINING, "bank_every": Flag("the bank keeps every N-th step of each episode (the encoder and the "
+                                              "dynamics still learn from every pair)", positive=True)}
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:
@@ -66,7 +68,7 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
     files = [f for f in args.data.split(",") if f]
     data = dataset.merge([dataset.load(f) for f in files]) if len(files) > 1 else files[0]
-    _, result = build_and_save(data, args.out, config_from_args(PretrainConfig, args, _TRAINING),
+    _, result = build_and_save(data, args.out, config_from_args(PretrainConfig, args, _PRETRAIN),
                                progress=not args.quiet, fraction=args.fraction)
     r, f = result.report, result.report["final"]
     print(f"pretrained in {time.perf_counter() - tic:.1f} s on {r['train_pairs']} pairs "
@@ -187,7 +189,7 @@ def add_pretrain(sub) -> None:
     t.add_argument("--data", required=True, help="expert data set from `era dataset`, or several (A.npz,B.npz: their "
                                                 "pairs together, e.g. the covering set and a DAgger round's corrections)")
     common.out(t, "checkpoint folder")
-    add_flags(t, PretrainConfig, _TRAINING)
+    add_flags(t, PretrainConfig, _PRETRAIN)
     t.add_argument("--fraction", type=float, default=param_default(build_and_save, "fraction"),
                    help="share of the expert episodes to use, in (0, 1]")
     common.quiet(t)

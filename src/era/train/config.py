@@ -149,12 +149,17 @@ class PretrainConfig:
     """... and the ego velocity / goal direction terms weighted by this."""
     ridge: float = 1e-3
     """Ridge factor (times the sample count) of the Ψ, Γ fit."""
+    bank_every: int = 1
+    """The bank keeps the engaged pairs of every ``bank_every``-th step of each episode (consecutive steps
+    are near-duplicates); the encoder, Ψ, Γ and τ still learn from every pair. 1: every pair. Measured on
+    the powered protocol, every 4th step (a quarter of the entries) was inconclusive or better than the
+    whole bank on success and collision in both blocks (README, "A condensed bank")."""
     era: ERAConfig = field(default_factory=ERAConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     events: EventConfig = field(default_factory=EventConfig)
 
     def __post_init__(self) -> None:
-        require_integer(self, 1, "epochs", "batch_size", "hidden", "latent_dim", "threads", "dphys_nearest")
+        require_integer(self, 1, "epochs", "batch_size", "hidden", "latent_dim", "threads", "dphys_nearest", "bank_every")
         require_integer(self, 0, "seed")
         require_positive(self, "lr", "dphys_radius", "dphys_speed_scale", "ridge")
         require_non_negative(self, "weight_decay", "lambda_metric", "lambda_imitation", "dphys_context_weight")

@@ -218,12 +218,16 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     bank = expert_bank(ds, result.encoder, cfg)
     dyn = fit_dynamics(bank.z, bank.action, bank.z_next, cfg.ridge)
     tau = bank_tau(bank, cfg.seed) if cfg.era.tau_from_bank else cfg.era.tau
+    entries = np.nonzero(ds.counts > 0)[0]  # the bank's pairs
+    if cfg.bank_every > 1:  # Ψ, Γ and τ from every pair; the bank holds every k-th step of each episode
+        entries = entries[ds.step[entries] % cfg.bank_every == 0]
+        bank = expert_bank(ds, result.encoder, cfg, entries)
     dv = dyn.energy_change(bank.z, bank.action[:, None, :])[:, 0]
     psi_sv = np.linalg.svd(dyn.psi.astype(np.float64), compute_uv=False)
     fit_res = bank.z_next - (bank.z @ dyn.psi.T + bank.action @ dyn.gamma.T)
     calibration = calibrate(bank, dyn, tau, cfg.era, cfg.seed, event_ranges(ds.events)) if len(bank) >= 2 else None
     report = {
-        **result.report, "bank_size": len(bank), "tau": tau, "fraction": fraction,
+        **result.report, "bank_size": len(bank), "bank_every": cfg.bank_every, "tau": tau, "fraction": fraction,
         "psi_max_singular_value": float(psi_sv.max()),
         "dynamics_one_step_mse": float((fit_res ** 2).sum(1).mean()),
         "latent_variance": float(bank.z.var(axis=0).sum()),
@@ -232,7 +236,7 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     }
     ckpt = Checkpoint(result.encoder, bank, dyn, cfg.era, tau, cfg,
                       {"refinement_episodes": 0, "pretrain": report},
-                      scenes=SceneStore.from_dataset(ds, np.nonzero(ds.counts > 0)[0]),  # the bank's pairs
+                      scenes=SceneStore.from_dataset(ds, entries),
                       calibration=calibration)
     if cfg.era.backend == "auto":  # the cheapest index whose decisions are exact search's
         choice = bank.choose_auto(decision_match(ckpt))

@@ -277,8 +277,8 @@ def pursuit_positions(scene: Scene, slots: np.ndarray, ego_all: np.ndarray) -> n
     B, N, C = ego_all.shape[:3]
     at = (np.arange(B)[:, None], slots)
     P = slots.shape[1]
-    grow = lambda a: np.broadcast_to(a[:, None], (B, C, P, *a.shape[2:])).copy()  # noqa: E731 - one per candidate
-    pos, vel = grow(scene.rel_pos[at]), grow(scene.vel[at])
+    grow = lambda a: np.broadcast_to(a[:, None], (B, C, P, *a.shape[2:]))  # noqa: E731 - one per candidate (a view)
+    pos, vel = grow(scene.rel_pos[at]).copy(), grow(scene.vel[at]).copy()  # the two it steps
     z0 = scene.ego_z[:, None, None]
     pos[..., 2] += z0  # the band is absolute
     turn, speed = grow(scene.pursuit.turn_rate[at] * scene.dt), grow(scene.pursuit.speed[at])

@@ -53,14 +53,17 @@ def dagger(start: str | Path, data: Sequence[str | Path], rounds: int, collect: 
     prev, done = Path(start), []
     for r in range(1, rounds + 1):
         corrections, path = corrections_path(r), checkpoint_path(r)
-        if not corrections.is_file():
+        if corrections.is_file():
+            pairs = len(dataset.load(corrections))
+        else:
             tic = time.perf_counter()
             config = replace(collect, teacher="era", teacher_checkpoint=str(prev), episode_rule="corrections",
                              seed=collect.seed + r)
             ds = dataset.generate(config, workers=workers, progress=progress)
             corrections.parent.mkdir(parents=True, exist_ok=True)
             dataset.save(ds, corrections)
-            log(f"round {r}: {len(ds)} corrections in {time.perf_counter() - tic:.0f} s")
+            pairs = len(ds)
+            log(f"round {r}: {pairs} corrections in {time.perf_counter() - tic:.0f} s")
         sets.append(corrections)
         if (path / "manifest.json").is_file():
             size = int(read_manifest(path, checkpoint.FORMAT, checkpoint.VERSION, "checkpoint")["bank_size"])
@@ -68,7 +71,7 @@ def dagger(start: str | Path, data: Sequence[str | Path], rounds: int, collect: 
             tic = time.perf_counter()
             size = build(tuple(sets), path)
             log(f"round {r}: pretrained on {len(sets)} data sets, bank {size} in {time.perf_counter() - tic:.0f} s")
-        done.append(DaggerRound(r, corrections, len(dataset.load(corrections)), path, size))
+        done.append(DaggerRound(r, corrections, pairs, path, size))
         prev = path
     return done
 

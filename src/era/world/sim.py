@@ -234,10 +234,8 @@ class World:
         """Make active slots ``(b[j], m[j])`` chase the ego (:class:`~era.world.state.Pursuit`): the
         largest turn of their velocity (rad/s) and their speed (m/s, at most the ego's ``v_max``)."""
         s = self.state
-        if len(b) == 0:
+        if not self._take_over(b, m, "pursue"):
             return
-        if not s.active[b, m].all():
-            raise InputError("pursue: every slot must hold an active intruder")
         speed = np.broadcast_to(np.asarray(speed, np.float64), (len(b),))
         if np.any(speed > self.config.v_max) or np.any(speed <= 0):
             raise InputError(f"pursue: speed must be in (0, v_max = {self.config.v_max}], got {speed.max():.3g}")
@@ -247,9 +245,20 @@ class World:
             s.manoeuvre.on[b, m] = False
         s.pursuit.on[b, m] = True
         s.pursuit.turn_rate[b, m], s.pursuit.speed[b, m] = turn_rate, speed
-        s.intr_amp[b, m] = 0.0
         s.intr_base_vel[b, m] *= (speed / np.maximum(np.linalg.norm(s.intr_base_vel[b, m], axis=-1), 1e-12))[:, None]
         s.intr_vel[b, m] = s.intr_base_vel[b, m]
+
+    def _take_over(self, b: np.ndarray, m: np.ndarray, what: str) -> bool:
+        """Ready active slots for a motion of their own (``what``): their sine is dropped and their
+        velocity is their base velocity. False when there are none; InputError for an inactive one."""
+        s = self.state
+        if len(b) == 0:
+            return False
+        if not s.active[b, m].all():
+            raise InputError(f"{what}: every slot must hold an active intruder")
+        s.intr_amp[b, m] = 0.0
+        s.intr_vel[b, m] = s.intr_base_vel[b, m]
+        return True
 
     def manoeuvre(self, b: np.ndarray, m: np.ndarray, turn_rate, accel, steps, next_turn_rate, next_accel,
                   next_steps, speed_lo, speed_hi) -> None:
@@ -257,16 +266,12 @@ class World:
         current segment (yaw rate rad/s, speed change m/s², its length in steps), the next one, and
         the speed band (m/s). A manoeuvring intruder does not oscillate (a bird drops its sine)."""
         s = self.state
-        if len(b) == 0:
+        if not self._take_over(b, m, "manoeuvre"):
             return
-        if not s.active[b, m].all():
-            raise InputError("manoeuvre: every slot must hold an active intruder")
         if s.manoeuvre is None:
             s.manoeuvre = Manoeuvres.empty(self.batch_size, self.config.max_intruders)
         mv = s.manoeuvre
         mv.on[b, m] = True
-        s.intr_amp[b, m] = 0.0
-        s.intr_vel[b, m] = s.intr_base_vel[b, m]
         mv.turn_rate[b, m], mv.accel[b, m], mv.steps_left[b, m] = turn_rate, accel, steps
         mv.next_turn_rate[b, m], mv.next_accel[b, m], mv.next_steps[b, m] = next_turn_rate, next_accel, next_steps
         mv.speed_lo[b, m], mv.speed_hi[b, m] = speed_lo, speed_hi

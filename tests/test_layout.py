@@ -9,6 +9,7 @@ from pathlib import Path
 import era
 
 SRC = Path(era.__file__).parent
+ROOT = SRC.parents[1]
 
 
 def _modules() -> dict[str, Path]:
@@ -84,10 +85,17 @@ def test_the_cycle_check_finds_a_cycle():
 
 
 def test_the_world_never_imports_a_stage_built_on_it():
-    later = ("era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli", "era.artifacts.checkpoint")
+    later = ("era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli",
+             "era.artifacts.checkpoint")
     for name, deps in _graph().items():
         if name.startswith("era.world"):
             assert not [d for d in deps if d.startswith(later)], name
+
+
+def test_the_benchmark_package_never_imports_the_ablation_which_trains():
+    for name, deps in _graph().items():
+        if name.startswith("era.eval"):
+            assert "era.reproduce.ablation" not in deps and not any(d.startswith("era.reproduce") for d in deps), name
 
 
 def test_package_inits_import_nothing_heavy():
@@ -107,7 +115,24 @@ def test_no_source_or_test_file_cites_an_issue_or_a_document_outside_the_reposit
     import re
 
     pattern = re.compile(_OUTSIDE_REFERENCES)
-    files = [*SRC.rglob("*.py"), *Path(__file__).parent.rglob("*.py")]
+    files = [*SRC.rglob("*.py"), *Path(__file__).parent.rglob("*.py"), *ROOT.glob("*.md"), *(ROOT / "docs").glob("*.md")]
     found = [f"{p.name}:{i}" for p in files for i, line in enumerate(p.read_text().splitlines(), 1)
              if pattern.search(line) and "_OUTSIDE_REFERENCES" not in line]
     assert not found, f"references a clone does not have: {found}"
+
+
+def test_the_readme_is_short_and_every_docs_page_it_links_exists():
+    import re
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(readme.splitlines()) <= 250
+    links = set(re.findall(r"\((docs/[\w.-]+\.md)", readme))
+    assert {"docs/design.md", "docs/definitions.md", "docs/results.md", "docs/commands.md", "docs/hardening.md"} <= links
+    assert all((ROOT / link).is_file() for link in links), links
+
+
+def test_the_commands_page_is_what_the_cli_says():
+    from era.cli.docs import commands_markdown
+
+    page = (ROOT / "docs" / "commands.md").read_text(encoding="utf-8")
+    assert page == commands_markdown(), "docs/commands.md is stale: run python -m era.cli.docs"

@@ -164,7 +164,8 @@ def test_checkpoint_keeps_a_replaced_index_and_auto_switch_replaces(tiny_checkpo
     assert back.bank._index.dead == bank._index.dead > 0
     q = bank.z[:30] + 1e-3
     np.testing.assert_array_equal(back.bank.search(q, 5)[1], bank.search(q, 5)[1])
-    auto = bank_of(clustered(120), "auto", replace(APPROX, auto_threshold=100, hnsw_ef_search=400))
+    auto = bank_of(clustered(6000), "exact", replace(APPROX, auto_threshold=100))
+    auto.choose_auto(lambda index: 1.0)  # every decision kept: HNSW at its cheapest efSearch counts fewest distances
     assert auto.backend == "hnsw"
     z = clustered(1, seed=8)[0]
     auto.replace(7, z, np.zeros(3), z, SOURCE_ONLINE)

@@ -88,6 +88,23 @@ def test_auto_measures_from_the_threshold_and_picks_an_index_at_the_recall_floor
     assert b.auto_choice == choice
 
 
+def test_the_auto_choice_counts_distances_so_a_loaded_machine_makes_the_same_one(monkeypatch):
+    import itertools
+
+    import era.retrieval.index_choice as choice_mod
+
+    z = clustered(6000, dim=16)
+    b = bank_of(z, "exact", IndexConfig(ivf_nlist=128))
+    quiet, _, measured = choice_mod.choose_index(b)
+    assert all(m["cost"] == choice_mod.DISTANCE_COST[name] * m["distances_per_query"] > 0
+               for name, m in measured.items() if "cost" in m)
+    ticks = itertools.count()
+    noisy = np.random.default_rng(0).exponential(1e-3, 100_000).cumsum()  # every query's time a random wait
+    monkeypatch.setattr(choice_mod.time, "perf_counter", lambda: float(noisy[next(ticks)]))
+    loaded, _, _ = choice_mod.choose_index(b)
+    assert loaded == quiet
+
+
 def test_recall_counts_an_entry_as_near_as_the_kth_as_found():
     from era.retrieval.index import recall_at_k
 

@@ -22,15 +22,18 @@ def test_pretraining_is_reproducible(tiny_dataset):
     assert a.calibration.bank_size == len(a.bank)
 
 
-def test_a_condensed_bank_keeps_every_kth_step_while_the_dynamics_learn_from_every_pair(tiny_dataset):
+def test_a_condensed_bank_keeps_one_entry_per_run_of_k_steps_while_the_dynamics_learn_from_every_pair(tiny_dataset):
     from conftest import TINY_PRETRAIN
+    from era.retrieval.condense import runs
     from era.train.config import PretrainConfig
     from era.train.pretrain import build_checkpoint
 
     full, _ = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)
     thin, r = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN, bank_every=3), progress=False)
     engaged = np.nonzero(tiny_dataset.counts > 0)[0]
-    kept = engaged[tiny_dataset.step[engaged] % 3 == 0]
+    first, span = runs(full.bank.source, tiny_dataset.episode[engaged], tiny_dataset.step[engaged], full.bank.z, 3)
+    kept = engaged[first]
+    np.testing.assert_array_equal(thin.bank.span, span)
     assert len(thin.bank) == len(kept) == r.report["bank_size"] < len(full.bank) and r.report["bank_every"] == 3
     np.testing.assert_array_equal(thin.bank.step, tiny_dataset.step[kept])
     np.testing.assert_array_equal(thin.dynamics.psi, full.dynamics.psi)  # from every pair, as before

@@ -115,7 +115,7 @@ _ABLATE = {
 
 
 def cmd_ablate(args: argparse.Namespace) -> int:
-    from era.eval.ablation import ablate
+    from era.reproduce.ablation import ablate
 
     check_output(args.out, "ablate")
     base = AblationConfig()
@@ -170,9 +170,11 @@ def add_bench_world(sub) -> None:
 
 
 def add_robustness(sub) -> None:
-    rb = common.command(sub, "robustness", "every method on the fork blocks under imperfect perception and quadrotor "
-                        "dynamics: the robustness table and its bar chart", cmd_robustness)
-    rb.add_argument("--checkpoint", help="ERA checkpoint folder (adds era and era-nocws, and the CWS diagnosis)")
+    rb = common.command(sub, "robustness", "every method on the fork, manoeuvre, pursuit and gust blocks under "
+                        "imperfect perception and quadrotor dynamics: the robustness table and its bar chart",
+                        cmd_robustness)
+    rb.add_argument("--checkpoint", help="ERA checkpoint folder (adds era, era-paper and era-nocws, and the CWS "
+                                         "diagnosis)")
     rb.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
     rb.add_argument("--methods", type=comma_list, help="keep only these of the available methods (default: all)")
     add_flags(rb, RobustnessConfig, _ROBUSTNESS)

@@ -7,7 +7,7 @@ import time
 
 from era.artifacts.outputs import check_output
 from era.cli import common
-from era.cli.flags import Flag, add_flags, config_from_args, param_default
+from era.cli.flags import Flag, add_flags, config_from_args, non_negative_float, param_default
 from era.errors import InputError
 from era.train.build import build_and_save
 from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, BCConfig, DatasetConfig, PPOConfig, PretrainConfig
@@ -56,8 +56,12 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 _TRAINING = {"epochs": Flag("training epochs", positive=True), "seed": Flag("training seed")}
-_PRETRAIN = {**_TRAINING, "bank_every": Flag("the bank keeps every N-th step of each episode (the encoder and the "
-                                              "dynamics still learn from every pair)", positive=True)}
+_PRETRAIN = {**_TRAINING,
+             "bank_every": Flag("at most N consecutive engaged steps of an episode become one bank entry, which "
+                                "keeps their span as its provenance (the encoder and the dynamics still learn "
+                                "from every pair)", positive=True),
+             "bank_merge_latent": Flag("... and a run only grows while its latents stay within this squared "
+                                       "distance of its first (default: no such limit)", type=non_negative_float)}
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:
@@ -79,7 +83,7 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     corr = r["heldout_latent_dphys_pearson"]
     print(f"  held-out Pearson(latent distance, D_phys) = {corr:.3f}" if corr is not None else
           "  held-out correlation: undefined")
-    print(f"  bank {r['bank_size']} entries, tau {r['tau']:.4g}, max singular value of Psi "
+    print(f"  bank {r['bank_size']} entries ({r['bank_ratio']:.1%} of {r['bank_pairs']} pairs), tau {r['tau']:.4g}, max singular value of Psi "
           f"{r['psi_max_singular_value']:.4f}, one-step latent MSE {r['dynamics_one_step_mse']:.4g}, "
           f"bank actions the filter would reject {r['bank_own_action_rejected_fraction']:.1%}")
     c = r.get("index_choice")

@@ -9,10 +9,10 @@ from typing import Any
 
 from era.config import require_integer, require_non_negative, require_positive
 from era.errors import ConfigError
-from era.world.config import NominalConfig, WorldConfig
+from era.world.config import SENSING_RADIUS, NominalConfig, WorldConfig
 
 #: Default VPF ground repulsion gain (m^3/s): ``4/h^2`` is 1.8 m/s up at the 1.5 m start altitude,
-#: 16 m/s (clipped to v_max) at 0.5 m. Chosen by measurement (README, Definitions): on medium
+#: 16 m/s (clipped to v_max) at 0.5 m. Chosen by measurement (docs/definitions.md): on medium
 #: benchmark episodes the ego's bottom was below z = 0 on 0.6-0.9 % of steps (gain 1: 1.8 %, the
 #: paper's field without ground repulsion: 72 %), and a 40 m flight at 1.5 m with no intruder
 #: peaks at 3.6 m (gain 1: 2.5 m, gain 6: 4.0 m) and takes 263 steps (258 without ground repulsion).
@@ -26,7 +26,7 @@ class VPFConfig:
     nominal: NominalConfig = field(default_factory=NominalConfig)
     repulsion_gain: float = 15.0
     """Repulsion magnitude ``gain / d^2`` from each intruder within range (d: centre distance)."""
-    sensing_radius: float = 5.0
+    sensing_radius: float = SENSING_RADIUS
     """Intruders farther than this repel nothing (m)."""
     min_distance: float = 0.05
     """Centre distances are floored here so the repulsion stays finite (m)."""

@@ -99,7 +99,7 @@ class RobustnessConfig:
         require_integer(self, 0, "seed", "workers", "bootstrap_resamples")
 
 
-#: ``era ablate``'s studies and their rows (``era.eval.ablation_variants.VARIANTS`` says what each one
+#: ``era ablate``'s studies and their rows (``era.reproduce.ablation.VARIANTS`` says what each one
 #: changes):
 #:
 #: * ``refinement``: the paper's refinement, each refinement lever alone on top of it, our ``improved``
@@ -116,8 +116,10 @@ ABLATION_STUDIES: dict[str, tuple[str, ...]] = {
 ABLATION_ROWS = tuple(row for rows in ABLATION_STUDIES.values() for row in rows)
 
 
-#: The ablation's default benchmark seed: the powered protocol's (no training stage uses it).
-ABLATION_SEED = 1_000_003
+#: The powered protocol (the ablation's benchmark, and ``era reproduce --profile full``'s powered
+#: table): episodes per block, and a base seed that no training stage (data set, refinement, PPO)
+#: and not the paper's 10-episode table uses.
+POWERED_EPISODES, POWERED_SEED = 100, 1_000_003
 
 
 @dataclass(frozen=True)
@@ -136,7 +138,7 @@ class AblationConfig:
     """The data the given checkpoint was built from (``vpf``: the default covering set, as ``era demo``
     and ``era pretrain`` build it; ``paper``, ``oracle``, or None: none of these): a row on that data
     starts from the given checkpoint itself."""
-    bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=100, seed=ABLATION_SEED))
+    bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED))
     """The powered protocol: at least 100 episodes per block (tests: fewer) on a seed no training uses."""
     references: tuple[str, ...] = ("vpf", "planner", "oracle")
     """Methods benchmarked beside the variants: the VPF teacher, the deployable planner on the event list's

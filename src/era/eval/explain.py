@@ -154,10 +154,11 @@ def format_step(item: dict[str, Any]) -> str:
     else:
         lines.append(f"    latent energy ‖z‖² = {tr['latent_energy']:.4f}; chosen cluster {tr['chosen_cluster']}"
                      + ("; FALLBACK to the nearest entry (every candidate raised the energy)" if tr["fallback"] else ""))
-        lines.append("    rank  entry    source  ep   step   d²       weight  w used  ΔV        accepted cluster action (m/s)")
+        lines.append("    rank  entry    source  ep   step       d²       weight  w used  ΔV        accepted cluster action (m/s)")
         for r, c in enumerate(tr["candidates"]):
             used = f"{c['used_weight']:<6.3f}" if c.get("used") else "-     "
-            lines.append(f"    {r:<4}  {c['index']:<7}  {c['source']:<6}  {c['episode']:<3}  {c['step']:<5}  "
+            steps = f"{c['step']}-{c['step'] + c['span'] - 1}" if c.get("span", 1) > 1 else str(c["step"])
+            lines.append(f"    {r:<4}  {c['index']:<7}  {c['source']:<6}  {c['episode']:<3}  {steps:<9}  "
                          f"{c['distance']:<7.4f}  {c['weight']:<6.3f}  {used}  {c['delta_v']:<+9.5f} "
                          f"{str(c['accepted']):<8} {c['cluster']:<7} {np.round(c['action'], 2).tolist()}")
         lines.append("    (weight: the retrieval softmax; w used: after the filter, renormalised over the used "

@@ -1,4 +1,4 @@
-"""Every benchmark metric, defined once (the README's Definitions repeat these).
+"""Every benchmark metric, defined once (docs/definitions.md repeats these).
 
 Per-step rates are taken over *engaged* steps (an intruder in the event list, or the step was
 not safe: :func:`era.codes.is_engaged`, one definition that the world's reward uses too), pooled

@@ -12,7 +12,7 @@ Flight::
     ego_pos         [T+1,3]   f32   ego centre at every state
     ego_vel         [T+1,3]   f32   actual ego velocity
     command         [T,3]     f32   executed velocity command of step t
-    nominal         [T,3]     f32   nominal velocity toward the goal (the README's Definitions)
+    nominal         [T,3]     f32   nominal velocity toward the goal (docs/definitions.md)
     residual        [T,3]     f32   the controller's residual (ERA: the fused action; others:
                                     command − nominal, see meta ``residual``)
     outcome         [T]       i8    0 safe, 1 warning, 2 collision after step t

@@ -65,7 +65,7 @@ def grow_bank(bank: KnowledgeBank, size: int, seed: int = 0) -> KnowledgeBank:
     jitter = 0.1 * float(np.sqrt(np.median(d_nn[:, 1]) / bank.dim))
     out = KnowledgeBank(bank.dim, "exact")
     out.reserve(max(size, n))
-    out.add(bank.z, bank.action, bank.z_next, bank.source, bank.episode, bank.step, bank.reliability)
+    out.add(bank.z, bank.action, bank.z_next, bank.source, bank.episode, bank.step, bank.reliability, bank.span)
     extra = size - n
     chunk = 200_000
     while extra > 0:

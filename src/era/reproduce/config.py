@@ -14,6 +14,8 @@ from era.eval.config import (
     LATENCY_BATCHES,
     LATENCY_ITERATIONS,
     LATENCY_WARMUP,
+    POWERED_EPISODES,
+    POWERED_SEED,
     AblationConfig,
     BenchConfig,
     RobustnessConfig,
@@ -116,11 +118,6 @@ def _worlds(obj: Any, prefix: str) -> Iterator[tuple[str, Any]]:
             yield prefix + f.name, value
         elif is_dataclass(value) and not isinstance(value, type):
             yield from _worlds(value, f"{prefix}{f.name}.")
-
-
-#: The powered protocol of ``era reproduce --profile full``: episodes per block, and a base seed
-#: that no training stage (data set, refinement, PPO) and not the paper's 10-episode table uses.
-POWERED_EPISODES, POWERED_SEED = 100, 1_000_003
 
 
 def reproduce_profile(name: str) -> ReproduceConfig:

@@ -11,7 +11,7 @@ from typing import Any, Callable
 
 from era.artifacts.checkpoint import load
 from era.artifacts.io import write_json, write_text
-from era.eval.ablation import ablate
+from era.reproduce.ablation import ablate
 from era.eval.latency import measure_latency, write_latency
 from era.eval.protocol import EpisodeTask, MethodSpec, run_methods, run_record
 from era.eval.report import format_table, read_results, write_results

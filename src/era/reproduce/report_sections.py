@@ -7,8 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 from era.artifacts.io import read_json
-from era.eval.ablation_table import ablation_table, comparison_table
-from era.eval.ablation_variants import VARIANTS
+from era.reproduce.ablation import VARIANTS, ablation_table, comparison_table
 from era.eval.latency import read_latency
 from era.eval.report import read_results
 from era.eval.robustness import read_robustness

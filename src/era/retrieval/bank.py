@@ -37,11 +37,19 @@ SOURCE_NAMES = {SOURCE_EXPERT: "expert", SOURCE_ONLINE_SELF: "online-self", SOUR
 
 @dataclass(frozen=True)
 class Provenance:
-    """Where an entry came from: its source (``SOURCE_NAMES``: expert, online-self / -teacher / -oracle, verified, searched), episode and step."""
+    """Where an entry came from: its source (``SOURCE_NAMES``: expert, online-self / -teacher / -oracle,
+    verified, searched), episode and step, and the ``span`` of consecutive steps it stands for from
+    ``step`` on (a condensed entry, :mod:`era.retrieval.condense`; 1 otherwise)."""
 
     source: str
     episode: int
     step: int
+    span: int = 1
+
+    @property
+    def steps(self) -> range:
+        """The episode's steps this entry stands for."""
+        return range(self.step, self.step + self.span)
 
 
 class KnowledgeBank:
@@ -58,7 +66,7 @@ class KnowledgeBank:
             "z": np.zeros((0, dim), np.float32), "action": np.zeros((0, 3), np.float32),
             "reliability": np.zeros(0, np.float32), "z_next": np.zeros((0, dim), np.float32),
             "source": np.zeros(0, np.int8), "episode": np.zeros(0, np.int32), "step": np.zeros(0, np.int32),
-            "inserted": np.zeros(0, np.int64),
+            "span": np.zeros(0, np.int32), "inserted": np.zeros(0, np.int64),
         }
         self._clock = 0  # insertion counter: entry ages for FIFO replacement
         self._index = make_index(self.dim, self.backend, self.index_config)
@@ -122,6 +130,7 @@ class KnowledgeBank:
     source = property(lambda self: self._buf["source"][: self._n])
     episode = property(lambda self: self._buf["episode"][: self._n])
     step = property(lambda self: self._buf["step"][: self._n])
+    span = property(lambda self: self._buf["span"][: self._n])
     inserted = property(lambda self: self._buf["inserted"][: self._n])
 
     def __len__(self) -> int:
@@ -178,9 +187,12 @@ class KnowledgeBank:
 
     def add(self, z: np.ndarray, action: np.ndarray, z_next: np.ndarray, source: int | np.ndarray,
             episode: np.ndarray | int = -1, step: np.ndarray | int = -1,
-            reliability: np.ndarray | float = 1.0) -> np.ndarray:
-        """Append entries (reliability 1.0 unless given); returns their indices."""
+            reliability: np.ndarray | float = 1.0, span: np.ndarray | int = 1) -> np.ndarray:
+        """Append entries (reliability 1.0 and one step each unless given); returns their indices."""
         z, action, z_next, rel = self._check_rows(z, action, z_next, reliability)
+        span = np.broadcast_to(np.asarray(span, np.int32), (len(z),))
+        if span.size and span.min() < 1:
+            raise InputError(f"span: expected integers >= 1, got {int(span.min())}")
         n, start = len(z), self._n
         self.reserve(start + n)
         rows = slice(start, start + n)
@@ -189,6 +201,7 @@ class KnowledgeBank:
         b["source"][rows] = np.broadcast_to(np.asarray(source, np.int8), (n,))
         b["episode"][rows] = np.broadcast_to(np.asarray(episode, np.int32), (n,))
         b["step"][rows] = np.broadcast_to(np.asarray(step, np.int32), (n,))
+        b["span"][rows] = span
         b["inserted"][rows] = self._clock + np.arange(n)
         self._clock += n
         self._n = start + n
@@ -205,7 +218,7 @@ class KnowledgeBank:
                                                   np.reshape(z_next, (1, -1)), reliability)
         b = self._buf
         b["z"][i], b["action"][i], b["z_next"][i], b["reliability"][i] = z[0], action[0], z_next[0], rel[0]
-        b["source"][i], b["episode"][i], b["step"][i] = source, episode, step
+        b["source"][i], b["episode"][i], b["step"][i], b["span"][i] = source, episode, step, 1
         b["inserted"][i] = self._clock
         self._clock += 1
         self._index.replace(i, z, self.z)  # O(1) amortised: a tombstone, rarely a rebuild
@@ -258,12 +271,13 @@ class KnowledgeBank:
         raise InputError(f"replacement: expected 'fifo' or 'least-reliable', got {rule!r}")
 
     def provenance(self, i: int) -> Provenance:
-        return Provenance(SOURCE_NAMES.get(int(self.source[i]), "unknown"), int(self.episode[i]), int(self.step[i]))
+        return Provenance(SOURCE_NAMES.get(int(self.source[i]), "unknown"), int(self.episode[i]), int(self.step[i]),
+                          int(self.span[i]))
 
     def with_backend(self, backend: str, index: IndexConfig | None = None) -> "KnowledgeBank":
         """The same entries behind another retrieval backend (and index settings)."""
         other = KnowledgeBank(self.dim, backend, index or self.index_config)
-        other.add(self.z, self.action, self.z_next, self.source, self.episode, self.step, self.reliability)
+        other.add(self.z, self.action, self.z_next, self.source, self.episode, self.step, self.reliability, self.span)
         other._buf["inserted"][: len(self)] = self.inserted
         other._clock = self._clock
         other.check_recall()
@@ -316,7 +330,7 @@ class KnowledgeBank:
             bank.auto_choice = dict(auto_choice)  # no measurement until the bank has doubled since it
         try:
             bank.add(arrays["z"], arrays["action"], arrays["z_next"], arrays["source"], arrays["episode"],
-                     arrays["step"], arrays["reliability"])
+                     arrays["step"], arrays["reliability"], arrays["span"])
             bank._buf["inserted"][: len(bank)] = arrays["inserted"]
             bank._clock = int(meta.get("clock", len(bank)))
             if cached:

@@ -1,7 +1,7 @@
 """The knowledge bank's files: the bank itself (kind ``knowledge-bank``) and its index beside it (``bank-index``).
 
 A bank file holds the entry columns (``FIELDS``) and ``dim``, ``size`` and ``clock`` (the insertion
-counter). An index file holds a serialised FAISS index, its map internal id -> bank row (version 2,
+counter); version 2 files have no ``span`` column (every entry one step) and still load. An index file holds a serialised FAISS index, its map internal id -> bank row (version 2,
 tombstones included, so a bank with replaced entries persists as it is; version 1 files have no map:
 the identity, and still load), and what it indexes (backend, size, dimension, hash of the latents),
 with an ``auto`` bank's cached choice (:mod:`era.retrieval.index_choice`).
@@ -20,9 +20,10 @@ from era.retrieval.config import IndexConfig
 from era.retrieval.index import ExactIndex, FaissIndex
 
 KIND = "knowledge-bank"
-VERSION = 2
+VERSION = 3  # 3: the ``span`` column (a condensed entry's run of steps)
+VERSIONS = (2, 3)
 #: The entry columns a bank file stores.
-FIELDS = ("z", "action", "reliability", "z_next", "source", "episode", "step", "inserted")
+FIELDS = ("z", "action", "reliability", "z_next", "source", "episode", "step", "span", "inserted")
 INDEX_KIND, INDEX_VERSION = "bank-index", 2  # 2: the map internal id -> bank row ("rows")
 INDEX_VERSIONS = (1, 2)  # read: version 1 has no map (the identity)
 
@@ -34,7 +35,9 @@ def save_bank(path: str | os.PathLike, arrays: dict[str, np.ndarray], dim: int, 
 
 def read_bank(path: str | os.PathLike, dim: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
     """``(arrays, meta)`` of a bank file; refuses one whose latent dimension is not ``dim`` (None: any)."""
-    arrays, meta = load_arrays(path, KIND, VERSION)
+    arrays, meta = load_arrays(path, KIND, VERSIONS)
+    if "span" not in arrays and "z" in arrays:  # version 2: one step per entry
+        arrays["span"] = np.ones(len(arrays["z"]), np.int32)
     stored = int(meta.get("dim", -1))
     if dim is not None and stored != dim:
         raise DataFormatError(f"{path}: bank latent dimension {stored}, expected {dim}")

@@ -51,6 +51,7 @@ from era.codes import CEILING, GROUND
 from era.config import to_dict
 from era.controllers.vpf import VPFController
 from era.retrieval.config import ERAConfig
+from era.retrieval.selection import members
 from era.world.events import Observation
 
 CAL_FILE = "confidence.npz"
@@ -152,7 +153,7 @@ def used_weights(weights: np.ndarray, accepted: np.ndarray, cluster: np.ndarray,
     """[n,k] the fused action's weights: the retrieval weights of the used candidates (accepted, in
     the chosen cluster; every accepted one without CWS, ``chosen < 0``) renormalised over them
     (members of zero total weight count equally, the fusion's rule); 0 for the others."""
-    member = accepted & valid & ((chosen[:, None] < 0) | (cluster == chosen[:, None]))
+    member = members(accepted, cluster, chosen) & valid
     w = np.where(member, weights, 0.0)
     total = w.sum(axis=1, keepdims=True)
     w = np.where(total > 0, w, member.astype(float))

@@ -34,7 +34,7 @@ from era.retrieval.confidence import used_weights as fused_weights
 from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import stability_mask
 from era.retrieval.encoder import encode_arrays
-from era.retrieval.selection import fuse, retrieval_weights
+from era.retrieval.selection import fuse, members, retrieval_weights
 from era.retrieval.verify import (
     CLUSTER,
     ENTRY,
@@ -239,7 +239,7 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
                     continue
                 p = ckpt.bank.provenance(int(i))
                 cands.append({
-                    "index": int(i), "source": p.source, "episode": p.episode, "step": p.step,
+                    "index": int(i), "source": p.source, "episode": p.episode, "step": p.step, "span": p.span,
                     "distance": float(dec.distances[j, r]), "reliability": float(ckpt.bank.reliability[i]),
                     "weight": float(dec.weights[j, r]), "delta_v": float(dec.delta_v[j, r]),
                     "accepted": bool(dec.accepted[j, r]), "cluster": int(dec.cluster[j, r]),
@@ -274,7 +274,7 @@ def proposal_entries(dec: Decision, j: int) -> np.ndarray:
     fallback; none when the coverage fallback flew)."""
     if dec.coverage_fallback[j]:
         return np.zeros(0, dtype=dec.indices.dtype)
-    member = dec.accepted[j] & ((dec.cluster[j] == dec.chosen[j]) if dec.chosen[j] >= 0 else True)
+    member = members(dec.accepted[j], dec.cluster[j], dec.chosen[j])
     return dec.indices[j][member & (dec.indices[j] >= 0)]
 
 
@@ -290,7 +290,7 @@ def used_entries(dec: Decision, j: int) -> np.ndarray:
     if c != SEARCHED and kind[c] == ENTRY:
         return dec.indices[j, slot[c]:slot[c] + 1]
     if c != SEARCHED and kind[c] == CLUSTER:
-        member = dec.accepted[j] & (dec.cluster[j] == slot[c])
+        member = members(dec.accepted[j], dec.cluster[j], slot[c])
         return dec.indices[j][member & (dec.indices[j] >= 0)]
     return np.zeros(0, dtype=dec.indices.dtype)
 
@@ -302,6 +302,6 @@ def used_weights(dec: Decision) -> tuple[np.ndarray, np.ndarray]:
     if not len(dec.rows):
         return np.zeros(dec.accepted.shape, bool), np.zeros(dec.accepted.shape)
     valid = (dec.indices >= 0) & ~dec.coverage_fallback[:, None]
-    member = dec.accepted & valid & np.where(dec.chosen[:, None] >= 0, dec.cluster == dec.chosen[:, None], True)
+    member = members(dec.accepted, dec.cluster, dec.chosen) & valid
     return member, fused_weights(dec.weights, dec.accepted, dec.cluster, dec.chosen, valid)
 

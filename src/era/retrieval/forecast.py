@@ -206,20 +206,23 @@ def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float |
     n_live = live.sum(axis=1)
     Mp = int(n_live.max(initial=0))
 
-    # min surface distance per candidate and predicted step over the bodies that matter
-    # (‖e − q‖² expanded into one batched product; float32, the positions being relative to p0)
+    # min surface distance per candidate and predicted step over the bodies that matter (float32,
+    # the positions being relative to p0; each distance from its own difference, so a row's numbers
+    # never depend on the rows batched with it)
     body = None
     if Mp:
         order = np.argsort(~live, axis=1, kind="stable")[:, :Mp]  # [B,Mp] live slots first
         at = (np.arange(live.shape[0])[:, None], order)  # plain fancy indexing: the same values, less overhead
         qs = q.transpose(0, 2, 1, 3)[at].transpose(0, 2, 1, 3).astype(np.float32)  # [B,K,Mp,3]
         reach_r = np.where(live[at], scene.ego_radius + scene.radius[at], -np.inf).astype(np.float32)
-        e32 = ego.astype(np.float32)
-        d2 = np.matmul(qs, e32.transpose(0, 1, 3, 2))  # [B,K,Mp,C]: candidates innermost, so the
-        d2 *= -2.0  # reduction over bodies below runs along whole rows
-        d2 += np.einsum("bkmj,bkmj->bkm", qs, qs)[..., None]
-        d2 += np.einsum("bkcj,bkcj->bkc", e32, e32)[:, :, None, :]
-        np.maximum(d2, 0.0, out=d2)
+        qT = qs.transpose(3, 0, 1, 2)[..., None]
+        eT = ego.astype(np.float32).transpose(3, 0, 1, 2)[:, :, :, None, :]
+        d2 = qT[0] - eT[0]
+        d2 *= d2
+        for j in (1, 2):
+            dj = qT[j] - eT[j]
+            dj *= dj
+            d2 += dj
         np.sqrt(d2, out=d2)
         d2 -= reach_r[:, None, :, None]
         d = d2.min(axis=2).astype(np.float64)  # [B,K,C]

@@ -1,7 +1,7 @@
-"""``auto`` retrieval: the fastest index whose decisions are exact search's.
+"""``auto`` retrieval: the cheapest index whose decisions are exact search's.
 
 When an ``auto`` bank reaches ``IndexConfig.auto_threshold`` entries (and again each time it has
-doubled since), :func:`choose_index` measures, on this machine, one top-5 query at a time:
+doubled since), :func:`choose_index` tries, one top-5 query at a time:
 
 * exact search (what every other candidate is judged against),
 * HNSW at the smallest ``efSearch``, and IVF-Flat at the smallest ``nprobe``, of :data:`LADDERS`
@@ -19,12 +19,14 @@ doubled since), :func:`choose_index` measures, on this machine, one top-5 query 
 
 on :data:`QUERIES` of the bank's own latents with jitter (:func:`jittered_queries`: from a
 twentieth to eight times the median coordinate spread, because decisions query from far off
-the bank), interleaved so that all see the same machine load; the latency is the median. The
-fastest is chosen, except that HNSW is preferred when within :data:`MARGIN` of it (so the
-choice does not flip between two runs on the same machine when the two are close; HNSW keeps
-its speed as the bank grows, a scan does not). The choice (backend, its setting, bank
-size, recall) is cached in the checkpoint's index file, so loading a checkpoint does not
-measure again; it is deterministic for a bank unless two candidates' medians are within noise.
+the bank). The cheapest is chosen by a *count*, not a clock: the distance computations a query
+costs (FAISS's own counters; a bank's size for exact search; IVF's centroids included), an HNSW
+distance weighted by :data:`DISTANCE_COST` (its graph walk reads memory at random), so the choice
+is the same however loaded the machine is when it is made. HNSW is preferred when within
+:data:`MARGIN` of the cheapest (it keeps its cost as the bank grows; a scan does not). Each
+candidate's median query time is measured and reported beside the count, but it decides nothing.
+The choice (backend, its setting, bank size, recall, match rate) is cached in the checkpoint's
+index file, so loading a checkpoint does not measure again.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import time
 from dataclasses import replace
 from typing import Any, Callable
 
+import faiss
 import numpy as np
 
 from era.retrieval.index import ExactIndex, FaissIndex, recall_at_k
@@ -40,9 +43,12 @@ from era.retrieval.index import ExactIndex, FaissIndex, recall_at_k
 RECALL_FLOOR = 0.99
 #: The share of a probe's decisions a candidate index must leave unchanged.
 MATCH_FLOOR = 0.99
-#: The fastest median wins, but HNSW is kept when within this fraction of it (so that close
-#: calls do not flip between runs; HNSW also grows best with the bank).
+#: The cheapest wins, but HNSW is kept when within this fraction of it (HNSW grows best with the bank).
 MARGIN = 0.5
+#: What one distance computation costs, in units of one scanned distance: measured on a 99k-entry,
+#: 128-dimensional bank here, a query spends 160-200 ns per HNSW distance (the graph walk included)
+#: against 23-35 ns per distance of an exact or IVF scan.
+DISTANCE_COST = {"exact": 1.0, "ivf": 1.0, "hnsw": 6.0}
 QUERIES, WARMUP, K = 256, 32, 5
 #: IVF is a candidate from this many inverted lists on (``IndexConfig.ivf_nlist``, capped at size/39).
 IVF_MIN_LISTS = 64
@@ -71,6 +77,17 @@ def _set(index: Any, kind: str, value: int) -> None:
         index.index.hnsw.efSearch = value
     else:
         index.index.nprobe = min(value, index.index.nlist)
+
+
+def distances_per_query(index: Any, kind: str, q: np.ndarray, k: int, z: np.ndarray) -> float:
+    """Distance computations per query of ``index`` on ``q``, counted (deterministic for an index and queries)."""
+    if kind == "exact":
+        return float(len(z))
+    stats = faiss.cvar.hnsw_stats if kind == "hnsw" else faiss.cvar.indexIVF_stats
+    stats.reset()
+    index.search(q, k, z)
+    extra = index.index.nlist if kind == "ivf" else 0  # the coarse quantizer's centroid distances
+    return float(stats.ndis) / len(q) + extra
 
 
 def holds(choice: dict | None, size: int) -> bool:
@@ -112,7 +129,7 @@ def choose_index(bank: Any, match: Callable[[Any], float] | None = None
         else:
             measured[kind] = {"setting": field, "value": None, "recall_at_5": recall, "match_rate": rate}
     times = {name: np.empty(len(q)) for name in candidates}
-    for i in range(-WARMUP, len(q)):  # interleaved: every candidate sees the same load
+    for i in range(-WARMUP, len(q)):  # interleaved, for the report: every candidate sees the same load
         qi = q[i % len(q): i % len(q) + 1]
         for name, index in candidates.items():
             tic = time.perf_counter()
@@ -121,8 +138,10 @@ def choose_index(bank: Any, match: Callable[[Any], float] | None = None
                 times[name][i] = time.perf_counter() - tic
     for name, t in times.items():
         measured[name]["p50_ms"] = float(np.median(t) * 1e3)
-    best = min(candidates, key=lambda n: measured[n]["p50_ms"])
-    if "hnsw" in candidates and measured["hnsw"]["p50_ms"] <= (1.0 + MARGIN) * measured[best]["p50_ms"]:
+        measured[name]["distances_per_query"] = distances_per_query(candidates[name], name, q, k, z)
+        measured[name]["cost"] = DISTANCE_COST[name] * measured[name]["distances_per_query"]
+    best = min(candidates, key=lambda n: measured[n]["cost"])
+    if "hnsw" in candidates and measured["hnsw"]["cost"] <= (1.0 + MARGIN) * measured[best]["cost"]:
         best = "hnsw"
     criterion = "recall" if match is None else "decisions"
     if best == "exact":

@@ -18,6 +18,13 @@ from era.errors import InputError
 NULL_ACTION = 1e-6
 
 
+def members(accepted: np.ndarray, cluster: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """The candidates a fused action averages ([n,k], or [k] for one row): accepted and in the chosen
+    cluster (every accepted one without CWS, ``chosen < 0``); the one definition of a used candidate."""
+    chosen = np.asarray(chosen)[..., None]
+    return accepted & ((chosen < 0) | (cluster == chosen))
+
+
 def retrieval_weights(distances: np.ndarray, reliability: np.ndarray, tau: float) -> np.ndarray:
     """``softmax(−d²/τ + log ρ)`` over the last axis; ``distances`` are squared L2 (inf: missing)."""
     logits = -distances / tau + np.log(np.maximum(reliability, 1e-30))

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,12 +36,12 @@ DEMO_DAGGER_ROUNDS = 2
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    """The demonstration set ERA-0's bank is built from (the covering default: README, Definitions).
+    """The demonstration set ERA-0's bank is built from (the covering default: docs/definitions.md).
 
     The default covers what the benchmark flies: ``mix`` flies the VPF teacher under the expert
     spawner in a fifth of the episodes and in the curriculum's medium and extreme profiles (the
     benchmark's blocks) in the rest, up to the benchmark's step limit, and keeps every step of every
-    episode (``episode_rule``: measured against the alternatives in the README). :meth:`paper` is the
+    episode (``episode_rule``: measured against the alternatives in docs/results.md). :meth:`paper` is the
     paper's gentle expert set (50 episodes, 1000 steps, expert spawner, VPF, goal-reaching
     episodes only), bit for bit the set earlier versions made.
     """
@@ -150,10 +151,12 @@ class PretrainConfig:
     ridge: float = 1e-3
     """Ridge factor (times the sample count) of the Ψ, Γ fit."""
     bank_every: int = 1
-    """The bank keeps the engaged pairs of every ``bank_every``-th step of each episode (consecutive steps
-    are near-duplicates); the encoder, Ψ, Γ and τ still learn from every pair. 1: every pair. Measured on
-    the powered protocol, every 4th step (a quarter of the entries) was inconclusive or better than the
-    whole bank on success and collision in both blocks (README, "A condensed bank")."""
+    """A condensed bank (:mod:`era.retrieval.condense`): at most this many consecutive engaged steps of
+    an episode become one bank entry (its first step's latent, action and scene, their span kept as its
+    provenance); the encoder, Ψ, Γ and τ still learn from every pair. 1: every pair its own entry."""
+    bank_merge_latent: float | None = None
+    """... and a run only grows while its steps' latents stay within this squared distance of its first
+    (None: runs of exactly ``bank_every`` steps)."""
     era: ERAConfig = field(default_factory=ERAConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     events: EventConfig = field(default_factory=EventConfig)
@@ -165,17 +168,22 @@ class PretrainConfig:
         require_non_negative(self, "weight_decay", "lambda_metric", "lambda_imitation", "dphys_context_weight")
         if not (0.0 < self.holdout < 1.0):
             raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
+        if self.bank_merge_latent is not None and not (math.isfinite(self.bank_merge_latent) and self.bank_merge_latent >= 0):
+            raise ConfigError("bank_merge_latent", self.bank_merge_latent, "a squared latent distance >= 0, or None")
 
 
+#: The MLP baselines' fixed-width observation (BC and PPO): the nearest events kept, and the length
+#: goal offsets are shortened to (m).
+MLP_NEAREST, MLP_GOAL_RANGE = 8, 10.0
 
 
 @dataclass(frozen=True)
 class BCConfig:
     """BC training settings."""
 
-    nearest: int = 8
+    nearest: int = MLP_NEAREST
     """Events in the fixed-width observation."""
-    goal_range: float | None = 10.0
+    goal_range: float | None = MLP_GOAL_RANGE
     """Goal offsets in the observation are shortened to this length (m); None keeps them raw."""
     hidden: tuple[int, ...] = (256, 256)
     epochs: int = 30
@@ -197,7 +205,7 @@ class BCConfig:
             raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
 
 
-#: ~1 hour on 2 cores at the throughput measured here (see README).
+#: ~1 hour on 2 cores at the throughput measured here (see docs/results.md).
 DEFAULT_PPO_TIMESTEPS = 2_500_000
 
 
@@ -205,8 +213,8 @@ DEFAULT_PPO_TIMESTEPS = 2_500_000
 class PPOConfig:
     timesteps: int = DEFAULT_PPO_TIMESTEPS
     n_envs: int = 4
-    nearest: int = 8
-    goal_range: float | None = 10.0
+    nearest: int = MLP_NEAREST
+    goal_range: float | None = MLP_GOAL_RANGE
     max_steps: int = 1000
     """Episode length in training."""
     n_steps: int = 1024

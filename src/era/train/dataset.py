@@ -1,4 +1,4 @@
-"""The demonstration data set ERA-0's bank is built from (the covering default: README, Definitions).
+"""The demonstration data set ERA-0's bank is built from (the covering default: docs/definitions.md).
 
 A teacher (``vpf``, the ``oracle`` planner limited to the event trigger's radius, the deployable
 ``planner``, or a verified ``era`` checkpoint) flies seeded episodes under a spawner, and every step becomes a pair: the event list ``E_t`` (ragged, stored
@@ -21,7 +21,7 @@ Which episodes (``DatasetConfig.spawner``):
 Which pairs are kept (``DatasetConfig.episode_rule``): ``reached-only`` keeps the goal-reaching
 episodes whole (the paper's rule); ``all`` (the default) keeps every step of every episode;
 ``trim`` keeps every episode but drops each decision whose own or next ``trim_horizon − 1``
-outcomes include a collision (the mirror of refinement's growth rule). Measured (README): ``trim``
+outcomes include a collision (the mirror of refinement's growth rule). Measured (docs/results.md): ``trim``
 removes the teacher's recoveries (its steps while it touches the ground or an intruder are
 collision steps), and ERA-0 built on it sinks through the ground; ``all`` and ``reached-only``
 fly alike, and ``all`` also keeps the hardest scenes, those of the episodes that fail.

@@ -11,6 +11,7 @@ The encoder is trained with ``λ_m L_metric + λ_i L_imitation``:
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ from era.artifacts.io import write_json
 from era.errors import InputError
 from era.retrieval.bank import SOURCE_EXPERT, KnowledgeBank
 from era.retrieval.calibration import calibrate, event_ranges
+from era.retrieval.condense import condense
 from era.retrieval.dynamics import fit_dynamics
 from era.retrieval.encoder import EncoderParams, encode_arrays
 from era.retrieval.index_match import decision_match
@@ -219,15 +221,17 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     dyn = fit_dynamics(bank.z, bank.action, bank.z_next, cfg.ridge)
     tau = bank_tau(bank, cfg.seed) if cfg.era.tau_from_bank else cfg.era.tau
     entries = np.nonzero(ds.counts > 0)[0]  # the bank's pairs
-    if cfg.bank_every > 1:  # Ψ, Γ and τ from every pair; the bank holds every k-th step of each episode
-        entries = entries[ds.step[entries] % cfg.bank_every == 0]
-        bank = expert_bank(ds, result.encoder, cfg, entries)
+    pairs = len(bank)
+    if cfg.bank_every > 1:  # Ψ, Γ and τ from every pair; the bank holds one entry per run of steps
+        bank, kept = condense(bank, cfg.bank_every, math.inf if cfg.bank_merge_latent is None else cfg.bank_merge_latent)
+        entries = entries[kept]
     dv = dyn.energy_change(bank.z, bank.action[:, None, :])[:, 0]
     psi_sv = np.linalg.svd(dyn.psi.astype(np.float64), compute_uv=False)
     fit_res = bank.z_next - (bank.z @ dyn.psi.T + bank.action @ dyn.gamma.T)
     calibration = calibrate(bank, dyn, tau, cfg.era, cfg.seed, event_ranges(ds.events)) if len(bank) >= 2 else None
     report = {
-        **result.report, "bank_size": len(bank), "bank_every": cfg.bank_every, "tau": tau, "fraction": fraction,
+        **result.report, "bank_size": len(bank), "bank_pairs": pairs,
+        "bank_ratio": len(bank) / max(pairs, 1), "bank_every": cfg.bank_every, "bank_merge_latent": cfg.bank_merge_latent, "tau": tau, "fraction": fraction,
         "psi_max_singular_value": float(psi_sv.max()),
         "dynamics_one_step_mse": float((fit_res ** 2).sum(1).mean()),
         "latent_variance": float(bank.z.var(axis=0).sum()),

@@ -177,7 +177,7 @@ REFINE_LABELS = ("self", "teacher", "hindsight")
 REFINE_MODES = ("paper", "improved")
 
 
-#: ``era demo``: episodes of improved refinement after pretraining (the README's deployed ERA-100).
+#: ``era demo``: episodes of improved refinement after pretraining (the demo's refined checkpoint).
 DEMO_REFINE_EPISODES = 100
 
 
@@ -190,7 +190,7 @@ REFINE_LEVERS = ("label", "relabel", "teacher", "oracle", "min_growth_speed", "m
 #: whose window was unsafe; no hover or no-progress entries; stalls cost reliability; candidates
 #: below reliability 0.05 (one collision, or five warnings) are gated out; every decision the
 #: verification overrode becomes an entry, and the entries of its proposal lose half their reliability
-#: (the warning factor). Chosen by design (README, "Online refinement"), not by the benchmark.
+#: (the warning factor). Chosen by design (docs/design.md, "Online refinement"), not by the benchmark.
 IMPROVED_REFINEMENT: dict[str, Any] = {
     "label": "hindsight", "min_growth_speed": 0.5, "min_growth_progress": 0.05, "stall_steps": 40,
     "reliability_gate": 0.05, "corrections": True, "override_factor": 0.5,

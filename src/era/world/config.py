@@ -26,6 +26,8 @@ GRAVITY = 9.81
 #: The ego's speed limit (m/s): ``WorldConfig.v_max``'s default, and the default of every config and
 #: controller that clips to it (the one place this number is written).
 V_MAX = 5.0
+#: The sensing radius (m): ``EventConfig.sensing_radius``'s default, and the VPF teacher's range.
+SENSING_RADIUS = 5.0
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,7 @@ class WorldConfig:
 class EventConfig:
     """Event extraction and triggers."""
 
-    sensing_radius: float = 5.0
+    sensing_radius: float = SENSING_RADIUS
     """Distance trigger: intruders whose centre is closer than this enter the event list (m); so do the
     ground and a ceiling, as one event each, while the ego centre's distance to the plane is below it."""
     semantic_trigger: str = "none"

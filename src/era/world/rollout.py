@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from era.codes import is_engaged
-from era.controllers.base import Controller
 from era.world.config import EventConfig
 from era.world.events import Observation, observe
 from era.world.perception import Perception
@@ -58,7 +57,19 @@ class EpisodeRecord:
         return float(np.linalg.norm(self.positions[-1] - self.goal))
 
 
-def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
+class Policy(Protocol):
+    """What the episode loop needs of a controller (``era.controllers.base.Controller`` is one): a
+    reset, and commands [B,3] for observations; a ``privileged`` one is also shown the world's truth
+    (``see``), and ``act_with_trace`` is used when traces are kept."""
+
+    def reset(self, seed: int | None = None, batch_size: int = 1) -> None: ...
+
+    def act(self, obs: Observation) -> np.ndarray: ...
+
+    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]: ...
+
+
+def run_episode(world: World, controller: Policy, seed: int, max_steps: int,
                 events: EventConfig | None = None, start: np.ndarray | None = None,
                 goal: np.ndarray | None = None, fixed: FixedIntruders | None = None,
                 keep_observations: bool = False, keep_traces: bool = False,
@@ -68,7 +79,7 @@ def run_episode(world: World, controller: Controller, seed: int, max_steps: int,
 
     Args:
         world: a World with ``batch_size == 1`` (its spawner supplies intruders).
-        controller: any Controller; reset here with ``seed``.
+        controller: any :class:`Policy` (every ``Controller``); reset here with ``seed``.
         seed: seeds the world's generator and the controller.
         max_steps: step limit.
         events: event extraction settings.

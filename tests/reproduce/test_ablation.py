@@ -7,8 +7,7 @@ import sys
 import pytest
 
 from era.errors import ConfigError, InputError
-from era.eval.ablation import ablate
-from era.eval.ablation_variants import VARIANTS, era0_label, row_label, variant_label
+from era.reproduce.ablation import VARIANTS, ablate, era0_label, row_label, variant_label
 from era.eval.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig, BenchConfig
 from era.train.config import DatasetConfig
 from era.train.refine_config import RefineConfig
@@ -55,7 +54,7 @@ def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, m
     assert (out / "models" / "given").is_dir() and (out / "data" / "paper.npz").is_file()
     assert not (out / "data" / "vpf.npz").exists()  # the given checkpoint is the covering VPF data's ERA-0
     # a second run finds every step done: nothing is generated, pretrained, refined or benchmarked
-    import era.eval.ablation as ab
+    import era.reproduce.ablation as ab
     import era.eval.protocol as protocol
 
     def boom(*a, **k):
@@ -114,7 +113,7 @@ def test_verification_study_reads_each_row_against_the_unverified_era0_the_paper
 
 def test_a_folder_made_before_a_config_field_existed_resumes_while_that_field_is_at_its_default(tiny_checkpoint,
                                                                                                   tmp_path):
-    from era.eval.ablation import _open
+    from era.reproduce.ablation import _open
 
     _open(tmp_path, tiny_checkpoint[0], TINY)
     path = tmp_path / "ablation.json"

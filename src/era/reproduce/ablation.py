@@ -36,38 +36,243 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from era.artifacts import checkpoint as ckpt_io
 from era.artifacts.io import read_json, read_manifest, write_json, write_text
 from era.artifacts.outputs import check_output
+from era.artifacts.tables import markdown_table
 from era.config import to_dict
 from era.errors import InputError
 from era.eval import protocol
-from era.eval.ablation_table import compare, format_ablation
-from era.eval.ablation_variants import (
-    VARIANTS,
-    Variant,
-    baselines,
-    era0_label,
-    source_data,
-    source_name,
-    variant_label,
-)
 from era.eval.config import AblationConfig, BenchConfig
-from era.eval.metrics import block_row, episodes_of
+from era.eval.metrics import block_row, compare_methods, episodes_of
 from era.eval.report import write_results
 from era.retrieval.calibration import calibrate
-from era.retrieval.config import PAPER_ERA
+from era.retrieval.config import PAPER_ERA, ERAConfig, VerifyConfig
 from era.train import dataset, pretrain
 from era.train import refine as refinement
 from era.train.dagger import dagger, in_fresh_process
+from era.train.refine_config import IMPROVED_REFINEMENT
 from era.train.refine_state import checkpoint_name
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One ablation row: where its ERA-0 comes from and what it changes."""
+
+    data: str = "given"
+    """``given``: the given ERA-0; ``paper``: pretrained as it was on the paper's gentle expert set
+    (``DatasetConfig.paper``); ``vpf`` / ``oracle`` / ``planner``: on a covering data set of that teacher
+    (``AblationConfig.dataset``)."""
+    era: dict[str, Any] = field(default_factory=dict)
+    """ERAConfig fields on top of :data:`era.retrieval.config.PAPER_ERA` (the coverage fallback)."""
+    levers: dict[str, Any] = field(default_factory=dict)
+    """RefineConfig fields on top of the paper's refinement."""
+    what: str = ""
+    """One line for the table."""
+    refined: bool = True
+    """False: the row is its ERA-0 alone (a decision-time lever needs no refinement to be measured)."""
+    retrain_rounds: int = 0
+    """DAgger rounds on its ERA-0: each flies the last ERA-0, verified, on new data-set episodes, adds the
+    decisions the check corrected (labelled with what flew) to the data, and pretrains anew on all of it."""
+
+
+_PROGRESS = {k: IMPROVED_REFINEMENT[k] for k in ("min_growth_speed", "min_growth_progress", "stall_steps")}
+_FALLBACK = {"confidence_fallback": True}
+#: The deployed ERA's settings beside the paper's (the gate and the fallback), unverified ...
+DEPLOYED_UNVERIFIED: dict[str, Any] = {**{k: getattr(ERAConfig(), k) for k in PAPER_ERA}, "verify": False}
+#: ... and verified, with or without the wide search (``ERAConfig``'s defaults).
+_VERIFIED = {**DEPLOYED_UNVERIFIED, "verify": True}
+_VERIFIED_NOSEARCH = {**_VERIFIED, "verification": VerifyConfig(search=False)}
+
+#: Every row, by name (``AblationConfig.rows`` picks them).
+VARIANTS: dict[str, Variant] = {
+    "paper": Variant(data="paper", what="the paper's pipeline: its gentle expert data, its refinement (ERA's own "
+                                        "safe actions grow the bank)"),
+    "data-vpf": Variant(data="vpf", what="+ covering data, VPF teacher (ERA-0 pretrained on it)"),
+    "data-oracle": Variant(data="oracle", what="+ covering data, sensing-limited oracle teacher"),
+    "progress": Variant(levers=_PROGRESS, what="+ progress-aware growth (no hover / no-progress entries, stalls)"),
+    "reliability": Variant(levers={"reliability_gate": IMPROVED_REFINEMENT["reliability_gate"]},
+                           what="+ absolute reliability (candidates below the gate never used)"),
+    "teacher": Variant(levers={"label": "teacher"}, what="+ teacher label (VPF residual for unsafe windows, DAgger)"),
+    "hindsight": Variant(levers={"label": "hindsight"}, what="+ hindsight label (sensing-limited oracle, unsafe windows)"),
+    "fallback": Variant(era=_FALLBACK, what="+ coverage fallback (VPF / brake below the confidence threshold)"),
+    "improved": Variant(levers=IMPROVED_REFINEMENT, what="era refine --mode improved (hindsight + progress + gate)"),
+    "all": Variant(data="oracle", era=_FALLBACK, levers=IMPROVED_REFINEMENT,
+                   what="improved + covering oracle data + coverage fallback"),
+    "verify": Variant(era=_VERIFIED_NOSEARCH, refined=False,
+                      what="the deployed ERA-0, every candidate checked against the event list's forecast (no search: "
+                           "the safer of the nominal and a brake when every retrieved candidate collides)"),
+    "verify+search": Variant(era=_VERIFIED, refined=False,
+                             what="+ the planner's wide search when every retrieved candidate is predicted to collide "
+                                  "(the deployed ERA-0)"),
+    "verify+corrections": Variant(era=_VERIFIED, levers=IMPROVED_REFINEMENT,
+                                  what="+ improved refinement, whose corrections (overridden and searched decisions) "
+                                       "become entries and whose overridden proposals lose reliability"),
+    "verify+planner-data": Variant(data="planner", era=_VERIFIED, refined=False,
+                                   what="verify+search, pretrained on the planner's covering data"),
+    "verify+retrain": Variant(era=_VERIFIED, refined=False, retrain_rounds=2,
+                              what="verify+search, re-pretrained (encoder, bank, dynamics) on its data plus its own "
+                                   "corrections, 2 DAgger rounds"),
+    "verify+all": Variant(data="planner", era=_VERIFIED, levers=IMPROVED_REFINEMENT,
+                          what="verify+corrections, pretrained on the planner's covering data"),
+}
+
+#: The ERA-0s a verification row is read against: the deployed one unverified, and the paper's
+#: pipeline on the same checkpoint.
+UNVERIFIED_ERA0 = Variant(era=DEPLOYED_UNVERIFIED, what="the deployed ERA-0, unverified")
+PAPER_ERA0 = Variant(what="the paper's ERA on the given ERA-0")
+
+
+def source_data(v: Variant, cfg: AblationConfig) -> str:
+    """The variant's data, ``given`` when it is the data the given checkpoint was built from
+    (``AblationConfig.given_data``: never pretrained twice)."""
+    return "given" if v.data == cfg.given_data else v.data
+
+
+def source_name(v: Variant, cfg: AblationConfig) -> str:
+    """The ERA-0 a variant starts from: its data and ERA settings (``given``, ``oracle+fallback``,
+    ``given+fallback+gate+verify+search``, ...)."""
+    era = v.era
+    flags = [name for name, on in (("fallback", era.get("confidence_fallback")),
+                                   ("gate", era.get("reliability_floor", 0.0) > 0), ("verify", era.get("verify"))) if on]
+    if era.get("verify") and era.get("verification", VerifyConfig()).search:
+        flags.append("search")
+    if v.retrain_rounds:
+        flags.append(f"retrain{v.retrain_rounds}")
+    return "+".join([source_data(v, cfg), *flags])
+
+
+def baselines(v: Variant) -> tuple[Variant, ...]:
+    """The ERA-0s benchmarked beside a row besides its own: a row without refinement is read against
+    the unverified deployed ERA-0 and the paper's ERA."""
+    return () if v.refined else (UNVERIFIED_ERA0, PAPER_ERA0)
+
+
+def baseline(v: Variant) -> Variant:
+    """The ERA-0 a row's "vs its ERA-0" verdict compares with: its own, or for a row without refinement,
+    the unverified deployed ERA-0 (what the decision-time lever adds)."""
+    return v if v.refined else UNVERIFIED_ERA0
+
+
+def row_label(row: str, cfg: AblationConfig) -> str:
+    """The results' label a row is read by: its ERA-N, or its ERA-0 for a row without refinement."""
+    v = VARIANTS[row]
+    return variant_label(row, cfg) if v.refined else era0_label(v, cfg)
+
+
+def era0_label(v: Variant, cfg: AblationConfig) -> str:
+    """The results' label of a variant's ERA-0 (``era-0[SOURCE]``)."""
+    return f"era-0[{source_name(v, cfg)}]"
+
+
+def variant_label(row: str, cfg: AblationConfig) -> str:
+    """The results' label of a row's refined ERA-N (``ROW@epN``)."""
+    return f"{row}@ep{cfg.refine.episodes}"
+
+#: Each row's paired verdicts: key, the method compared with (``era0``: the row's ERA-0), metric, claim.
+VERDICTS = (("vs_era0", "era0", "success_rate", ">"), ("vs_vpf", "vpf", "success_rate", ">"),
+            ("collision_steps_vs_vpf", "vpf", "collision_steps_per_flight", "<"),
+            ("vs_planner", "planner", "success_rate", ">"),
+            ("collision_steps_vs_planner", "planner", "collision_steps_per_flight", "<"))
+
+
+def compare(rows: list[dict[str, Any]], episodes: list[dict[str, Any]], cfg: AblationConfig) -> list[dict[str, Any]]:
+    """Paired comparisons of every row (its ERA-N, or its ERA-0 for a decision-time row), per block: its
+    success rate with its ERA-0's and the VPF's and the planner's (``>``), its collision steps per flight
+    with the VPF's and the planner's (``<``), and the share of the VPF → oracle success gap it closes.
+    A reference the ablation does not fly (``AblationConfig.references``) has no verdict."""
+    by = {(r["method"], r["block"]): r for r in rows}
+    out = []
+    for row in cfg.rows:
+        label, era0 = row_label(row, cfg), era0_label(baseline(VARIANTS[row]), cfg)
+        for block in cfg.bench.blocks:
+            item: dict[str, Any] = {"row": row, "method": label, "block": block}
+            for key, other, metric, claim in VERDICTS:
+                other = era0 if other == "era0" else other
+                if (other, block) not in by:
+                    continue
+                c = compare_methods(episodes, block, label, other, metric, claim, cfg.bench)
+                item[key] = {"other": other, "a": c.a, "b": c.b, "difference": c.difference,
+                             "ci95": None if c.ci95 is None else list(c.ci95), "verdict": c.verdict}
+            vpf, ceiling, mine = (by.get((m, block), {}).get("success_rate") for m in ("vpf", "oracle", label))
+            gap = None if None in (vpf, ceiling, mine) or ceiling == vpf else (mine - vpf) / (ceiling - vpf)
+            item["vpf_oracle_gap_closed"] = gap
+            out.append(item)
+    return out
+
+
+def _rate(r: dict[str, Any], key: str) -> str:
+    v, ci = r.get(key), r.get(f"{key}_ci95")
+    if v is None:
+        return "–"
+    f = ".1f" if key == "collision_steps_per_flight" else ".3f"  # a count per flight, not a rate
+    return f"{v:{f}} [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else f"{v:{f}}"
+
+
+#: ``ablation_table``'s columns: header, then the row key each cell shows (with its interval).
+ROW_COLUMNS = (("success", "success_rate"), ("collision", "collision_rate"), ("goal reach", "goal_reach_rate"),
+               ("crash-free", "crash_free_rate"), ("deadlock", "deadlock_rate"),
+               ("collision steps / flight", "collision_steps_per_flight"))
+#: A verified ERA's columns too (``–`` for a method that verifies nothing).
+VERIFY_COLUMNS = (("unsafe proposals", "unsafe_proposal_rate"), ("overrides", "override_rate"),
+                  ("searches", "search_rate"), ("scored / decision", "candidates_scored_per_decision"))
+COMPARISON_HEADER = ["block", "method", "success vs its ERA-0", "success vs VPF", "collision steps / flight vs VPF",
+                     "success vs planner", "collision steps / flight vs planner", "VPF→oracle gap closed"]
+
+
+def ablation_table(rows: list[dict[str, Any]], block: str) -> tuple[list[str], list[list[str]]]:
+    """One block's rows as (header, body) cells: every rate with its interval, steps, bank size
+    (``ablation.md`` and the reproduction report render the same cells)."""
+    mine = [r for r in rows if r["block"] == block]
+    extra = tuple(c for c in VERIFY_COLUMNS if any(r.get(c[1]) is not None for r in mine))
+    head = ["method", *(h for h, _ in ROW_COLUMNS + extra), "steps", "bank"]
+    body = [[r["method"], *(_rate(r, key) for _, key in ROW_COLUMNS),
+             *("–" if r.get(key) is None else f"{r[key]:.{1 if key.startswith('candidates') else 3}f}" for _, key in extra),
+             f"{r['avg_steps']:.0f}", str(r.get("bank_size") or "–")] for r in mine]
+    return head, body
+
+
+def comparison_table(comparisons: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+    """The paired comparisons as (header, body) cells."""
+    def cell(c: dict[str, Any] | None, f: str = "+.3f") -> str:
+        if c is None or c["difference"] is None:
+            return "–"
+        ci = c["ci95"]
+        return (f"{c['difference']:{f}}" + (f" [{ci[0]:{f}}, {ci[1]:{f}}]" if ci else "") + f" {c['verdict']}")
+
+    body = [[c["block"], c["method"], cell(c.get("vs_era0")), cell(c.get("vs_vpf")),
+             cell(c.get("collision_steps_vs_vpf"), "+.1f"), cell(c.get("vs_planner")),
+             cell(c.get("collision_steps_vs_planner"), "+.1f"),
+             "–" if c["vpf_oracle_gap_closed"] is None else f"{c['vpf_oracle_gap_closed']:+.2f}"] for c in comparisons]
+    return COMPARISON_HEADER, body
+
+
+def format_ablation(rows: list[dict[str, Any]], comparisons: list[dict[str, Any]], cfg: AblationConfig) -> str:
+    """``ablation.md``: the rows with their intervals, then the paired comparisons."""
+    b = cfg.bench
+    lines = ["# ERA ablation\n",
+             f"{cfg.refine.episodes} refinement episodes per row (seed {cfg.refine.seed}); benchmark: "
+             f"{b.episodes} episodes per block, {b.max_steps}-step limit, protocol seed {b.seed} (no training stage "
+             "uses it); [lo, hi] = 95 % bootstrap interval over episodes.\n"]
+    for row in cfg.rows:
+        lines.append(f"- `{row}`: {VARIANTS[row].what}")
+    for block in b.blocks:
+        lines += [f"\n## {block}\n", *markdown_table(*ablation_table(rows, block))]
+    lines += ["\n## Paired comparisons (same episodes)\n", *markdown_table(*comparison_table(comparisons))]
+    if any(VARIANTS[row].era.get("verify") for row in cfg.rows):
+        lines += ["\nunsafe proposals: share of verified decisions whose fused action, before the check, is predicted "
+                  "to collide within the horizon; overrides: share where another candidate flew; searches: share "
+                  "decided by the wide search; scored / decision: candidates forecast per decision."]
+    return "\n".join(lines) + "\n"
+
 
 FORMAT, VERSION = "era-ablation", 1
 BENCH_FORMAT = "era-ablation-bench"
+
 
 def _log(msg: str) -> None:
     print(f"[ablate] {msg}", flush=True)
@@ -273,5 +478,3 @@ def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.Pat
                                           "comparisons": comparisons})
     write_text(out / "ablation.md", format_ablation(rows, comparisons, cfg))
     return AblationResult(rows, episodes, comparisons, out)
-
-

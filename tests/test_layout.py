@@ -98,6 +98,12 @@ def test_the_benchmark_package_never_imports_the_ablation_which_trains():
             assert "era.reproduce.ablation" not in deps and not any(d.startswith("era.reproduce") for d in deps), name
 
 
+def test_retrieval_reads_the_controllers_configs_only_and_is_handed_the_coverage_fallbacks_teacher():
+    for name, deps in _graph().items():
+        if name.startswith("era.retrieval"):
+            assert not [d for d in deps if d.startswith("era.controllers.") and d != "era.controllers.config"], name
+
+
 def test_package_inits_import_nothing_heavy():
     """Importing a stage's config never pulls in its package's implementations."""
     for name, path in _modules().items():

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from era.controllers.era import coverage_teacher
 from era.codes import EVENT_DIM, MAX_MAGNITUDE
 from era.controllers.era import ERAController
 from era.controllers.registry import CONTROLLERS, make_controller
@@ -150,7 +151,7 @@ def test_a_bank_of_one_entry_still_decides_and_explains(obs):
     one = KnowledgeBank(ckpt.bank.dim, "exact")
     one.add(ckpt.bank.z[:1], ckpt.bank.action[:1], ckpt.bank.z_next[:1], 0)
     small = replace(ckpt, bank=one)
-    dec = decide(small, small.era, obs)
+    dec = decide(small, small.era, obs, teacher=coverage_teacher(small.era))
     check_command(dec.command, obs.batch_size, small.era.v_max)
     assert (dec.indices[dec.indices >= 0] == 0).all()
     ctrl = ERAController(small)

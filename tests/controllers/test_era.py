@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import busy_observations
-from era.controllers.era import ERAController
+from era.controllers.era import ERAController, coverage_teacher
 from era.retrieval.decide import decide
 from era.world.actions import nominal_velocity
 from era.world.events import from_lists
@@ -28,7 +28,8 @@ def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint
     ctrl.reset(0, obs.batch_size)
     cmd, traces = ctrl.act_with_trace(obs)
     assert np.isfinite(cmd).all() and np.all(np.linalg.norm(cmd, axis=1) <= ckpt.era.v_max + 1e-9)
-    retrieved = decide(ckpt, replace(ckpt.era, confidence_fallback=False, verify=False), obs)
+    retrieved = decide(ckpt, replace(ckpt.era, confidence_fallback=False, verify=False), obs,
+                       teacher=coverage_teacher(ckpt.era))
     for b, t in enumerate(traces):
         assert t["engaged"] and len(t["candidates"]) == ckpt.era.k
         w = [c["weight"] for c in t["candidates"]]

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import TINY_PRETRAIN, busy_observations
+from era.controllers.era import coverage_teacher
 from era.errors import InputError
 from era.retrieval.bank import KnowledgeBank
 from era.retrieval.condense import condense, runs
@@ -57,7 +58,7 @@ def test_the_condensed_and_the_whole_bank_decide_alike_on_a_bank_entrys_own_late
     pairs = {(e, t) for e, t in zip(thin.bank.episode.tolist(), thin.bank.step.tolist())}
     own = np.array([i for i in engaged if (tiny_dataset.episode[i], tiny_dataset.step[i]) in pairs][::5])
     obs = tiny_dataset.observations(own)
-    a, b = decide(thin, one, obs), decide(whole, one, obs)
+    a, b = decide(thin, one, obs, teacher=coverage_teacher(one)), decide(whole, one, obs, teacher=coverage_teacher(one))
     np.testing.assert_array_equal(thin.bank.step[a.indices[:, 0]], tiny_dataset.step[own])
     np.testing.assert_array_equal(whole.bank.step[b.indices[:, 0]], tiny_dataset.step[own])
     np.testing.assert_array_equal(a.command, b.command)
@@ -79,7 +80,7 @@ def test_batched_verification_equals_the_per_row_version_exactly(tiny_checkpoint
     _, ckpt, _ = tiny_checkpoint
     cfg = replace(ckpt.era, verify=True)
     for obs in busy_observations(steps=5)[2:]:
-        dec = decide(ckpt, cfg, obs)
+        dec = decide(ckpt, cfg, obs, teacher=coverage_teacher(cfg))
         rows = dec.rows
         nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
         actions = ckpt.bank.action[np.maximum(dec.indices, 0)]

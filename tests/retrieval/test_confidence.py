@@ -12,6 +12,7 @@ from era.controllers.vpf import VPFController
 from era.errors import ConfigError
 from era.eval.metrics import ROW_COLUMNS, block_row, episode_metrics
 from era.retrieval.calibration import calibrate, fingerprint, heldout_neighbours, refreshed
+from era.controllers.era import coverage_teacher
 from era.retrieval.confidence import fallback_commands, predicted_clearance
 from era.retrieval.config import ERAConfig, FallbackConfig
 from era.retrieval.decide import decide, used_entries
@@ -60,7 +61,7 @@ def test_the_fallback_fires_out_of_coverage_and_flies_the_teacher(tiny_checkpoin
     t = traces[0]
     assert t["confidence"] < ckpt.calibration.threshold and t["fallback_reason"] == "low-confidence"
     assert t["fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
-    expected, brake = fallback_commands(obs, ckpt.era)
+    expected, brake = fallback_commands(obs, ckpt.era, coverage_teacher(ckpt.era))
     np.testing.assert_allclose(cmd, expected)
     np.testing.assert_allclose(t["residual"], (expected - np.array(t["nominal"]))[0])
     assert (t["fallback_command"] == "brake") == bool(brake[0])
@@ -80,7 +81,7 @@ def test_the_fallback_never_fires_on_a_bank_entrys_own_scene(tiny_checkpoint, ti
     _, ckpt, _ = tiny_checkpoint
     obs = bank_scenes(tiny_dataset)
     assert obs.batch_size == len(ckpt.bank)
-    dec = decide(ckpt, ckpt.era, obs)
+    dec = decide(ckpt, ckpt.era, obs, teacher=coverage_teacher(ckpt.era))
     assert len(dec.rows) == len(ckpt.bank)
     np.testing.assert_allclose(dec.distances[:, 0], 0.0, atol=1e-6)  # its own entry is the nearest
     assert not dec.coverage_fallback.any()
@@ -99,9 +100,9 @@ def test_a_flight_under_the_ground_is_out_of_range_and_the_teacher_climbs(tiny_c
     assert np.isinf(low[4]).all() and (low[3, 3] <= high[3, 3] < 0)  # no ceiling stored; the ground always below
     # 1 m under the ground, sinking: the ground event is above the ego, which no stored scene had
     under = scene([[3, 0, 0, 1.0, -3.0, 0, 1.0]], v_ego=(3.0, 0, -1.0), goal=(20.0, 0, 5.0))
-    dec = decide(ckpt, ckpt.era, under)
+    dec = decide(ckpt, ckpt.era, under, teacher=coverage_teacher(ckpt.era))
     assert dec.confidence[0] == 0 and dec.fallback_reason[0] == 3 and dec.command[0, 2] > 0  # the VPF lifts it
-    np.testing.assert_allclose(dec.command, fallback_commands(under, ckpt.era)[0])
+    np.testing.assert_allclose(dec.command, fallback_commands(under, ckpt.era, coverage_teacher(ckpt.era))[0])
 
 
 def test_calibration_is_the_held_out_quantile_and_repeats(tiny_checkpoint):
@@ -163,7 +164,7 @@ def test_old_checkpoints_load_without_calibration_or_new_fields(tiny_checkpoint,
     ck = checkpoint.load(old)
     assert ck.calibration is None and ck.era == ERAConfig(**{**ck.era.__dict__})
     assert ck.era.reliability_floor == ERAConfig().reliability_floor and ck.era.fallback == FallbackConfig()
-    dec = decide(ck, ck.era, out_of_coverage())
+    dec = decide(ck, ck.era, out_of_coverage(), teacher=coverage_teacher(ck.era))
     assert dec.confidence is None and not dec.coverage_fallback.any()  # no calibration: retrieval as before
     ctrl = ERAController(ck)
     ctrl.reset(0, 1)
@@ -175,21 +176,21 @@ def test_reliability_gate(tiny_checkpoint):
     ck = latent_only(checkpoint.load(path))
     obs = out_of_coverage()
     cfg = replace(ck.era, confidence_fallback=False)
-    first = decide(ck, cfg, obs)
+    first = decide(ck, cfg, obs, teacher=coverage_teacher(cfg))
     idx = first.indices[0]
     ck.bank.reliability[idx[:2]] = 0.01  # below the 0.05 floor
-    gated = decide(ck, cfg, obs)
+    gated = decide(ck, cfg, obs, teacher=coverage_teacher(cfg))
     assert gated.gated[0, :2].all() and not gated.gated[0, 2:].any()
     assert np.all(gated.weights[0, :2] == 0) and gated.weights[0, 2:].sum() == pytest.approx(1.0)
     assert not gated.accepted[0, :2].any() and not set(used_entries(gated, 0)) & set(idx[:2].tolist())
     # no floor: the same candidates are back in the softmax
-    assert decide(ck, replace(cfg, reliability_floor=0.0), obs).gated is None
+    assert decide(ck, replace(cfg, reliability_floor=0.0), obs, teacher=coverage_teacher(cfg)).gated is None
     # every candidate below the floor: nothing retrieved is used, the fallback flies the teacher
     ck.bank.reliability[idx] = 0.01
-    none = decide(ck, cfg, obs)
+    none = decide(ck, cfg, obs, teacher=coverage_teacher(cfg))
     assert none.fallback_reason[0] == 2 and none.coverage_fallback[0] and not none.accepted[0].any()
     assert not none.fallback[0] and none.chosen[0] == -1
-    np.testing.assert_allclose(none.command, fallback_commands(obs, cfg)[0])
+    np.testing.assert_allclose(none.command, fallback_commands(obs, cfg, coverage_teacher(cfg))[0])
     ctrl = ERAController(ck, confidence_fallback=False)
     ctrl.reset(0, 1)
     _, traces = ctrl.act_with_trace(obs)
@@ -216,10 +217,10 @@ def test_unsafe_teacher_commands_brake():
     assert predicted_clearance(empty, np.zeros((1, 3)), cfg)[0] == np.inf
     # the fallback flies the teacher where it is predicted safe, and brakes where braking is safer
     far = scene([[0, 4.5, 0, 0, 0, 0, 0]])
-    cmd, brake = fallback_commands(far, cfg)
+    cmd, brake = fallback_commands(far, cfg, coverage_teacher(cfg))
     np.testing.assert_allclose(cmd, VPFController(cfg.fallback.teacher).act(far)) and not brake[0]
     head_on = scene([[0, 1.0, 0, 0, -12.0, 0, 0]], v_ego=(4.0, 0, 0))
-    cmd, brake = fallback_commands(head_on, cfg)
+    cmd, brake = fallback_commands(head_on, cfg, coverage_teacher(cfg))
     teacher = VPFController(cfg.fallback.teacher).act(head_on)
     if predicted_clearance(head_on, teacher, cfg)[0] < 0 and \
             predicted_clearance(head_on, np.zeros((1, 3)), cfg)[0] > predicted_clearance(head_on, teacher, cfg)[0]:

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from era.controllers.era import coverage_teacher
 from era.artifacts import checkpoint
 from era.config import replace
 from era.errors import ConfigError, DataFormatError, InputError
@@ -240,12 +241,13 @@ def test_auto_judged_by_decisions_takes_an_index_whose_decisions_are_exact_searc
     assert scenes.batch_size == 32 and scenes.mask.any(axis=1).all()  # every probe decision retrieves
     cfg = replace(ckpt.era, index=replace(ckpt.era.index, auto_threshold=100))
     c = dc_replace(ckpt, era=cfg, bank=ckpt.bank.with_backend("exact", cfg.index))
-    choice = c.bank.choose_auto(decision_match(c, scenes))
+    choice = c.bank.choose_auto(decision_match(c, coverage_teacher(c.era), scenes))
     assert choice["criterion"] == "decisions" and choice["match_rate"] >= MATCH_FLOOR
     assert 0.0 <= choice["recall_at_5"] <= 1.0  # still reported
     exact = dc_replace(c, bank=c.bank.with_backend("exact"))
     unverified = replace(cfg, verify=False)
-    got, ref = decide(c, unverified, scenes).command, decide(exact, unverified, scenes).command
+    teacher = coverage_teacher(unverified)
+    got, ref = decide(c, unverified, scenes, teacher=teacher).command, decide(exact, unverified, scenes, teacher=teacher).command
     assert np.mean(np.abs(got - ref).max(axis=1) <= MATCH_TOLERANCE) >= MATCH_FLOOR
     # an index that changes every decision is never taken: exact search is
     assert c.bank.choose_auto(lambda index: 0.0)["backend"] == "exact"

@@ -5,6 +5,7 @@ from dataclasses import replace
 import numpy as np
 
 from conftest import busy_observations
+from era.controllers.era import coverage_teacher
 from era.controllers.era import ERAController
 from era.controllers.planner import PlannerController
 from era.retrieval.decide import decide, traces, used_entries
@@ -35,8 +36,8 @@ def _static_ahead(n=3):
 def test_verification_off_is_the_unverified_pipeline_bit_for_bit(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
     for obs in busy_observations(steps=6):
-        off = decide(ckpt, replace(ckpt.era, verify=False), obs)
-        on = decide(ckpt, replace(ckpt.era, verify=True), obs)
+        off = decide(ckpt, replace(ckpt.era, verify=False), obs, teacher=coverage_teacher(ckpt.era))
+        on = decide(ckpt, replace(ckpt.era, verify=True), obs, teacher=coverage_teacher(ckpt.era))
         assert off.verification is None and off.proposal is None
         np.testing.assert_array_equal(off.command, on.proposal)
         for name in ("indices", "weights", "accepted", "cluster", "chosen", "distances", "z"):
@@ -48,7 +49,7 @@ def test_a_candidate_predicted_to_collide_never_flies_while_one_predicted_free_e
     cfg = replace(ckpt.era, verify=True)
     checked = 0
     for obs in [*busy_observations(steps=10), _static_ahead()]:
-        dec = decide(ckpt, cfg, obs)
+        dec = decide(ckpt, cfg, obs, teacher=coverage_teacher(cfg))
         ver = dec.verification
         if ver is None:
             continue

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from era.controllers.era import coverage_teacher
 from era.artifacts import checkpoint
 from era.artifacts.translog import TransitionLog
 from era.codes import COLLISION, SAFE, WARNING
@@ -30,7 +31,7 @@ class FakeController:
     """Hands the learner a prepared decision, as ERAController would after acting."""
 
     def __init__(self, ckpt, obs):
-        self.last_decision = decide(ckpt, ckpt.era, obs)
+        self.last_decision = decide(ckpt, ckpt.era, obs, teacher=coverage_teacher(ckpt.era))
 
 
 def engaged_obs(shift=0.0):

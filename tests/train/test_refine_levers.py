@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from era.controllers.era import coverage_teacher
 from era.artifacts import checkpoint
 from era.artifacts.translog import TransitionLog
 from era.codes import COLLISION, SAFE, WARNING
@@ -187,7 +188,7 @@ def _outcome(kind, goal=10.0, surface=2.0):
 
 class _Fake:
     def __init__(self, ckpt, obs):
-        self.last_decision = decide(ckpt, ckpt.era, obs)
+        self.last_decision = decide(ckpt, ckpt.era, obs, teacher=coverage_teacher(ckpt.era))
 
 
 def _obs(shift=0.0, goal=20.0):

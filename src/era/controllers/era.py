@@ -5,18 +5,29 @@ counters of what its decisions did (:meth:`ERAController.stats`) and a trace on 
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from era.artifacts.checkpoint import Checkpoint
 from era.codes import GROUND
 from era.controllers.base import Controller
+from era.controllers.config import VPFConfig
+from era.controllers.vpf import VPFController
 from era.retrieval.confidence import ACTION_BRAKE
-from era.retrieval.config import PAPER_ERA
+from era.retrieval.config import PAPER_ERA, ERAConfig
 from era.retrieval.decide import Decision, traces, validate_and_decide
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
+
+
+def coverage_teacher(cfg: ERAConfig) -> Callable[[Observation], np.ndarray]:
+    """The policy ERA's coverage fallback flies: the VPF teacher of ``cfg.fallback``, never faster
+    than ERA's own ``v_max`` (handed to :func:`era.retrieval.decide.decide`)."""
+    teacher: VPFConfig = cfg.fallback.teacher
+    if teacher.v_max > cfg.v_max:
+        teacher = replace(teacher, v_max=cfg.v_max)
+    return VPFController(teacher).act
 
 
 class ERAController(Controller):
@@ -51,6 +62,7 @@ class ERAController(Controller):
         if confidence_fallback is not None:
             cfg = replace(cfg, confidence_fallback=confidence_fallback)
         self.config = cfg
+        self._teacher = coverage_teacher(cfg)
         self.name = name
         self.v_max = cfg.v_max
         self._counts = dict.fromkeys(_COUNTERS, 0)
@@ -61,7 +73,8 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        obs, dec = validate_and_decide(self.checkpoint, self.config, obs, self.world, self.events)  # or the env's dict
+        obs, dec = validate_and_decide(self.checkpoint, self.config, obs, self.world, self.events,
+                                       self._teacher)  # or the env's dict
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size

@@ -30,6 +30,7 @@ import numpy as np
 from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import write_json, write_text
 from era.artifacts.plots import pyplot, save_figure
+from era.controllers.era import coverage_teacher
 from era.parallel import parallel_map
 from era.retrieval.decide import decide
 from era.seeding import derive_seed
@@ -96,8 +97,10 @@ def _agreement(a: np.ndarray, target: np.ndarray) -> dict[str, Any]:
 
 
 def _decide_all(ckpt: Checkpoint, cfg, obs: Observation, chunk: int = 2048):
+    teacher = coverage_teacher(cfg)
     parts = [decide(ckpt, cfg, Observation(obs.events[s:s + chunk], obs.mask[s:s + chunk],
-                                           obs.ego_velocity[s:s + chunk], obs.goal_delta[s:s + chunk]))
+                                           obs.ego_velocity[s:s + chunk], obs.goal_delta[s:s + chunk]),
+                    teacher=teacher)
              for s in range(0, obs.batch_size, chunk)]
     residual = np.concatenate([p.residual for p in parts]) if parts else np.zeros((0, 3))
     conf = None

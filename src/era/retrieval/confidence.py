@@ -39,9 +39,9 @@ to keep a larger minimum clearance, and otherwise still flies the teacher.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numba
 import numpy as np
@@ -49,7 +49,6 @@ import numpy as np
 from era.artifacts.io import load_arrays, save_arrays
 from era.codes import CEILING, GROUND
 from era.config import to_dict
-from era.controllers.vpf import VPFController
 from era.retrieval.config import ERAConfig
 from era.retrieval.selection import members
 from era.world.events import Observation
@@ -244,12 +243,12 @@ def predicted_clearance(obs: Observation, command: np.ndarray, cfg: ERAConfig) -
     return out
 
 
-def fallback_commands(obs: Observation, cfg: ERAConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The coverage fallback's commands [B,3] for ``obs`` and which of them brake [B]."""
-    teacher_cfg = cfg.fallback.teacher
-    if teacher_cfg.v_max > cfg.v_max:
-        teacher_cfg = replace(teacher_cfg, v_max=cfg.v_max)
-    command = VPFController(teacher_cfg).act(obs)
+def fallback_commands(obs: Observation, cfg: ERAConfig,
+                      teacher: Callable[[Observation], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The coverage fallback's commands [B,3] for ``obs`` and which of them brake [B]: ``teacher``'s
+    command (the caller's policy, e.g. :func:`era.controllers.era.coverage_teacher`), or a brake where
+    that is predicted to make contact and braking is predicted clearer."""
+    command = np.asarray(teacher(obs), np.float64)
     clear = predicted_clearance(obs, command, cfg)
     unsafe = clear < 0.0
     brake = np.zeros(obs.batch_size, dtype=bool)

@@ -13,12 +13,13 @@ with every retrieved alternative, against the event list's forecast (:mod:`era.r
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from era.errors import InputError
 from era.retrieval.confidence import (
     ACTION_BRAKE,
     ACTION_TEACHER,
@@ -141,9 +142,12 @@ def stage_fuse(actions: np.ndarray, w: np.ndarray, accepted: np.ndarray, cfg: ER
 
 
 def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfig | None = None,
-           events: EventConfig | None = None) -> Decision:
+           events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None
+           ) -> Decision:
     """Run the ERA pipeline on a batch of observations; ``world`` / ``events``: the radii, limits,
-    planes and sensing radius the verification's forecast uses (the defaults when None)."""
+    planes and sensing radius the verification's forecast uses (the defaults when None); ``teacher``:
+    the policy the coverage fallback flies (:func:`era.controllers.era.coverage_teacher`; a decision
+    that needs it without one is refused)."""
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
     B = obs.batch_size
     residual = np.zeros((B, 3))
@@ -172,7 +176,10 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
             reason = np.where(none_left, REASON_NO_RELIABLE, reason).astype(np.int8)
         if reason.any():
             fb = np.flatnonzero(reason)
-            cmd, brake = fallback_commands(_take(obs, rows[fb]), cfg)
+            if teacher is None:
+                raise InputError("teacher: the coverage fallback flies a teacher's command and none was given "
+                                 "(decide(..., teacher=era.controllers.era.coverage_teacher(cfg)))")
+            cmd, brake = fallback_commands(_take(obs, rows[fb]), cfg, teacher)
             residual[rows[fb]] = cmd - nominal[rows[fb]]
             action[fb] = np.where(brake, ACTION_BRAKE, ACTION_TEACHER)
     else:
@@ -202,11 +209,12 @@ def _take(obs: Observation, rows: np.ndarray) -> Observation:
 
 
 def validate_and_decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation | Mapping, world: WorldConfig | None = None,
-                        events: EventConfig | None = None) -> tuple[Observation, Decision]:
+                        events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None
+                        ) -> tuple[Observation, Decision]:
     """The deployed call: validate ``obs`` (an Observation, or the environment's observation dict),
     then :func:`decide`; returns the validated observation and the decision."""
     obs = validate(obs)
-    return obs, decide(ckpt, cfg, obs, world, events)
+    return obs, decide(ckpt, cfg, obs, world, events, teacher)
 
 
 def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") -> list[dict[str, Any]]:

@@ -35,17 +35,19 @@ def probe_scenes(n: int = PROBE_SCENES, seed: int = PROBE_SEED) -> Observation:
                        np.concatenate([p.ego_velocity for p in parts]), np.concatenate([p.goal_delta for p in parts]))
 
 
-def decision_match(ckpt: Any, scenes: Observation | None = None) -> Callable[[Any], float]:
+def decision_match(ckpt: Any, teacher: Callable[[Observation], np.ndarray], scenes: Observation | None = None
+                   ) -> Callable[[Any], float]:
     """``match(index)`` for the checkpoint ``ckpt`` (its bank, encoder, dynamics and ERA settings,
-    verification off): the share of ``scenes`` (default :func:`probe_scenes`, made on first use)
-    whose fused command under ``index`` matches exact search's. The exact commands are computed once."""
+    verification off; ``teacher``: the coverage fallback's policy): the share of ``scenes`` (default
+    :func:`probe_scenes`, made on first use) whose fused command under ``index`` matches exact
+    search's. The exact commands are computed once."""
     from era.retrieval.decide import decide  # decide imports the bank, which holds this probe
 
     state: dict[str, Any] = {}
 
     def commands(index: Any) -> np.ndarray:
         with ckpt.bank.using(index):
-            return decide(ckpt, replace(ckpt.era, verify=False), state["scenes"]).command
+            return decide(ckpt, replace(ckpt.era, verify=False), state["scenes"], teacher=teacher).command
 
     def match(index: Any) -> float:
         if "exact" not in state:

@@ -27,6 +27,7 @@ from era.retrieval.calibration import calibrate, event_ranges
 from era.retrieval.condense import condense
 from era.retrieval.dynamics import fit_dynamics
 from era.retrieval.encoder import EncoderParams, encode_arrays
+from era.controllers.era import coverage_teacher
 from era.retrieval.index_match import decision_match
 from era.retrieval.scenes import SceneStore
 from era.train.config import PretrainConfig
@@ -243,7 +244,7 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
                       scenes=SceneStore.from_dataset(ds, entries),
                       calibration=calibration)
     if cfg.era.backend == "auto":  # the cheapest index whose decisions are exact search's
-        choice = bank.choose_auto(decision_match(ckpt))
+        choice = bank.choose_auto(decision_match(ckpt, coverage_teacher(ckpt.era)))
         report["index_choice"] = choice or {"backend": "exact", "criterion": "below the auto threshold"}
     return ckpt, PretrainResult(result.encoder, result.history, report)
 

@@ -13,6 +13,7 @@ from era.artifacts import checkpoint as ckpt_io
 from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import load_arrays, save_arrays
 from era.artifacts.translog import TransitionLog
+from era.controllers.era import coverage_teacher
 from era.retrieval.calibration import refreshed
 from era.retrieval.confidence import Calibration
 from era.retrieval.index_match import decision_match
@@ -95,14 +96,14 @@ def start_or_resume(source: str | os.PathLike, cfg: RefineConfig, run: Path,
     latest = latest_checkpoint(run)
     if latest is None:
         ckpt = with_reliability_gate(ckpt_io.load(source), cfg)
-        ckpt.bank.match = decision_match(ckpt)  # a bank that doubles re-chooses its index by decisions
+        ckpt.bank.match = decision_match(ckpt, coverage_teacher(ckpt.era))  # a bank that doubles re-chooses its index by decisions
         state = RefineState(window_z=np.zeros((0, ckpt.encoder.latent_dim), np.float32),
                             window_zn=np.zeros((0, ckpt.encoder.latent_dim), np.float32))
         log.truncate(0)
         save_run_checkpoint(run, ckpt, state)
         return ckpt, state
     ckpt = ckpt_io.load(latest)
-    ckpt.bank.match = decision_match(ckpt)
+    ckpt.bank.match = decision_match(ckpt, coverage_teacher(ckpt.era))
     state = RefineState.load(latest / STATE_FILE)
     if (latest / FLIGHT_CALIBRATION_FILE).is_file():  # the calibration the run was flying with
         ckpt.calibration = Calibration.load(latest / FLIGHT_CALIBRATION_FILE)

@@ -23,11 +23,14 @@ from era.retrieval.bank import KnowledgeBank
 
 
 def runs(source: np.ndarray, episode: np.ndarray, step: np.ndarray, z: np.ndarray, max_span: int,
-         max_sq_latent: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+         max_sq_latent: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(first, span)``: the first row of every run and its length, for entries in episode and
-    step order (rows that do not follow their predecessor start a run of their own)."""
+    step order (rows that do not follow their predecessor start a run of their own); ``max_sq_latent``
+    None: no latent limit, runs of ``max_span``."""
     if not (isinstance(max_span, (int, np.integer)) and max_span >= 1):
         raise InputError(f"max_span: expected an integer >= 1, got {max_span!r}")
+    if max_sq_latent is None:
+        max_sq_latent = math.inf
     if not max_sq_latent >= 0:  # also refuses NaN
         raise InputError(f"max_sq_latent: expected a squared distance >= 0, got {max_sq_latent!r}")
     n = len(z)
@@ -51,7 +54,7 @@ def runs(source: np.ndarray, episode: np.ndarray, step: np.ndarray, z: np.ndarra
     return first_rows, np.diff(np.append(first_rows, n)).astype(np.int32)
 
 
-def condense(bank: KnowledgeBank, max_span: int, max_sq_latent: float = math.inf) -> tuple[KnowledgeBank, np.ndarray]:
+def condense(bank: KnowledgeBank, max_span: int, max_sq_latent: float | None = None) -> tuple[KnowledgeBank, np.ndarray]:
     """The bank with each run of :func:`runs` as one entry; also returns the kept rows of ``bank``.
 
     The bank's entries must be in episode and step order within each source (an expert bank is).

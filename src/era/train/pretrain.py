@@ -11,7 +11,6 @@ The encoder is trained with ``λ_m L_metric + λ_i L_imitation``:
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -224,7 +223,7 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     entries = np.nonzero(ds.counts > 0)[0]  # the bank's pairs
     pairs = len(bank)
     if cfg.bank_every > 1:  # Ψ, Γ and τ from every pair; the bank holds one entry per run of steps
-        bank, kept = condense(bank, cfg.bank_every, math.inf if cfg.bank_merge_latent is None else cfg.bank_merge_latent)
+        bank, kept = condense(bank, cfg.bank_every, cfg.bank_merge_latent)
         entries = entries[kept]
     dv = dyn.energy_change(bank.z, bank.action[:, None, :])[:, 0]
     psi_sv = np.linalg.svd(dyn.psi.astype(np.float64), compute_uv=False)

@@ -6,6 +6,39 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 
+#: The suite runs on every core (pytest-xdist, ``addopts`` in pyproject.toml). Tests marked
+#: ``xdist_group("ray-and-reproduction")`` run on one worker, one after another: no two Ray clusters
+#: start at once, and the tiny reproduction they share is built where it is read, with no worker
+#: idle while another builds it.
+
+
+def shared_root(tmp_path_factory):
+    """The test session's folder, shared by all its pytest-xdist workers."""
+    import os
+
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+def built_once(tmp_path_factory, name, build):
+    """The folder ``name``, built by ``build(path)`` once for the whole test session however many
+    pytest-xdist workers share it: the first to arrive builds it under a file lock, the others
+    wait and read the finished folder (an unfinished one, from a build that failed, is rebuilt)."""
+    import shutil
+
+    from filelock import FileLock
+
+    root = shared_root(tmp_path_factory)
+    path, done = root / name, root / f"{name}.done"
+    with FileLock(str(root / f"{name}.lock")):
+        if not done.exists():
+            if path.exists():
+                shutil.rmtree(path)
+            build(path)
+            done.touch()
+    return path
+
+
 @pytest.fixture(scope="session", autouse=True)
 def private_cache(tmp_path_factory):
     """Compiled acados solvers go to a cache of the test session's own."""
@@ -29,6 +62,18 @@ def tiny_dataset():
     return dataset.generate(DatasetConfig.paper(episodes=4, seed=2), workers=1, progress=False)
 
 
+@pytest.fixture(scope="session")
+def tiny_reproduction(tmp_path_factory):
+    """One uninterrupted ``era reproduce --profile tiny --only table2`` run (every training stage and
+    Table II), shared by the tests that compare what another run wrote with it: the crash test's
+    reference, the failed-and-resumed run's and the Ray run's."""
+    from era.reproduce.config import reproduce_profile
+    from era.reproduce.pipeline import reproduce
+
+    return built_once(tmp_path_factory, "tiny-reproduction",
+                      lambda path: reproduce(reproduce_profile("tiny"), path, only=("table2",), progress=False))
+
+
 TINY_PRETRAIN = dict(epochs=2, hidden=32, latent_dim=16, batch_size=128)
 TINY_PPO = dict(timesteps=512, n_envs=2, n_steps=128, batch_size=64, n_epochs=2, eval_every=256,
                 eval_episodes=1, checkpoint_every=512, max_steps=100, hidden=(32, 32))
@@ -38,9 +83,8 @@ TINY_PPO = dict(timesteps=512, n_envs=2, n_steps=128, batch_size=64, n_epochs=2,
 def tiny_checkpoint(tiny_dataset, tmp_path_factory):
     """A small ERA checkpoint directory (latent dim 16) and its in-memory twin, flying the unverified
     pipeline (the tests of the forecast's check turn it on: ``ERAController(ckpt, verify=True)``)."""
-    from era.artifacts import checkpoint
-    from era.retrieval.config import ERAConfig
-    from era.train.config import PretrainConfig
+    from era.retrieval import checkpoint
+    from era.retrieval.config import ERAConfig, PretrainConfig
     from era.train.pretrain import build_checkpoint
 
     cfg = PretrainConfig(**TINY_PRETRAIN, era=ERAConfig(verify=False))
@@ -99,7 +143,7 @@ BROWSER_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--
 
 
 @pytest.fixture(scope="session")
-def chromium():
+def chromium(tmp_path_factory):
     """The system Chromium for the browser tests (driven by playwright, which cannot download
     its own browser here). Where it is missing and we are root, Debian's ``chromium`` is
     installed (``apt-get``, about a minute, once); only where no browser can be had do the
@@ -112,15 +156,18 @@ def chromium():
         import playwright.sync_api  # noqa: F401
     except ImportError:
         pytest.skip("playwright is not installed: pip install -e '.[test]'")
-    path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
-    if path is None:
-        if os.geteuid() != 0 or shutil.which("apt-get") is None:
-            pytest.skip(f"no Chromium at {CHROMIUM}, and no root apt-get to install it")
-        print("\ninstalling Debian's chromium for the browser tests (about a minute) ...", flush=True)
-        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-        r = subprocess.run("apt-get update -qq && apt-get install -y -qq chromium", shell=True, env=env,
-                           capture_output=True, text=True, timeout=1200)
+    from filelock import FileLock
+
+    with FileLock(str(shared_root(tmp_path_factory) / "chromium.lock")):  # one worker installs it, once
         path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
-        if r.returncode or path is None:
-            pytest.skip(f"could not install chromium (apt-get exit {r.returncode}): {r.stderr.strip()[-300:]}")
+        if path is None:
+            if os.geteuid() != 0 or shutil.which("apt-get") is None:
+                pytest.skip(f"no Chromium at {CHROMIUM}, and no root apt-get to install it")
+            print("\ninstalling Debian's chromium for the browser tests (about a minute) ...", flush=True)
+            env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+            r = subprocess.run("apt-get update -qq && apt-get install -y -qq chromium", shell=True, env=env,
+                               capture_output=True, text=True, timeout=1200)
+            path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
+            if r.returncode or path is None:
+                pytest.skip(f"could not install chromium (apt-get exit {r.returncode}): {r.stderr.strip()[-300:]}")
     return path

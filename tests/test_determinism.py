@@ -119,19 +119,21 @@ def test_soak(ckpts, tmp_path):
 
 def test_demo_deploys_a_dagger_round_refines_it_and_reads_every_checkpoint_against_vpf_and_the_planner(tmp_path):
     outs = twice(tmp_path, "demo", ["demo", "--episodes", "1", "--dataset-episodes", "3", "--epochs", "1",
-                                    "--dagger-rounds", "1", "--refine-episodes", "1", "--quiet"])
+                                    "--max-steps", "300", "--dagger-rounds", "1", "--refine-episodes", "1", "--quiet"])
     rows = [strip(json.loads((o / "results.json").read_text())["rows"]) for o in outs]
     methods = ["ERA-0", "ERA-DAgger1", "ERA-DAgger1+1", "vpf", "planner"]
     assert rows[0] == rows[1] and [r["method"] for r in rows[0]] == methods * 2
     assert rows[0][2]["refinement_episodes"] == 1
     for part in ("era0", "dagger/round1", "refine/ep001"):
         assert file_hashes(outs[0] / part) == file_hashes(outs[1] / part)
-    # the round is pretrained on the expert data and the corrections its verified ERA-0 flew
-    from era.artifacts import checkpoint
+    # the round is pretrained on the expert data and the corrections its verified ERA-0 flew, and its
+    # condensed bank stands for every engaged pair of both (each entry's span of steps)
+    from era.retrieval import checkpoint
     from era.train import dataset
 
     engaged = sum(int((dataset.load(outs[0] / p).counts > 0).sum()) for p in ("expert.npz", "dagger/corrections1.npz"))
-    assert len(checkpoint.load(outs[0] / "dagger" / "round1").bank) == engaged
+    bank = checkpoint.load(outs[0] / "dagger" / "round1").bank
+    assert int(bank.span.sum()) == engaged and len(bank) < engaged
     report = (outs[0] / "report.md").read_text()
     assert "DAgger (1 round(s)): round 1 kept" in report and "deployed checkpoint is dagger/round1/" in report
     assert "ERA-DAgger1+1 > vpf on success_rate" in report and "ERA-DAgger1 > planner on success_rate" in report

@@ -84,18 +84,43 @@ def test_the_cycle_check_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_the_world_never_imports_a_stage_built_on_it():
-    later = ("era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli",
-             "era.artifacts.checkpoint")
-    for name, deps in _graph().items():
-        if name.startswith("era.world"):
-            assert not [d for d in deps if d.startswith(later)], name
+#: Each stage and the stages built on it, which it never imports (not even in a function).
+LATER_STAGES = {
+    "era.world": ("era.artifacts", "era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce",
+                  "era.cli"),
+    "era.artifacts": ("era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli"),
+    "era.retrieval": ("era.train", "era.eval", "era.reproduce", "era.cli"),
+    "era.controllers": ("era.train", "era.eval", "era.reproduce", "era.cli"),
+    "era.train": ("era.reproduce", "era.cli"),
+    "era.eval": ("era.reproduce", "era.cli"),
+    "era.reproduce": ("era.cli",),
+}
 
 
-def test_the_benchmark_package_never_imports_the_ablation_which_trains():
-    for name, deps in _graph().items():
-        if name.startswith("era.eval"):
-            assert "era.reproduce.ablation" not in deps and not any(d.startswith("era.reproduce") for d in deps), name
+def _closure(graph: dict[str, set[str]], name: str) -> set[str]:
+    """Every module that importing ``name`` imports, directly or not."""
+    seen: set[str] = set()
+    todo = [name]
+    while todo:
+        for dep in graph[todo.pop()] - seen:
+            seen.add(dep)
+            todo.append(dep)
+    return seen
+
+
+def test_no_stage_imports_a_stage_built_on_it():
+    graph = _graph()
+    for stage, later in LATER_STAGES.items():
+        for name, deps in graph.items():
+            if name == stage or name.startswith(stage + "."):
+                assert not [d for d in deps if d.startswith(later)], name
+    assert set(LATER_STAGES) | {"era.cli"} == {n for n in graph if n.count(".") == 1 and (SRC / n[4:]).is_dir()}
+
+
+def test_the_benchmark_never_imports_training_nor_the_ablation():
+    graph = _graph()
+    for name in ("era.eval.protocol", "era.eval.robustness", "era.eval.metrics", "era.eval.report"):
+        assert not [d for d in _closure(graph, name) if d.startswith(("era.train", "era.reproduce"))], name
 
 
 def test_retrieval_reads_the_controllers_configs_only_and_is_handed_the_coverage_fallbacks_teacher():

@@ -21,6 +21,7 @@ def test_local_pool_and_in_process_runs_agree(tiny_checkpoint):
     assert without_timing(one.rows) == without_timing(two.rows)
 
 
+@pytest.mark.xdist_group("ray-and-reproduction")
 def test_ray_gives_the_same_rows_as_the_local_pool(tiny_checkpoint):
     pytest.importorskip("ray")
     specs = [MethodSpec("era@ep0", "era", {"checkpoint": str(tiny_checkpoint[0])}), MethodSpec("vpf", "vpf")]

@@ -12,9 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from era.controllers.era import coverage_teacher
 from era.codes import EVENT_DIM, MAX_MAGNITUDE
-from era.controllers.era import ERAController
+from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.registry import CONTROLLERS, make_controller
 from era.errors import InputError
 from era.retrieval.bank import KnowledgeBank

@@ -40,9 +40,9 @@ def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = Tr
         :class:`era.world.events.Observation` or the environment's observation dict and returns
         velocity commands [B,3] (m/s); ``act_with_trace`` also says why.
     """
-    from era.artifacts.checkpoint import load as load_checkpoint
     from era.controllers.era import ERAController
     from era.errors import InputError
+    from era.retrieval.checkpoint import load as load_checkpoint
 
     ablations = {"era": {}, "era-nocws": {"cws": False}, "era-nofilter": {"stability_filter": False}}
     if method not in ablations:

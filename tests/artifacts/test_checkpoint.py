@@ -2,8 +2,8 @@ import json
 
 import pytest
 
-from era.artifacts import checkpoint
 from era.errors import DataFormatError
+from era.retrieval import checkpoint
 
 
 def test_corrupted_or_foreign_checkpoints_are_refused(tiny_checkpoint, tmp_path):

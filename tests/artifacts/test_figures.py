@@ -62,11 +62,11 @@ def _assert_clean(seen, n):
 
 
 def test_training_and_report_figures(watched, tmp_path):
-    from era.eval.soak import plot_soak
+    from era.eval.perf.soak import plot_soak
     from era.eval.validate import Validation, plot_validation
     from era.train.ppo import write_learning_curve
     from era.train.pretrain import write_loss_curves
-    from era.train.refine_outputs import TRAINING_COLUMNS, write_training_outputs
+    from era.train.refine.outputs import TRAINING_COLUMNS, write_training_outputs
 
     history = [{"epoch": e, **{f"{s}_{k}": 1.0 / e for s in ("train", "heldout") for k in ("loss", "metric", "imitation")}}
                for e in range(1, 4)]
@@ -89,7 +89,7 @@ def test_benchmark_scale_and_reproduction_figures(watched, tmp_path, tiny_checkp
     from era.controllers.registry import make_controller
     from era.eval.config import BenchConfig
     from era.eval.protocol import make_episode
-    from era.eval.scale import plot_scale
+    from era.eval.perf.scale import plot_scale
     from era.reproduce.figures import plot_bank_scaling, plot_distances, plot_quality_boxes, plot_trajectories
     from era.world.rollout import run_episode
 

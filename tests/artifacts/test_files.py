@@ -7,11 +7,11 @@ import sqlite3
 
 import pytest
 
-from era.artifacts import checkpoint
 from era.artifacts.io import read_json, write_json
 from era.artifacts.translog import TransitionLog
 from era.controllers.mlp import load_policy
 from era.errors import DataFormatError
+from era.retrieval import checkpoint
 from era.train import dataset
 
 
@@ -46,7 +46,7 @@ def checkpoint_files(tiny_checkpoint, tmp_path):
     """A refinement-run checkpoint (with its state file and an HNSW index) to corrupt."""
     from dataclasses import replace
 
-    from era.train.refine_state import STATE_FILE, RefineState
+    from era.train.refine.state import STATE_FILE, RefineState
 
     _, ckpt, _ = tiny_checkpoint
     ck = replace(ckpt, bank=ckpt.bank.with_backend("hnsw"))
@@ -97,8 +97,8 @@ def test_json_artefacts_carry_their_hash_version_and_format(tmp_path):
 
 
 def test_transition_logs(tmp_path, tiny_checkpoint):
-    from era.train.refine import refine
-    from era.train.refine_config import RefineConfig
+    from era.train.refine.config import RefineConfig
+    from era.train.refine.run import refine
 
     run = tmp_path / "run"
     refine(tiny_checkpoint[0], RefineConfig(episodes=2, save_every=1, max_steps=40), run, progress=False)
@@ -121,8 +121,8 @@ def test_transition_logs(tmp_path, tiny_checkpoint):
 
 
 def test_a_refinement_run_record_edited_by_hand_is_refused(tmp_path, tiny_checkpoint):
-    from era.train.refine import refine
-    from era.train.refine_config import RefineConfig
+    from era.train.refine.config import RefineConfig
+    from era.train.refine.run import refine
 
     run = tmp_path / "run"
     cfg = RefineConfig(episodes=1, save_every=1, max_steps=30)

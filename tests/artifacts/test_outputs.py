@@ -119,7 +119,7 @@ def test_force_replaces_own_output(tmp_path, capsys):
 
 
 def test_a_checkpoint_folder_with_user_files_is_never_replaced(tmp_path, tiny_checkpoint):
-    from era.artifacts import checkpoint
+    from era.retrieval import checkpoint
 
     ckpt = tiny_checkpoint[1]
     out = tmp_path / "ck"
@@ -147,11 +147,13 @@ def test_refusal_is_one_line_without_traceback(tmp_path):
 
 
 def test_output_formats_are_the_modules_own():
-    from era.artifacts import checkpoint
     from era.controllers import mlp
-    from era.eval import latency, report, robustness, scale, soak
+    from era.eval import report, robustness
+    from era.eval.perf import latency, scale, soak
     from era.reproduce import stages
-    from era.train import dataset, refine
+    from era.retrieval import checkpoint
+    from era.train import dataset
+    from era.train.refine import run as refine
 
     fmt = {c: dict(OUTPUTS[c].markers) for c in OUTPUTS}
     assert fmt["dataset"][""] == dataset.KIND and fmt["pretrain"]["manifest.json"] == checkpoint.FORMAT

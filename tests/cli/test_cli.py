@@ -66,7 +66,7 @@ def test_pretrain_bench_and_explain_an_era_checkpoint(tmp_path, tiny_dataset):
     assert (ckpt / "manifest.json").is_file() and (ckpt / "pretrain_losses.png").is_file()
     assert (ckpt / "pretrain_losses.csv").read_text().startswith("epoch,train_loss")
     # several data sets: their pairs together (a DAgger round's corrections beside the covering set)
-    from era.artifacts import checkpoint
+    from era.retrieval import checkpoint
 
     both = tmp_path / "both"
     assert main(["pretrain", "--data", f"{data},{data}", "--out", str(both), "--epochs", "1", "--quiet"]) == 0
@@ -103,7 +103,7 @@ def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     assert rep["footprint"]["parameters_mb"] > 0 and rep["threads"] == 1
     # the other controllers on the same scenes, and one figure of them all
     assert set(rep["planner"]) == set(rep["vpf"]) == {"batch1", "batch4"}
-    from era.eval.latency import latency_rows
+    from era.eval.perf.latency import latency_rows
 
     assert {name for name, _, _ in latency_rows(rep)} >= {"ERA (as deployed)", "planner", "VPF"}
     assert (tmp_path / "lat" / "latency.png").stat().st_size > 10_000

@@ -7,10 +7,11 @@ import pytest
 
 from era.cli.flags import Flag, add_flags, config_from_args, field_help
 from era.cli.main import build_parser
-from era.eval.config import AblationConfig, BenchConfig, RobustnessConfig
-from era.reproduce.config import ReproduceConfig
-from era.train.config import BCConfig, PPOConfig, PretrainConfig
-from era.train.refine_config import RefineConfig
+from era.eval.config import BenchConfig, RobustnessConfig
+from era.reproduce.config import AblationConfig, ReproduceConfig
+from era.retrieval.config import PretrainConfig
+from era.train.config import BCConfig, PPOConfig
+from era.train.refine.config import RefineConfig
 
 
 def _parser(source, spec):

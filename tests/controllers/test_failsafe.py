@@ -50,7 +50,7 @@ class Faulty(Controller):
         self.rng = np.random.default_rng(seed)
         self.bad_rows = np.zeros(0, bool)
 
-    def act(self, obs):
+    def _act(self, obs):
         cmd = self.vpf.act(obs).copy()
         n = len(cmd)
         self.bad_rows = np.full(n, self.mode in self.ALL_MODES)

@@ -35,7 +35,7 @@ def test_a_spec_is_one_line():
     class Still(Controller):
         name = "still"
 
-        def act(self, obs):
+        def _act(self, obs):
             raise NotImplementedError
 
     spec = ControllerSpec("still", Still, doc="never moves")

@@ -31,6 +31,7 @@ def two_node_cluster():
         cluster.shutdown()
 
 
+@pytest.mark.xdist_group("ray-and-reproduction")
 def test_bench_on_a_two_node_ray_cluster_matches_the_local_run(tmp_path, two_node_cluster):
     import ray
 

@@ -3,19 +3,18 @@
 import numpy as np
 
 from era.controllers.era import ERAController
-from era.eval.latency import STAGES, act_table, engaged_observations, stage_timers
-from era.retrieval import decide as policy
+from era.eval.perf.latency import STAGES, act_table, engaged_observations, stage_timers
 
 
 def test_stage_timers_wrap_the_policy_stages_and_restore_them(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
-    before = {n: getattr(policy, n) for fns in STAGES.values() for n in fns}
+    before = {(module, n): getattr(module, n) for fns in STAGES.values() for module, n in fns}
     acc = dict.fromkeys(STAGES, 0.0)
     obs = engaged_observations(2)
     with stage_timers(acc):
         with_timers = ERAController(ckpt).act(obs)
     assert all(acc[s] > 0 for s in ("validation", "encoder", "knowledge_bank", "stabilizer", "action_fusion"))
-    assert {n: getattr(policy, n) for n in before} == before
+    assert {(module, n): getattr(module, n) for module, n in before} == before
     np.testing.assert_array_equal(with_timers, ERAController(ckpt).act(obs))  # timers change nothing
 
 
@@ -28,7 +27,7 @@ def test_the_stages_and_the_glue_sum_to_the_instrumented_call(tiny_checkpoint):
 
 
 def test_latency_cycles_through_distinct_scenes_each_trimmed_to_its_own_events(tiny_checkpoint):
-    from era.eval.latency import engaged_scenes
+    from era.eval.perf.latency import engaged_scenes
 
     _, ckpt, _ = tiny_checkpoint
     scenes = engaged_scenes(1, 8)

@@ -102,7 +102,7 @@ def test_stored_scenes_are_the_expert_event_lists_behind_the_entries(era_recordi
 
 
 def test_a_verified_recording_says_why_each_entry_was_passed_over(tiny_checkpoint, tmp_path):
-    from era.eval.recording_columns import VERIFY_COLUMNS
+    from era.eval.recording import VERIFY_COLUMNS
 
     rec, r = _record(tiny_checkpoint[0], method="era-verified")
     a = Recording.load(r.save(tmp_path / "v.npz")).arrays
@@ -196,12 +196,12 @@ def test_bench_record_writes_every_episode_and_the_same_results(tiny_checkpoint,
 
 
 def test_online_scenes_come_from_the_refinement_log(tiny_checkpoint, tmp_path):
-    from era.train.refine import refine
-    from era.train.refine_config import RefineConfig
+    from era.train.refine.config import RefineConfig
+    from era.train.refine.run import refine
 
     run = tmp_path / "run"
     refine(tiny_checkpoint[0], RefineConfig(episodes=1, save_every=1, max_steps=120, seed=3), run, progress=False)
-    from era.artifacts.checkpoint import load
+    from era.retrieval.checkpoint import load
 
     ckpt = load(run / "ep001")
     assert (run / "ep001" / "scenes.npz").is_file() and len(ckpt.scenes) == len(tiny_checkpoint[1].scenes)

@@ -19,7 +19,7 @@ from era.eval.robustness import (
 )
 from era.reproduce.config import reproduce_profile
 from era.reproduce.layout import Layout
-from era.reproduce.report_sections import robustness_blocks
+from era.reproduce.report import robustness_blocks
 
 TINY = RobustnessConfig(blocks=("fork",), conditions=("clean/point", "degraded/quadrotor"), episodes=2, max_steps=60,
                         workers=1, bootstrap_resamples=200)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from era.eval.timing import call_times, summary_ms, timings
+from era.eval.perf.timing import call_times, summary_ms, timings
 
 
 def test_call_times_warms_up_then_times_every_call_in_order():

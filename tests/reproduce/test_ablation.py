@@ -7,10 +7,11 @@ import sys
 import pytest
 
 from era.errors import ConfigError, InputError
+from era.eval.config import BenchConfig
 from era.reproduce.ablation import VARIANTS, ablate, era0_label, row_label, variant_label
-from era.eval.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig, BenchConfig
+from era.reproduce.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig
 from era.train.config import DatasetConfig
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 
 TINY = AblationConfig(
     refine=RefineConfig(episodes=1, save_every=1, max_steps=40),
@@ -46,7 +47,7 @@ def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, m
     assert json.loads((out / "comparisons.json").read_text())["comparisons"][0]["vs_vpf"]["other"] == "vpf"
     # the "all" source is pretrained on the oracle's covering data, with the fallback on; the levers' is the given
     # one, the paper row's is pretrained on the paper's gentle set
-    from era.artifacts import checkpoint
+    from era.retrieval import checkpoint
 
     allsrc = checkpoint.load(out / "models" / "oracle+fallback")
     assert allsrc.era.confidence_fallback and allsrc.era.reliability_floor == 0.0
@@ -54,14 +55,14 @@ def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, m
     assert (out / "models" / "given").is_dir() and (out / "data" / "paper.npz").is_file()
     assert not (out / "data" / "vpf.npz").exists()  # the given checkpoint is the covering VPF data's ERA-0
     # a second run finds every step done: nothing is generated, pretrained, refined or benchmarked
-    import era.reproduce.ablation as ab
     import era.eval.protocol as protocol
+    import era.reproduce.ablation as ab
 
     def boom(*a, **k):
         raise AssertionError("a finished step ran again")
 
     monkeypatch.setattr(protocol, "run_methods", boom)
-    monkeypatch.setattr("era.train.refine.refine", boom)
+    monkeypatch.setattr("era.train.refine.run.refine", boom)
     monkeypatch.setattr("era.train.pretrain.build_checkpoint", boom)
     again = ab.ablate(tiny_checkpoint[0], TINY, out, progress=False)
     assert again.rows == result.rows
@@ -75,7 +76,7 @@ def test_tiny_ablation_builds_every_row_and_resumes(tiny_checkpoint, tmp_path, m
 
 def test_verification_study_reads_each_row_against_the_unverified_era0_the_paper_and_the_planner(tiny_checkpoint,
                                                                                                   tmp_path):
-    from era.artifacts import checkpoint
+    from era.retrieval import checkpoint
 
     cfg = AblationConfig(**{**TINY.__dict__, "rows": ABLATION_STUDIES["verification"]})
     result = ablate(tiny_checkpoint[0], cfg, tmp_path / "ab", progress=False)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from era.train import dataset
 
@@ -56,10 +57,10 @@ def test_killed_dataset_leaves_nothing_half_written_and_a_rerun_matches(tmp_path
         np.testing.assert_array_equal(got.offsets, expected.offsets)
 
 
-def test_killed_reproduce_resumes_to_the_rows_of_an_uninterrupted_run(tmp_path):
+@pytest.mark.xdist_group("ray-and-reproduction")
+def test_killed_reproduce_resumes_to_the_rows_of_an_uninterrupted_run(tiny_reproduction, tmp_path):
     args = ["reproduce", "--profile", "tiny", "--quiet"]
-    ref = tmp_path / "ref"
-    run(*args, "--out", str(ref))
+    ref = tiny_reproduction
     out = tmp_path / "killed"
     rng = random.Random(1)
     for _ in range(2):  # two kills at random moments, then a run to the end

@@ -1,8 +1,7 @@
 from dataclasses import replace
 
 from era.reproduce.config import reproduce_profile
-from era.reproduce.report import elapsed_s, report_images, to_html, to_markdown
-from era.reproduce.report_sections import era_settings_block
+from era.reproduce.report import elapsed_s, era_settings_block, report_images, to_html, to_markdown
 
 BLOCKS = [("h1", "Title"), ("p", "**bold** and `code` & <escaped>"), ("ul", ["one", "two"]),
           ("table", ["a", "b"], [[1, "x"], [2, "y"]]), ("img", "fig.png", "a figure"), ("pre", "raw\n")]
@@ -43,7 +42,7 @@ def test_the_report_says_which_era_flew_and_how_often_the_fallback_did():
 def test_the_findings_count_reads_as_a_sentence():
     from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
     from era.reproduce.findings import Finding
-    from era.reproduce.report_sections import findings_blocks
+    from era.reproduce.report import findings_blocks
 
     verdicts = [HOLDS, HOLDS, DOES_NOT_HOLD, INCONCLUSIVE]
     text = findings_blocks([Finding(f"claim {i}", HOLDS, v, "", "") for i, v in enumerate(verdicts)], "")[0][1]

@@ -17,7 +17,8 @@ TRAINING = ["data", "pretrain", "refine", "refine-improved", "refine-norphys", "
             "bc-25pct", "bc-50pct", "ppo", "refine-25pct", "refine-50pct", "mpc-solver"]
 
 
-def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path, monkeypatch):
+@pytest.mark.xdist_group("ray-and-reproduction")
+def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tiny_reproduction, tmp_path, monkeypatch):
     cfg = reproduce_profile("tiny")
     out = tmp_path / "run"
 
@@ -77,20 +78,40 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tmp_path
     again = reproduce(cfg, out, progress=False)
     assert again.ran == []
 
-    # the same run on Ray (started locally, training runs and episodes as Ray tasks) gives the
-    # same checkpoints and the same rows
+    # failing, reporting and resuming left the rows and the checkpoints of an uninterrupted run
+    assert drop(rows) == drop(table2_rows(tiny_reproduction))
+    for ckpt in CHECKPOINTS:
+        assert manifest(out / ckpt) == manifest(tiny_reproduction / ckpt), ckpt
+
+
+CHECKPOINTS = ("models/era0", "runs/main/ep002", "runs/norphys/ep001", "runs/25pct/ep001", "models/bc", "models/ppo")
+
+
+def table2_rows(root):
+    return json.loads((root / "experiments" / "table2" / "results.json").read_text())["rows"]
+
+
+def drop(rows):
+    """Rows without their wall-clock measurement."""
+    return [{k: v for k, v in r.items() if k != "reaction_time_ms"} for r in rows]
+
+
+def manifest(ckpt):
+    return json.loads((ckpt / "manifest.json").read_text())["files"]
+
+
+@pytest.mark.xdist_group("ray-and-reproduction")
+def test_the_tiny_profile_on_ray_gives_the_checkpoints_and_rows_of_the_local_run(tiny_reproduction, tmp_path):
+    # started locally, training runs and episodes as Ray tasks (every training stage and Table II)
     pytest.importorskip("ray")
     on_ray = tmp_path / "ray"
-    reproduce(cfg, on_ray, backend="ray", progress=False)
+    reproduce(reproduce_profile("tiny"), on_ray, backend="ray", only=("table2",), progress=False)
     import ray
 
     assert not ray.is_initialized()
-    ray_rows = json.loads((on_ray / "experiments" / "table2" / "results.json").read_text())["rows"]
-    drop = lambda rs: [{k: v for k, v in r.items() if k != "reaction_time_ms"} for r in rs]  # noqa: E731
-    assert drop(ray_rows) == drop(rows)
-    for ckpt in ("models/era0", "runs/main/ep002", "runs/norphys/ep001", "runs/25pct/ep001", "models/bc", "models/ppo"):
-        assert (json.loads((on_ray / ckpt / "manifest.json").read_text())["files"] ==
-                json.loads((out / ckpt / "manifest.json").read_text())["files"]), ckpt
+    assert drop(table2_rows(on_ray)) == drop(table2_rows(tiny_reproduction))
+    for ckpt in CHECKPOINTS:
+        assert manifest(on_ray / ckpt) == manifest(tiny_reproduction / ckpt), ckpt
 
 
 def test_a_folder_of_another_run_or_of_anything_else_is_refused(tmp_path):

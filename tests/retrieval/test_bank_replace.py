@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 
-from era.artifacts import checkpoint
 from era.artifacts.io import content_hash, save_arrays
 from era.config import replace
 from era.errors import DataFormatError
-from era.retrieval.bank import SOURCE_EXPERT, SOURCE_ONLINE, KnowledgeBank
-from era.retrieval.bank_file import INDEX_KIND
+from era.retrieval import checkpoint
+from era.retrieval.bank import INDEX_KIND, SOURCE_EXPERT, SOURCE_ONLINE, KnowledgeBank
 from era.retrieval.config import IndexConfig
 
 APPROX = IndexConfig(hnsw_ef_search=32, ivf_nlist=8, ivf_nprobe=3, pq_m=4, rerank_factor=8)
@@ -177,7 +176,7 @@ def test_checkpoint_keeps_a_replaced_index_and_auto_switch_replaces(tiny_checkpo
 def test_soak_on_another_index_and_for_a_wall_time(tiny_checkpoint, tmp_path):
     from era.artifacts.io import read_json
     from era.errors import InputError
-    from era.eval.soak import FORMAT, VERSION, soak
+    from era.eval.perf.soak import FORMAT, VERSION, soak
 
     path, _, _ = tiny_checkpoint
     r = soak(path, 2, tmp_path / "a", index="hnsw", max_steps=40, progress=False)

@@ -10,9 +10,9 @@ from era.controllers.era import coverage_teacher
 from era.errors import InputError
 from era.retrieval.bank import KnowledgeBank
 from era.retrieval.condense import condense, runs
+from era.retrieval.config import PretrainConfig
 from era.retrieval.decide import decide
 from era.retrieval.verify import verify
-from era.train.config import PretrainConfig
 from era.train.pretrain import build_checkpoint, expert_bank
 from era.world.actions import nominal_velocity
 
@@ -66,12 +66,12 @@ def test_the_condensed_and_the_whole_bank_decide_alike_on_a_bank_entrys_own_late
 
 def test_a_version_2_bank_file_loads_with_one_step_per_entry(tmp_path):
     from era.artifacts.io import save_arrays
-    from era.retrieval import bank_file
+    from era.retrieval.bank import FIELDS, KIND
 
     bank = KnowledgeBank(2)
     bank.add(np.eye(2, dtype=np.float32), np.zeros((2, 3)), np.eye(2, dtype=np.float32), 0, 1, [5, 6])
-    old = {name: getattr(bank, name) for name in bank_file.FIELDS if name != "span"}
-    save_arrays(tmp_path / "bank.npz", bank_file.KIND, 2, old, {"dim": 2, "size": 2, "clock": 2})
+    old = {name: getattr(bank, name) for name in FIELDS if name != "span"}
+    save_arrays(tmp_path / "bank.npz", KIND, 2, old, {"dim": 2, "size": 2, "clock": 2})
     loaded = KnowledgeBank.load(tmp_path / "bank.npz")
     assert loaded.span.tolist() == [1, 1] and loaded.provenance(1).steps == range(6, 7)
 

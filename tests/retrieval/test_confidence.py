@@ -6,13 +6,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from era.artifacts import checkpoint
-from era.controllers.era import ERAController
+from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.vpf import VPFController
 from era.errors import ConfigError
 from era.eval.metrics import ROW_COLUMNS, block_row, episode_metrics
+from era.retrieval import checkpoint
 from era.retrieval.calibration import calibrate, fingerprint, heldout_neighbours, refreshed
-from era.controllers.era import coverage_teacher
 from era.retrieval.confidence import fallback_commands, predicted_clearance
 from era.retrieval.config import ERAConfig, FallbackConfig
 from era.retrieval.decide import decide, used_entries

@@ -1,8 +1,8 @@
 import numpy as np
 
 from conftest import busy_observations
-from era.artifacts import checkpoint
 from era.controllers.era import ERAController, coverage_teacher
+from era.retrieval import checkpoint
 from era.retrieval.decide import decide
 
 

@@ -46,7 +46,7 @@ def test_empty_list_encodes_to_zero(tiny_checkpoint):
 def test_numpy_forward_matches_the_trained_torch_model(tiny_dataset):
     import torch
 
-    from era.train.config import PretrainConfig
+    from era.retrieval.config import PretrainConfig
     from era.train.pretrain import _model, export
 
     torch.manual_seed(0)

@@ -4,8 +4,7 @@ import numpy as np
 
 from era.controllers.config import OracleConfig
 from era.controllers.oracle import OracleController
-from era.retrieval.forecast import BODY_GROUND, BODY_NONE, direction_pattern, predict, scene_from_events, \
-    search_candidates
+from era.retrieval.forecast import BODY_GROUND, BODY_NONE, direction_pattern, predict, scene_from_events, search_candidates
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import observe
 from era.world.scenario import FixedIntruders

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from era.controllers.era import coverage_teacher
-from era.artifacts import checkpoint
 from era.config import replace
+from era.controllers.era import coverage_teacher
 from era.errors import ConfigError, DataFormatError, InputError
+from era.retrieval import checkpoint
 from era.retrieval.bank import SOURCE_EXPERT, SOURCE_ONLINE, KnowledgeBank
 from era.retrieval.config import ERAConfig, IndexConfig
 
@@ -71,7 +71,7 @@ def test_incremental_updates_match_a_rebuilt_index(backend):
 
 
 def test_auto_measures_from_the_threshold_and_picks_an_index_at_the_recall_floor():
-    from era.retrieval.index_choice import LADDERS, RECALL_FLOOR
+    from era.retrieval.index import LADDERS, RECALL_FLOOR
 
     z = clustered(120)
     b = bank_of(z[:99], "auto", replace(EXHAUSTIVE, auto_threshold=100))
@@ -92,7 +92,7 @@ def test_auto_measures_from_the_threshold_and_picks_an_index_at_the_recall_floor
 def test_the_auto_choice_counts_distances_so_a_loaded_machine_makes_the_same_one(monkeypatch):
     import itertools
 
-    import era.retrieval.index_choice as choice_mod
+    import era.retrieval.index as choice_mod
 
     z = clustered(6000, dim=16)
     b = bank_of(z, "exact", IndexConfig(ivf_nlist=128))
@@ -120,7 +120,7 @@ def test_recall_counts_an_entry_as_near_as_the_kth_as_found():
 def test_an_auto_choice_is_cached_in_the_checkpoint(tiny_checkpoint, tmp_path, monkeypatch):
     from dataclasses import replace as dc_replace
 
-    import era.retrieval.index_choice
+    import era.retrieval.bank
 
     _, ckpt, _ = tiny_checkpoint
     cfg = replace(ckpt.era, backend="auto", index=replace(ckpt.era.index, auto_threshold=100))
@@ -131,7 +131,7 @@ def test_an_auto_choice_is_cached_in_the_checkpoint(tiny_checkpoint, tmp_path, m
     def refuse(_):
         raise AssertionError("a cached choice must not be measured again")
 
-    monkeypatch.setattr(era.retrieval.index_choice, "choose_index", refuse)
+    monkeypatch.setattr(era.retrieval.bank, "choose_index", refuse)  # where the bank calls it
     back = checkpoint.load(tmp_path / "ck")
     assert back.bank.backend == bank.backend and back.bank.auto_choice == bank.auto_choice
     q = bank.z[:20] + 1e-3
@@ -208,7 +208,7 @@ def test_a_grown_auto_bank_keeps_its_choice_until_it_doubles_across_saves(tiny_c
     measure again, as the bank in flight would not have before doubling."""
     from dataclasses import replace as dc_replace
 
-    import era.retrieval.index_choice
+    import era.retrieval.bank
 
     _, ckpt, _ = tiny_checkpoint
     cfg = replace(ckpt.era, backend="auto", index=replace(ckpt.era.index, auto_threshold=100))
@@ -222,7 +222,7 @@ def test_a_grown_auto_bank_keeps_its_choice_until_it_doubles_across_saves(tiny_c
     def refuse(_):
         raise AssertionError("a choice made before the bank doubled must not be measured again")
 
-    monkeypatch.setattr(era.retrieval.index_choice, "choose_index", refuse)
+    monkeypatch.setattr(era.retrieval.bank, "choose_index", refuse)  # where the bank calls it
     back = checkpoint.load(tmp_path / "grown")
     assert back.bank.auto_choice == choice and back.bank.backend == bank.backend and len(back.bank) == len(bank)
     q = bank.z[:20] + 1e-3
@@ -233,7 +233,7 @@ def test_auto_judged_by_decisions_takes_an_index_whose_decisions_are_exact_searc
     from dataclasses import replace as dc_replace
 
     from era.retrieval.decide import decide
-    from era.retrieval.index_choice import MATCH_FLOOR
+    from era.retrieval.index import MATCH_FLOOR
     from era.retrieval.index_match import MATCH_TOLERANCE, decision_match, probe_scenes
 
     _, ckpt, _ = tiny_checkpoint

@@ -5,8 +5,7 @@ from dataclasses import replace
 import numpy as np
 
 from conftest import busy_observations
-from era.controllers.era import coverage_teacher
-from era.controllers.era import ERAController
+from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.planner import PlannerController
 from era.retrieval.decide import decide, traces, used_entries
 from era.retrieval.forecast import predict, scene_from_events

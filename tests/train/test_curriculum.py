@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from era.train.curriculum import difficulty, profile_for
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 
 
 def test_curriculum_schedule_and_profiles():

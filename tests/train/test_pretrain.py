@@ -3,7 +3,7 @@ import numpy as np
 
 def test_pretraining_is_reproducible(tiny_dataset):
     from conftest import TINY_PRETRAIN
-    from era.train.config import PretrainConfig
+    from era.retrieval.config import PretrainConfig
     from era.train.pretrain import build_checkpoint
 
     a, ra = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)
@@ -25,7 +25,7 @@ def test_pretraining_is_reproducible(tiny_dataset):
 def test_a_condensed_bank_keeps_one_entry_per_run_of_k_steps_while_the_dynamics_learn_from_every_pair(tiny_dataset):
     from conftest import TINY_PRETRAIN
     from era.retrieval.condense import runs
-    from era.train.config import PretrainConfig
+    from era.retrieval.config import PretrainConfig
     from era.train.pretrain import build_checkpoint
 
     full, _ = build_checkpoint(tiny_dataset, PretrainConfig(**TINY_PRETRAIN), progress=False)

@@ -9,15 +9,15 @@ import time
 import numpy as np
 import pytest
 
-from era.controllers.era import coverage_teacher
-from era.artifacts import checkpoint
 from era.artifacts.translog import TransitionLog
 from era.codes import COLLISION, SAFE, WARNING
+from era.controllers.era import coverage_teacher
 from era.errors import ConfigError, DataFormatError, InputError
+from era.retrieval import checkpoint
 from era.retrieval.decide import decide, used_entries
-from era.train.refine import refine
-from era.train.refine_config import RefineConfig
-from era.train.refine_learner import EpisodeLearner as _EpisodeLearner
+from era.train.refine.config import RefineConfig
+from era.train.refine.learner import EpisodeLearner as _EpisodeLearner
+from era.train.refine.run import refine
 from era.world.events import from_lists
 from era.world.sim import StepOutcome
 
@@ -213,7 +213,7 @@ def test_how_often_a_run_checkpoints_does_not_change_what_it_flies(tiny_checkpoi
     from dataclasses import replace
 
     from era.retrieval.calibration import calibrate
-    from era.train.refine_state import FLIGHT_CALIBRATION_FILE
+    from era.train.refine.state import FLIGHT_CALIBRATION_FILE
 
     ck = tiny_checkpoint[1]
     era = replace(ck.era, confidence_quantile=0.6)  # a threshold that often bites, so recalibrating matters

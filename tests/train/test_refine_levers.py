@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from era.controllers.era import coverage_teacher
-from era.artifacts import checkpoint
 from era.artifacts.translog import TransitionLog
 from era.codes import COLLISION, SAFE, WARNING
+from era.controllers.era import coverage_teacher
 from era.errors import ConfigError
+from era.retrieval import checkpoint
 from era.retrieval.bank import (
     SOURCE_EXPERT,
     SOURCE_NAMES,
@@ -23,9 +23,9 @@ from era.retrieval.bank import (
     SOURCE_ONLINE_TEACHER,
 )
 from era.retrieval.decide import decide, used_entries
-from era.train.refine import refine
-from era.train.refine_config import RefineConfig, refine_mode
-from era.train.refine_learner import EpisodeLearner as _EpisodeLearner
+from era.train.refine.config import RefineConfig, refine_mode
+from era.train.refine.learner import EpisodeLearner as _EpisodeLearner
+from era.train.refine.run import refine
 from era.world.events import from_lists
 from era.world.rewards import step_reward
 from era.world.sim import StepOutcome
@@ -39,7 +39,7 @@ PAPER_RUNS = {  # the small runs the reference holds (capacity: the replacement 
 
 class PaperLearner:
     """The refinement's per-step learner exactly as it was before the improved refinement's levers (copied verbatim
-    from ``era.train.refine``, only the source code spelled out): the definition of "the paper's mode"."""
+    from ``era.train.refine.run``, only the source code spelled out): the definition of "the paper's mode"."""
 
     def __init__(self, ckpt, cfg, controller, episode, goal_distance):
         self.ckpt, self.cfg, self.ctrl, self.episode = ckpt, cfg, controller, episode
@@ -125,7 +125,7 @@ def _digest(run: Path, name: str) -> dict[str, str]:
 
 def _paper_run(out: Path, label: str, learner=None) -> tuple[list[dict], dict[str, str]]:
     """One reference run from the stored source (with ``learner`` in place of the refinement's own)."""
-    import era.train.refine as refine_module
+    import era.train.refine.run as refine_module
 
     kw = PAPER_RUNS[label]
     source = out / "source"
@@ -289,7 +289,7 @@ def test_hindsight_run_grows_oracle_entries_and_logs_its_counters(tiny_checkpoin
 
 def test_a_run_directory_from_before_the_levers_resumes_in_paper_mode(tiny_checkpoint, tmp_path):
     from era.artifacts.io import read_json, write_json
-    from era.train.refine import RUN_FORMAT, RUN_VERSION
+    from era.train.refine.run import RUN_FORMAT, RUN_VERSION
 
     run = tmp_path / "run"
     cfg = RefineConfig(episodes=2, save_every=1, max_steps=40)
@@ -361,7 +361,7 @@ def _hover_checkpoint(tiny_checkpoint, floor):
 
 def _fly(ckpt, cfg, steps=700):
     from era.controllers.era import ERAController
-    from era.train.refine_learner import TruthTap as _TruthTap
+    from era.train.refine.learner import TruthTap as _TruthTap
     from era.world.rollout import run_episode
 
     world, where = _hover_world()

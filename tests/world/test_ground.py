@@ -24,7 +24,7 @@ class Constant(Controller):
     def __init__(self, velocity):
         self.velocity = np.asarray(velocity, dtype=float)
 
-    def act(self, obs):
+    def _act(self, obs):
         return np.tile(self.velocity, (obs.batch_size, 1))
 
 

@@ -114,7 +114,7 @@ def test_world_hook_and_seeded_gusts():
 
 
 def test_bench_world_measures_dynamics_and_perception():
-    from era.eval.world_speed import measure
+    from era.eval.perf.world_speed import measure
 
     r = measure(4, intruders=5, steps=5, dynamics="quadrotor", perception="degraded")
     assert r.dynamics == "quadrotor" and r.perception == "degraded"

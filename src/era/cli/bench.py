@@ -21,8 +21,9 @@ from era.cli.flags import (
 )
 from era.cli.methods import parse_models, run_bench
 from era.errors import InputError
-from era.eval.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig, BenchConfig, RobustnessConfig
-from era.eval.world_speed import measure
+from era.eval.config import BenchConfig, RobustnessConfig
+from era.eval.perf.world_speed import measure
+from era.reproduce.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig
 from era.world.config import DYNAMICS, PERCEPTION_PRESETS, WorldConfig
 
 _PROTOCOL = {

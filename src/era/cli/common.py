@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from era.cli.flags import Flag, add_flags, comma_list
+from era.cli.flags import Flag, add_flags, comma_list, non_negative_float
 from era.errors import InputError
 from era.eval.config import BenchConfig
 from era.retrieval.config import INDEX_KINDS
@@ -78,6 +78,13 @@ BLOCKS_FLAG = {"blocks": Flag(blocks_help(False))}
 
 #: ``--workers`` (its default from the config).
 WORKERS_FLAG = {"workers": Flag("local worker processes (0: every core)")}
+
+#: The condensed bank's two settings (``PretrainConfig.bank_every`` / ``bank_merge_latent``).
+BANK_FLAGS = {
+    "bank_every": Flag("at most N consecutive engaged steps of an episode become one bank entry, which keeps their "
+                       "span as its provenance (the encoder and the dynamics still learn from every pair)", positive=True),
+    "bank_merge_latent": Flag("... and a run only grows while its latents stay within this squared distance of its "
+                              "first (None: no such limit)", type=non_negative_float)}
 
 
 def one_block(names: list[str]) -> str:

@@ -7,11 +7,12 @@ import time
 
 from era.artifacts.outputs import check_output
 from era.cli import common
-from era.cli.flags import Flag, add_flags, config_from_args, non_negative_float, param_default
+from era.cli.flags import Flag, add_flags, config_from_args, param_default
 from era.errors import InputError
+from era.retrieval.config import PretrainConfig
 from era.train.build import build_and_save
-from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, BCConfig, DatasetConfig, PPOConfig, PretrainConfig
-from era.train.refine_config import REFINE_LABELS, REFINE_MODES, REPLACEMENT_RULES, RefineConfig, refine_mode
+from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, BCConfig, DatasetConfig, PPOConfig
+from era.train.refine.config import REFINE_LABELS, REFINE_MODES, REPLACEMENT_RULES, RefineConfig, refine_mode
 
 _D, _P = DatasetConfig(), DatasetConfig.paper()
 _DATASET = {
@@ -56,12 +57,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 _TRAINING = {"epochs": Flag("training epochs", positive=True), "seed": Flag("training seed")}
-_PRETRAIN = {**_TRAINING,
-             "bank_every": Flag("at most N consecutive engaged steps of an episode become one bank entry, which "
-                                "keeps their span as its provenance (the encoder and the dynamics still learn "
-                                "from every pair)", positive=True),
-             "bank_merge_latent": Flag("... and a run only grows while its latents stay within this squared "
-                                       "distance of its first (default: no such limit)", type=non_negative_float)}
+_PRETRAIN = {**_TRAINING, **common.BANK_FLAGS}
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:
@@ -157,7 +153,7 @@ _REFINE_LEVERS = {
 
 
 def cmd_refine(args: argparse.Namespace) -> int:
-    from era.train.refine import refine
+    from era.train.refine.run import refine
 
     check_output(args.out, "refine")
     cfg = config_from_args(refine_mode(args.mode), args, {**_REFINE, **_REFINE_BANK, **_REFINE_LEVERS},

@@ -87,8 +87,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from era.artifacts.checkpoint import load
     from era.eval.validate import write_validation
+    from era.retrieval.checkpoint import load
 
     check_output(args.out, "validate", args.force)
     block = common.one_block(args.blocks)
@@ -104,8 +104,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_fidelity(args: argparse.Namespace) -> int:
-    from era.artifacts.checkpoint import load
     from era.eval.fidelity import format_fidelity, write_fidelity
+    from era.retrieval.checkpoint import load
 
     check_output(args.out, "fidelity", args.force)
     for b in args.blocks:

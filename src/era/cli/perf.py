@@ -8,12 +8,12 @@ from pathlib import Path
 
 from era.artifacts.outputs import check_output
 from era.cli import common
-from era.cli.flags import Flag, add_flags, config_from_args, param_default, positive_int
+from era.cli.flags import Flag, add_flags, config_from_args, non_negative_int, param_default, positive_int
 from era.errors import InputError
-from era.eval.latency import measure_latency
+from era.eval.perf.latency import measure_latency
 from era.reproduce.config import ReproduceConfig
 from era.retrieval.config import INDEX_KINDS, IndexConfig
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 
 _LATENCY = {
     "latency_batches": Flag("comma-separated batch sizes", name="--batch", positive=True),
@@ -23,12 +23,12 @@ _LATENCY = {
 
 
 def cmd_latency(args: argparse.Namespace) -> int:
-    from era.artifacts.checkpoint import load
-    from era.eval.latency import format_latency, write_latency
+    from era.eval.perf.latency import format_latency, write_latency
+    from era.retrieval.checkpoint import load
 
     check_output(args.out, "latency", args.force)
     ckpt = load(args.checkpoint, backend=args.index)
-    report = measure_latency(ckpt, tuple(args.batch), args.threads, batch_threads=args.batch_threads,
+    report = measure_latency(ckpt, tuple(args.batch), args.threads, batch_threads=args.batch_threads or os.cpu_count() or 1,
                              warmup=args.warmup, iters=args.iterations, progress=not args.quiet)
     report["checkpoint"] = args.checkpoint
     write_latency(report, args.out)
@@ -49,8 +49,8 @@ _INDEX = {name: Flag(what, positive=True) for name, what in (
 
 
 def cmd_scale(args: argparse.Namespace) -> int:
-    from era.artifacts.checkpoint import load
-    from era.eval.scale import format_scale, measure_scale, write_scale
+    from era.eval.perf.scale import format_scale, measure_scale, write_scale
+    from era.retrieval.checkpoint import load
 
     check_output(args.out, "scale", args.force)
     bad = [k for k in args.index if k not in _SEARCHABLE]
@@ -80,7 +80,7 @@ _SOAK = {
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
-    from era.eval.soak import format_soak, soak
+    from era.eval.perf.soak import format_soak, soak
 
     check_output(args.out, "soak", args.force)
     episodes = args.episodes if (args.episodes is not None or args.minutes is not None) else SOAK_EPISODES
@@ -95,12 +95,13 @@ def add_latency(sub) -> None:
     la = common.command(sub, "latency", "per-stage decision latency (Table IV) and static footprint", cmd_latency)
     la.add_argument("--checkpoint", required=True, help="ERA checkpoint folder")
     common.out(la, "output folder (latency.json, latency.txt)")
-    common.index(la, "retrieval index to deploy with (default: the checkpoint's own; auto measures which is fastest)")
+    common.index(la, "retrieval index to deploy with (default: the checkpoint's own; auto: the cheapest whose decisions "
+                     "match exact search)")
     add_flags(la, ReproduceConfig, _LATENCY)
     la.add_argument("--threads", type=positive_int, default=param_default(measure_latency, "threads"),
                     help="threads for single decisions")
-    la.add_argument("--batch-threads", type=positive_int, default=os.cpu_count() or 1,
-                    help="threads for batched decisions (default: every core)")
+    la.add_argument("--batch-threads", type=non_negative_int, default=0,
+                    help="threads for batched decisions (0: every core)")
     common.quiet(la)
 
 

@@ -13,15 +13,15 @@ from era.cli import common
 from era.cli.common import WORKERS_FLAG
 from era.cli.flags import Flag, add_flags, comma_list, config_from_args, non_negative_int
 from era.cli.methods import run_bench
-from era.eval.config import BenchConfig
-from era.reproduce.config import REPRODUCE_PROFILES
+from era.reproduce.config import DEMO, REPRODUCE_PROFILES
 from era.reproduce.pipeline import EXPERIMENTS
-from era.train.config import DEMO_DAGGER_ROUNDS, DatasetConfig, PretrainConfig
-from era.train.refine_config import DEMO_REFINE_EPISODES, refine_mode
+from era.train.refine.config import refine_mode
 
-_BENCH = {"episodes": Flag("benchmark episodes per block", positive=True)}
+_BENCH = {"episodes": Flag("benchmark episodes per block", positive=True),
+          "max_steps": Flag("step limit per episode of the data set, its DAgger flights and the benchmark",
+                            positive=True)}
 _DATA = {"episodes": Flag("teacher episodes", name="--dataset-episodes", positive=True)}
-_PRETRAIN = {"epochs": Flag("pretraining epochs", positive=True)}
+_PRETRAIN = {"epochs": Flag("pretraining epochs", positive=True), **common.BANK_FLAGS}
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -29,7 +29,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from era.train import dataset
     from era.train.build import build_and_save
     from era.train.dagger import dagger, in_fresh_process, pretrain_on
-    from era.train.refine import refine
+    from era.train.refine.run import refine
 
     out = check_output(args.out, "demo", args.force)
     for stale in ("dagger", "refine"):  # an earlier demo's (checked above): they would otherwise be resumed
@@ -40,18 +40,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     stages = 3 + bool(rounds) + bool(n)
     stage = iter(range(1, stages + 1))
     print(f"ERA demo -> {out}\n[{next(stage)}/{stages}] expert data set ({args.dataset_episodes} VPF episodes)")
-    data_cfg = config_from_args(DatasetConfig, args, _DATA)
+    data_cfg = config_from_args(DEMO.dataset, args, _DATA, max_steps=args.max_steps)
     ds = dataset.generate(data_cfg, workers=args.workers, progress=not args.quiet)
     dataset.save(ds, out / "expert.npz")
-    print(f"      {len(ds)} pairs ({int((ds.counts > 0).sum())} engaged) from {int(ds.episode_kept.sum())} "
+    engaged = int((ds.counts > 0).sum())
+    print(f"      {len(ds)} pairs ({engaged} engaged) from {int(ds.episode_kept.sum())} "
           f"episodes kept of {len(ds.episode_kept)} ({int(ds.episode_reached.sum())} reached the goal)")
     print(f"[{next(stage)}/{stages}] pretraining ({args.epochs} epochs), bank and latent dynamics")
     ckpt_dir = out / "era0"
-    pretrain_cfg = config_from_args(PretrainConfig, args, _PRETRAIN)
+    pretrain_cfg = config_from_args(DEMO.pretrain, args, _PRETRAIN)
     _, result = build_and_save(ds, ckpt_dir, pretrain_cfg, progress=not args.quiet)
     r, f = result.report, result.report["final"]
     print(f"      held-out losses: metric {f['heldout_metric']:.4f}, imitation {f['heldout_imitation']:.4f}; "
-          f"Pearson(latent distance, D_phys) {r['heldout_latent_dphys_pearson']:.3f}; bank {r['bank_size']}")
+          f"Pearson(latent distance, D_phys) {r['heldout_latent_dphys_pearson']:.3f}; bank {r['bank_size']} entries "
+          f"({100 * r['bank_size'] / max(engaged, 1):.1f}% of {engaged} engaged pairs)")
     checkpoints = {"ERA-0": str(ckpt_dir)}
     deployed, extra = "ERA-0", ""
     if rounds:
@@ -81,7 +83,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                   f"{eps[-1]['bank_size']} entries; checkpoint refine/ep{n:03d}/, curves refine/training_dynamics.png."
                   "\n\n")
         print(f"      bank {before} -> {eps[-1]['bank_size']} entries -> {checkpoints[f'{deployed}+{n}']}")
-    cfg = config_from_args(BenchConfig, args, {**_BENCH, **WORKERS_FLAG})
+    cfg = config_from_args(DEMO.bench, args, {**_BENCH, **WORKERS_FLAG})
     names = " and ".join(checkpoints)
     print(f"[{next(stage)}/{stages}] benchmark: {names} (verified retrieval) vs the VPF teacher and the planner on "
           f"{', '.join(cfg.blocks)} ({cfg.episodes} episodes each, {cfg.max_steps}-step limit, the same episodes for "
@@ -92,12 +94,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - tic
     write_text(out / "report.md", (
         "# ERA demo\n\n"
-        f"Expert data: {len(ds)} pairs ({int((ds.counts > 0).sum())} with events) from "
+        f"Expert data: {len(ds)} pairs ({engaged} with events) from "
         f"{int(ds.episode_kept.sum())} VPF episodes ({int(ds.episode_reached.sum())} of "
         f"{len(ds.episode_reached)} reached the goal; rule {ds.config.episode_rule!r}).\n\n"
         f"Pretraining ({args.epochs} epochs): held-out L_metric {f['heldout_metric']:.4f}, L_imitation "
         f"{f['heldout_imitation']:.4f}, Pearson(latent distance, D_phys) on held-out pairs "
-        f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries; "
+        f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries "
+        f"({100 * r['bank_size'] / max(engaged, 1):.1f}% of the {engaged} engaged pairs: runs of at most "
+        f"{pretrain_cfg.bank_every} steps condensed); "
         f"max singular value of Psi {r['psi_max_singular_value']:.4f}.\n\n"
         "![pretraining losses](era0/pretrain_losses.png)\n\n" + extra +
         f"## Benchmark: {names} against the VPF teacher and the planner\n\n```\n" + table + "```\n\n"
@@ -129,13 +133,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def add_demo(sub) -> None:
     m = common.command(sub, "demo", "the main job on embedded defaults (report under runs/demo)", cmd_demo)
     common.out(m, "output folder", required=False, default="runs/demo")
-    add_flags(m, BenchConfig, _BENCH)
-    add_flags(m, DatasetConfig, _DATA)
-    add_flags(m, PretrainConfig, _PRETRAIN)
-    m.add_argument("--refine-episodes", type=non_negative_int, default=DEMO_REFINE_EPISODES,
+    add_flags(m, DEMO.bench, _BENCH)
+    add_flags(m, DEMO.dataset, _DATA)
+    add_flags(m, DEMO.pretrain, _PRETRAIN)
+    m.add_argument("--refine-episodes", type=non_negative_int, default=DEMO.refine_episodes,
                    help="episodes of online refinement (improved mode) of the deployed checkpoint; the benchmark "
                         "then flies the refined one too (0: no refinement)")
-    m.add_argument("--dagger-rounds", type=non_negative_int, default=DEMO_DAGGER_ROUNDS,
+    m.add_argument("--dagger-rounds", type=non_negative_int, default=DEMO.dagger_rounds,
                    help="DAgger rounds after pretraining: each flies the verified ERA, keeps the decisions its forecast "
                         "check corrected and pretrains anew with them; the last round's checkpoint is the one the demo "
                         "deploys and refines (0: ERA-0)")

@@ -2,19 +2,20 @@
 
 A controller sees observations only (never the world): ``act`` maps a batch of
 :class:`~era.world.events.Observation` to velocity commands [B,3] in m/s with ``‖v‖ ≤ v_max``. The
-Gymnasium environment's observation dict is accepted too: every controller passes its input through
-:func:`era.world.events.validate` (which converts the dict), so bad input raises a clear InputError.
+Gymnasium environment's observation dict is accepted too. ``act`` validates its input once, through
+:func:`era.world.events.validate` (which converts the dict, so bad input raises a clear InputError),
+and hands the validated observation to ``_act``: that is what a controller implements.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from era.world.config import WorldConfig
-from era.world.events import Observation, as_observation
+from era.world.events import Observation, validate
 
 
 class Controller(abc.ABC):
@@ -37,17 +38,22 @@ class Controller(abc.ABC):
         self._rng = np.random.default_rng(seed)
         self.batch_size = batch_size
 
+    def act(self, obs: Observation | Mapping) -> np.ndarray:
+        """Velocity commands [B,3] (m/s), finite, with norm at most ``v_max``, for ``obs`` (validated here)."""
+        return self._act(validate(obs))
+
+    def act_with_trace(self, obs: Observation | Mapping) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        """Commands plus one trace dict per environment saying why they were chosen (``obs`` validated here)."""
+        return self._act_with_trace(validate(obs))
+
     @abc.abstractmethod
-    def act(self, obs: Observation) -> np.ndarray:
-        """Velocity commands [B,3] (m/s), finite, with norm at most ``v_max``."""
+    def _act(self, obs: Observation) -> np.ndarray:
+        """The commands for a validated observation: what a controller implements."""
 
-    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
-        """Commands plus one trace dict per environment saying why they were chosen.
-
-        The default trace only names the controller; controllers with more to say override it.
-        """
-        obs = as_observation(obs)
-        return self.act(obs), [{"controller": self.name} for _ in range(obs.batch_size)]
+    def _act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        """Commands and traces for a validated observation. The default trace only names the
+        controller; controllers with more to say override it."""
+        return self._act(obs), [{"controller": self.name} for _ in range(obs.batch_size)]
 
     def row_fields(self) -> dict[str, Any]:
         """Extra result-row columns this controller fills (e.g. ERA's ``bank_size``); none by default."""

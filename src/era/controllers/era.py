@@ -9,14 +9,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.codes import GROUND
 from era.controllers.base import Controller
 from era.controllers.config import VPFConfig
 from era.controllers.vpf import VPFController
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.config import PAPER_ERA, ERAConfig
-from era.retrieval.decide import Decision, traces, validate_and_decide
+from era.retrieval.decide import Decision, decide, traces
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
 
@@ -73,8 +73,7 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        obs, dec = validate_and_decide(self.checkpoint, self.config, obs, self.world, self.events,
-                                       self._teacher)  # or the env's dict
+        dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher)
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size
@@ -109,10 +108,10 @@ class ERAController(Controller):
             c["confidence_sum"] += float(dec.confidence[engaged].sum())
         return dec
 
-    def act(self, obs: Observation) -> np.ndarray:
+    def _act(self, obs: Observation) -> np.ndarray:
         return self._decide(obs).command
 
-    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    def _act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         dec = self._decide(obs)
         return dec.command, traces(self.checkpoint, dec, len(dec.command), self.name)
 

@@ -29,14 +29,13 @@ from typing import Any, Callable
 
 import numpy as np
 
+from era.codes import EVENT_DIM
 from era.controllers.base import Controller
 from era.controllers.config import FailsafeConfig
-from era.controllers.failsafe_memory import LastGood
-from era.controllers.failsafe_rows import check_rows, reason, stamp_ages, take_rows
 from era.controllers.vpf import VPFController
 from era.errors import InputError
 from era.world.actions import speed_clip
-from era.world.events import Observation
+from era.world.events import Observation, make_observation, validate
 
 #: Why the failsafe acted on a row (``None`` in a trace: it did not).
 FLAGS = ("invalid", "stale", "error", "bad_command")
@@ -70,6 +69,10 @@ class Failsafe(Controller):
         if not (isinstance(v_max, (int, float)) and np.isfinite(v_max) and v_max > 0):
             raise InputError(f"controller.v_max: expected a finite speed > 0, got {v_max!r}")
         self.controller = controller
+        # the rows it asks about are validated already: a Controller's own check is not run again
+        ours = isinstance(controller, Controller)
+        self._inner_act = controller._act if ours else controller.act
+        self._inner_trace = controller._act_with_trace if ours else controller.act_with_trace
         self.config = config or FailsafeConfig()
         self.clock = clock or time.monotonic
         self.teacher = VPFController(self.config.teacher)
@@ -133,6 +136,9 @@ class Failsafe(Controller):
         one of :data:`SAFE_ACTIONS`)."""
         return self._step(obs, stamp, trace=True)
 
+    def _act(self, obs: Observation) -> np.ndarray:
+        return self._step(obs, None, trace=False)[0]
+
     # -- the step ------------------------------------------------------------------------
 
     def _step(self, obs: Any, stamp: Any, trace: bool) -> tuple[np.ndarray, list[dict[str, Any]]]:
@@ -194,9 +200,9 @@ class Failsafe(Controller):
         n = obs.batch_size
         try:
             if trace:
-                cmd, traces = self.controller.act_with_trace(obs)
+                cmd, traces = self._inner_trace(obs)
             else:
-                cmd, traces = self.controller.act(obs), None
+                cmd, traces = self._inner_act(obs), None
         except Exception as exc:  # a controller that raises is grounded, not the vehicle
             return np.zeros(n, dtype=bool), None, [("error", reason(exc))] * n, [None] * n
         try:
@@ -287,3 +293,119 @@ class Failsafe(Controller):
                 t["last_good_age_s"] = float(now - self._memory.time[b])
             traces.append(t)
         return traces
+
+
+# -- the row checks: which rows of a batch are valid observations (one bad row grounds no other), and stamps' ages --
+
+_FIELDS = ("events", "mask", "ego_velocity", "goal_delta")
+_REASON_CHARS = 300
+
+
+def reason(exc: BaseException) -> str:
+    """One line for a trace: ERA's own errors as they are, anything else with its type."""
+    try:
+        text = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
+    except Exception:  # an exception that cannot even print itself
+        text = type(exc).__name__
+    return text[:_REASON_CHARS]
+
+
+def take_rows(obs: Observation, rows: np.ndarray) -> Observation:
+    """Rows of an already validated observation (no second validation)."""
+    return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
+
+
+def check_rows(obs: Any, batch_size: int) -> tuple[np.ndarray, list[str | None], Observation | None]:
+    """Judge each environment row of ``obs`` with :func:`make_observation`'s own checks.
+
+    Args:
+        obs: anything; an :class:`Observation` of ``batch_size`` rows can pass.
+        batch_size: the number of rows the caller expects.
+
+    Returns:
+        ``valid`` [B] bool, one reason per row (``None`` for a valid row) and the valid rows
+        as one validated Observation (``None`` when no row is valid). Never raises.
+    """
+    B = batch_size
+    try:
+        whole = validate(obs)
+        if whole.batch_size == B:
+            return np.ones(B, dtype=bool), [None] * B, whole
+        raise InputError(f"observation: a batch of {whole.batch_size}, expected {B} (the batch size of reset)")
+    except Exception as exc:  # anything a caller hands us is judged, never raised
+        reasons: list[str | None] = [reason(exc)] * B
+    whole_reasons = list(reasons)
+    valid = np.zeros(B, dtype=bool)
+    try:  # split into rows only if every field is an array with B rows
+        parts = [np.asarray(getattr(obs, f)) for f in _FIELDS]
+        if any(p.ndim == 0 or p.shape[0] != B for p in parts):
+            return valid, reasons, None
+        for b in range(B):  # the failure path only: a clean batch passed validate above
+            try:
+                make_observation(*(p[b : b + 1] for p in parts))
+            except Exception as exc:
+                reasons[b] = reason(exc).replace("[env 0,", f"[env {b},")  # the row's index in the batch
+            else:
+                valid[b], reasons[b] = True, None
+        if not valid.any():
+            return valid, whole_reasons, None
+        return valid, reasons, make_observation(*(p[valid] for p in parts))
+    except Exception:  # rows that cannot be read are invalid, for the reason the batch failed
+        return np.zeros(B, dtype=bool), whole_reasons, None
+
+
+def stamp_ages(stamp: Any, now: float, batch_size: int) -> np.ndarray:
+    """[B] seconds from each stamp to ``now`` (0 without a stamp, NaN if unreadable). Never raises."""
+    if stamp is None:
+        return np.zeros(batch_size)
+    try:
+        s = np.asarray(stamp, dtype=np.float64)
+        if s.ndim > 1:
+            raise InputError("stamp: expected a number or one per row")
+        with np.errstate(all="ignore"):
+            return now - np.broadcast_to(s, (batch_size,))
+    except Exception:
+        return np.full(batch_size, np.nan)
+
+
+# -- the per-row memory: each row's last good (valid, fresh) observation and when it was taken ---------------
+
+class LastGood:
+    """Last good observations of ``batch_size`` rows, events packed to the front so the memory is
+    only as wide as the longest list; ``time`` [B] is when each was taken (``-inf``: none yet)."""
+
+    def __init__(self, batch_size: int):
+        self.batch_size = batch_size
+        self.events = np.zeros((batch_size, 0, EVENT_DIM))
+        self.mask = np.zeros((batch_size, 0), dtype=bool)
+        self.ego = np.zeros((batch_size, 3))
+        self.goal = np.zeros((batch_size, 3))
+        self.time = np.full(batch_size, -np.inf)
+
+    def remember(self, rows: np.ndarray, obs: Observation, taken: np.ndarray) -> None:
+        """Keep ``obs`` (validated, one row per entry of ``rows``) as those rows' last good observation."""
+        if rows.size == self.batch_size:  # every row good (the usual step): a copy of the batch
+            self.events, self.mask = obs.events.copy(), obs.mask.copy()
+            self.ego, self.goal = obs.ego_velocity.copy(), obs.goal_delta.copy()
+            self.time = np.array(taken, dtype=np.float64)
+            return
+        order = np.argsort(~obs.mask, axis=1, kind="stable")
+        ev = np.take_along_axis(obs.events, order[..., None], axis=1)
+        mk = np.take_along_axis(obs.mask, order, axis=1)
+        K, W = mk.shape[1], self.mask.shape[1]
+        if K > W:
+            self.events = np.pad(self.events, ((0, 0), (0, K - W), (0, 0)))
+            self.mask = np.pad(self.mask, ((0, 0), (0, K - W)))
+        self.events[rows] = 0.0
+        self.mask[rows] = False
+        self.events[rows, :K] = ev
+        self.mask[rows, :K] = mk
+        width = int(self.mask.sum(axis=1).max(initial=0))
+        self.events, self.mask = self.events[:, :width], self.mask[:, :width]
+        self.ego[rows] = obs.ego_velocity
+        self.goal[rows] = obs.goal_delta
+        self.time[rows] = taken
+
+    def observation(self, rows: np.ndarray) -> Observation:
+        """The remembered observation of ``rows``."""
+        return Observation(self.events[rows], self.mask[rows], self.ego[rows], self.goal[rows])

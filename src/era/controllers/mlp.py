@@ -22,7 +22,7 @@ from era.controllers.base import Controller
 from era.errors import DataFormatError, InputError
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import NominalConfig, WorldConfig
-from era.world.events import Observation, fixed_width, fixed_width_size, validate
+from era.world.events import Observation, fixed_width, fixed_width_size
 
 FORMAT, VERSION = "era-mlp-policy", 2  # 2: self-hashed manifest
 
@@ -144,8 +144,7 @@ class MLPController(Controller):
         self.nominal = nominal or NominalConfig()
         self.v_max = v_max
 
-    def act(self, obs: Observation) -> np.ndarray:
-        obs = validate(obs)
+    def _act(self, obs: Observation) -> np.ndarray:
         residual = self.policy.forward(fixed_width(obs, self.policy.nearest, self.policy.goal_range)).astype(np.float64)
         residual *= obs.mask.any(axis=1, keepdims=True) if obs.mask.shape[1] else 0.0
         return speed_clip(nominal_velocity(obs.goal_delta, self.nominal) + residual, self.v_max)

@@ -41,7 +41,7 @@ from era.controllers.config import MPCConfig
 from era.errors import EraError
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import NominalConfig, WorldConfig
-from era.world.events import REL_POS, REL_VEL, TYPE, Observation, validate
+from era.world.events import REL_POS, REL_VEL, TYPE, Observation
 
 PARKED = 1000.0  # unused obstacle slots sit this far away (squared distance far below the bound)
 H_UPPER = 1e8
@@ -245,8 +245,7 @@ class MPCController(Controller):
             slots[:n, 6] = self._radius[ev[:, TYPE].astype(int)] + self.world.ego_radius + cfg.margin
         return np.concatenate([v_ref, slots.ravel(), planes])
 
-    def act(self, obs: Observation) -> np.ndarray:
-        obs = validate(obs)
+    def _act(self, obs: Observation) -> np.ndarray:
         cfg, s, dt, a_max = self.config, self.solver, self.world.dt, self.world.a_max
         v_ref = nominal_velocity(obs.goal_delta, self.nominal)
         out = np.zeros((obs.batch_size, 3))

@@ -43,10 +43,18 @@ from era.controllers.base import Controller
 from era.controllers.config import OracleConfig, VPFConfig
 from era.controllers.vpf import VPFController
 from era.errors import InputError
-from era.retrieval.forecast import SEARCH_KINDS, Prediction, Scene, direction_pattern, predict, scene_from_truth, search, \
-    search_candidates
+from era.retrieval.forecast import (
+    SEARCH_KINDS,
+    Prediction,
+    Scene,
+    direction_pattern,
+    predict,
+    scene_from_truth,
+    search,
+    search_candidates,
+)
 from era.world.config import WorldConfig
-from era.world.events import Observation, validate
+from era.world.events import Observation
 
 
 class OracleController(Controller):
@@ -91,11 +99,10 @@ class OracleController(Controller):
         candidate predicted a collision (``infeasible``) and candidates scored, since reset."""
         return dict(self._counts)
 
-    def act(self, obs: Observation) -> np.ndarray:
+    def _act(self, obs: Observation) -> np.ndarray:
         return self._decide(obs)[0]
 
-    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
-        obs = validate(obs)  # the environment's dict too
+    def _act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         cmd, info = self._decide(obs)
         if info is None:
             _, vpf_traces = self._fallback.act_with_trace(obs)
@@ -120,7 +127,6 @@ class OracleController(Controller):
     # -- planning ----------------------------------------------------------------------------
 
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any] | None]:
-        obs = validate(obs)
         truth, self._truth = self._truth, None
         if truth is None:
             self._counts["no_truth"] += obs.batch_size

@@ -19,7 +19,7 @@ from era.controllers.base import Controller
 from era.controllers.config import OracleConfig
 from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, scene_from_events, search
 from era.world.config import EventConfig, WorldConfig
-from era.world.events import Observation, validate
+from era.world.events import Observation
 
 
 class PlannerController(Controller):
@@ -49,7 +49,6 @@ class PlannerController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any]]:
-        obs = validate(obs)
         cmd, info = search(scene_from_events(obs, self.world, self.events), self.config, self._pattern, self.v_max,
                            self._prev)
         self._prev = cmd.copy()
@@ -59,10 +58,10 @@ class PlannerController(Controller):
         c["scored"] += obs.batch_size * int(info["n_candidates"])
         return cmd, info
 
-    def act(self, obs: Observation) -> np.ndarray:
+    def _act(self, obs: Observation) -> np.ndarray:
         return self._decide(obs)[0]
 
-    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    def _act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         cmd, info = self._decide(obs)
         traces = []
         for b in range(len(cmd)):

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from functools import lru_cache, partial
 from typing import Any, Callable
 
-from era.artifacts.checkpoint import Checkpoint, load
 from era.controllers.base import Controller
 from era.controllers.config import OracleConfig, VPFConfig
 from era.controllers.era import ERAController
@@ -24,6 +23,7 @@ from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError, UnknownNameError
+from era.retrieval.checkpoint import Checkpoint, load
 
 #: What a missing required option is, said in the CLI's words (``{name}``: the method).
 _NEEDS = {"checkpoint": "a checkpoint (--checkpoint DIR)", "model": "a trained model (--models {name}=DIR)"}

@@ -20,7 +20,7 @@ from era.codes import GROUND
 from era.controllers.base import Controller
 from era.controllers.config import VPFConfig
 from era.world.actions import nominal_velocity, speed_clip
-from era.world.events import REL_POS, TYPE, Observation, validate
+from era.world.events import REL_POS, TYPE, Observation
 from era.world.geometry import cross, norm
 
 _UP = np.array([0.0, 0.0, 1.0])
@@ -39,7 +39,6 @@ class VPFController(Controller):
 
     def _terms(self, obs: Observation) -> dict[str, np.ndarray]:
         cfg = self.config
-        obs = validate(obs)
         att = nominal_velocity(obs.goal_delta, cfg.nominal)
         B, K = obs.mask.shape
         if K == 0:
@@ -81,11 +80,10 @@ class VPFController(Controller):
         return {"attraction": att, "repulsion": rep, "push": push, "per_event": per_event,
                 "command": speed_clip(v + push, cfg.v_max), "deadlock": deadlock, "planes": planes}
 
-    def act(self, obs: Observation) -> np.ndarray:
+    def _act(self, obs: Observation) -> np.ndarray:
         return self._terms(obs)["command"]
 
-    def act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
-        obs = validate(obs)  # the environment's dict too
+    def _act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         t = self._terms(obs)
         traces = []
         for b in range(obs.batch_size):

@@ -1,4 +1,4 @@
-"""The evaluation configs: the benchmark protocol, the robustness blocks, the refinement ablation.
+"""The evaluation configs: the benchmark protocol and the robustness blocks.
 """
 
 from __future__ import annotations
@@ -7,8 +7,6 @@ from dataclasses import dataclass, field
 
 from era.config import require_integer, require_non_negative, require_positive
 from era.errors import ConfigError
-from era.train.config import DatasetConfig
-from era.train.refine_config import RefineConfig
 from era.world.config import DYNAMICS, PERCEPTION_PRESETS, EventConfig, GoalSamplingConfig, WorldConfig
 from era.world.spawners.registry import BLOCKS
 
@@ -99,60 +97,9 @@ class RobustnessConfig:
         require_integer(self, 0, "seed", "workers", "bootstrap_resamples")
 
 
-#: ``era ablate``'s studies and their rows (``era.reproduce.ablation.VARIANTS`` says what each one
-#: changes):
-#:
-#: * ``refinement``: the paper's refinement, each refinement lever alone on top of it, our ``improved``
-#:   mode (its levers together) and ``all`` (with the covering oracle data and the coverage fallback too);
-#: * ``verification``: the deployed ERA-0 checked against the event list's forecast without and with the
-#:   wide search, refined with its corrections, re-pretrained on them (DAgger rounds), pretrained on the
-#:   planner's data, and the planner's data with refinement.
-ABLATION_STUDIES: dict[str, tuple[str, ...]] = {
-    "refinement": ("paper", "data-vpf", "data-oracle", "progress", "reliability", "teacher", "hindsight", "fallback",
-                   "improved", "all"),
-    "verification": ("verify", "verify+search", "verify+corrections", "verify+retrain", "verify+planner-data",
-                     "verify+all"),
-}
-ABLATION_ROWS = tuple(row for rows in ABLATION_STUDIES.values() for row in rows)
-
-
 #: The powered protocol (the ablation's benchmark, and ``era reproduce --profile full``'s powered
 #: table): episodes per block, and a base seed that no training stage (data set, refinement, PPO)
 #: and not the paper's 10-episode table uses.
 POWERED_EPISODES, POWERED_SEED = 100, 1_000_003
 
 
-@dataclass(frozen=True)
-class AblationConfig:
-    """``era ablate``: each refinement or verification lever alone and together, on the powered protocol."""
-
-    rows: tuple[str, ...] = ABLATION_STUDIES["refinement"]
-    """The variants to build, refine and benchmark (any of ``ABLATION_ROWS``; ERA-0 of each source comes too)."""
-    refine: RefineConfig = field(default_factory=lambda: RefineConfig(episodes=100, save_every=100))
-    """The paper-mode refinement every variant starts from (its budget and seed); a row changes its levers."""
-    dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig())
-    """The covering data sets (their ``teacher`` is the row's); pretrained as the source checkpoint was."""
-    paper_dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig.paper())
-    """The ``paper`` row's data: the paper's gentle expert set, pretrained as the source checkpoint was."""
-    given_data: str | None = "vpf"
-    """The data the given checkpoint was built from (``vpf``: the default covering set, as ``era demo``
-    and ``era pretrain`` build it; ``paper``, ``oracle``, or None: none of these): a row on that data
-    starts from the given checkpoint itself."""
-    bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED))
-    """The powered protocol: at least 100 episodes per block (tests: fewer) on a seed no training uses."""
-    references: tuple[str, ...] = ("vpf", "planner", "oracle")
-    """Methods benchmarked beside the variants: the VPF teacher, the deployable planner on the event list's
-    forecast, and the privileged ceiling."""
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.rows, tuple) and self.rows and all(r in ABLATION_ROWS for r in self.rows)):
-            raise ConfigError("rows", self.rows, f"a non-empty tuple among {', '.join(ABLATION_ROWS)}")
-        if len(set(self.rows)) != len(self.rows):
-            raise ConfigError("rows", self.rows, "distinct rows")
-        if self.given_data not in (None, "paper", "vpf", "oracle", "planner"):
-            raise ConfigError("given_data", self.given_data, "paper, vpf, oracle, planner or None")
-        if not isinstance(self.references, tuple) or "vpf" not in self.references:
-            raise ConfigError("references", self.references, "a tuple of method names holding 'vpf'")
-        for name, seed in (("refine.seed", self.refine.seed), ("dataset.seed", self.dataset.seed)):
-            if self.bench.seed == seed:
-                raise ConfigError("bench.seed", self.bench.seed, f"a seed no training stage uses ({name} is {seed})")

@@ -30,8 +30,7 @@ from era.controllers.base import Controller
 from era.errors import InputError
 from era.eval.config import BenchConfig
 from era.eval.protocol import make_episode
-from era.eval.recording import Recording, record_episode
-from era.eval.recording_columns import candidates
+from era.eval.recording import Recording, candidates, record_episode
 from era.eval.replay.page import write_page
 from era.world.config import WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE

@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import write_json, write_text
 from era.artifacts.plots import pyplot, save_figure
 from era.controllers.era import coverage_teacher
 from era.parallel import parallel_map
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.decide import decide
 from era.seeding import derive_seed
 from era.train.config import DatasetConfig

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import write_json
 from era.artifacts.plots import pyplot, save_figure
 from era.controllers.era import ERAController
 from era.eval.config import BenchConfig
 from era.eval.protocol import make_episode
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.encoder import encode
 from era.world.events import observe
 from era.world.rollout import run_episode

@@ -14,7 +14,7 @@ intervals). Then ``ablation.md`` lists every row with its intervals, the paired 
 row with its ERA-0, the VPF and the planner, and the share of the VPF → oracle gap each closes.
 
 One implementation of each step: :func:`era.train.dataset.generate`, :func:`era.train.pretrain.build_checkpoint`,
-:func:`era.train.refine.refine`, :func:`era.eval.protocol.run_methods`. Each step leaves its output
+:func:`era.train.refine.run.refine`, :func:`era.eval.protocol.run_methods`. Each step leaves its output
 under ``OUT`` and is skipped when it is there (``refine`` resumes its own runs), so a killed
 command resumes; ``OUT/ablation.json`` holds the configuration and the source checkpoint's
 identity, and a folder holding another configuration is refused. The rows (and the worker count)
@@ -40,23 +40,24 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from era.artifacts import checkpoint as ckpt_io
 from era.artifacts.io import read_json, read_manifest, write_json, write_text
 from era.artifacts.outputs import check_output
 from era.artifacts.tables import markdown_table
 from era.config import to_dict
 from era.errors import InputError
 from era.eval import protocol
-from era.eval.config import AblationConfig, BenchConfig
+from era.eval.config import BenchConfig
 from era.eval.metrics import block_row, compare_methods, episodes_of
 from era.eval.report import write_results
+from era.reproduce.config import AblationConfig
+from era.retrieval import checkpoint as ckpt_io
 from era.retrieval.calibration import calibrate
 from era.retrieval.config import PAPER_ERA, ERAConfig, VerifyConfig
 from era.train import dataset, pretrain
-from era.train import refine as refinement
 from era.train.dagger import dagger, in_fresh_process
-from era.train.refine_config import IMPROVED_REFINEMENT
-from era.train.refine_state import checkpoint_name
+from era.train.refine import run as refinement
+from era.train.refine.config import IMPROVED_REFINEMENT
+from era.train.refine.state import checkpoint_name
 
 
 @dataclass(frozen=True)

@@ -10,20 +10,71 @@ from typing import Any, Iterator
 from era.config import require_integer
 from era.errors import ConfigError
 from era.eval.config import (
-    ABLATION_ROWS,
     LATENCY_BATCHES,
     LATENCY_ITERATIONS,
     LATENCY_WARMUP,
     POWERED_EPISODES,
     POWERED_SEED,
-    AblationConfig,
     BenchConfig,
     RobustnessConfig,
 )
-from era.retrieval.config import INDEX_KINDS, ERAConfig
-from era.train.config import BCConfig, DatasetConfig, PPOConfig, PretrainConfig
-from era.train.refine_config import RefineConfig
+from era.retrieval.config import INDEX_KINDS, ERAConfig, PretrainConfig
+from era.train.config import BCConfig, DatasetConfig, PPOConfig
+from era.train.refine.config import RefineConfig
 from era.world.config import EventConfig, WorldConfig
+
+#: ``era ablate``'s studies and their rows (``era.reproduce.ablation.VARIANTS`` says what each one
+#: changes):
+#:
+#: * ``refinement``: the paper's refinement, each refinement lever alone on top of it, our ``improved``
+#:   mode (its levers together) and ``all`` (with the covering oracle data and the coverage fallback too);
+#: * ``verification``: the deployed ERA-0 checked against the event list's forecast without and with the
+#:   wide search, refined with its corrections, re-pretrained on them (DAgger rounds), pretrained on the
+#:   planner's data, and the planner's data with refinement.
+ABLATION_STUDIES: dict[str, tuple[str, ...]] = {
+    "refinement": ("paper", "data-vpf", "data-oracle", "progress", "reliability", "teacher", "hindsight", "fallback",
+                   "improved", "all"),
+    "verification": ("verify", "verify+search", "verify+corrections", "verify+retrain", "verify+planner-data",
+                     "verify+all"),
+}
+ABLATION_ROWS = tuple(row for rows in ABLATION_STUDIES.values() for row in rows)
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """``era ablate``: each refinement or verification lever alone and together, on the powered protocol."""
+
+    rows: tuple[str, ...] = ABLATION_STUDIES["refinement"]
+    """The variants to build, refine and benchmark (any of ``ABLATION_ROWS``; ERA-0 of each source comes too)."""
+    refine: RefineConfig = field(default_factory=lambda: RefineConfig(episodes=100, save_every=100))
+    """The paper-mode refinement every variant starts from (its budget and seed); a row changes its levers."""
+    dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig())
+    """The covering data sets (their ``teacher`` is the row's); pretrained as the source checkpoint was."""
+    paper_dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig.paper())
+    """The ``paper`` row's data: the paper's gentle expert set, pretrained as the source checkpoint was."""
+    given_data: str | None = "vpf"
+    """The data the given checkpoint was built from (``vpf``: the default covering set, as ``era demo``
+    and ``era pretrain`` build it; ``paper``, ``oracle``, or None: none of these): a row on that data
+    starts from the given checkpoint itself."""
+    bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED))
+    """The powered protocol: at least 100 episodes per block (tests: fewer) on a seed no training uses."""
+    references: tuple[str, ...] = ("vpf", "planner", "oracle")
+    """Methods benchmarked beside the variants: the VPF teacher, the deployable planner on the event list's
+    forecast, and the privileged ceiling."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.rows, tuple) and self.rows and all(r in ABLATION_ROWS for r in self.rows)):
+            raise ConfigError("rows", self.rows, f"a non-empty tuple among {', '.join(ABLATION_ROWS)}")
+        if len(set(self.rows)) != len(self.rows):
+            raise ConfigError("rows", self.rows, "distinct rows")
+        if self.given_data not in (None, "paper", "vpf", "oracle", "planner"):
+            raise ConfigError("given_data", self.given_data, "paper, vpf, oracle, planner or None")
+        if not isinstance(self.references, tuple) or "vpf" not in self.references:
+            raise ConfigError("references", self.references, "a tuple of method names holding 'vpf'")
+        for name, seed in (("refine.seed", self.refine.seed), ("dataset.seed", self.dataset.seed)):
+            if self.bench.seed == seed:
+                raise ConfigError("bench.seed", self.bench.seed, f"a seed no training stage uses ({name} is {seed})")
+
 
 #: The stage whose world every other stage must fly: the expert data ERA-0 is built from.
 REFERENCE_WORLD = {WorldConfig: "dataset.world", EventConfig: "dataset.events"}
@@ -59,7 +110,7 @@ class ReproduceConfig:
     latency_iterations: int = LATENCY_ITERATIONS
     latency_warmup: int = LATENCY_WARMUP
     latency_precisions: tuple[str, ...] = ("float32",)
-    """Precisions Table IV measures (``era.eval.latency.PRECISIONS``; float16 is gone: this CPU emulates it)."""
+    """Precisions Table IV measures (``era.eval.perf.latency.PRECISIONS``; float16 is gone: this CPU emulates it)."""
     scale_sizes: tuple[int, ...] = (100_000, 300_000, 1_000_000)
     scale_backends: tuple[str, ...] = ("exact", "hnsw", "ivf")
     robustness: RobustnessConfig | None = None
@@ -108,6 +159,31 @@ class ReproduceConfig:
                     raise ConfigError(f"{path}.{f.name}", getattr(value, f.name),
                                       f"{ref_path}.{f.name} = {getattr(ref, f.name)!r} "
                                       "(every stage of a reproduction flies one world)")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """``era demo``'s budget: every stage of the pipeline (data, pretraining, DAgger, refinement,
+    benchmark) at a size that runs in about four minutes on 2 cores; its flags start from these."""
+
+    dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig(episodes=40))
+    """The covering data set, 40 teacher episodes (about 40,000 pairs)."""
+    pretrain: PretrainConfig = field(
+        default_factory=lambda: PretrainConfig(epochs=10, bank_every=16, bank_merge_latent=1.5))
+    """Ten epochs, and a condensed bank (runs of up to 16 steps within squared latent distance 1.5)."""
+    dagger_rounds: int = 1
+    """DAgger rounds after pretraining (``era.train.dagger``); the last round's checkpoint is deployed."""
+    refine_episodes: int = 20
+    """Episodes of improved refinement of the deployed checkpoint (0: none)."""
+    bench: BenchConfig = field(default_factory=BenchConfig)
+    """The benchmark: 10 episodes per block of medium and extreme, the same for every method."""
+
+    def __post_init__(self) -> None:
+        require_integer(self, 0, "dagger_rounds", "refine_episodes")
+
+
+#: The demo's defaults.
+DEMO = DemoConfig()
 
 
 def _worlds(obj: Any, prefix: str) -> Iterator[tuple[str, Any]]:

@@ -9,16 +9,15 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any, Callable
 
-from era.artifacts.checkpoint import load
 from era.artifacts.io import write_json, write_text
-from era.reproduce.ablation import ablate
-from era.eval.latency import measure_latency, write_latency
+from era.eval.perf.latency import measure_latency, write_latency
 from era.eval.protocol import EpisodeTask, MethodSpec, run_methods, run_record
 from era.eval.report import format_table, read_results, write_results
 from era.eval.robustness import run_robustness, write_robustness
-from era.eval.scale import measure_scale, write_scale
+from era.eval.perf.scale import measure_scale, write_scale
 from era.eval.validate import validate, write_validation
 from era.parallel import parallel_map
+from era.reproduce.ablation import ablate
 from era.reproduce.config import ReproduceConfig
 from era.reproduce.figures import plot_bank_scaling, plot_distances, plot_quality_boxes, plot_trajectories
 from era.reproduce.layout import (
@@ -30,7 +29,8 @@ from era.reproduce.layout import (
     selected_label,
     verified_label,
 )
-from era.train.refine_state import checkpoint_name
+from era.retrieval.checkpoint import load
+from era.train.refine.state import checkpoint_name
 
 #: The five methods of the paper's Figs. 6–8, by row label.
 MAIN_METHODS = ("era", "vpf", "bc", "ppo", "mpc")

@@ -26,7 +26,7 @@ from era.parallel import current_backend, parallel_map, use_backend
 from era.reproduce.config import ReproduceConfig
 from era.reproduce.layout import Layout, pct
 from era.reproduce.stages import StageStore
-from era.train.refine_config import IMPROVED_REFINEMENT
+from era.train.refine.config import IMPROVED_REFINEMENT
 
 #: Experiments, in the order they run; each is reachable alone with ``--only``.
 EXPERIMENTS = ("table2", "powered", "fig3", "fig4", "figures", "table4", "table5", "robustness", "ablation")
@@ -88,7 +88,7 @@ def _run_training(task: TrainTask) -> dict[str, Any]:
                 "heldout_imitation": result.report["final"]["heldout_imitation"],
                 "pearson": result.report["heldout_latent_dphys_pearson"]}
     if task.kind == "refine":
-        from era.train.refine import refine
+        from era.train.refine.run import refine
 
         rcfg = replace(cfg.refine, episodes=task.episodes or cfg.refine.episodes, use_rphys=task.rphys,
                        save_every=min(cfg.refine.save_every, task.episodes or cfg.refine.episodes))

@@ -4,8 +4,16 @@ Retrieval has FAISS's shape: ``search(z [B,D], k) -> (distances [B,k], indices [
 batched, nearest first, distances **squared** L2 (as ``IndexFlatL2``), ``-1`` for a missing
 neighbour. This module holds the entries (storage with geometric growth, validation, reliability,
 replacement, provenance); the backends that search them are :mod:`era.retrieval.index` (``exact``:
-brute force with ``faiss.knn``), ``auto``'s choice among them :mod:`era.retrieval.index_choice`, the
-bank and index files :mod:`era.retrieval.bank_file`.
+brute force with ``faiss.knn``), ``auto``'s choice among them :mod:`era.retrieval.index`, the
+bank and index files :mod:`era.retrieval.bank`.
+
+The knowledge bank's files: the bank itself (kind ``knowledge-bank``) and its index beside it (``bank-index``).
+
+A bank file holds the entry columns (``FIELDS``) and ``dim``, ``size`` and ``clock`` (the insertion
+counter); version 2 files have no ``span`` column (every entry one step) and still load. An index
+file holds a serialised FAISS index, its map internal id -> bank row (version 2, tombstones included, so a bank with replaced entries persists as it is; version 1 files have no map:
+the identity, and still load), and what it indexes (backend, size, dimension, hash of the latents),
+with an ``auto`` bank's cached choice (:func:`era.retrieval.index.choose_index`).
 """
 
 from __future__ import annotations
@@ -18,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from era.artifacts.io import content_hash, load_arrays, save_arrays
 from era.errors import DataFormatError, InputError
-from era.retrieval import bank_file, index_choice
 from era.retrieval.config import INDEX_KINDS, IndexConfig
-from era.retrieval.index import ExactIndex, exact_recall, make_index, probe_queries
+from era.retrieval.index import ExactIndex, FaissIndex, choose_index, exact_recall, holds, make_index, probe_queries
 
 SOURCE_EXPERT, SOURCE_ONLINE = 0, 1
 #: Online entries by label: ERA's own action (code 1, the paper's ``online``, so old
@@ -70,7 +78,7 @@ class KnowledgeBank:
         }
         self._clock = 0  # insertion counter: entry ages for FIFO replacement
         self._index = make_index(self.dim, self.backend, self.index_config)
-        #: ``auto``: the last measured choice (era.retrieval.index_choice; cached in the index file) and its timings
+        #: ``auto``: the last measured choice (era.retrieval.index; cached in the index file) and its timings
         self.auto_choice: dict | None = None
         self.auto_measurement: dict | None = None
         #: ``auto``: what a candidate index is judged by: ``match(index)``, the share of a probe's
@@ -80,10 +88,10 @@ class KnowledgeBank:
 
     def _maybe_switch(self) -> None:
         """``auto``: from ``auto_threshold`` entries on, the index measured fastest at recall@5 ≥ 0.99
-        (:func:`era.retrieval.index_choice.choose_index`), measured again each time the bank has doubled."""
+        (:func:`era.retrieval.index.choose_index`), measured again each time the bank has doubled."""
         if self.requested != "auto" or self._n < self.index_config.auto_threshold:
             return
-        if index_choice.holds(self.auto_choice, self._n):  # not yet doubled since it was measured
+        if holds(self.auto_choice, self._n):  # not yet doubled since it was measured
             return
         self.rechoose()
 
@@ -92,7 +100,7 @@ class KnowledgeBank:
         returns the choice (None: not an ``auto`` bank, or below the threshold)."""
         if self.requested != "auto" or self._n < self.index_config.auto_threshold:
             return None
-        choice, index, self.auto_measurement = index_choice.choose_index(self, self.match)
+        choice, index, self.auto_measurement = choose_index(self, self.match)
         self._adopt(choice, index)
         return choice
 
@@ -301,21 +309,21 @@ class KnowledgeBank:
             self.backend, self._index = "exact", ExactIndex(self.dim, self.index_config)
         return r
 
-    # -- persistence (era.retrieval.bank_file) -----------------------------------------------------
+    # -- persistence (era.retrieval.bank) -----------------------------------------------------
 
     def save_index(self, path: str | os.PathLike) -> Path | None:
         """Persist a FAISS index with its map internal id -> bank row (tombstones included, so
         no rebuild) and what it indexes (size, dimension, hash of the latents)."""
-        return bank_file.save_index(path, self._index, self.backend, self.z, self.auto_choice)
+        return save_index(path, self._index, self.backend, self.z, self.auto_choice)
 
     def load_index(self, path: str | os.PathLike) -> None:
         """Use a persisted index instead of rebuilding it; refuses one that does not match this bank."""
-        index = bank_file.load_index(path, self.backend, self.z, self.index_config)
+        index = load_index(path, self.backend, self.z, self.index_config)
         if index is not None:
             self._index = index
 
     def save(self, path: str | os.PathLike) -> Path:
-        return bank_file.save_bank(path, {name: getattr(self, name) for name in bank_file.FIELDS}, self.dim, self._clock)
+        return save_bank(path, {name: getattr(self, name) for name in FIELDS}, self.dim, self._clock)
 
     @classmethod
     def load(cls, path: str | os.PathLike, backend: str = "exact", dim: int | None = None,
@@ -323,9 +331,9 @@ class KnowledgeBank:
         """Read a bank file. ``auto_choice``: an ``auto`` bank's cached choice (from its index file),
         taken without measuring while the bank has not doubled since it was measured (the rule in
         flight); a FAISS one must then be filled by :meth:`load_index`."""
-        arrays, meta = bank_file.read_bank(path, dim)
+        arrays, meta = read_bank(path, dim)
         bank = cls(int(meta.get("dim", -1)), backend, index)
-        cached = backend == "auto" and index_choice.holds(auto_choice, int(meta.get("size", -1)))
+        cached = backend == "auto" and holds(auto_choice, int(meta.get("size", -1)))
         if cached:
             bank.auto_choice = dict(auto_choice)  # no measurement until the bank has doubled since it
         try:
@@ -340,3 +348,84 @@ class KnowledgeBank:
         except (KeyError, InputError, ValueError) as exc:
             raise DataFormatError(f"{path}: malformed knowledge bank ({exc})") from None
         return bank
+
+
+# -- The knowledge bank's files: the bank itself (kind ``knowledge-bank``) and its index beside it (``bank-index``) ---
+
+KIND = "knowledge-bank"
+VERSION = 3  # 3: the ``span`` column (a condensed entry's run of steps)
+VERSIONS = (2, 3)
+#: The entry columns a bank file stores.
+FIELDS = ("z", "action", "reliability", "z_next", "source", "episode", "step", "span", "inserted")
+INDEX_KIND, INDEX_VERSION = "bank-index", 2  # 2: the map internal id -> bank row ("rows")
+INDEX_VERSIONS = (1, 2)  # read: version 1 has no map (the identity)
+
+
+def save_bank(path: str | os.PathLike, arrays: dict[str, np.ndarray], dim: int, clock: int) -> Path:
+    """Write a bank's columns ``arrays`` (``FIELDS``) with its latent dimension and insertion clock."""
+    return save_arrays(path, KIND, VERSION, arrays, {"dim": dim, "size": len(arrays["z"]), "clock": clock})
+
+
+def read_bank(path: str | os.PathLike, dim: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
+    """``(arrays, meta)`` of a bank file; refuses one whose latent dimension is not ``dim`` (None: any)."""
+    arrays, meta = load_arrays(path, KIND, VERSIONS)
+    if "span" not in arrays and "z" in arrays:  # version 2: one step per entry
+        arrays["span"] = np.ones(len(arrays["z"]), np.int32)
+    stored = int(meta.get("dim", -1))
+    if dim is not None and stored != dim:
+        raise DataFormatError(f"{path}: bank latent dimension {stored}, expected {dim}")
+    return arrays, meta
+
+
+def read_index_file(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """``(arrays, meta)`` of a persisted index, of any version this ERA reads (INDEX_VERSIONS)."""
+    return load_arrays(path, INDEX_KIND, INDEX_VERSIONS)
+
+
+def save_index(path: str | os.PathLike, index: ExactIndex | FaissIndex, backend: str, z: np.ndarray,
+               auto_choice: dict | None) -> Path | None:
+    """Persist a FAISS index with its map internal id -> bank row and what it indexes (the bank's
+    latents ``z``); exact search writes a file only to cache an ``auto`` choice (None otherwise)."""
+    meta = {"backend": backend, "size": len(z), "dim": index.dim, "z_sha256": content_hash({"z": z})}
+    if auto_choice is not None:  # valid until the bank doubles (as in flight): loading does not measure
+        meta["auto"] = auto_choice
+    if isinstance(index, ExactIndex):  # only an auto choice to cache
+        if "auto" not in meta:
+            return None
+        return save_arrays(path, INDEX_KIND, INDEX_VERSION, {"index": np.zeros(0, np.uint8),
+                                                             "rows": np.zeros(0, np.int64)}, {**meta, "tombstones": 0})
+    return save_arrays(path, INDEX_KIND, INDEX_VERSION, {"index": index.serialize(), "rows": index.mapping()},
+                       {**meta, "tombstones": index.dead})
+
+
+def load_index(path: str | os.PathLike, backend: str, z: np.ndarray, cfg: IndexConfig) -> FaissIndex | None:
+    """The persisted index of a bank with latents ``z`` [N,D] behind ``backend`` (None for exact
+    search: nothing to load); refuses a file that does not match the bank."""
+    arrays, meta = read_index_file(path)
+    n, dim = z.shape
+    if meta.get("backend") != backend:
+        raise DataFormatError(f"{path}: a {meta.get('backend')!r} index, this bank uses {backend!r}")
+    if meta.get("size") != n or meta.get("dim") != dim:
+        raise DataFormatError(f"{path}: index of {meta.get('size')} x {meta.get('dim')}, bank is {n} x {dim}")
+    if meta.get("z_sha256") != content_hash({"z": z}):
+        raise DataFormatError(f"{path}: the index was built on other latents than this bank's")
+    if backend == "exact":  # an auto choice of exact search: nothing to load
+        return None
+    rows = arrays.get("rows")  # absent in version 1: the identity
+    if rows is not None:
+        rows = np.asarray(rows)
+        ok = rows.ndim == 1 and rows.dtype.kind in "iu"
+        rows = rows.astype(np.int64) if ok else rows
+        live = rows[rows >= 0] if ok else rows
+        if not (ok and rows.min(initial=-1) >= -1 and len(live) == n
+                and np.array_equal(np.bincount(live, minlength=n), np.ones(n, np.int64))):
+            raise DataFormatError(f"{path}: the index's map to bank rows is not one id per row of {n}")
+    index = FaissIndex(dim, backend, cfg)
+    try:
+        index.deserialize(arrays["index"], rows)
+    except Exception as exc:  # faiss raises RuntimeError on a corrupt blob
+        raise DataFormatError(f"{path}: corrupt index ({exc})") from None
+    held = n if rows is None else len(rows)
+    if index.index.ntotal != held or index.index.d != dim:
+        raise DataFormatError(f"{path}: index holds {index.index.ntotal} x {index.index.d}, expected {held} x {dim}")
+    return index

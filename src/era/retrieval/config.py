@@ -3,13 +3,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from era.config import require_integer, require_non_negative, require_positive, require_vector3
 from era.controllers.config import OracleConfig, VPFConfig
 from era.errors import ConfigError
-from era.world.config import V_MAX, NominalConfig, WorldConfig
+from era.world.config import V_MAX, EventConfig, NominalConfig, WorldConfig
 
 INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "hnsw-sq8", "ivf", "ivf-pq", "sq-fp16", "auto")
 
@@ -22,7 +23,7 @@ class IndexConfig:
     """``auto``: exact search below this bank size; from it on, the index measured fastest for one
     query at recall@5 ≥ 0.99 (exact, HNSW at the smallest efSearch or IVF at the smallest nprobe that
     reaches it; HNSW whenever within 50 % of the fastest), measured again each time the bank doubles
-    and cached in the checkpoint's index file (:mod:`era.retrieval.index_choice`)."""
+    and cached in the checkpoint's index file (:mod:`era.retrieval.index`)."""
     hnsw_m: int = 32
     hnsw_ef_construction: int = 40
     hnsw_ef_search: int = 64
@@ -176,3 +177,52 @@ class ERAConfig:
             raise ConfigError("cws_threshold", self.cws_threshold, "a cosine in [-1, 1]")
         if self.backend not in INDEX_KINDS:
             raise ConfigError("backend", self.backend, f"one of {', '.join(INDEX_KINDS)}")
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank."""
+
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    hidden: int = 128
+    latent_dim: int = 128
+    lambda_metric: float = 1.0
+    lambda_imitation: float = 1.0
+    holdout: float = 0.1
+    """Fraction of episodes held out for validation."""
+    seed: int = 0
+    threads: int = 2
+    """Torch intra-op threads (fixed, so runs repeat exactly)."""
+    dphys_nearest: int = 3
+    """D_phys compares the nearest this many intruders of each list ..."""
+    dphys_radius: float = 5.0
+    """... with proximity ``1 − d/radius`` (m) ..."""
+    dphys_speed_scale: float = 5.0
+    """... relative velocities divided by this (m/s) ..."""
+    dphys_context_weight: float = 0.5
+    """... and the ego velocity / goal direction terms weighted by this."""
+    ridge: float = 1e-3
+    """Ridge factor (times the sample count) of the Ψ, Γ fit."""
+    bank_every: int = 1
+    """A condensed bank (:mod:`era.retrieval.condense`): at most this many consecutive engaged steps of
+    an episode become one bank entry (its first step's latent, action and scene, their span kept as its
+    provenance); the encoder, Ψ, Γ and τ still learn from every pair. 1: every pair its own entry."""
+    bank_merge_latent: float | None = None
+    """... and a run only grows while its steps' latents stay within this squared distance of its first
+    (None: runs of exactly ``bank_every`` steps)."""
+    era: ERAConfig = field(default_factory=ERAConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "epochs", "batch_size", "hidden", "latent_dim", "threads", "dphys_nearest", "bank_every")
+        require_integer(self, 0, "seed")
+        require_positive(self, "lr", "dphys_radius", "dphys_speed_scale", "ridge")
+        require_non_negative(self, "weight_decay", "lambda_metric", "lambda_imitation", "dphys_context_weight")
+        if not (0.0 < self.holdout < 1.0):
+            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
+        if self.bank_merge_latent is not None and not (math.isfinite(self.bank_merge_latent) and self.bank_merge_latent >= 0):
+            raise ConfigError("bank_merge_latent", self.bank_merge_latent, "a squared latent distance >= 0, or None")

@@ -2,7 +2,7 @@
 → verify, with a trace of every decision.
 
 :func:`decide` is the one pipeline that refinement, the benchmark, ``era latency``, ``era explain``
-and deployment (:class:`era.controllers.era.ERAController`, through :func:`validate_and_decide`)
+and deployment (:class:`era.controllers.era.ERAController`, whose ``act`` validated the observation)
 all call. Empty event lists fly the nominal velocity and retrieve nothing. Candidates below
 ``ERAConfig.reliability_floor`` are gated out before the softmax; a decision whose confidence
 (:mod:`era.retrieval.confidence`) is below the checkpoint's calibrated threshold, or that has no
@@ -13,7 +13,7 @@ with every retrieved alternative, against the event list's forecast (:mod:`era.r
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -50,10 +50,10 @@ from era.retrieval.verify import (
 )
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
-from era.world.events import Observation, validate
+from era.world.events import Observation
 
 if TYPE_CHECKING:  # annotations only: a checkpoint holds the bank, so it sits above retrieval
-    from era.artifacts.checkpoint import Checkpoint
+    from era.retrieval.checkpoint import Checkpoint
 
 
 @dataclass(frozen=True)
@@ -206,15 +206,6 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
 def _take(obs: Observation, rows: np.ndarray) -> Observation:
     """Rows of an already validated observation."""
     return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
-
-
-def validate_and_decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation | Mapping, world: WorldConfig | None = None,
-                        events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None
-                        ) -> tuple[Observation, Decision]:
-    """The deployed call: validate ``obs`` (an Observation, or the environment's observation dict),
-    then :func:`decide`; returns the validated observation and the decision."""
-    obs = validate(obs)
-    return obs, decide(ckpt, cfg, obs, world, events, teacher)
 
 
 def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") -> list[dict[str, Any]]:

@@ -5,7 +5,7 @@
 search gives, on :data:`PROBE_SCENES` real, non-empty event lists that no data set, refinement or
 benchmark episode holds (curriculum worlds of both blocks under :data:`PROBE_SEED`, flown at a fixed
 command: :func:`era.world.probe.engaged_observations`). ``auto`` takes the cheapest index whose match
-rate is at least :data:`era.retrieval.index_choice.MATCH_FLOOR` (:func:`era.retrieval.index_choice.choose_index`).
+rate is at least :data:`era.retrieval.index.MATCH_FLOOR` (:func:`era.retrieval.index.choose_index`).
 """
 
 from __future__ import annotations

@@ -32,9 +32,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from era.codes import BIRD, DRONE, STATIC
 from era.controllers.config import OracleConfig
 from era.retrieval.config import VerifyConfig
-from era.codes import BIRD, DRONE, STATIC
 from era.retrieval.forecast import (
     BODY_CEILING,
     BODY_GROUND,

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import os
 
-from era.artifacts import checkpoint
-from era.artifacts.checkpoint import Checkpoint
+from era.retrieval import checkpoint
+from era.retrieval.checkpoint import Checkpoint
+from era.retrieval.config import PretrainConfig
 from era.train import dataset
-from era.train.config import PretrainConfig
 from era.train.dataset import ExpertDataset
 from era.train.pretrain import PretrainResult, build_checkpoint, write_loss_curves, write_report
 

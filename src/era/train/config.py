@@ -1,16 +1,15 @@
-"""The training stages' configs: demonstration data, pretraining, online refinement, BC, PPO.
+"""The training stages' configs: demonstration data, BC, PPO (pretraining's is ``era.retrieval.config.PretrainConfig``,
+which every checkpoint carries; refinement's is in ``era.train.refine.config``).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from era.config import require_integer, require_non_negative, require_positive
+from era.config import require_integer, require_positive
 from era.controllers.config import OracleConfig, VPFConfig
 from era.errors import ConfigError
-from era.retrieval.config import ERAConfig
 from era.world.config import EventConfig, GoalSamplingConfig, WorldConfig
 from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES, ExpertSpawnerConfig
 
@@ -27,11 +26,6 @@ DATASET_TEACHERS = ("vpf", "oracle", "planner", "era")
 
 
 DATASET_RULES = ("reached-only", "all", "trim", "corrections")
-
-
-#: DAgger rounds ``era demo`` runs after pretraining (``era.train.dagger``); its last round's
-#: checkpoint is the one the demo deploys.
-DEMO_DAGGER_ROUNDS = 2
 
 
 @dataclass(frozen=True)
@@ -121,55 +115,6 @@ class DatasetConfig:
         spawner, goal-reaching episodes kept whole (``era dataset --mode paper``)."""
         return cls(**{"episodes": 50, "max_steps": 1000, "spawner": "expert", "teacher": "vpf",
                       "episode_rule": "reached-only", **overrides})
-
-
-@dataclass(frozen=True)
-class PretrainConfig:
-    """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank."""
-
-    epochs: int = 30
-    batch_size: int = 256
-    lr: float = 1e-3
-    weight_decay: float = 0.0
-    hidden: int = 128
-    latent_dim: int = 128
-    lambda_metric: float = 1.0
-    lambda_imitation: float = 1.0
-    holdout: float = 0.1
-    """Fraction of episodes held out for validation."""
-    seed: int = 0
-    threads: int = 2
-    """Torch intra-op threads (fixed, so runs repeat exactly)."""
-    dphys_nearest: int = 3
-    """D_phys compares the nearest this many intruders of each list ..."""
-    dphys_radius: float = 5.0
-    """... with proximity ``1 − d/radius`` (m) ..."""
-    dphys_speed_scale: float = 5.0
-    """... relative velocities divided by this (m/s) ..."""
-    dphys_context_weight: float = 0.5
-    """... and the ego velocity / goal direction terms weighted by this."""
-    ridge: float = 1e-3
-    """Ridge factor (times the sample count) of the Ψ, Γ fit."""
-    bank_every: int = 1
-    """A condensed bank (:mod:`era.retrieval.condense`): at most this many consecutive engaged steps of
-    an episode become one bank entry (its first step's latent, action and scene, their span kept as its
-    provenance); the encoder, Ψ, Γ and τ still learn from every pair. 1: every pair its own entry."""
-    bank_merge_latent: float | None = None
-    """... and a run only grows while its steps' latents stay within this squared distance of its first
-    (None: runs of exactly ``bank_every`` steps)."""
-    era: ERAConfig = field(default_factory=ERAConfig)
-    world: WorldConfig = field(default_factory=WorldConfig)
-    events: EventConfig = field(default_factory=EventConfig)
-
-    def __post_init__(self) -> None:
-        require_integer(self, 1, "epochs", "batch_size", "hidden", "latent_dim", "threads", "dphys_nearest", "bank_every")
-        require_integer(self, 0, "seed")
-        require_positive(self, "lr", "dphys_radius", "dphys_speed_scale", "ridge")
-        require_non_negative(self, "weight_decay", "lambda_metric", "lambda_imitation", "dphys_context_weight")
-        if not (0.0 < self.holdout < 1.0):
-            raise ConfigError("holdout", self.holdout, "a fraction in (0, 1)")
-        if self.bank_merge_latent is not None and not (math.isfinite(self.bank_merge_latent) and self.bank_merge_latent >= 0):
-            raise ConfigError("bank_merge_latent", self.bank_merge_latent, "a squared latent distance >= 0, or None")
 
 
 #: The MLP baselines' fixed-width observation (BC and PPO): the nearest events kept, and the length

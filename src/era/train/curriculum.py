@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 from era.world.spawners.config import PROFILES
 
 

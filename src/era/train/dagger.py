@@ -16,11 +16,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from era.artifacts import checkpoint
 from era.artifacts.io import read_manifest
 from era.errors import InputError
+from era.retrieval import checkpoint
+from era.retrieval.config import PretrainConfig
 from era.train import dataset
-from era.train.config import DatasetConfig, PretrainConfig
+from era.train.config import DatasetConfig
 
 
 @dataclass(frozen=True)

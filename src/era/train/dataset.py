@@ -55,8 +55,8 @@ from era.world.goals import sample_goal
 from era.world.rollout import run_episode
 from era.world.sim import World
 from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES
-from era.world.spawners.registry import make_spawner
 from era.world.spawners.expert import ExpertSpawner
+from era.world.spawners.registry import make_spawner
 
 KIND = "expert-dataset"
 VERSION = 3  # 3: per-step outcomes, episodes from several spawners, kept by a rule
@@ -186,8 +186,8 @@ class CorrectionLog(Controller):
         self.era.reset(seed, batch_size)
         self.corrected = []
 
-    def act(self, obs: Observation) -> np.ndarray:
-        command = self.era.act(obs)
+    def _act(self, obs: Observation) -> np.ndarray:
+        command = self.era._act(obs)
         dec = self.era.last_decision
         flag = np.zeros(len(command), bool)
         if dec.verification is not None:
@@ -198,7 +198,7 @@ class CorrectionLog(Controller):
 
 @lru_cache(maxsize=2)
 def _era_checkpoint(path: str):
-    from era.artifacts.checkpoint import load
+    from era.retrieval.checkpoint import load
 
     return load(path)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from era.train.config import PretrainConfig
+from era.retrieval.config import PretrainConfig
 from era.world.events import EGO_VEL, GOAL, REL_POS, REL_VEL
 
 

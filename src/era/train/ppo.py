@@ -28,7 +28,7 @@ from era.controllers.mlp import MLPPolicy, save_policy
 from era.eval.metrics import engaged_rate
 from era.train.config import PPOConfig
 from era.train.curriculum import difficulty, profile_for
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 from era.world.config import V_MAX
 from era.world.env import UAVAvoidEnv
 

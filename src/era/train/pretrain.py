@@ -18,18 +18,18 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import write_json
+from era.controllers.era import coverage_teacher
 from era.errors import InputError
 from era.retrieval.bank import SOURCE_EXPERT, KnowledgeBank
 from era.retrieval.calibration import calibrate, event_ranges
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.condense import condense
+from era.retrieval.config import PretrainConfig
 from era.retrieval.dynamics import fit_dynamics
 from era.retrieval.encoder import EncoderParams, encode_arrays
-from era.controllers.era import coverage_teacher
 from era.retrieval.index_match import decision_match
 from era.retrieval.scenes import SceneStore
-from era.train.config import PretrainConfig
 from era.train.curves import write_curves
 from era.train.dataset import ExpertDataset, subset_episodes
 from era.train.dphys import dphys, dphys_descriptors

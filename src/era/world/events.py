@@ -141,10 +141,11 @@ def plane_mask(events: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def validate(obs: Observation | Mapping) -> Observation:
-    """Re-check an Observation built by hand (controllers call this before acting); the
-    Gymnasium environment's observation dict is converted first (:func:`as_observation`)."""
-    obs = as_observation(obs)
-    return make_observation(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta)
+    """Re-check an Observation built by hand (``Controller.act`` calls this once before acting); the
+    Gymnasium environment's observation dict is converted, and so checked, by :func:`as_observation`."""
+    if isinstance(obs, Observation):
+        return make_observation(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta)
+    return as_observation(obs)
 
 
 #: The keys of ``era/UAVAvoid-v0``'s ``observation="events"`` dict.

@@ -8,9 +8,9 @@ and its spectrum clamped (unless the ``R_phys`` term is switched off); the episo
 transitions and summary are committed to the SQLite log in one transaction. The encoder never
 changes. Every ``save_every`` episodes a full checkpoint (``RUN/ep100`` …) is written
 atomically, with the refinement state inside, so a killed run resumes from the last one and
-reproduces the uninterrupted run exactly (:mod:`era.train.refine_state`). The per-step updates are
-:mod:`era.train.refine_learner`'s, the schedule :mod:`era.train.curriculum`'s, the episode's rates
-:mod:`era.eval.metrics`'s, the curves :mod:`era.train.refine_outputs`'.
+reproduces the uninterrupted run exactly (:mod:`era.train.refine.state`). The per-step updates are
+:mod:`era.train.refine.learner`'s, the schedule :mod:`era.train.curriculum`'s, the episode's rates
+:mod:`era.eval.metrics`'s, the curves :mod:`era.train.refine.outputs`'.
 
 That is the paper's algorithm (``RefineConfig.paper()``, the field defaults). Our levers
 (``RefineConfig.improved()``), each a field that is off in the paper's mode:
@@ -40,8 +40,6 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts import checkpoint as ckpt_io
-from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import read_json, read_manifest, write_json
 from era.artifacts.outputs import check_output
 from era.artifacts.translog import TransitionLog
@@ -49,15 +47,17 @@ from era.config import to_dict
 from era.controllers.era import ERAController
 from era.errors import InputError
 from era.eval.metrics import step_rates
+from era.retrieval import checkpoint as ckpt_io
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.dynamics import update_psi
 from era.retrieval.encoder import encode
 from era.seeding import derive_seed
 from era.train.curriculum import difficulty, profile_for
-from era.train.refine_config import REFINE_LEVERS, RefineConfig
-from era.train.refine_learner import EpisodeLearner as _EpisodeLearner  # a module global: tests fly their own learner
-from era.train.refine_learner import TruthTap, verification_rates
-from era.train.refine_outputs import write_training_outputs
-from era.train.refine_state import RefineState, recalibrate, save_run_checkpoint, start_or_resume
+from era.train.refine.config import REFINE_LEVERS, RefineConfig
+from era.train.refine.learner import EpisodeLearner as _EpisodeLearner  # a module global: tests fly their own learner
+from era.train.refine.learner import TruthTap, verification_rates
+from era.train.refine.outputs import write_training_outputs
+from era.train.refine.state import RefineState, recalibrate, save_run_checkpoint, start_or_resume
 from era.world.events import observe
 from era.world.goals import sample_goal
 from era.world.rollout import run_episode

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from era.artifacts import checkpoint as ckpt_io
-from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import load_arrays, save_arrays
 from era.artifacts.translog import TransitionLog
 from era.controllers.era import coverage_teacher
+from era.retrieval import checkpoint as ckpt_io
 from era.retrieval.calibration import refreshed
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.confidence import Calibration
 from era.retrieval.index_match import decision_match
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 
 STATE_FILE = "refine_state.npz"
 #: The coverage calibration the run flies with (``RefineConfig.recalibrate_every``), beside each run checkpoint.

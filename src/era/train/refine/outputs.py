@@ -12,7 +12,7 @@ import numpy as np
 
 from era.artifacts.io import write_text
 from era.artifacts.plots import pyplot, save_figure
-from era.train.refine_learner import LEVER_COUNTERS, VERIFICATION_RATES
+from era.train.refine.learner import LEVER_COUNTERS, VERIFICATION_RATES
 
 TRAINING_COLUMNS = ("episode", "profile", "difficulty", "steps", "reached", "engaged_steps", "success_rate",
                     "collision_rate", "warning_rate", "r_phys", "j_perf", "bank_size", "appended", "merged",

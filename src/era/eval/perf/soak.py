@@ -20,16 +20,16 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts.checkpoint import load
 from era.artifacts.io import write_json
 from era.artifacts.plots import pyplot, save_figure
 from era.artifacts.tables import text_table
 from era.artifacts.translog import TransitionLog
 from era.errors import InputError
+from era.retrieval.checkpoint import load
 from era.retrieval.config import INDEX_KINDS
-from era.train.refine import refine_episode
-from era.train.refine_config import RefineConfig
-from era.train.refine_state import RefineState
+from era.train.refine.config import RefineConfig
+from era.train.refine.run import refine_episode
+from era.train.refine.state import RefineState
 
 FORMAT, VERSION = "era-soak", 2  # 2: index, minutes, max_episodes, wall_s; rows' tombstones
 

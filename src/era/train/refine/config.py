@@ -177,10 +177,6 @@ REFINE_LABELS = ("self", "teacher", "hindsight")
 REFINE_MODES = ("paper", "improved")
 
 
-#: ``era demo``: episodes of improved refinement after pretraining (the demo's refined checkpoint).
-DEMO_REFINE_EPISODES = 100
-
-
 #: The fields the two modes differ in (every other one is shared).
 REFINE_LEVERS = ("label", "relabel", "teacher", "oracle", "min_growth_speed", "min_growth_progress", "stall_steps",
                  "stall_progress", "stall_factor", "reliability_gate", "corrections", "override_factor")

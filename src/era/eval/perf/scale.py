@@ -22,11 +22,11 @@ from era.artifacts.io import read_json, write_json, write_text
 from era.artifacts.plots import pyplot, save_figure
 from era.artifacts.tables import text_table
 from era.config import replace
-from era.eval.soak import resident_mb
-from era.eval.timing import call_times, summary_ms
+from era.eval.perf.soak import resident_mb
+from era.eval.perf.timing import call_times, summary_ms
 from era.retrieval.bank import SOURCE_EXPERT, KnowledgeBank
 from era.retrieval.config import IndexConfig
-from era.retrieval.index_choice import jittered_queries
+from era.retrieval.index import jittered_queries
 from era.retrieval.selection import retrieval_weights
 
 QUERIES, K = 256, 5
@@ -35,7 +35,7 @@ FORMAT, VERSION = "era-scale", 2  # 2: index_mb, p99, the index settings per row
 
 def queries_from(bank: KnowledgeBank, n: int = QUERIES, seed: int = 0) -> np.ndarray:
     """Sampled query latents: bank latents jittered from near to far off the bank, as ``auto``
-    measures (:func:`era.retrieval.index_choice.jittered_queries`)."""
+    measures (:func:`era.retrieval.index.jittered_queries`)."""
     return jittered_queries(bank.z, n, seed)
 
 

@@ -30,21 +30,19 @@ from era.artifacts.io import file_sha256, load_arrays, make_temp_dir, read_manif
 from era.artifacts.outputs import check_output
 from era.config import from_dict, to_dict
 from era.errors import ConfigError, DataFormatError, InputError
-from era.retrieval.bank import KnowledgeBank
-from era.retrieval.bank_file import read_index_file
+from era.retrieval.bank import KnowledgeBank, read_index_file
 from era.retrieval.calibration import refreshed
 from era.retrieval.confidence import CAL_FILE, Calibration
-from era.retrieval.config import ERAConfig, IndexConfig
+from era.retrieval.config import ERAConfig, IndexConfig, PretrainConfig
 from era.retrieval.dynamics import LatentDynamics
 from era.retrieval.encoder import EncoderParams
 from era.retrieval.scenes import SCENES_FILE, SceneStore
-from era.train.config import PretrainConfig
 
 FORMAT = "era-checkpoint"
 VERSION = 2  # 2: the manifest carries the hash of its own content
 FILES = ("encoder.safetensors", "bank.npz", "dynamics.npz", "config.json")
 #: ``auto_threshold`` stored by checkpoints of the fixed switch (exact below it, HNSW above); read
-#: as today's default, from which ``auto`` measures (era.retrieval.index_choice)
+#: as today's default, from which ``auto`` measures (era.retrieval.index)
 LEGACY_AUTO_THRESHOLD = 50000
 INDEX_FILE = "index.npz"  # present when the bank uses a FAISS index
 

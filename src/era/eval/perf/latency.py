@@ -26,20 +26,20 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.artifacts.io import read_json, write_json, write_text
 from era.artifacts.tables import text_table
+from era.controllers import base as controller_base
 from era.controllers.era import ERAController
 from era.controllers.mpc import AcadosUnavailable, MPCController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError
 from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
-from era.eval.scale import queries_from
-from era.eval.timing import summary_ms, timings
+from era.eval.perf.scale import queries_from
+from era.eval.perf.timing import summary_ms, timings
 from era.retrieval import confidence
 from era.retrieval import decide as policy
-from era.world.config import WorldConfig
+from era.retrieval.checkpoint import Checkpoint
 from era.world.events import Observation
 from era.world.probe import engaged_observations
 
@@ -47,20 +47,22 @@ WARMUP, ITERS, SCENES = LATENCY_WARMUP, LATENCY_ITERATIONS, 64
 FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
 
 
-#: Table IV's stages: the :mod:`era.retrieval.decide` functions each one times (``confidence``: every
-#: function policy takes from :mod:`era.retrieval.confidence`).
-STAGES = {"validation": ("validate",), "encoder": ("stage_encode",), "knowledge_bank": ("stage_retrieve",),
-          "stabilizer": ("stage_filter",), "action_fusion": ("fuse",), "confidence": (), "verification": ("verify",)}
+#: Table IV's stages: the functions each one times, as (module, name): the controller's one validation
+#: of its input, then the stages of :mod:`era.retrieval.decide` (``confidence``: every function the
+#: decision takes from :mod:`era.retrieval.confidence`).
+STAGES = {"validation": ((controller_base, "validate"),), "encoder": ((policy, "stage_encode"),),
+          "knowledge_bank": ((policy, "stage_retrieve"),), "stabilizer": ((policy, "stage_filter"),),
+          "action_fusion": ((policy, "fuse"),), "confidence": (), "verification": ((policy, "verify"),)}
 
 
 @contextlib.contextmanager
 def stage_timers(acc: dict[str, float]) -> Iterator[None]:
-    """Wrap the stage functions of :mod:`era.retrieval.decide` so each call adds its time to ``acc[stage]``
-    (seconds); restored on exit."""
-    names = {n: stage for stage, fns in STAGES.items() for n in fns}
-    names.update({n: "confidence" for n, f in vars(policy).items()
+    """Wrap the functions of :data:`STAGES` so each call adds its time to ``acc[stage]`` (seconds);
+    restored on exit."""
+    names = {fn: stage for stage, fns in STAGES.items() for fn in fns}
+    names.update({(policy, n): "confidence" for n, f in vars(policy).items()
                   if callable(f) and getattr(f, "__module__", None) == confidence.__name__})
-    saved = {n: getattr(policy, n) for n in names}
+    saved = {(module, n): getattr(module, n) for module, n in names}
 
     def timed(fn: Callable, stage: str) -> Callable:
         def wrapper(*args, **kwargs):
@@ -72,12 +74,12 @@ def stage_timers(acc: dict[str, float]) -> Iterator[None]:
         return wrapper
 
     try:
-        for n, stage in names.items():
-            setattr(policy, n, timed(saved[n], stage))
+        for (module, n), stage in names.items():
+            setattr(module, n, timed(saved[module, n], stage))
         yield
     finally:
-        for n, f in saved.items():
-            setattr(policy, n, f)
+        for (module, n), f in saved.items():
+            setattr(module, n, f)
 
 
 def cycling(scenes: Observation | list[Observation]) -> Callable[[], Observation]:

@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 
-from era.artifacts.checkpoint import Checkpoint
 from era.codes import COLLISION, SAFE, WARNING, is_engaged
 from era.controllers.base import Controller
 from era.controllers.era import ERAController
@@ -23,9 +22,10 @@ from era.retrieval.bank import (
     SOURCE_SEARCHED,
     SOURCE_VERIFIED,
 )
+from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.decide import proposal_entries, used_entries
 from era.retrieval.encoder import encode
-from era.train.refine_config import RefineConfig
+from era.train.refine.config import RefineConfig
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.rewards import step_reward
 from era.world.successor import kinematic_successor
@@ -65,8 +65,8 @@ class TruthTap(Controller):
     def see(self, truth: Any) -> None:
         self.ring.append(truth)
 
-    def act(self, obs):
-        return self.controller.act(obs)
+    def _act(self, obs):
+        return self.controller._act(obs)
 
     def stats(self) -> dict[str, int]:
         return self.controller.stats()

@@ -88,8 +88,8 @@ def test_benchmark_scale_and_reproduction_figures(watched, tmp_path, tiny_checkp
     from era.cli.main import main
     from era.controllers.registry import make_controller
     from era.eval.config import BenchConfig
-    from era.eval.protocol import make_episode
     from era.eval.perf.scale import plot_scale
+    from era.eval.protocol import make_episode
     from era.reproduce.figures import plot_bank_scaling, plot_distances, plot_quality_boxes, plot_trajectories
     from era.world.rollout import run_episode
 

@@ -37,7 +37,7 @@ def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint
         d = [c["distance"] for c in t["candidates"]]
         assert d == sorted(d)
         for c in t["candidates"]:
-            assert c["source"] == "expert" and c["accepted"] == (c["delta_v"] < 0 or t["fallback"])
+            assert c["source"] == "expert" and c["accepted"] == (c["delta_v"] < 0 or t["forced_nearest"])
             assert not c["gated"]  # ERA-0: every reliability is 1
             np.testing.assert_allclose(c["action"], ckpt.bank.action[c["index"]])
         acc = [c for c in t["candidates"] if c["accepted"] and c["cluster"] == t["chosen_cluster"]]

@@ -186,11 +186,11 @@ def test_without_a_truth_snapshot_it_falls_back_to_the_vpf_and_says_so():
     oracle.reset(0, 3)
     np.testing.assert_array_equal(oracle.act(obs), VPFController().act(obs))
     _, traces = oracle.act_with_trace(obs)
-    assert all(t["controller"] == "oracle" and "vpf" in t["fallback"] for t in traces)
+    assert all(t["controller"] == "oracle" and t["vpf_without_truth"] is True for t in traces)
     assert oracle.stats()["no_truth"] == 6 and oracle.stats()["plans"] == 0
     oracle.see(world.truth())  # with one: a plan, and the snapshot is used only once
     cmd, traces = oracle.act_with_trace(obs)
-    assert oracle.stats()["plans"] == 3 and all(t["fallback"] is None for t in traces)
+    assert oracle.stats()["plans"] == 3 and all(t["vpf_without_truth"] is False for t in traces)
     assert np.linalg.norm(cmd, axis=1).max() <= 5.0 + 1e-9
     oracle.act(obs)
     assert oracle.stats()["no_truth"] == 9

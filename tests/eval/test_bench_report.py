@@ -45,7 +45,7 @@ def test_a_real_bench_row_carries_the_new_columns(tiny):
     again = run_methods(SPECS, cfg, progress=False)
     assert [r["success_rate_ci95"] for r in again.rows] == [r["success_rate_ci95"] for r in result.rows]
     data = read_results(out / "results.json")
-    assert data["version"] == RESULTS_VERSION == 3
+    assert data["version"] == RESULTS_VERSION == 4
     cmp = compare_methods(data["episodes"], "medium", "vpf", "vpf-weak", "success_rate", ">", cfg)
     assert cmp.verdict in ("holds", "does not hold", "inconclusive") and cmp.episodes == 3
 
@@ -99,6 +99,15 @@ def test_version_2_results_are_read_in_the_new_shape(tmp_path):
     assert all(e["block"] == "extreme" and "difficulty" not in e for e in data["episodes"])
     assert "== extreme ==" in format_table(data["rows"])
     assert compare_methods(data["episodes"], "extreme", "era@ep100", "vpf").verdict == "inconclusive"
+
+
+def test_version_3_results_name_the_forced_nearest_share_as_it_is_named_now(tmp_path):
+    row = {"method": "era", "block": "medium", "success_rate": 0.9, "fallback_rate": 0.02}
+    write_json(tmp_path / "v3.json", {"format": RESULTS_FORMAT, "version": 3, "meta": {}, "files": {}, "rows": [row],
+                                      "episodes": []})
+    data = read_results(tmp_path / "v3.json")
+    assert data["rows"] == [{"method": "era", "block": "medium", "success_rate": 0.9, "forced_nearest_rate": 0.02}]
+    assert data["version"] == 4 and data["upgraded_from"] == 3
 
 
 def test_other_versions_and_edited_files_are_refused(tmp_path):

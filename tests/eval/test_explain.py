@@ -13,7 +13,7 @@ from era.world.rollout import EpisodeRecord
 
 
 def synthetic(T: int = 40) -> EpisodeRecord:
-    """Warnings at steps 5-8 (closest at 7), a fallback at 12, a collision at 20, a rejection at 25."""
+    """Warnings at steps 5-8 (closest at 7), a forced nearest at 12, a collision at 20, a rejection at 25."""
     outcome = np.full(T, SAFE, np.int8)
     outcome[5:9] = WARNING
     outcome[20] = COLLISION
@@ -21,9 +21,9 @@ def synthetic(T: int = 40) -> EpisodeRecord:
     surface[5:9] = [0.9, 0.6, 0.4, 0.7]
     surface[20] = -0.1
     cand = lambda acc: {"accepted": acc}  # noqa: E731
-    traces = [{"engaged": True, "fallback": False, "candidates": [cand(True)] * 3} for _ in range(T)]
-    traces[12] = {"engaged": True, "fallback": True, "candidates": [cand(True), cand(False)]}
-    traces[25] = {"engaged": True, "fallback": False, "candidates": [cand(True), cand(False)]}
+    traces = [{"engaged": True, "forced_nearest": False, "candidates": [cand(True)] * 3} for _ in range(T)]
+    traces[12] = {"engaged": True, "forced_nearest": True, "candidates": [cand(True), cand(False)]}
+    traces[25] = {"engaged": True, "forced_nearest": False, "candidates": [cand(True), cand(False)]}
     z = np.zeros((T + 1, 3))
     return EpisodeRecord(0, z[0], z[0], z, z, z[:-1], surface, surface + 0.5, outcome, np.ones(T, bool),
                          np.ones(T, np.int64), np.zeros(T), False, [], traces)
@@ -32,7 +32,7 @@ def synthetic(T: int = 40) -> EpisodeRecord:
 def test_steps_where_something_happened_are_ranked_and_picked():
     rec = synthetic()
     why = step_reasons(rec)
-    assert why[7] == ["warning"] and why[12] == ["fallback"] and why[20] == ["collision"] and why[25] == ["rejection"]
+    assert why[7] == ["warning"] and why[12] == ["forced-nearest"] and why[20] == ["collision"] and why[25] == ["rejection"]
     assert choose_steps(rec, 1) == [20]  # a collision first
     assert choose_steps(rec, 3) == [7, 12, 20]  # one of each kind; a run of warnings at its closest call
     assert choose_steps(rec, 4) == [7, 12, 20, 25]
@@ -80,7 +80,7 @@ def test_explain_a_scenario_near_the_ground(tiny_checkpoint, tmp_path, capsys):
 def test_format_step_reads_the_trace():
     item = {"step": 3, "outcome": "warning", "min_surface_distance": 0.5, "why": ["warning", "rejection"],
             "events": [{"type": "ground", "rel_pos": [0, 0, -1.0], "rel_vel": [0, 0, 0]}],
-            "trace": {"engaged": True, "latent_energy": 1.0, "chosen_cluster": 0, "fallback": False,
+            "trace": {"engaged": True, "latent_energy": 1.0, "chosen_cluster": 0, "forced_nearest": False,
                       "nominal": [1, 0, 0], "residual": [0, 1, 0], "command": [1, 1, 0],
                       "candidates": [{"index": 1, "source": "expert", "episode": 0, "step": 4, "distance": 0.1,
                                       "weight": 0.7, "used_weight": 1.0, "used": True, "delta_v": -0.1,
@@ -96,7 +96,7 @@ def test_format_step_says_why_the_forecast_passed_an_entry_over():
     cand = {"index": 7, "source": "expert", "episode": 0, "step": 4, "distance": 0.1, "weight": 1.0, "used_weight": 1.0,
             "used": True, "delta_v": -0.1, "accepted": True, "cluster": 0, "action": [0, 1, 0],
             "passed_over": "contact with the drone at 3.1 m in 0.60 s"}
-    trace = {"engaged": True, "latent_energy": 1.0, "chosen_cluster": 0, "fallback": False, "candidates": [cand],
+    trace = {"engaged": True, "latent_energy": 1.0, "chosen_cluster": 0, "forced_nearest": False, "candidates": [cand],
              "verification": {"flown": "nominal", "flown_slot": 0, "candidates_scored": 5, "unsafe_proposal": True}}
     text = format_step({"step": 1, "outcome": "safe", "min_surface_distance": 2.0, "events": [], "trace": trace})
     assert "forecast check: nominal flew (5 candidates scored; the fused action was predicted to make contact)" in text

@@ -70,10 +70,10 @@ def test_weights_after_the_filter_sum_to_one_and_make_the_residual(era_recording
     assert np.all(a["cand_accepted"][a["cand_used"]])  # only accepted candidates are used
     fused = np.einsum("tk,tkd->td", a["cand_used_weight"], a["cand_action"])
     np.testing.assert_allclose(fused[ret], a["residual"][ret], atol=1e-5)
-    # the used candidates are the chosen cluster's accepted members (the nearest alone on a fallback)
+    # the used candidates are the chosen cluster's accepted members (the nearest alone when forced)
     for t in np.flatnonzero(ret):
         used = a["cand_used"][t]
-        if a["fallback"][t]:
+        if a["forced_nearest"][t]:
             assert used.tolist() == [True] + [False] * (r.k - 1)
         elif a["chosen_cluster"][t] >= 0:
             assert np.array_equal(used, a["cand_accepted"][t] & (a["cand_cluster"][t] == a["chosen_cluster"][t]))
@@ -151,6 +151,17 @@ def test_recording_changes_nothing_of_the_flight(tiny_checkpoint, era_recording)
         from era.world.config import WorldConfig
 
         from_record(plain, WorldConfig())
+
+
+def test_a_version_1_recording_loads_with_its_fallback_column_named_forced_nearest(era_recording, tmp_path):
+    from era.eval.recording import KIND
+
+    _, r = era_recording
+    old = {("fallback" if k == "forced_nearest" else k): v for k, v in r.arrays.items()}
+    save_arrays(tmp_path / "v1.npz", KIND, 1, old, r.meta, compress=True)
+    back = Recording.load(tmp_path / "v1.npz").arrays
+    np.testing.assert_array_equal(back["forced_nearest"], r.arrays["forced_nearest"])
+    assert "fallback" not in back
 
 
 def test_a_corrupt_or_foreign_file_is_refused(era_recording, tmp_path):

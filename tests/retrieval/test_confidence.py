@@ -188,7 +188,7 @@ def test_reliability_gate(tiny_checkpoint):
     ck.bank.reliability[idx] = 0.01
     none = decide(ck, cfg, obs, teacher=coverage_teacher(cfg))
     assert none.fallback_reason[0] == 2 and none.coverage_fallback[0] and not none.accepted[0].any()
-    assert not none.fallback[0] and none.chosen[0] == -1
+    assert not none.forced_nearest[0] and none.chosen[0] == -1
     np.testing.assert_allclose(none.command, fallback_commands(obs, cfg, coverage_teacher(cfg))[0])
     ctrl = ERAController(ck, confidence_fallback=False)
     ctrl.reset(0, 1)
@@ -236,7 +236,7 @@ def test_rows_count_coverage_fallbacks_and_confidence(tiny_checkpoint):
     from era.world.rollout import run_episode
 
     _, ckpt, _ = tiny_checkpoint
-    assert {"coverage_fallback_rate", "mean_confidence", "fallback_rate"} <= set(ROW_COLUMNS)
+    assert {"coverage_fallback_rate", "mean_confidence", "forced_nearest_rate"} <= set(ROW_COLUMNS)
     eps = []
     for i in range(2):
         ctrl = ERAController(ckpt)

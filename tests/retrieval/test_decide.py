@@ -13,7 +13,7 @@ def test_ablation_switches_change_the_pipeline(tiny_checkpoint):
     plain = decide(ckpt, ERAController(ckpt, cws=False).config, obs, teacher=teacher)
     assert (plain.cluster == -1).all()
     nofilter = decide(ckpt, ERAController(ckpt, stability_filter=False).config, obs, teacher=teacher)
-    assert nofilter.accepted.all() and not nofilter.fallback.any()
+    assert nofilter.accepted.all() and not nofilter.forced_nearest.any()
 
 
 def test_checkpoint_round_trip_gives_bit_identical_actions(tiny_checkpoint, tmp_path):

@@ -83,10 +83,10 @@ class ERAController(Controller):
         c["retrievals"] += n
         c["candidates"] += dec.accepted.size
         gated = 0 if dec.gated is None else count(dec.gated)
-        fallbacks = count(dec.fallback)
+        forced = count(dec.forced_nearest)
         c["gated"] += gated
-        c["rejected"] += dec.accepted.size - count(dec.accepted) - gated + fallbacks if self.config.stability_filter else 0
-        c["fallbacks"] += fallbacks
+        c["rejected"] += dec.accepted.size - count(dec.accepted) - gated + forced if self.config.stability_filter else 0
+        c["forced_nearest"] += forced
         # engaged: an intruder in the list, as the benchmark counts engaged steps
         engaged = (obs.mask[dec.rows] & (obs.events[dec.rows, :, 0] < GROUND)).any(axis=1)
         n_engaged = count(engaged)
@@ -121,7 +121,7 @@ class ERAController(Controller):
                 "refinement_episodes": self.checkpoint.meta.get("refinement_episodes")}
 
     def stats(self) -> dict[str, int]:
-        """Counts since reset: decisions, retrievals, candidates, filter rejections, (filter) fallbacks,
+        """Counts since reset: decisions, retrievals, candidates, filter rejections, forced nearest entries (the filter rejected every candidate),
         gated candidates, coverage fallbacks (and brakes among them), engaged decisions (an intruder in
         the list) and the coverage fallbacks among them, the summed confidence of engaged decisions, and of the
         verified engaged decisions: how many, their unsafe proposals, overrides, wide searches and candidates scored."""
@@ -134,6 +134,6 @@ def count(a: np.ndarray) -> int:
 
 
 #: ERAController's counters (see :meth:`ERAController.stats`).
-_COUNTERS = ("decisions", "retrievals", "candidates", "rejected", "fallbacks", "gated", "coverage_fallbacks",
+_COUNTERS = ("decisions", "retrievals", "candidates", "rejected", "forced_nearest", "gated", "coverage_fallbacks",
              "brakes", "engaged_decisions", "engaged_coverage_fallbacks", "confidence_decisions", "confidence_sum",
              "verified_decisions", "unsafe_proposals", "overrides", "searches", "candidates_scored")

@@ -106,13 +106,13 @@ class OracleController(Controller):
         cmd, info = self._decide(obs)
         if info is None:
             _, vpf_traces = self._fallback.act_with_trace(obs)
-            return cmd, [{**t, "controller": self.name, "fallback": "vpf (no truth snapshot)"} for t in vpf_traces]
+            return cmd, [{**t, "controller": self.name, "vpf_without_truth": True} for t in vpf_traces]
         traces = []
         for b in range(obs.batch_size):
             k = int(info["index"][b])
             traces.append({
                 "controller": self.name,
-                "fallback": None,
+                "vpf_without_truth": False,
                 "candidate": k,
                 "candidate_kind": SEARCH_KINDS[k] if k < len(SEARCH_KINDS) else "sampled",
                 "candidates": int(info["n_candidates"]),

@@ -8,7 +8,7 @@ ego's frame from above and from the side: intruders at their true radius, the gr
 candidate maneuvers coloured by cluster, the nominal velocity and the executed command.
 
 Default steps are the moments where something happened, ranked: a collision, a warning, a
-fallback (every candidate raised the energy), a filter rejection; one step per moment (a run
+forced nearest (every candidate raised the energy), a filter rejection; one step per moment (a run
 of warning steps is one moment, shown at its closest call), and engaged steps spread over the
 episode fill in when fewer happened. The recording and a replay page (``replay.html``) of the
 explained episode are written beside ``explain.json`` and ``explain.png``.
@@ -40,7 +40,7 @@ from era.world.rollout import EpisodeRecord
 TYPE_NAMES = {code: name for name, code in {**INTRUDER_TYPES, **SURFACE_TYPES}.items()}
 OUTCOMES = ("safe", "warning", "collision")
 #: Why a step is chosen, most telling first.
-REASONS = ("collision", "warning", "fallback", "rejection")
+REASONS = ("collision", "warning", "forced-nearest", "rejection")
 RECORDING_FILE = "recording.npz"
 
 
@@ -63,7 +63,7 @@ class Explanation:
 
 
 def step_reasons(rec: EpisodeRecord) -> list[list[str]]:
-    """What happened at each step: a collision or warning after it, a fallback, a filter rejection."""
+    """What happened at each step: a collision or warning after it, a forced nearest, a filter rejection."""
     out = []
     for t in range(rec.steps):
         tr = rec.traces[t] if t < len(rec.traces) else {}
@@ -72,8 +72,8 @@ def step_reasons(rec: EpisodeRecord) -> list[list[str]]:
             why.append("collision")
         elif rec.outcome[t] == WARNING:
             why.append("warning")
-        if tr.get("fallback"):
-            why.append("fallback")
+        if tr.get("forced_nearest"):
+            why.append("forced-nearest")
         elif any(not c.get("accepted", True) for c in candidates(tr)):
             why.append("rejection")
         out.append(why)
@@ -86,7 +86,7 @@ def choose_steps(rec: EpisodeRecord, n: int) -> list[int]:
     A moment is a run of consecutive steps with the same most telling reason; it is shown at
     its closest call (smallest surface distance) and ranked by its reason (``REASONS``), then
     by that distance. The best moment of each kind comes first (a collision, a warning, a
-    fallback, a rejection), then the rest by rank; fewer moments than ``n`` are filled in with
+    forced nearest, a rejection), then the rest by rank; fewer moments than ``n`` are filled in with
     engaged steps spread over the episode. Returned in time order.
     """
     reasons = step_reasons(rec)
@@ -152,7 +152,7 @@ def format_step(item: dict[str, Any]) -> str:
             lines.append("    no event: nominal velocity, no retrieval")
     else:
         lines.append(f"    latent energy ‖z‖² = {tr['latent_energy']:.4f}; chosen cluster {tr['chosen_cluster']}"
-                     + ("; FALLBACK to the nearest entry (every candidate raised the energy)" if tr["fallback"] else ""))
+                     + ("; FORCED to the nearest entry (every candidate raised the energy)" if tr["forced_nearest"] else ""))
         lines.append("    rank  entry    source  ep   step       d²       weight  w used  ΔV        accepted cluster action (m/s)")
         for r, c in enumerate(tr["candidates"]):
             used = f"{c['used_weight']:<6.3f}" if c.get("used") else "-     "

@@ -40,7 +40,7 @@ ROW_COLUMNS = (
     "cond_success_rate", "cond_collision_rate", "cond_warning_rate", "cond_avg_steps",
     "cond_avg_final_distance", "cond_episodes",
     "goal_projection_efficiency", "excess_path_ratio", "mean_jerk", "mean_abs_curvature",
-    "min_clearance", "filter_rejection_rate", "fallback_rate", "coverage_fallback_rate", "mean_confidence",
+    "min_clearance", "filter_rejection_rate", "forced_nearest_rate", "coverage_fallback_rate", "mean_confidence",
     "solver_failure_rate", "failsafe_rate", "unsafe_proposal_rate", "override_rate", "search_rate",
     "candidates_scored_per_decision",
 )
@@ -86,7 +86,7 @@ class EpisodeMetrics:
     mean_jerk: float | None
     mean_abs_curvature: float | None
     controller_stats: dict[str, int] = field(default_factory=dict)
-    """The controller's counters for the episode (ERA: retrievals, candidates, rejected, fallbacks)."""
+    """The controller's counters for the episode (ERA: retrievals, candidates, rejected, forced_nearest)."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -249,9 +249,9 @@ def block_row(method: str, block: str, eps: list[EpisodeMetrics], bank_size: int
         "mean_abs_curvature": _mean([e.mean_abs_curvature for e in reached]),
         "min_clearance": [e.min_clearance for e in eps],
         "filter_rejection_rate": _ratio(eps, "rejected", "candidates"),
-        "fallback_rate": _ratio(eps, "fallbacks", "retrievals"),
+        "forced_nearest_rate": _ratio(eps, "forced_nearest", "retrievals"),
         # ERA's coverage fallback (era.retrieval.confidence): share of engaged decisions (an intruder in the list) it
-        # flew, and their mean confidence; fallback_rate stays the stability filter's all-rejected fallback
+        # flew, and their mean confidence; forced_nearest_rate is the stability filter's all-rejected case
         "coverage_fallback_rate": _ratio(eps, "engaged_coverage_fallbacks", "engaged_decisions"),
         "mean_confidence": _ratio(eps, "confidence_sum", "confidence_decisions"),
         "solver_failure_rate": _ratio(eps, "failures", "solves"),

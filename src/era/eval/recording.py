@@ -28,7 +28,7 @@ Flight::
 Decision trace (ERA; other controllers leave the candidate columns empty, k = 0)::
 
     retrieved       [T]       bool  the decision retrieved (a non-empty event list)
-    fallback        [T]       bool  every candidate raised the energy: the nearest alone was used
+    forced_nearest  [T]       bool  every candidate raised the energy: the nearest alone was used
     coverage_fallback [T]     bool  the coverage fallback flew (VPF or brake): no retrieved entry was used
     chosen_cluster  [T]       i16   the CWS cluster used (-1: none, or CWS off)
     latent_energy   [T]       f32   ‖z‖² (nan: no retrieval)
@@ -42,7 +42,7 @@ Decision trace (ERA; other controllers leave the candidate columns empty, k = 0)
     cand_reliability[T,k]     f32   ρ
     cand_weight     [T,k]     f32   retrieval softmax over the top k (before the filter)
     cand_used_weight[T,k]     f32   weight renormalised over the used candidates (the chosen
-                                    cluster's accepted members; the nearest on a fallback):
+                                    cluster's accepted members; the nearest when forced):
                                     each retrieving step sums to 1, residual = Σ w·action
     cand_delta_v    [T,k]     f32   ΔV = ‖Ψz + Γa‖² − ‖z‖²
     cand_accepted   [T,k]     bool  passed the stability filter
@@ -156,7 +156,7 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {col: np.full((T, k), miss, dtype=dt) for col, dt, miss in CANDIDATE_COLUMNS.values()}
     out["cand_action"] = np.zeros((T, k, 3), np.float32)
     retrieved = np.zeros(T, bool)
-    fallback = np.zeros(T, bool)
+    forced = np.zeros(T, bool)
     coverage = np.zeros(T, bool)
     chosen = np.full(T, -1, np.int16)
     energy = np.full(T, np.nan, np.float32)
@@ -183,7 +183,7 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
         if verified and isinstance(check, dict):
             out["verify_flown"][t] = VERIFY_FLOWN.get(check.get("flown"), -2)
             out["verify_unsafe"][t] = bool(check.get("unsafe_proposal"))
-        fallback[t] = bool(tr.get("fallback"))
+        forced[t] = bool(tr.get("forced_nearest"))
         coverage[t] = tr.get("fallback_command") is not None
         ch = tr.get("chosen_cluster")
         chosen[t] = -1 if ch is None else int(ch)
@@ -195,7 +195,7 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
                     v = cand[key]
                     out[col][t, r] = _SOURCES.get(v, -1) if key == "source" else v
             out["cand_action"][t, r] = cand.get("action", (0.0, 0.0, 0.0))
-    out.update(retrieved=retrieved, fallback=fallback, coverage_fallback=coverage, chosen_cluster=chosen,
+    out.update(retrieved=retrieved, forced_nearest=forced, coverage_fallback=coverage, chosen_cluster=chosen,
                latent_energy=energy,
                confidence=confidence, failsafe=failsafe)
     return out
@@ -228,7 +228,9 @@ def scene_columns(cols: dict[str, np.ndarray], scenes: Any) -> dict[str, np.ndar
     }
 
 
-KIND, VERSION = "era-recording", 1
+#: 2: the stability filter's forced nearest is the column ``forced_nearest`` (version 1 named it
+#: ``fallback``, and is still read).
+KIND, VERSION = "era-recording", 2
 
 
 @dataclass(frozen=True)
@@ -271,7 +273,9 @@ class Recording:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Recording":
         """Read and verify a recording; anything else raises DataFormatError."""
-        arrays, meta = load_arrays(path, KIND, VERSION)
+        arrays, meta = load_arrays(path, KIND, (1, VERSION))
+        if "fallback" in arrays and "forced_nearest" not in arrays:  # a version-1 recording
+            arrays["forced_nearest"] = arrays.pop("fallback")
         missing = sorted(set(COLUMNS) - set(arrays))
         if missing:
             raise DataFormatError(f"{path}: recording without the columns {', '.join(missing)}")
@@ -356,7 +360,7 @@ def recording_name(label: str, block: str, index: int) -> str:
 #: Every column a recording holds.
 COLUMNS = (
     "ego_pos", "ego_vel", "command", "nominal", "residual", "outcome", "min_surface", "decision_s", "intr_pos",
-    "intr_type", "intr_radius", "active", "event_offsets", "events", "retrieved", "fallback", "coverage_fallback",
+    "intr_type", "intr_radius", "active", "event_offsets", "events", "retrieved", "forced_nearest", "coverage_fallback",
     "chosen_cluster",
     "latent_energy", "confidence", "failsafe", *(c for c, _, _ in CANDIDATE_COLUMNS.values()), "cand_action",
     "cand_scene", "scene_source", "scene_episode", "scene_step", "scene_found", "scene_offsets", "scene_events",

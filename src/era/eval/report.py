@@ -17,11 +17,12 @@ from era.artifacts.tables import text_table
 from era.eval.metrics import ROW_COLUMNS
 from era.eval.protocol import BenchResult
 
-RESULTS_FORMAT, RESULTS_VERSION = "era-bench-results", 3
+RESULTS_FORMAT, RESULTS_VERSION = "era-bench-results", 4
 # 2: self-hashed, with the renderings' hashes. 3: rows and episodes name the block ``block`` (was
 # ``difficulty``), a checkpoint's refinement episode is ``refinement_episodes`` (was ``episodes``),
-# rows carry the rates' ``_ci95`` intervals and the per-flight figures. Version 2 is still read.
-READABLE_VERSIONS = (2, 3)
+# rows carry the rates' ``_ci95`` intervals and the per-flight figures. 4: the stability filter's
+# forced-nearest share is ``forced_nearest_rate`` (was ``fallback_rate``). Versions 2 and 3 are still read.
+READABLE_VERSIONS = (2, 3, 4)
 
 #: The printed table, per block: (caption, columns); a column is (row key, header), and a rate
 #: with an interval is printed as ``value [lo, hi]``.
@@ -183,4 +184,16 @@ def read_results(path: str | os.PathLike) -> dict[str, Any]:
     version = _file_version(path)
     data = read_json(path, RESULTS_FORMAT, version if version in READABLE_VERSIONS else RESULTS_VERSION,
                      "benchmark results")
-    return upgrade_v2(data) if data["version"] == 2 else data
+    return upgrade(data)
+
+
+def upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """An older ``results.json`` in the current shape: version 2's keys (:func:`upgrade_v2`), and
+    before version 4 the forced-nearest share's name, ``fallback_rate``."""
+    old = data["version"]
+    if old == 2:
+        data = upgrade_v2(data)
+    if old < 4:
+        rows = [{("forced_nearest_rate" if k == "fallback_rate" else k): v for k, v in r.items()} for r in data["rows"]]
+        data = {**data, "version": RESULTS_VERSION, "upgraded_from": old, "rows": rows}
+    return data

@@ -11,10 +11,10 @@ from typing import Any, Callable
 
 from era.artifacts.io import write_json, write_text
 from era.eval.perf.latency import measure_latency, write_latency
+from era.eval.perf.scale import measure_scale, write_scale
 from era.eval.protocol import EpisodeTask, MethodSpec, run_methods, run_record
 from era.eval.report import format_table, read_results, write_results
 from era.eval.robustness import run_robustness, write_robustness
-from era.eval.perf.scale import measure_scale, write_scale
 from era.eval.validate import validate, write_validation
 from era.parallel import parallel_map
 from era.reproduce.ablation import ablate

@@ -17,9 +17,9 @@ from typing import Any
 from era.artifacts.io import file_sha256, read_json, write_json, write_text
 from era.artifacts.tables import markdown_table
 from era.eval.perf.latency import read_latency
+from era.eval.perf.scale import read_scale
 from era.eval.report import read_results
 from era.eval.robustness import read_robustness
-from era.eval.perf.scale import read_scale
 from era.eval.stats import DOES_NOT_HOLD, HOLDS, INCONCLUSIVE
 from era.reproduce import paper
 from era.reproduce.ablation import VARIANTS, ablation_table, comparison_table

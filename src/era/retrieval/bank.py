@@ -87,8 +87,8 @@ class KnowledgeBank:
         self.match = None
 
     def _maybe_switch(self) -> None:
-        """``auto``: from ``auto_threshold`` entries on, the index measured fastest at recall@5 ≥ 0.99
-        (:func:`era.retrieval.index.choose_index`), measured again each time the bank has doubled."""
+        """``auto``: from ``auto_threshold`` entries on, the cheapest index whose decisions are exact
+        search's (:func:`era.retrieval.index.choose_index`), chosen again each time the bank has doubled."""
         if self.requested != "auto" or self._n < self.index_config.auto_threshold:
             return
         if holds(self.auto_choice, self._n):  # not yet doubled since it was measured

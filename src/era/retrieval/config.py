@@ -132,8 +132,8 @@ class ERAConfig:
     """Reject candidates with ΔV ≥ 0 (false accepts every candidate)."""
     backend: str = "auto"
     """Retrieval: ``exact`` (NumPy), ``faiss-flat``, ``hnsw``, ``ivf``, ``hnsw-sq8`` and ``ivf-pq`` (8-bit /
-    PQ codes, exact re-ranking), ``sq-fp16`` (float16 codes), or ``auto`` (exact below ``index.auto_threshold``, else the index
-    measured fastest at recall@5 ≥ 0.99)."""
+    PQ codes, exact re-ranking), ``sq-fp16`` (float16 codes), or ``auto`` (exact below ``index.auto_threshold``, else the
+    cheapest index whose decisions are exact search's: :func:`era.retrieval.index.choose_index`)."""
     index: IndexConfig = field(default_factory=IndexConfig)
     nominal: NominalConfig = field(default_factory=NominalConfig)
     v_max: float = V_MAX

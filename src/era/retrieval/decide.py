@@ -70,7 +70,7 @@ class Decision:
     weights: np.ndarray  # [n,k] softmax(−d²/τ + log ρ)
     delta_v: np.ndarray  # [n,k]
     accepted: np.ndarray  # [n,k]
-    fallback: np.ndarray  # [n] the stability filter accepted none: the nearest candidate alone is used
+    forced_nearest: np.ndarray  # [n] the stability filter accepted none: the nearest candidate alone is used
     cluster: np.ndarray  # [n,k] (-1: rejected, or CWS off)
     chosen: np.ndarray  # [n] chosen cluster (-1 with CWS off)
     gated: np.ndarray | None = None  # [n,k] below the reliability floor (left out of the softmax)
@@ -120,10 +120,10 @@ def stage_filter(ckpt: Checkpoint, cfg: ERAConfig, z: np.ndarray, actions: np.nd
     accepts none (:func:`decide` flies the coverage fallback there)."""
     dv = ckpt.dynamics.energy_change(z, actions)
     if cfg.stability_filter:
-        accepted, fallback = stability_mask(dv, valid)
+        accepted, forced_nearest = stability_mask(dv, valid)
     else:
-        accepted, fallback = valid.copy(), np.zeros(len(valid), bool)
-    return dv, accepted, fallback
+        accepted, forced_nearest = valid.copy(), np.zeros(len(valid), bool)
+    return dv, accepted, forced_nearest
 
 
 def stage_fuse(actions: np.ndarray, w: np.ndarray, accepted: np.ndarray, cfg: ERAConfig,
@@ -160,7 +160,7 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
         d, idx, w, actions, rel, gated = stage_retrieve(ckpt, cfg, z)
         found = idx >= 0
         valid = found if gated is None else found & ~gated
-        dv, accepted, fallback = stage_filter(ckpt, cfg, z, actions, valid)
+        dv, accepted, forced_nearest = stage_filter(ckpt, cfg, z, actions, valid)
         none_left = ~valid.any(axis=1)  # nothing found was reliable enough: no candidate is used
         fused, cluster, chosen = stage_fuse(actions, w, accepted, cfg, none_left)
         residual[rows] = fused
@@ -187,7 +187,7 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
         d = w = dv = np.zeros((0, k))
         idx = cluster = np.zeros((0, k), np.int64)
         accepted = np.zeros((0, k), bool)
-        fallback = np.zeros(0, bool)
+        forced_nearest = np.zeros(0, bool)
         chosen = np.zeros(0, np.int64)
         conf = None if ckpt.calibration is None else np.zeros(0)
     command = speed_clip(nominal + residual, cfg.v_max)
@@ -199,7 +199,7 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
         over = rows[ver.overridden]
         command[over] = ver.command[ver.overridden]
         residual[over] = command[over] - nominal[over]
-    return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, fallback, cluster, chosen,
+    return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, forced_nearest, cluster, chosen,
                     gated, conf, reason, action, proposal, ver)
 
 
@@ -229,7 +229,7 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
         if j is None:
             if dec.verification is not None:
                 t["verification"] = None
-            t.update(engaged=False, candidates=[], chosen_cluster=None, fallback=False, confidence=None,
+            t.update(engaged=False, candidates=[], chosen_cluster=None, forced_nearest=False, confidence=None,
                      fallback_reason=None, fallback_command=None)
         else:
             cands = []
@@ -259,7 +259,7 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
                                 passed_over=passed_over(ver, j, c) if ver.valid[j, c] else None)
                 t["verification"] = verification_trace(ver, j)
             t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,
-                     chosen_cluster=int(dec.chosen[j]), fallback=bool(dec.fallback[j]),
+                     chosen_cluster=int(dec.chosen[j]), forced_nearest=bool(dec.forced_nearest[j]),
                      confidence=None if dec.confidence is None else float(dec.confidence[j]),
                      fallback_reason=REASONS[int(dec.fallback_reason[j])] if dec.fallback_reason is not None else None,
                      fallback_command=ACTIONS[int(dec.fallback_action[j])] if dec.fallback_action is not None else None)

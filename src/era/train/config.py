@@ -37,7 +37,7 @@ class DatasetConfig:
     benchmark's blocks) in the rest, up to the benchmark's step limit, and keeps every step of every
     episode (``episode_rule``: measured against the alternatives in docs/results.md). :meth:`paper` is the
     paper's gentle expert set (50 episodes, 1000 steps, expert spawner, VPF, goal-reaching
-    episodes only), bit for bit the set earlier versions made.
+    episodes only).
     """
 
     episodes: int = 100
@@ -70,9 +70,9 @@ class DatasetConfig:
     episode_rule: str = "all"
     """Which pairs are kept: ``reached-only`` (the paper's: goal-reaching episodes, whole), ``all`` (every
     step of every episode, the default) or ``trim`` (every episode, less the decisions whose own or next
-    ``trim_horizon − 1`` outcomes include a collision). Measured with one encoder on 30 + 30 benchmark
-    episodes: ``all`` and ``reached-only`` alike, ``trim`` much worse (it drops the teacher's recoveries
-    from the ground, and ERA then sinks through it), so ``all`` keeps the failing episodes' scenes too.
+    ``trim_horizon − 1`` outcomes include a collision). ``all`` keeps the failing episodes' scenes too:
+    ``trim`` drops the teacher's recoveries from the ground, and ERA then sinks through it (the three
+    are compared in docs/results.md).
     ``corrections`` (teacher ``era`` only) keeps the decisions the forecast's check corrected: those whose
     fused action was overridden or handed to the wide search, labelled with what flew instead."""
     trim_horizon: int = 5

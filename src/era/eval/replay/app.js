@@ -402,7 +402,7 @@ function updatePanel() {
   const gd = Math.hypot(g[0] - p[0], g[1] - p[1], g[2] - p[2]);
   const events = decided ? eventsAt(r, s) : [];
   const flags = [];
-  if (decided && c.fallback[s]) flags.push('<b>fallback</b>: every candidate raised the energy; the nearest alone is used');
+  if (decided && c.forced_nearest[s]) flags.push('<b>forced nearest</b>: every candidate raised the energy; the nearest alone is used');
   if (decided && c.failsafe[s] >= 0) flags.push(`<b>failsafe</b>: ${esc((r.meta.failsafe_flags || [])[c.failsafe[s]] || 'acted')}`);
   if (decided && Number.isFinite(c.confidence[s])) flags.push(`confidence ${fmt(c.confidence[s], 3)}`);
   if (decided && Number.isFinite(c.latent_energy[s])) flags.push(`latent energy ‖z‖² ${fmt(c.latent_energy[s], 4)}`);
@@ -558,7 +558,7 @@ function drawTimeline() {
     for (let t = 0; t < r.T; t++) {
       const o = r.c.outcome[t];
       if (o > 0) { g.fillStyle = OUTCOME_COLOURS[o]; g.fillRect(x(t + 1) - 0.5, y0 + 1, Math.max(1, x(1) - x(0)), rh - 2); }
-      if (r.c.fallback[t]) { g.fillStyle = '#7b1fa2'; g.fillRect(x(t), y0 + rh - 5, Math.max(1, x(1) - x(0)), 4); }
+      if (r.c.forced_nearest[t]) { g.fillStyle = '#7b1fa2'; g.fillRect(x(t), y0 + rh - 5, Math.max(1, x(1) - x(0)), 4); }
     }
     g.fillStyle = r.colour; g.font = '11px system-ui, sans-serif'; g.textAlign = 'right';
     g.fillText(r.name.slice(0, 11), left - 4, y0 + rh / 2 + 4);
@@ -566,7 +566,7 @@ function drawTimeline() {
   g.fillStyle = '#111'; g.fillRect(x(state.step) - 1, 0, 2, H - 12);
   g.font = '10px system-ui, sans-serif'; g.textAlign = 'left';
   let lx = left;
-  for (const [label, colour] of [['warning', OUTCOME_COLOURS[1]], ['collision', OUTCOME_COLOURS[2]], ['fallback', '#7b1fa2']]) {
+  for (const [label, colour] of [['warning', OUTCOME_COLOURS[1]], ['collision', OUTCOME_COLOURS[2]], ['forced nearest', '#7b1fa2']]) {
     g.fillStyle = colour; g.fillRect(lx, H - 9, 8, 8); g.fillStyle = '#445'; g.fillText(label, lx + 11, H - 1); lx += 70;
   }
   g.textAlign = 'right'; g.fillStyle = '#445';
@@ -640,10 +640,10 @@ const api = {
 };
 window.eraReplay = api;
 
-// start at the first step where something happened (a collision, a warning, a fallback), else 0
+// start at the first step where something happened (a collision, a warning, a forced nearest), else 0
 function firstInteresting(r) {
   for (let t = 0; t < r.T; t++) if (r.c.outcome[t] > 0) return Math.max(0, t - 10);
-  for (let t = 0; t < r.T; t++) if (r.c.fallback[t]) return t;
+  for (let t = 0; t < r.T; t++) if (r.c.forced_nearest[t]) return t;
   for (let t = 0; t < r.T; t++) if (r.c.retrieved[t]) return t;
   return 0;
 }

@@ -9,7 +9,7 @@ any browser with WebGL. Arrays travel as one gzip-compressed blob of their littl
 out. three.js travels compressed the same way, under a comment giving its MIT licence.
 
 The page: the 3-D scene (ego paths, goal, the ground plane z = 0, intruders as spheres of
-their true radius), a time slider with play/pause and the warning / collision / fallback steps
+their true radius), a time slider with play/pause and the warning / collision / forced-nearest steps
 marked on a timeline, orbit (drag), pan (right drag or shift-drag) and zoom (wheel); runs
 overlaid or side by side; a side panel with the current step's command decomposition and
 retrieved entries, whose stored scene (clicked) is drawn around the ego beside the current
@@ -84,7 +84,7 @@ def _plain(a: np.ndarray) -> np.ndarray:
 
 _RUN_COLUMNS = (
     "ego_pos", "ego_vel", "command", "nominal", "residual", "outcome", "min_surface", "event_offsets", "events",
-    "retrieved", "fallback", "chosen_cluster", "latent_energy", "confidence", "failsafe", "cand_index", "cand_source",
+    "retrieved", "forced_nearest", "chosen_cluster", "latent_energy", "confidence", "failsafe", "cand_index", "cand_source",
     "cand_episode", "cand_step", "cand_distance", "cand_reliability", "cand_weight", "cand_used_weight",
     "cand_delta_v", "cand_accepted", "cand_used", "cand_cluster", "cand_action", "cand_scene", "scene_source",
     "scene_episode", "scene_step", "scene_found", "scene_offsets", "scene_events", "scene_context",

@@ -44,14 +44,14 @@ def test_decision_follows_the_pipeline_and_the_trace_explains_it(tiny_checkpoint
         fused = sum(np.array(c["action"]) * c["weight"] for c in acc) / sum(c["weight"] for c in acc)
         np.testing.assert_allclose(retrieved.residual[b], fused, rtol=1e-5, atol=1e-6)
         assert 0.0 <= t["confidence"] <= 1.0
-        if t["fallback_reason"] is None:  # the retrieved action flies
-            assert t["confidence"] >= ckpt.calibration.threshold and t["fallback_command"] is None
+        if t["coverage_fallback_reason"] is None:  # the retrieved action flies
+            assert t["confidence"] >= ckpt.calibration.threshold and t["coverage_fallback_command"] is None
             np.testing.assert_allclose(t["residual"], fused, rtol=1e-5, atol=1e-6)
             assert sum(c["used_weight"] for c in t["candidates"]) == pytest.approx(1.0)
         else:  # the coverage fallback flies instead, and says so
-            assert t["fallback_reason"] in ("low-confidence", "out-of-range")
+            assert t["coverage_fallback_reason"] in ("low-confidence", "out-of-range")
             assert t["confidence"] < ckpt.calibration.threshold and (t["confidence"] == 0) >= (
-                t["fallback_reason"] == "out-of-range")
-            assert t["fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
+                t["coverage_fallback_reason"] == "out-of-range")
+            assert t["coverage_fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
         np.testing.assert_allclose(t["command"], cmd[b])
     json.dumps(traces)  # traces are plain JSON

@@ -62,8 +62,8 @@ def test_explain_a_scenario_near_the_ground(tiny_checkpoint, tmp_path, capsys):
     assert {"explain.json", "explain.png", "recording.npz", "replay.html"} <= {p.name for p in out.iterdir()}
     for item in data["steps"]:
         cands = item["trace"].get("candidates", [])
-        if item["trace"].get("fallback_reason"):  # the coverage fallback flew: no stored maneuver was used
-            assert item["trace"]["fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in cands)
+        if item["trace"].get("coverage_fallback_reason"):  # the coverage fallback flew: no stored maneuver was used
+            assert item["trace"]["coverage_fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in cands)
         elif cands:
             used = [c["used_weight"] for c in cands if c["used"]]
             assert abs(sum(used) - 1) < 1e-9 and all(c["used_weight"] == 0 for c in cands if not c["used"])

@@ -51,19 +51,19 @@ def test_the_fallback_fires_out_of_coverage_and_flies_the_teacher(tiny_checkpoin
     # 30 m/s: beyond any stored relative velocity, so out of range ...
     assert not ckpt.calibration.in_range(obs)[0]
     _, tr = ERAController(ckpt).act_with_trace(obs)
-    assert tr[0]["fallback_reason"] == "out-of-range" and tr[0]["confidence"] == 0.0
+    assert tr[0]["coverage_fallback_reason"] == "out-of-range" and tr[0]["confidence"] == 0.0
     # ... and, judged by its latent alone, far from every entry: low confidence
     ckpt = latent_only(ckpt)
     ctrl = ERAController(ckpt)
     ctrl.reset(0, 1)
     cmd, traces = ctrl.act_with_trace(obs)
     t = traces[0]
-    assert t["confidence"] < ckpt.calibration.threshold and t["fallback_reason"] == "low-confidence"
-    assert t["fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
+    assert t["confidence"] < ckpt.calibration.threshold and t["coverage_fallback_reason"] == "low-confidence"
+    assert t["coverage_fallback_command"] in ("vpf", "brake") and not any(c["used"] for c in t["candidates"])
     expected, brake = fallback_commands(obs, ckpt.era, coverage_teacher(ckpt.era))
     np.testing.assert_allclose(cmd, expected)
     np.testing.assert_allclose(t["residual"], (expected - np.array(t["nominal"]))[0])
-    assert (t["fallback_command"] == "brake") == bool(brake[0])
+    assert (t["coverage_fallback_command"] == "brake") == bool(brake[0])
     s = ctrl.stats()
     assert s["coverage_fallbacks"] == s["engaged_coverage_fallbacks"] == s["engaged_decisions"] == 1
     assert used_entries(ctrl.last_decision, 0).size == 0  # nothing retrieved shaped the decision
@@ -72,7 +72,7 @@ def test_the_fallback_fires_out_of_coverage_and_flies_the_teacher(tiny_checkpoin
     off = ERAController(ckpt, confidence_fallback=False)
     off.reset(0, 1)
     cmd_off, t_off = off.act_with_trace(obs)
-    assert t_off[0]["fallback_reason"] is None and t_off[0]["confidence"] == pytest.approx(t["confidence"])
+    assert t_off[0]["coverage_fallback_reason"] is None and t_off[0]["confidence"] == pytest.approx(t["confidence"])
     assert any(c["used"] for c in t_off[0]["candidates"])
 
 
@@ -100,7 +100,7 @@ def test_a_flight_under_the_ground_is_out_of_range_and_the_teacher_climbs(tiny_c
     # 1 m under the ground, sinking: the ground event is above the ego, which no stored scene had
     under = scene([[3, 0, 0, 1.0, -3.0, 0, 1.0]], v_ego=(3.0, 0, -1.0), goal=(20.0, 0, 5.0))
     dec = decide(ckpt, ckpt.era, under, teacher=coverage_teacher(ckpt.era))
-    assert dec.confidence[0] == 0 and dec.fallback_reason[0] == 3 and dec.command[0, 2] > 0  # the VPF lifts it
+    assert dec.confidence[0] == 0 and dec.coverage_fallback_reason[0] == 3 and dec.command[0, 2] > 0  # the VPF lifts it
     np.testing.assert_allclose(dec.command, fallback_commands(under, ckpt.era, coverage_teacher(ckpt.era))[0])
 
 
@@ -187,13 +187,13 @@ def test_reliability_gate(tiny_checkpoint):
     # every candidate below the floor: nothing retrieved is used, the fallback flies the teacher
     ck.bank.reliability[idx] = 0.01
     none = decide(ck, cfg, obs, teacher=coverage_teacher(cfg))
-    assert none.fallback_reason[0] == 2 and none.coverage_fallback[0] and not none.accepted[0].any()
+    assert none.coverage_fallback_reason[0] == 2 and none.coverage_fallback[0] and not none.accepted[0].any()
     assert not none.forced_nearest[0] and none.chosen[0] == -1
     np.testing.assert_allclose(none.command, fallback_commands(obs, cfg, coverage_teacher(cfg))[0])
     ctrl = ERAController(ck, confidence_fallback=False)
     ctrl.reset(0, 1)
     _, traces = ctrl.act_with_trace(obs)
-    assert traces[0]["fallback_reason"] == "no-reliable-candidate" and all(c["gated"] for c in traces[0]["candidates"])
+    assert traces[0]["coverage_fallback_reason"] == "no-reliable-candidate" and all(c["gated"] for c in traces[0]["candidates"])
     assert ctrl.stats()["gated"] == ck.era.k and ctrl.stats()["rejected"] == 0
     with pytest.raises(ConfigError, match="reliability_floor"):
         ERAConfig(reliability_floor=1.5)

@@ -91,10 +91,10 @@ class ERAController(Controller):
         engaged = (obs.mask[dec.rows] & (obs.events[dec.rows, :, 0] < GROUND)).any(axis=1)
         n_engaged = count(engaged)
         c["engaged_decisions"] += n_engaged
-        if dec.fallback_action is not None and dec.fallback_action.any():
-            cover = dec.fallback_action != 0
+        if dec.coverage_fallback_action is not None and dec.coverage_fallback_action.any():
+            cover = dec.coverage_fallback_action != 0
             c["coverage_fallbacks"] += count(cover)
-            c["brakes"] += count(dec.fallback_action == ACTION_BRAKE)
+            c["brakes"] += count(dec.coverage_fallback_action == ACTION_BRAKE)
             c["engaged_coverage_fallbacks"] += count(cover & engaged)
         ver = dec.verification
         if ver is not None:
@@ -121,10 +121,11 @@ class ERAController(Controller):
                 "refinement_episodes": self.checkpoint.meta.get("refinement_episodes")}
 
     def stats(self) -> dict[str, int]:
-        """Counts since reset: decisions, retrievals, candidates, filter rejections, forced nearest entries (the filter rejected every candidate),
-        gated candidates, coverage fallbacks (and brakes among them), engaged decisions (an intruder in
-        the list) and the coverage fallbacks among them, the summed confidence of engaged decisions, and of the
-        verified engaged decisions: how many, their unsafe proposals, overrides, wide searches and candidates scored."""
+        """Counts since reset: decisions, retrievals, candidates, filter rejections, forced nearest
+        entries (the filter rejected every candidate), gated candidates, coverage fallbacks (and brakes
+        among them), engaged decisions (an intruder in the list) and the coverage fallbacks among them,
+        the summed confidence of engaged decisions, and of the verified engaged decisions: how many,
+        their unsafe proposals, overrides, wide searches and candidates scored."""
         return dict(self._counts)
 
 

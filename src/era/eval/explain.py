@@ -152,7 +152,8 @@ def format_step(item: dict[str, Any]) -> str:
             lines.append("    no event: nominal velocity, no retrieval")
     else:
         lines.append(f"    latent energy ‖z‖² = {tr['latent_energy']:.4f}; chosen cluster {tr['chosen_cluster']}"
-                     + ("; FORCED to the nearest entry (every candidate raised the energy)" if tr["forced_nearest"] else ""))
+                     + ("; FORCED to the nearest entry (every candidate raised the energy)"
+                        if tr["forced_nearest"] else ""))
         lines.append("    rank  entry    source  ep   step       d²       weight  w used  ΔV        accepted cluster action (m/s)")
         for r, c in enumerate(tr["candidates"]):
             used = f"{c['used_weight']:<6.3f}" if c.get("used") else "-     "

@@ -184,7 +184,7 @@ def trace_columns(traces: list[dict], T: int, k: int) -> dict[str, np.ndarray]:
             out["verify_flown"][t] = VERIFY_FLOWN.get(check.get("flown"), -2)
             out["verify_unsafe"][t] = bool(check.get("unsafe_proposal"))
         forced[t] = bool(tr.get("forced_nearest"))
-        coverage[t] = tr.get("fallback_command") is not None
+        coverage[t] = tr.get("coverage_fallback_command") is not None
         ch = tr.get("chosen_cluster")
         chosen[t] = -1 if ch is None else int(ch)
         if tr.get("latent_energy") is not None:

@@ -11,7 +11,8 @@ The knowledge bank's files: the bank itself (kind ``knowledge-bank``) and its in
 
 A bank file holds the entry columns (``FIELDS``) and ``dim``, ``size`` and ``clock`` (the insertion
 counter); version 2 files have no ``span`` column (every entry one step) and still load. An index
-file holds a serialised FAISS index, its map internal id -> bank row (version 2, tombstones included, so a bank with replaced entries persists as it is; version 1 files have no map:
+file holds a serialised FAISS index, its map internal id -> bank row (version 2, tombstones
+included, so a bank with replaced entries persists as it is; version 1 files have no map:
 the identity, and still load), and what it indexes (backend, size, dimension, hash of the latents),
 with an ``auto`` bank's cached choice (:func:`era.retrieval.index.choose_index`).
 """

@@ -56,10 +56,10 @@ from era.world.events import Observation
 CAL_FILE = "confidence.npz"
 KIND, VERSION = "era-confidence", 1
 
-#: ``Decision.fallback_reason`` codes and their trace names.
+#: ``Decision.coverage_fallback_reason`` codes and their trace names.
 REASON_NONE, REASON_LOW_CONFIDENCE, REASON_NO_RELIABLE, REASON_OUT_OF_RANGE = 0, 1, 2, 3
 REASONS = (None, "low-confidence", "no-reliable-candidate", "out-of-range")
-#: ``Decision.fallback_action`` codes and their trace names.
+#: ``Decision.coverage_fallback_action`` codes and their trace names.
 ACTION_NONE, ACTION_TEACHER, ACTION_BRAKE = 0, 1, 2
 ACTIONS = (None, "vpf", "brake")
 

@@ -75,17 +75,17 @@ class Decision:
     chosen: np.ndarray  # [n] chosen cluster (-1 with CWS off)
     gated: np.ndarray | None = None  # [n,k] below the reliability floor (left out of the softmax)
     confidence: np.ndarray | None = None  # [n] (None: the checkpoint has no calibration)
-    fallback_reason: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.REASONS (0: none)
-    fallback_action: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.ACTIONS (0: retrieved)
+    coverage_fallback_reason: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.REASONS (0: none)
+    coverage_fallback_action: np.ndarray | None = None  # [n] int8 code of era.retrieval.confidence.ACTIONS (0: retrieved)
     proposal: np.ndarray | None = None  # [B,3] the command before verification (None: not verified)
     verification: Verification | None = None  # the forecast's check of the engaged rows (None: off)
 
     @property
     def coverage_fallback(self) -> np.ndarray:
         """[n] bool: the coverage fallback flew this row (the retrieved action was not used)."""
-        if self.fallback_action is None:
+        if self.coverage_fallback_action is None:
             return np.zeros(len(self.rows), dtype=bool)
-        return self.fallback_action != 0
+        return self.coverage_fallback_action != 0
 
 
 # The stages, each a leaf that only decide() joins (and era latency times one by one).
@@ -211,9 +211,9 @@ def _take(obs: Observation, rows: np.ndarray) -> Observation:
 def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") -> list[dict[str, Any]]:
     """Per-environment explanations of a decision: the retrieved entries with provenance,
     distance, weight, ΔV, accept flag, reliability gate and cluster, the chosen cluster, the
-    filter's fallback flag, the decision's ``confidence`` and, when the coverage fallback flew,
-    ``fallback_reason`` (``low-confidence`` / ``no-reliable-candidate``) and ``fallback_command``
-    (``vpf`` / ``brake``; None otherwise).
+    filter's ``forced_nearest`` flag, the decision's ``confidence`` and, when the coverage fallback
+    flew, ``coverage_fallback_reason`` (``low-confidence`` / ``no-reliable-candidate``) and
+    ``coverage_fallback_command`` (``vpf`` / ``brake``; None otherwise).
 
     ``weight`` is the retrieval softmax over the top k; ``used`` marks the candidates the fused
     action averages (:func:`used_entries`) and ``used_weight`` their weights renormalised over
@@ -230,7 +230,7 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
             if dec.verification is not None:
                 t["verification"] = None
             t.update(engaged=False, candidates=[], chosen_cluster=None, forced_nearest=False, confidence=None,
-                     fallback_reason=None, fallback_command=None)
+                     coverage_fallback_reason=None, coverage_fallback_command=None)
         else:
             cands = []
             for r, i in enumerate(dec.indices[j]):
@@ -261,8 +261,10 @@ def traces(ckpt: Checkpoint, dec: Decision, batch_size: int, name: str = "era") 
             t.update(engaged=True, latent_energy=float(np.dot(dec.z[j], dec.z[j])), candidates=cands,
                      chosen_cluster=int(dec.chosen[j]), forced_nearest=bool(dec.forced_nearest[j]),
                      confidence=None if dec.confidence is None else float(dec.confidence[j]),
-                     fallback_reason=REASONS[int(dec.fallback_reason[j])] if dec.fallback_reason is not None else None,
-                     fallback_command=ACTIONS[int(dec.fallback_action[j])] if dec.fallback_action is not None else None)
+                     coverage_fallback_reason=None if dec.coverage_fallback_reason is None
+                     else REASONS[int(dec.coverage_fallback_reason[j])],
+                     coverage_fallback_command=None if dec.coverage_fallback_action is None
+                     else ACTIONS[int(dec.coverage_fallback_action[j])])
         out.append(t)
     return out
 

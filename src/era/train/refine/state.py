@@ -96,7 +96,8 @@ def start_or_resume(source: str | os.PathLike, cfg: RefineConfig, run: Path,
     latest = latest_checkpoint(run)
     if latest is None:
         ckpt = with_reliability_gate(ckpt_io.load(source), cfg)
-        ckpt.bank.match = decision_match(ckpt, coverage_teacher(ckpt.era))  # a bank that doubles re-chooses its index by decisions
+        # a bank that doubles re-chooses its index by decisions
+        ckpt.bank.match = decision_match(ckpt, coverage_teacher(ckpt.era))
         state = RefineState(window_z=np.zeros((0, ckpt.encoder.latent_dim), np.float32),
                             window_zn=np.zeros((0, ckpt.encoder.latent_dim), np.float32))
         log.truncate(0)

@@ -49,7 +49,8 @@ def test_tiny_profile_runs_every_stage_once_and_writes_the_whole_report(tiny_rep
     md, html = (out / "report.md").read_text(), (out / "report.html").read_text()
     assert "partial report" not in md and "Not finished yet" not in md
     for heading in ("Table II", "Table III", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table IV",
-                    "Table V", "Findings", "Wall time", "powered", "ablation of the refinement", "collision steps / flight vs VPF"):
+                    "Table V", "Findings", "Wall time", "powered", "ablation of the refinement",
+                    "collision steps / flight vs VPF"):
         assert heading in md and heading in html
     spans = StageStore.open(out, cfg).timings()
     assert set(spans) == set(TRAINING) | set(EXPERIMENTS) and all(end >= start for start, end in spans.values())

@@ -51,9 +51,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     pretrain_cfg = config_from_args(DEMO.pretrain, args, _PRETRAIN)
     _, result = build_and_save(ds, ckpt_dir, pretrain_cfg, progress=not args.quiet)
     r, f = result.report, result.report["final"]
+    kept = f"{100 * r['bank_size'] / max(engaged, 1):.1f}%"  # of the engaged pairs: the condensed bank's share
     print(f"      held-out losses: metric {f['heldout_metric']:.4f}, imitation {f['heldout_imitation']:.4f}; "
           f"Pearson(latent distance, D_phys) {r['heldout_latent_dphys_pearson']:.3f}; bank {r['bank_size']} entries "
-          f"({100 * r['bank_size'] / max(engaged, 1):.1f}% of {engaged} engaged pairs)")
+          f"({kept} of {engaged} engaged pairs)")
     checkpoints = {"ERA-0": str(ckpt_dir)}
     deployed, extra = "ERA-0", ""
     if rounds:
@@ -100,7 +101,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"Pretraining ({args.epochs} epochs): held-out L_metric {f['heldout_metric']:.4f}, L_imitation "
         f"{f['heldout_imitation']:.4f}, Pearson(latent distance, D_phys) on held-out pairs "
         f"{r['heldout_latent_dphys_pearson']:.3f}. Knowledge bank: {r['bank_size']} expert entries "
-        f"({100 * r['bank_size'] / max(engaged, 1):.1f}% of the {engaged} engaged pairs: runs of at most "
+        f"({kept} of the {engaged} engaged pairs: runs of at most "
         f"{pretrain_cfg.bank_every} steps condensed); "
         f"max singular value of Psi {r['psi_max_singular_value']:.4f}.\n\n"
         "![pretraining losses](era0/pretrain_losses.png)\n\n" + extra +

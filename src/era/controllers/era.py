@@ -23,11 +23,12 @@ from era.world.events import Observation
 
 def coverage_teacher(cfg: ERAConfig) -> Callable[[Observation], np.ndarray]:
     """The policy ERA's coverage fallback flies: the VPF teacher of ``cfg.fallback``, never faster
-    than ERA's own ``v_max`` (handed to :func:`era.retrieval.decide.decide`)."""
+    than ERA's own ``v_max`` (handed to :func:`era.retrieval.decide.decide`, which gives it rows of an
+    observation already validated, so the teacher's own ``act`` would check them again)."""
     teacher: VPFConfig = cfg.fallback.teacher
     if teacher.v_max > cfg.v_max:
         teacher = replace(teacher, v_max=cfg.v_max)
-    return VPFController(teacher).act
+    return VPFController(teacher)._act
 
 
 class ERAController(Controller):

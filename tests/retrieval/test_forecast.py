@@ -1,12 +1,27 @@
-"""The forecast on an event list alone: for constant-velocity bodies and statics it is the world's own stepping."""
+"""The forecast on an event list alone: for constant-velocity bodies and statics it is the world's own stepping,
+and its compiled pass (``forecast_events``) gives the NumPy forecast's numbers bit for bit."""
 
 import numpy as np
+import pytest
 
 from era.controllers.config import OracleConfig
 from era.controllers.oracle import OracleController
-from era.retrieval.forecast import BODY_GROUND, BODY_NONE, direction_pattern, predict, scene_from_events, search_candidates
+from era.retrieval.forecast import (
+    BODY_CEILING,
+    BODY_GROUND,
+    BODY_NONE,
+    direction_pattern,
+    forecast_events,
+    predict,
+    scene_from_events,
+    score,
+    search,
+    search_candidates,
+    search_events,
+)
 from era.world.config import EventConfig, WorldConfig
-from era.world.events import observe
+from era.world.events import Observation, observe
+from era.world.probe import engaged_observations
 from era.world.scenario import FixedIntruders
 from era.world.sim import World
 
@@ -32,7 +47,7 @@ def test_forecast_from_events_is_the_worlds_stepping_for_straight_bodies_and_sta
     assert obs.intruder_mask.sum() == 3  # every body is listed, and so is the ground
     scene = scene_from_events(obs)
     np.testing.assert_allclose(scene.ego_z, world.state.ego_pos[:, 2])  # from the ground event
-    cmds = search_candidates(scene, OracleConfig(), direction_pattern(OracleConfig()), 5.0)
+    cmds = search_candidates(scene.goal_delta, scene.ego_vel, OracleConfig(), direction_pattern(OracleConfig()), 5.0)
     pred = predict(scene, cmds, OracleConfig(), bodies=True)
     C = cmds.shape[1]
     copies = _world(C)
@@ -64,3 +79,43 @@ def test_without_a_ground_event_the_ego_is_put_at_the_sensing_radius():
     world.reset(np.random.default_rng(0), start=np.array([0.0, 0.0, 20.0]), goal=GOAL, fixed=INTRUDERS)
     scene = scene_from_events(observe(world.state, EventConfig()))
     assert scene.ego_z[0] == EventConfig().sensing_radius and not scene.active.any()
+
+
+def _rows(obs, rows):
+    return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
+
+
+@pytest.mark.parametrize("world", [WorldConfig(), WorldConfig(ceiling=4.0, ego_radius=0.4)], ids=["ground", "ceiling"])
+@pytest.mark.parametrize("config", [OracleConfig(), OracleConfig(margin=0.2, check_every=3, smoothness_cost=0.5,
+                                                                 discount=0.8)], ids=["default", "margin"])
+def test_the_compiled_forecast_is_the_numpy_forecast_bit_for_bit(world, config):
+    obs = engaged_observations(96, 3, "extreme")
+    rng = np.random.default_rng(0)
+    pattern = direction_pattern(config)
+    cmds = search_candidates(obs.goal_delta, obs.ego_velocity, config, pattern, world.v_max)
+    cmds = np.concatenate([cmds[:, :40], rng.normal(0.0, 3.0, (96, 20, 3))], axis=1)  # unclipped ones too
+    prev = rng.normal(0.0, 2.0, (96, 3))
+    for rows in (np.arange(96), np.arange(1, 96, 7), np.array([4])):  # the reach bound is over the rows scored together
+        scene = scene_from_events(_rows(obs, rows), world)
+        pred = predict(scene, cmds[rows], config, world.v_max, bodies=True)
+        safety, cost = score(scene, pred, cmds[rows], cmds[rows, 0], config, prev[rows])
+        time, body = pred.contact()
+        fast = forecast_events(obs, rows, cmds[rows], cmds[rows, 0], config, world.v_max, world, prev=prev[rows])
+        for name, want, got in (("safety", safety, fast.safety), ("cost", cost, fast.cost),
+                                ("min_clearance", pred.min_clearance, fast.min_clearance),
+                                ("contact_time", time, fast.contact_time), ("contact_body", body, fast.contact_body),
+                                ("considered", pred.considered, fast.considered), ("ego_z", scene.ego_z, fast.ego_z)):
+            np.testing.assert_array_equal(got, want, err_msg=name)
+        assert (body >= 0).any() and (body == BODY_GROUND).any()  # bodies and the planes are all met
+        assert world.ceiling is None or (body == BODY_CEILING).any()
+
+
+def test_the_planners_search_is_the_oracles_search_on_the_event_scene():
+    config = OracleConfig()
+    obs = engaged_observations(48, 5, "medium")
+    rows = np.arange(48)
+    want, want_info = search(scene_from_events(obs), config, direction_pattern(config), 5.0)
+    got, info = search_events(obs, rows, config, direction_pattern(config), 5.0)
+    np.testing.assert_array_equal(got, want)
+    for key in want_info:
+        np.testing.assert_array_equal(info[key], want_info[key], err_msg=key)

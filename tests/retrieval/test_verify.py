@@ -7,10 +7,13 @@ import numpy as np
 from conftest import busy_observations
 from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.planner import PlannerController
+from era.retrieval.config import VerifyConfig
 from era.retrieval.decide import decide, traces, used_entries
-from era.retrieval.forecast import predict, scene_from_events
-from era.retrieval.verify import SEARCHED
-from era.world.events import from_lists
+from era.retrieval.forecast import BODY_NONE, predict, scene_from_events, score
+from era.retrieval.verify import SEARCHED, cluster_means, verify
+from era.world.actions import speed_clip
+from era.world.events import Observation, from_lists
+from era.world.probe import engaged_observations
 
 
 def _static_ahead(n=3):
@@ -97,3 +100,57 @@ def test_the_planner_stops_short_of_the_static():
     cmd = planner.act(obs)
     assert (predict(scene_from_events(obs), cmd[:, None], planner.config).min_clearance >= 0).all()
     assert planner.stats()["scored"] == 3 * 249
+
+
+def _rule_in_numpy(obs, rows, proposal, nominal, actions, weights, accepted, cluster, config, v_max):
+    """The check as the module docstring states it, on the NumPy forecast (no wide search): what
+    the compiled pass must reproduce bit for bit."""
+    n, k = accepted.shape
+    sub = Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
+    scene = scene_from_events(sub)
+    means, formed = cluster_means(actions, weights, accepted, cluster)
+    cmds = speed_clip(np.concatenate([proposal[:, None], nominal[:, None] + actions, nominal[:, None] + means,
+                                      nominal[:, None], np.zeros((n, 1, 3))], axis=1), min(v_max, scene.v_max))
+    cmds[:, 0] = proposal
+    valid = np.concatenate([np.ones((n, 1), bool), accepted, formed, np.ones((n, 2), bool)], axis=1)
+    pred = predict(scene, cmds, config.planner, v_max, bodies=True)
+    safety, cost = (np.where(valid, x, np.inf) for x in score(scene, pred, cmds, nominal, config.planner))
+    free = valid & (pred.min_clearance >= 0.0)
+    eligible = valid & (free | ~free.any(axis=1, keepdims=True))
+    acceptable = eligible & (safety <= np.where(eligible, safety, np.inf).min(axis=1, keepdims=True) + config.slack)
+    retrieved = np.arange(cmds.shape[1]) < 2 * k + 1
+    pick = np.where(acceptable & retrieved, cost, np.inf)
+    flown = np.where(np.isfinite(pick.min(axis=1)), pick.argmin(axis=1), np.where(acceptable, cost, np.inf).argmin(axis=1))
+    flown = np.where(acceptable[:, 0], 0, flown)
+    _, body = pred.contact()
+    return {"commands": cmds, "valid": valid, "safety": safety, "cost": cost, "min_clearance": pred.min_clearance,
+            "contact_body": np.where(valid, body, BODY_NONE), "flown": flown,
+            "needs_search": ~(free & retrieved).any(axis=1) & ~acceptable[:, 0]}
+
+
+def test_the_compiled_check_is_the_rule_on_the_numpy_forecast_bit_for_bit():
+    rng = np.random.default_rng(0)
+    obs = engaged_observations(80, 2, "extreme")
+    k = 5
+    for slack in (1.0, 50.0):
+        config = VerifyConfig(slack=slack)
+        rows = np.sort(rng.choice(80, 60, replace=False))
+        n = len(rows)
+        nominal = rng.normal(0.0, 2.0, (n, 3))
+        proposal = rng.normal(0.0, 3.0, (n, 3))
+        actions = rng.normal(0.0, 2.5, (n, k, 3))
+        weights = rng.dirichlet(np.ones(k), n) * (rng.random((n, 1)) > 0.1)  # some rows of zero weight
+        accepted = rng.random((n, k)) < 0.7
+        cluster = np.where(accepted, rng.integers(0, 3, (n, k)), -1)
+        want = _rule_in_numpy(obs, rows, proposal, nominal, actions, weights, accepted, cluster, config, 5.0)
+        got = verify(obs, rows, proposal, nominal, actions, weights, accepted, cluster, config, 5.0)
+        np.testing.assert_array_equal(got.searched, want.pop("needs_search"))
+        searched = got.searched
+        assert searched.any() and not searched.all()
+        np.testing.assert_array_equal(got.flown[searched] == SEARCHED, True)  # every such row found a free command
+        want["flown"] = np.where(searched, SEARCHED, want["flown"])
+        for name, value in want.items():
+            np.testing.assert_array_equal(getattr(got, name), value, err_msg=name)
+        assert (got.flown != 0).any() and (got.flown == 0).any()
+        local = got.flown != SEARCHED
+        np.testing.assert_array_equal(got.command[local], got.commands[np.arange(n), got.flown][local])

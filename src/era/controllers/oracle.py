@@ -146,7 +146,9 @@ class OracleController(Controller):
 
     def candidates(self, truth: Any) -> np.ndarray:
         """The candidate commands [B,C,3] (m/s): nominal, hold, brake, then the sampled rings."""
-        return search_candidates(self.scene(truth), self.config, self._pattern, min(self.v_max, float(truth.v_max)))
+        scene = self.scene(truth)
+        return search_candidates(scene.goal_delta, scene.ego_vel, self.config, self._pattern,
+                                 min(self.v_max, float(truth.v_max)))
 
     def predict(self, truth: Any, cmds: np.ndarray) -> Prediction:
         """Predict every command [B,C,3] held over the horizon against the true motion of every body

@@ -2,7 +2,8 @@
 
 It sees exactly what ERA sees: each listed body at its listed position, moving at its listed
 velocity (``Δv + v_ego``; statics at rest), the ground and ceiling from their events, the radii from
-the type code, and the ego's own velocity and goal (:func:`era.retrieval.forecast.scene_from_events`).
+the type code, and the ego's own velocity and goal (:func:`era.retrieval.forecast.search_events`, the
+compiled forecast of :func:`era.retrieval.forecast.scene_from_events`).
 On that forecast it runs the privileged oracle's sampling search: the same candidates (nominal,
 hold, brake and 246 sampled commands by default), horizon and cost (:class:`OracleConfig`). Nothing
 is privileged: where the forecast is wrong (a bird's sway, a turning drone, a body beyond the
@@ -17,9 +18,10 @@ import numpy as np
 
 from era.controllers.base import Controller
 from era.controllers.config import OracleConfig
-from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, scene_from_events, search
+from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, search_events
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
+from era.world.probe import warm_up_observation
 
 
 class PlannerController(Controller):
@@ -42,6 +44,9 @@ class PlannerController(Controller):
         self._pattern = direction_pattern(self.config)
         self._prev: np.ndarray | None = None
         self._counts = {"plans": 0, "infeasible": 0, "scored": 0}
+        # compile (or load) the forecast's kernel now: the first decision in flight must not pay for it
+        search_events(warm_up_observation(), np.zeros(1, np.int64), self.config, self._pattern, self.v_max, self.world,
+                      self.events)
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         super().reset(seed, batch_size)
@@ -49,8 +54,8 @@ class PlannerController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any]]:
-        cmd, info = search(scene_from_events(obs, self.world, self.events), self.config, self._pattern, self.v_max,
-                           self._prev)
+        cmd, info = search_events(obs, np.arange(obs.batch_size), self.config, self._pattern, self.v_max, self.world,
+                                  self.events, self._prev)
         self._prev = cmd.copy()
         c = self._counts
         c["plans"] += obs.batch_size

@@ -1,7 +1,7 @@
 """Verified retrieval: ERA's candidates checked against the event list's forecast before one flies.
 
 After fusion, each engaged row's candidates are predicted over the planner's horizon on the event
-list alone (:func:`era.retrieval.forecast.scene_from_events`) and scored with the planner's cost:
+list alone (:func:`era.retrieval.forecast.forecast_events`) and scored with the planner's cost:
 
 - the **proposal** (the fused action, or what the coverage fallback flies),
 - each **accepted entry**'s action (``nominal + a``),
@@ -21,8 +21,10 @@ The rule, per row (``VerifyConfig``):
    cheapest acceptable of the nominal and the brake.
 
 So a candidate predicted to make contact never flies while one predicted contact-free exists. One
-batched forecast scores every candidate of every row; the wide search runs on the rows that need
-it only.
+compiled pass builds every row's candidates, forecasts them (:func:`era.retrieval.forecast.forecast_events`'s
+arithmetic) and applies the rule, the same numbers as the rule written in NumPy on
+:func:`era.retrieval.forecast.predict` (a test compares them); the wide search runs on the rows
+that need it only.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 from era.codes import BIRD, DRONE, STATIC
@@ -38,14 +41,13 @@ from era.retrieval.config import VerifyConfig
 from era.retrieval.forecast import (
     BODY_CEILING,
     BODY_GROUND,
-    BODY_NONE,
+    _forecast_rows,
+    compiled_inputs,
     direction_pattern,
-    predict,
-    scene_from_events,
-    score,
+    forecast_events,
     search_candidates,
+    world_terms,
 )
-from era.world.actions import speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
 
@@ -114,63 +116,133 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
     """Check the engaged ``rows`` of a decision (a validated ``obs``; ``proposal`` / ``nominal`` [n,3]
     commands, ``actions`` [n,k,3], ``weights`` / ``accepted`` / ``cluster`` [n,k] of the retrieval)."""
     n, k = accepted.shape
-    every = n == obs.batch_size and bool((rows == np.arange(n)).all())
-    sub = obs if every else Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
-    scene = scene_from_events(sub, world, events)
-    v_lim = min(float(v_max), scene.v_max)
-    means, formed = cluster_means(actions, weights, accepted, cluster)
-    cmds = np.concatenate([proposal[:, None], nominal[:, None] + actions, nominal[:, None] + means,
-                           nominal[:, None], np.zeros((n, 1, 3))], axis=1)
-    cmds = speed_clip(cmds, v_lim)
-    cmds[:, 0] = proposal
-    valid = np.concatenate([np.ones((n, 1), bool), accepted, formed, np.ones((n, 2), bool)], axis=1)
+    world = world_terms(world, events)[0]
+    v_lim = min(float(v_max), float(world.v_max))
     planner = config.planner
-    pred = predict(scene, cmds, planner, v_max, bodies=True)
-    safety, cost = score(scene, pred, cmds, nominal, planner)
-    safety = np.where(valid, safety, np.inf)
-    cost = np.where(valid, cost, np.inf)
-    clear = pred.min_clearance
-    time, body = pred.contact()
-
-    contact = clear < 0.0
-    free = valid & ~contact
-    eligible = valid & (free | ~free.any(axis=1, keepdims=True))
-    s_min = np.where(eligible, safety, np.inf).min(axis=1, keepdims=True)
-    acceptable = eligible & (safety <= s_min + config.slack)
-    retrieved = np.zeros(cmds.shape[1], bool)
-    retrieved[:2 * k + 1] = True
-    pick_retrieved = np.where(acceptable & retrieved, cost, np.inf)
-    pick_any = np.where(acceptable, cost, np.inf)
-    flown = np.where(np.isfinite(pick_retrieved.min(axis=1)), pick_retrieved.argmin(axis=1), pick_any.argmin(axis=1))
-    flown = np.where(acceptable[:, 0], PROPOSAL, flown)
-    command = cmds[np.arange(n), flown]
+    rows, world_args = compiled_inputs(obs, rows, planner, v_max, world, events)
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - the kernel's dtypes
+    (cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0, searched,
+     free_any) = _verify_rows(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta, rows, f64(proposal), f64(nominal),
+                              f64(actions), f64(weights), np.ascontiguousarray(accepted, dtype=np.bool_),
+                              np.ascontiguousarray(cluster, dtype=np.int64), v_lim, float(config.slack),
+                              bool(config.search), *world_args)
     scored = valid.sum(axis=1)
-
-    searched = ~(free & retrieved).any(axis=1) & ~acceptable[:, 0] if config.search else np.zeros(n, bool)
     if searched.any():
         s = np.nonzero(searched)[0]
-        wide_scene = scene_from_events(Observation(sub.events[s], sub.mask[s], sub.ego_velocity[s],
-                                                   sub.goal_delta[s]), world, events)
-        wide = search_candidates(wide_scene, planner, _pattern(planner), v_lim)
-        wide_pred = predict(wide_scene, wide, planner, v_max)
-        _, wide_cost = score(wide_scene, wide_pred, wide, wide[:, 0], planner)
-        wide_free = wide_pred.min_clearance >= 0.0
-        wide_cost = np.where(wide_free | ~wide_free.any(axis=1, keepdims=True), wide_cost, np.inf)
+        wide = search_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], planner, _pattern(planner), v_lim)
+        wide_fc = forecast_events(obs, rows[s], wide, wide[:, 0], planner, v_max, world, events)
+        wide_free = wide_fc.min_clearance >= 0.0
+        wide_cost = np.where(wide_free | ~wide_free.any(axis=1, keepdims=True), wide_fc.cost, np.inf)
         # the search's command flies unless it makes contact where a local candidate (nominal, brake) does not
-        use = wide_free.any(axis=1) | ~free[s].any(axis=1)
+        use = wide_free.any(axis=1) | ~free_any[s]
         command[s[use]] = wide[np.arange(len(s)), wide_cost.argmin(axis=1)][use]
         flown[s[use]] = SEARCHED
         scored = scored + np.where(searched, wide.shape[1], 0)
-    body = np.where(valid, body, BODY_NONE)
-    met = sub.events[np.arange(n)[:, None], np.maximum(body, 0)]  # [n,C,13] the event row each candidate meets
-    rel = met[..., 1:4]
-    kind = np.where(body >= 0, met[..., 0].astype(np.int64), body)
-    rng = np.where(body >= 0, np.sqrt(np.einsum("ncj,ncj->nc", rel, rel)), np.nan)
-    rng = np.where(body == BODY_GROUND, scene.ego_z[:, None], rng)
-    if scene.ceiling is not None:
-        rng = np.where(body == BODY_CEILING, scene.ceiling - scene.ego_z[:, None], rng)
-    return Verification(cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact[:, 0],
+    return Verification(cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0,
                         searched, scored)
+
+
+@numba.njit(cache=True, nogil=True)
+def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, actions, weights, accepted, cluster,
+                 v_lim, slack, search, radius_of, lo_of, hi_of, ks, t, ramp_max, w_step, terms, v_reach,
+                 has_ceiling):  # pragma: no cover - compiled
+    """:func:`verify`'s candidates, their forecast and the rule, row by row in one compiled pass (the
+    wide search aside). Sums in :func:`cluster_means`' and ``speed_clip``'s NumPy order."""
+    n, k = accepted.shape
+    C = 2 * k + 3
+    cmds = np.empty((n, C, 3))
+    valid = np.zeros((n, C), np.bool_)
+    for r in range(n):
+        for j in range(3):
+            cmds[r, 0, j] = proposal[r, j]
+        valid[r, 0] = True
+        for i in range(k):
+            for j in range(3):
+                cmds[r, 1 + i, j] = nominal[r, j] + actions[r, i, j]
+            valid[r, 1 + i] = accepted[r, i]
+        for c in range(k):  # each CWS cluster's weighted mean (members of zero total weight count equally)
+            total = 0.0
+            formed = False
+            for i in range(k):
+                member = accepted[r, i] and cluster[r, i] == c
+                total += weights[r, i] * (1.0 if member else 0.0)
+                formed = formed or member
+            norm = 0.0
+            mean0, mean1, mean2 = 0.0, 0.0, 0.0
+            for i in range(k):
+                member = accepted[r, i] and cluster[r, i] == c
+                w = weights[r, i] * (1.0 if member else 0.0) if total > 0 else (1.0 if member else 0.0)
+                norm += w
+                mean0 += w * actions[r, i, 0]
+                mean1 += w * actions[r, i, 1]
+                mean2 += w * actions[r, i, 2]
+            den = max(norm, 1e-300)
+            cmds[r, 1 + k + c, 0] = nominal[r, 0] + mean0 / den
+            cmds[r, 1 + k + c, 1] = nominal[r, 1] + mean1 / den
+            cmds[r, 1 + k + c, 2] = nominal[r, 2] + mean2 / den
+            valid[r, 1 + k + c] = formed
+        for j in range(3):
+            cmds[r, 2 * k + 1, j] = nominal[r, j]
+            cmds[r, 2 * k + 2, j] = 0.0
+        valid[r, 2 * k + 1] = True
+        valid[r, 2 * k + 2] = True
+        for c in range(1, C):  # speed_clip, every candidate but the proposal
+            x, y, z = cmds[r, c, 0], cmds[r, c, 1], cmds[r, c, 2]
+            scale = min(1.0, v_lim / max(np.sqrt(x * x + z * z + y * y), 1e-12))
+            cmds[r, c, 0], cmds[r, c, 1], cmds[r, c, 2] = x * scale, y * scale, z * scale
+    safety, cost, clear, c_time, c_body, _, ego_z = _forecast_rows(
+        events, mask, ego_vel, goal_delta, rows, cmds, nominal, np.zeros((n, 3)), radius_of, lo_of, hi_of, ks, t,
+        ramp_max, w_step, terms, v_reach, has_ceiling)
+    ceiling = terms[8]
+    flown = np.zeros(n, np.int64)
+    command = np.empty((n, 3))
+    contact0 = np.empty(n, np.bool_)
+    searched = np.zeros(n, np.bool_)
+    free_any = np.zeros(n, np.bool_)
+    kind = np.empty((n, C), np.int64)
+    rng = np.empty((n, C))
+    for r in range(n):
+        free_retrieved = False
+        for c in range(C):
+            if not valid[r, c]:
+                safety[r, c] = np.inf
+                cost[r, c] = np.inf
+                c_body[r, c] = -3
+            if valid[r, c] and clear[r, c] >= 0.0:
+                free_any[r] = True
+                free_retrieved = free_retrieved or c < 2 * k + 1
+        # eligible: contact-free, or every candidate makes contact; acceptable: within slack of the safest
+        s_min = np.inf
+        for c in range(C):
+            if valid[r, c] and (clear[r, c] >= 0.0 or not free_any[r]) and safety[r, c] < s_min:
+                s_min = safety[r, c]
+        bound = s_min + slack
+        best_ret, best_any = np.inf, np.inf
+        pick_ret, pick_any = 0, 0
+        for c in range(C):
+            if valid[r, c] and (clear[r, c] >= 0.0 or not free_any[r]) and safety[r, c] <= bound:
+                if c < 2 * k + 1 and cost[r, c] < best_ret:
+                    best_ret, pick_ret = cost[r, c], c
+                if cost[r, c] < best_any:
+                    best_any, pick_any = cost[r, c], c
+        first_ok = (clear[r, 0] >= 0.0 or not free_any[r]) and safety[r, 0] <= bound
+        f = 0 if first_ok else (pick_ret if np.isfinite(best_ret) else pick_any)
+        flown[r] = f
+        for j in range(3):
+            command[r, j] = cmds[r, f, j]
+        contact0[r] = clear[r, 0] < 0.0
+        searched[r] = search and not free_retrieved and not first_ok
+        b = rows[r]
+        for c in range(C):  # what each candidate meets first: its type code and its distance now
+            m = c_body[r, c]
+            if m >= 0:
+                kind[r, c] = int(events[b, m, 0])
+                x, y, z = events[b, m, 1], events[b, m, 2], events[b, m, 3]
+                rng[r, c] = np.sqrt(x * x + z * z + y * y)
+            else:
+                kind[r, c] = m
+                rng[r, c] = ego_z[r] if m == -1 else (ceiling - ego_z[r] if m == -2 and has_ceiling else np.nan)
+    return cmds, valid, safety, cost, clear, c_time, c_body, kind, rng, flown, command, contact0, searched, free_any
 
 
 #: What a forecast's contact is called in an explanation, by type code.

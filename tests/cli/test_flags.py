@@ -9,8 +9,8 @@ from era.cli.flags import Flag, add_flags, config_from_args, field_help
 from era.cli.main import build_parser
 from era.eval.config import BenchConfig, RobustnessConfig
 from era.reproduce.config import AblationConfig, ReproduceConfig
-from era.retrieval.config import PretrainConfig
-from era.train.config import BCConfig, PPOConfig
+from era.retrieval.config import IndexConfig, PretrainConfig
+from era.train.config import BCConfig, DatasetConfig, PPOConfig
 from era.train.refine.config import RefineConfig
 
 
@@ -49,9 +49,28 @@ def test_unset_flags_leave_the_field_to_the_base_config():
 
 def test_help_comes_from_the_field_docstring():
     assert field_help(RobustnessConfig, "episodes") == "episodes per block and condition"
-    assert field_help(RefineConfig, "max_steps") == "step limit of a refinement episode"
+    assert field_help(RefineConfig, "max_steps") == "step limit per refinement episode"
+    assert field_help(IndexConfig, "pq_m") == "IVF-PQ sub-quantizers (must divide the latent dimension)"  # acronyms kept
+    assert field_help(BenchConfig, "failsafe").startswith("fly every method inside era.controllers.failsafe.Failsafe")
     with pytest.raises(TypeError, match="no docstring"):
-        field_help(PretrainConfig, "epochs")
+        field_help(PretrainConfig, "batch_size")
+
+
+def test_a_note_adds_what_only_the_command_knows():
+    p = _parser(DatasetConfig, {"episodes": Flag(note="paper: 50", unset=True)})
+    assert "teacher episodes to fly (paper: 50)" in " ".join(p.format_help().split())
+
+
+def test_every_generated_help_line_is_its_fields_docstring():
+    """A flag types a help line of its own only where it means more or less than its field."""
+    from era.cli import bench, common, data, explain, perf, reproduce
+
+    specs = [v for m in (bench, common, data, explain, perf, reproduce) for v in vars(m).values()
+             if isinstance(v, dict) and v and all(isinstance(f, Flag) for f in v.values())]
+    typed = sorted(name for spec in specs for name, f in spec.items() if f.help and name != "blocks")
+    # soak's capacity defaults to the checkpoint's bank; the demo's --max-steps sets three configs; fidelity's
+    # --teacher is the one ERA is compared with
+    assert typed == ["capacity", "max_steps", "teacher"]
 
 
 @pytest.mark.parametrize("value, message", [("0", "expected an integer > 0, got 0"), ("x", "expected an integer, got 'x'")])

@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from era.config import from_dict, to_dict
 from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.vpf import VPFController
 from era.errors import ConfigError
@@ -13,7 +14,7 @@ from era.eval.metrics import ROW_COLUMNS, block_row, episode_metrics
 from era.retrieval import checkpoint
 from era.retrieval.calibration import calibrate, fingerprint, heldout_neighbours, refreshed
 from era.retrieval.confidence import fallback_commands, predicted_clearance
-from era.retrieval.config import ERAConfig, FallbackConfig
+from era.retrieval.config import CoverageFallbackConfig, ERAConfig
 from era.retrieval.decide import decide, used_entries
 from era.world.events import from_lists
 
@@ -152,7 +153,7 @@ def test_old_checkpoints_load_without_calibration_or_new_fields(tiny_checkpoint,
     shutil.copytree(path, old)
     (old / "confidence.npz").unlink()
     cfg = json.loads((old / "config.json").read_text())
-    for key in ("reliability_floor", "confidence_fallback", "confidence_quantile", "confidence_samples", "fallback"):
+    for key in ("reliability_floor", "confidence_fallback", "confidence_quantile", "confidence_samples", "coverage_fallback"):
         cfg["era"].pop(key)
     (old / "config.json").write_text(json.dumps(cfg))
     m = json.loads((old / "manifest.json").read_text())
@@ -162,7 +163,7 @@ def test_old_checkpoints_load_without_calibration_or_new_fields(tiny_checkpoint,
     write_json(old / "manifest.json", {**m, "files": files})
     ck = checkpoint.load(old)
     assert ck.calibration is None and ck.era == ERAConfig(**{**ck.era.__dict__})
-    assert ck.era.reliability_floor == ERAConfig().reliability_floor and ck.era.fallback == FallbackConfig()
+    assert ck.era.reliability_floor == ERAConfig().reliability_floor and ck.era.coverage_fallback == CoverageFallbackConfig()
     dec = decide(ck, ck.era, out_of_coverage(), teacher=coverage_teacher(ck.era))
     assert dec.confidence is None and not dec.coverage_fallback.any()  # no calibration: retrieval as before
     ctrl = ERAController(ck)
@@ -217,17 +218,17 @@ def test_unsafe_teacher_commands_brake():
     # the fallback flies the teacher where it is predicted safe, and brakes where braking is safer
     far = scene([[0, 4.5, 0, 0, 0, 0, 0]])
     cmd, brake = fallback_commands(far, cfg, coverage_teacher(cfg))
-    np.testing.assert_allclose(cmd, VPFController(cfg.fallback.teacher).act(far)) and not brake[0]
+    np.testing.assert_allclose(cmd, VPFController(cfg.coverage_fallback.teacher).act(far)) and not brake[0]
     head_on = scene([[0, 1.0, 0, 0, -12.0, 0, 0]], v_ego=(4.0, 0, 0))
     cmd, brake = fallback_commands(head_on, cfg, coverage_teacher(cfg))
-    teacher = VPFController(cfg.fallback.teacher).act(head_on)
+    teacher = VPFController(cfg.coverage_fallback.teacher).act(head_on)
     if predicted_clearance(head_on, teacher, cfg)[0] < 0 and \
             predicted_clearance(head_on, np.zeros((1, 3)), cfg)[0] > predicted_clearance(head_on, teacher, cfg)[0]:
         assert brake[0] and np.all(cmd == 0)
     else:
         assert not brake[0] and np.allclose(cmd, teacher)
     with pytest.raises(ConfigError, match="horizon"):
-        FallbackConfig(horizon=0.0)
+        CoverageFallbackConfig(horizon=0.0)
 
 
 def test_rows_count_coverage_fallbacks_and_confidence(tiny_checkpoint):
@@ -270,3 +271,9 @@ def test_fidelity_on_held_out_teacher_flights(tiny_checkpoint, tmp_path):
                  "--workers", "1", "--quiet", "--out", str(tmp_path / "fid")]) == 0
     assert (tmp_path / "fid" / "fidelity.png").is_file()
     assert json.loads((tmp_path / "fid" / "fidelity.json").read_text())["format"] == "era-fidelity"
+
+
+def test_a_config_written_before_the_coverage_fallbacks_rename_reads_under_its_new_name():
+    written = {**to_dict(ERAConfig()), "fallback": to_dict(CoverageFallbackConfig(horizon=0.7))}
+    del written["coverage_fallback"]
+    assert from_dict(ERAConfig, written).coverage_fallback == CoverageFallbackConfig(horizon=0.7)

@@ -26,21 +26,10 @@ from era.eval.perf.world_speed import measure
 from era.reproduce.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig
 from era.world.config import DYNAMICS, PERCEPTION_PRESETS, WorldConfig
 
-_PROTOCOL = {
-    "episodes": Flag("episodes per block", positive=True),
-    "max_steps": Flag("step limit per episode", positive=True),
-    "seed": Flag("protocol seed (goals, intruders)"),
-    "failsafe": Flag("fly every method inside era.controllers.failsafe.Failsafe (bad, stale or failing decisions become "
-                     "safe commands, counted in failsafe_rate)"),
-}
-_PERCEPTION = {"perception": Flag("what the controllers see: clean, noisy or degraded detections (era.world.perception);"
-                                  " collisions are judged on the true state", choices=tuple(PERCEPTION_PRESETS))}
-_DYNAMICS = {"dynamics": Flag("the ego's motion model: point (velocity tracking under a_max) or quadrotor "
-                              "(era.world.quadrotor: PX4-like velocity loop, tilt and thrust limits, attitude lag, drag)",
-                              choices=tuple(DYNAMICS))}
-_JITTER = {"scenario_jitter": Flag("with --scenario: perturb its intruders' positions (m) and velocities (m/s) by a "
-                                   "seeded Gaussian of this standard deviation per episode (0: the scenario runs once)",
-                                   name="--jitter", type=non_negative_float)}
+_PROTOCOL = {"episodes": Flag(positive=True), "max_steps": Flag(positive=True), "seed": Flag(), "failsafe": Flag()}
+_PERCEPTION = {"perception": Flag(choices=tuple(PERCEPTION_PRESETS))}
+_DYNAMICS = {"dynamics": Flag(choices=tuple(DYNAMICS))}
+_JITTER = {"scenario_jitter": Flag(name="--jitter", type=non_negative_float)}
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -71,10 +60,10 @@ def cmd_bench_world(args: argparse.Namespace) -> int:
 
 _ROBUSTNESS = {
     "blocks": Flag(common.blocks_help(False)),
-    "conditions": Flag("comma-separated PERCEPTION/DYNAMICS pairs; the first is the reference"),
+    "conditions": Flag(),
     "episodes": Flag(positive=True),
     "max_steps": Flag(positive=True),
-    "seed": Flag("protocol seed"),
+    "seed": Flag(),
 }
 
 
@@ -98,20 +87,15 @@ def cmd_robustness(args: argparse.Namespace) -> int:
 
 
 _ABLATE_REFINE = {
-    "episodes": Flag("refinement episodes per row", positive=True),
-    "seed": Flag("curriculum seed", name="--refine-seed"),
-    "max_steps": Flag("step limit per refinement episode", positive=True),
+    "episodes": Flag(positive=True, note="per row"),
+    "seed": Flag(name="--refine-seed"),
+    "max_steps": Flag(positive=True),
 }
-_ABLATE_BENCH = {
-    "episodes": Flag("benchmark episodes per block", name="--bench-episodes", positive=True),
-    "seed": Flag("benchmark protocol seed (one no training stage uses)"),
-}
-_ABLATE_DATA = {"episodes": Flag("episodes of each covering data set", name="--data-episodes", positive=True)}
+_ABLATE_BENCH = {"episodes": Flag(name="--bench-episodes", positive=True), "seed": Flag()}
+_ABLATE_DATA = {"episodes": Flag(name="--data-episodes", positive=True, note="of each covering data set")}
 _ABLATE = {
-    "given_data": Flag("the data the given checkpoint was built from (default: the covering VPF set, as era demo "
-                       "and era pretrain build it); that data row starts from the given checkpoint itself",
-                       choices=("vpf", "paper", "oracle", "planner", "none")),
-    "rows": Flag(f"comma-separated rows among {', '.join(ABLATION_ROWS)} (default: every row of --study)", unset=True),
+    "given_data": Flag(choices=("vpf", "paper", "oracle", "planner", "none")),
+    "rows": Flag(note=f"comma-separated: {', '.join(ABLATION_ROWS)}; default: every row of --study", unset=True),
 }
 
 
@@ -165,9 +149,8 @@ def add_bench_world(sub) -> None:
     w.add_argument("--intruders", type=non_negative_int, default=param_default(measure, "intruders"),
                    help="active intruders per environment")
     w.add_argument("--steps", type=positive_int, default=param_default(measure, "steps"), help="steps per measurement")
-    add_flags(w, WorldConfig, {"dynamics": Flag("the ego's motion model", choices=tuple(DYNAMICS))})
-    add_flags(w, BenchConfig, {"perception": Flag("perception preset the events go through",
-                                                  choices=tuple(PERCEPTION_PRESETS))})
+    add_flags(w, WorldConfig, _DYNAMICS)
+    add_flags(w, BenchConfig, _PERCEPTION)
 
 
 def add_robustness(sub) -> None:

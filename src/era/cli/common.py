@@ -77,14 +77,10 @@ def blocks(p: argparse.ArgumentParser, single: bool, default: list[str]) -> None
 BLOCKS_FLAG = {"blocks": Flag(blocks_help(False))}
 
 #: ``--workers`` (its default from the config).
-WORKERS_FLAG = {"workers": Flag("local worker processes (0: every core)")}
+WORKERS_FLAG = {"workers": Flag()}
 
 #: The condensed bank's two settings (``PretrainConfig.bank_every`` / ``bank_merge_latent``).
-BANK_FLAGS = {
-    "bank_every": Flag("at most N consecutive engaged steps of an episode become one bank entry, which keeps their "
-                       "span as its provenance (the encoder and the dynamics still learn from every pair)", positive=True),
-    "bank_merge_latent": Flag("... and a run only grows while its latents stay within this squared distance of its "
-                              "first (None: no such limit)", type=non_negative_float)}
+BANK_FLAGS = {"bank_every": Flag(positive=True), "bank_merge_latent": Flag(type=non_negative_float)}
 
 
 def one_block(names: list[str]) -> str:

@@ -15,24 +15,16 @@ from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, 
 from era.train.refine.config import REFINE_LABELS, REFINE_MODES, REPLACEMENT_RULES, RefineConfig, refine_mode
 
 _D, _P = DatasetConfig(), DatasetConfig.paper()
+_BY_MODE = {name: f"default: {getattr(_D, name)}; paper: {getattr(_P, name)}"
+            for name in ("episodes", "max_steps", "spawner", "teacher", "episode_rule")}
 _DATASET = {
-    "episodes": Flag(f"teacher episodes to fly (default: {_D.episodes}; paper: {_P.episodes})", positive=True,
-                     unset=True),
-    "seed": Flag("seed of the episodes"),
-    "max_steps": Flag(f"step limit per episode (default: {_D.max_steps}; paper: {_P.max_steps})", positive=True,
-                      unset=True),
-    "spawner": Flag(f"expert, curriculum (alternating medium / extreme), mix, or manoeuvre / gust / pursuit (every "
-                    f"episode under that block of intruders that do not fly straight) (default: {_D.spawner}; paper: "
-                    f"{_P.spawner})", choices=DATASET_SPAWNERS, unset=True),
-    "teacher": Flag("vpf, oracle (era's planner, seeing only what the 5 m event trigger admits; much slower), "
-                    "planner (the same search on the event list's forecast alone) or era (--teacher-checkpoint, "
-                    f"verified) (default: {_D.teacher})", choices=DATASET_TEACHERS, unset=True),
-    "teacher_checkpoint": Flag("with --teacher era: the ERA checkpoint folder that flies, verified", unset=True),
-    "episode_rule": Flag("pairs kept: reached-only (goal-reaching episodes), all (every step), trim (every step "
-                         "less the H = 5 decisions up to each collision) or corrections (--teacher era: the "
-                         "decisions its forecast's check corrected, labelled with what flew) "
-                         f"(default: {_D.episode_rule}; paper: {_P.episode_rule})", name="--rule",
-                         choices=DATASET_RULES, unset=True),
+    "episodes": Flag(positive=True, unset=True, note=_BY_MODE["episodes"]),
+    "seed": Flag(),
+    "max_steps": Flag(positive=True, unset=True, note=_BY_MODE["max_steps"]),
+    "spawner": Flag(choices=DATASET_SPAWNERS, unset=True, note=_BY_MODE["spawner"]),
+    "teacher": Flag(choices=DATASET_TEACHERS, unset=True, note=_BY_MODE["teacher"]),
+    "teacher_checkpoint": Flag(unset=True),
+    "episode_rule": Flag(name="--rule", choices=DATASET_RULES, unset=True, note=_BY_MODE["episode_rule"]),
 }
 
 
@@ -56,7 +48,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
-_TRAINING = {"epochs": Flag("training epochs", positive=True), "seed": Flag("training seed")}
+_TRAINING = {"epochs": Flag(positive=True), "seed": Flag()}
 _PRETRAIN = {**_TRAINING, **common.BANK_FLAGS}
 
 
@@ -91,7 +83,7 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     return 0
 
 
-_BC = {"fraction": Flag("share of the expert episodes, in (0, 1]"), **_TRAINING}
+_BC = {"fraction": Flag(), **_TRAINING}
 
 
 def cmd_train_bc(args: argparse.Namespace) -> int:
@@ -111,12 +103,7 @@ def cmd_train_bc(args: argparse.Namespace) -> int:
     return 0
 
 
-_PPO = {
-    "timesteps": Flag("training budget in environment steps (the default takes about an hour on 2 cores)",
-                      positive=True),
-    "n_envs": Flag("vectorised environments", name="--envs", positive=True),
-    "seed": Flag("training seed"),
-}
+_PPO = {"timesteps": Flag(positive=True), "n_envs": Flag(name="--envs", positive=True), "seed": Flag()}
 
 
 def cmd_train_ppo(args: argparse.Namespace) -> int:
@@ -133,23 +120,9 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     return 0
 
 
-_REFINE = {
-    "episodes": Flag("refinement episodes"),
-    "save_every": Flag("write a checkpoint RUN/epNNN every this many episodes", positive=True),
-    "seed": Flag("curriculum seed"),
-    "max_steps": Flag("step limit per episode", positive=True),
-}
-_REFINE_BANK = {
-    "capacity": Flag("bank capacity; a full bank replaces an entry by --replacement (default: unbounded)",
-                     positive=True),
-    "replacement": Flag("which entry a full bank gives up", choices=REPLACEMENT_RULES),
-}
-_REFINE_LEVERS = {
-    "recalibrate_every": Flag("recompute the coverage calibration of the growing bank every this many episodes "
-                              "(0: never); to resume a run written before this option, give its --save-every"),
-    "label": Flag("override the mode's label of grown entries (self, teacher: VPF, hindsight: oracle)",
-                  choices=REFINE_LABELS, unset=True),
-}
+_REFINE = {"episodes": Flag(), "save_every": Flag(positive=True), "seed": Flag(), "max_steps": Flag(positive=True)}
+_REFINE_BANK = {"capacity": Flag(positive=True), "replacement": Flag(choices=REPLACEMENT_RULES)}
+_REFINE_LEVERS = {"recalibrate_every": Flag(), "label": Flag(choices=REFINE_LABELS, unset=True, note="default: the mode's")}
 
 
 def cmd_refine(args: argparse.Namespace) -> int:

@@ -28,7 +28,9 @@ from era.train.config import DATASET_TEACHERS, DatasetConfig
 from era.world.spawners.config import PROFILES
 
 #: The protocol of the one episode explain and replay fly.
-_EPISODE = {"seed": Flag("protocol seed"), "max_steps": Flag("step limit", positive=True)}
+_EPISODE = {"seed": Flag(), "max_steps": Flag(positive=True)}
+#: ``era fidelity --teacher``: a data set's teacher, here the one ERA is compared with.
+_FIDELITY_TEACHER = {"teacher": Flag("the teacher to compare with", choices=DATASET_TEACHERS)}
 
 
 def cmd_explain(args: argparse.Namespace) -> int:
@@ -177,7 +179,7 @@ def add_fidelity(sub) -> None:
                     help="held-out teacher episodes per block")
     fi.add_argument("--seed", type=non_negative_int, default=param_default(measure_fidelity, "seed"),
                     help="seed of the held-out episodes (named fidelity/BLOCK: no data set or benchmark uses them)")
-    add_flags(fi, BenchConfig, {"max_steps": Flag("step limit per episode", positive=True)})
-    add_flags(fi, DatasetConfig, {"teacher": Flag("the teacher to compare with", choices=DATASET_TEACHERS)})
+    add_flags(fi, BenchConfig, {"max_steps": Flag(positive=True)})
+    add_flags(fi, DatasetConfig, _FIDELITY_TEACHER)
     add_flags(fi, BenchConfig, WORKERS_FLAG)
     common.quiet(fi)

@@ -2,7 +2,9 @@
 
 :func:`add_flags` adds one option per chosen field, its default read from the config (a class or
 an instance) and its parser from the field's type; :func:`config_from_args` builds the config back.
-The help line is given, or else the first sentence of the field's docstring.
+The help line is the first sentence of the field's docstring (one text for the field and its
+flag), with a note for what only the command knows (a default that depends on its mode); a help
+line of its own only where the flag means more or less than the field.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import ast
 import inspect
+import re
 import textwrap
 import types
 import typing
@@ -71,7 +74,8 @@ class Flag:
     """How one config field becomes a command-line option."""
 
     help: str | None = None
-    """The help line (None: the first sentence of the field's docstring)."""
+    """The help line where the flag means more or less than its field (None: the first sentence of the
+    field's docstring)."""
     name: str | None = None
     """The option (None: ``--field-name``)."""
     positive: bool = False
@@ -81,6 +85,9 @@ class Flag:
     choices: tuple[str, ...] | None = None
     unset: bool = False
     """The option's default is None: the base config given to :func:`config_from_args` decides."""
+    note: str | None = None
+    """Added in parentheses to the docstring's help line (what only the command knows, e.g. a default
+    that depends on its mode)."""
 
     def option(self, field: str) -> str:
         return self.name or "--" + field.replace("_", "-")
@@ -122,12 +129,13 @@ def field_docs(cls: type) -> dict[str, str]:
 
 
 def field_help(cls: type, name: str) -> str:
-    """A field docstring's first sentence as a help line: ``Step limit per episode.`` -> ``step limit per episode``."""
+    """A field docstring's first sentence as a help line: ``Step limit per episode.`` -> ``step limit per
+    episode`` (reST markup dropped: ``:mod:`x``` and ````x```` read ``x``; acronyms keep their case)."""
     doc = " ".join(field_docs(cls).get(name, "").split())
     if not doc:
         raise TypeError(f"{cls.__name__}.{name} has no docstring: give the flag a help line")
-    first = doc.split(". ", 1)[0].rstrip(".")
-    return first[0].lower() + first[1:]
+    first = re.sub(r"(?::\w+:)?`+([^`]+)`+", r"\1", doc.split(". ", 1)[0].rstrip("."))
+    return first if first[1:2].isupper() else first[0].lower() + first[1:]
 
 
 def _parser(kind: Any, item: Any, flag: Flag) -> Callable[[str], Any]:
@@ -143,7 +151,8 @@ def add_flags(parser: argparse.ArgumentParser, source: Any, spec: dict[str, Flag
     for name, flag in spec.items():
         kind, item = _field_type(cls, name)
         default = None if flag.unset else field_default(source, name)
-        kwargs: dict[str, Any] = {"dest": flag.dest(name), "help": flag.help or field_help(cls, name)}
+        text = flag.help or field_help(cls, name).replace("%", "%%")  # argparse formats help with %
+        kwargs: dict[str, Any] = {"dest": flag.dest(name), "help": f"{text} ({flag.note})" if flag.note else text}
         if kind is bool:
             if default is not False:
                 raise TypeError(f"{cls.__name__}.{name}: a switch needs the default False")

@@ -16,9 +16,9 @@ from era.retrieval.config import INDEX_KINDS, IndexConfig
 from era.train.refine.config import RefineConfig
 
 _LATENCY = {
-    "latency_batches": Flag("comma-separated batch sizes", name="--batch", positive=True),
-    "latency_iterations": Flag("timed decisions per stage and batch size", name="--iterations", positive=True),
-    "latency_warmup": Flag("untimed decisions before them", name="--warmup"),
+    "latency_batches": Flag(name="--batch", positive=True),
+    "latency_iterations": Flag(name="--iterations", positive=True),
+    "latency_warmup": Flag(name="--warmup"),
 }
 
 
@@ -39,13 +39,11 @@ def cmd_latency(args: argparse.Namespace) -> int:
 
 _SEARCHABLE = [k for k in INDEX_KINDS if k != "auto"]
 _SCALE = {
-    "scale_sizes": Flag("synthetic bank sizes grown from the last checkpoint's bank", name="--sizes", positive=True),
-    "scale_backends": Flag(f"comma-separated retrieval indexes among {', '.join(_SEARCHABLE)}", name="--index"),
+    "scale_sizes": Flag(name="--sizes", positive=True),
+    "scale_backends": Flag(name="--index", note=f"comma-separated, among {', '.join(_SEARCHABLE)}"),
 }
-_INDEX = {name: Flag(what, positive=True) for name, what in (
-    ("hnsw_ef_search", "HNSW efSearch"), ("ivf_nlist", "IVF inverted lists (capped at size/39)"),
-    ("ivf_nprobe", "IVF lists probed"), ("ivf_train_per_list", "IVF k-means samples per list"),
-    ("pq_m", "IVF-PQ sub-quantizers"), ("rerank_factor", "ivf-pq / hnsw-sq8: candidates re-ranked exactly, × k"))}
+_INDEX = {name: Flag(positive=True) for name in ("hnsw_ef_search", "ivf_nlist", "ivf_nprobe", "ivf_train_per_list",
+                                                 "pq_m", "rerank_factor")}
 
 
 def cmd_scale(args: argparse.Namespace) -> int:
@@ -74,8 +72,8 @@ SOAK_EPISODES = 200
 
 _SOAK = {
     "capacity": Flag("bank capacity (default: the checkpoint's bank size)", positive=True),
-    "seed": Flag("curriculum seed"),
-    "max_steps": Flag("step limit per episode", positive=True),
+    "seed": Flag(),
+    "max_steps": Flag(positive=True),
 }
 
 

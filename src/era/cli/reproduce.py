@@ -17,11 +17,11 @@ from era.reproduce.config import DEMO, REPRODUCE_PROFILES
 from era.reproduce.pipeline import EXPERIMENTS
 from era.train.refine.config import refine_mode
 
-_BENCH = {"episodes": Flag("benchmark episodes per block", positive=True),
+_BENCH = {"episodes": Flag(positive=True),
           "max_steps": Flag("step limit per episode of the data set, its DAgger flights and the benchmark",
                             positive=True)}
-_DATA = {"episodes": Flag("teacher episodes", name="--dataset-episodes", positive=True)}
-_PRETRAIN = {"epochs": Flag("pretraining epochs", positive=True), **common.BANK_FLAGS}
+_DATA = {"episodes": Flag(name="--dataset-episodes", positive=True)}
+_PRETRAIN = {"epochs": Flag(positive=True), **common.BANK_FLAGS}
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

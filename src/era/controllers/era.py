@@ -23,10 +23,10 @@ from era.world.probe import warm_up_observation
 
 
 def coverage_teacher(cfg: ERAConfig) -> Callable[[Observation], np.ndarray]:
-    """The policy ERA's coverage fallback flies: the VPF teacher of ``cfg.fallback``, never faster
+    """The policy ERA's coverage fallback flies: the VPF teacher of ``cfg.coverage_fallback``, never faster
     than ERA's own ``v_max`` (handed to :func:`era.retrieval.decide.decide`, which gives it rows of an
     observation already validated, so the teacher's own ``act`` would check them again)."""
-    teacher: VPFConfig = cfg.fallback.teacher
+    teacher: VPFConfig = cfg.coverage_fallback.teacher
     if teacher.v_max > cfg.v_max:
         teacher = replace(teacher, v_max=cfg.v_max)
     return VPFController(teacher)._act

@@ -21,24 +21,29 @@ class BenchConfig:
 
     blocks: tuple[str, ...] = ("medium", "extreme")
     episodes: int = 10
+    """Benchmark episodes per block."""
     max_steps: int = 2000
+    """Step limit per episode."""
     seed: int = 0
+    """Protocol seed (the episodes' goals and intruders)."""
     workers: int = 0
-    """Worker processes; 0 uses every core."""
+    """Local worker processes (0: every core)."""
     world: WorldConfig = field(default_factory=WorldConfig)
     events: EventConfig = field(default_factory=EventConfig)
     goals: GoalSamplingConfig = field(default_factory=GoalSamplingConfig)
     scenario_jitter: float = 0.0
-    """With a scenario: standard deviation of a seeded Gaussian perturbation of its intruders'
-    positions (m) and velocities (m/s), drawn anew for every episode (0: none)."""
+    """With a scenario: perturb its intruders' positions (m) and velocities (m/s) by a seeded Gaussian of
+    this standard deviation, drawn anew for every episode (0: the scenario runs once)."""
     failsafe: bool = False
-    """Run every controller inside ``era.controllers.failsafe.Failsafe`` (rows then carry ``failsafe_rate``)."""
+    """Fly every method inside ``era.controllers.failsafe.Failsafe`` (bad, stale or failing decisions become
+    safe commands, counted in ``failsafe_rate``)."""
     bootstrap_resamples: int = 2000
     """Bootstrap resamples behind every rate's 95 % interval (``era.eval.stats``); 0: no intervals."""
     deadlock_radius: float = 5.0
     """A deadlock: the episode hit the step limit (the goal not reached) within this distance of the goal (m)."""
     perception: str = "clean"
-    """Perception preset the controllers see the world through (``PERCEPTION_PRESETS``: clean / noisy / degraded)."""
+    """What the controllers see: clean, noisy or degraded detections (``era.world.perception``); collisions
+    are judged on the true state."""
 
     def __post_init__(self) -> None:
         if self.perception not in PERCEPTION_PRESETS:
@@ -72,15 +77,15 @@ class RobustnessConfig:
     paired verdicts; a method not flown is skipped)."""
     conditions: tuple[str, ...] = ("clean/point", "noisy/point", "degraded/point", "clean/quadrotor",
                                    "degraded/quadrotor")
-    """``PERCEPTION/DYNAMICS`` pairs; the first is the reference the losses are measured from."""
+    """Comma-separated PERCEPTION/DYNAMICS pairs; the first is the reference the losses are measured from."""
     episodes: int = 10
     """Episodes per block and condition."""
     max_steps: int = 2000
     """Step limit per episode."""
     seed: int = 0
-    """Protocol seed: every condition meets the same episode seeds and goals."""
+    """Protocol seed (every condition meets the same episode seeds and goals)."""
     workers: int = 0
-    """Worker processes; 0 uses every core."""
+    """Local worker processes (0: every core)."""
     bootstrap_resamples: int = 2000
     """Bootstrap resamples behind every interval (0: none)."""
 

@@ -45,7 +45,7 @@ class AblationConfig:
     """``era ablate``: each refinement or verification lever alone and together, on the powered protocol."""
 
     rows: tuple[str, ...] = ABLATION_STUDIES["refinement"]
-    """The variants to build, refine and benchmark (any of ``ABLATION_ROWS``; ERA-0 of each source comes too)."""
+    """The variants to build, refine and benchmark (rows of ``ABLATION_ROWS``), ERA-0 of each source with them."""
     refine: RefineConfig = field(default_factory=lambda: RefineConfig(episodes=100, save_every=100))
     """The paper-mode refinement every variant starts from (its budget and seed); a row changes its levers."""
     dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig())
@@ -54,8 +54,8 @@ class AblationConfig:
     """The ``paper`` row's data: the paper's gentle expert set, pretrained as the source checkpoint was."""
     given_data: str | None = "vpf"
     """The data the given checkpoint was built from (``vpf``: the default covering set, as ``era demo``
-    and ``era pretrain`` build it; ``paper``, ``oracle``, or None: none of these): a row on that data
-    starts from the given checkpoint itself."""
+    and ``era pretrain`` build it; ``paper``, ``oracle``, ``planner``, or None: none of these), so that a
+    row on that data starts from the given checkpoint itself."""
     bench: BenchConfig = field(default_factory=lambda: BenchConfig(episodes=POWERED_EPISODES, seed=POWERED_SEED))
     """The powered protocol: at least 100 episodes per block (tests: fewer) on a seed no training uses."""
     references: tuple[str, ...] = ("vpf", "planner", "oracle")
@@ -107,12 +107,17 @@ class ReproduceConfig:
     no training stage uses (None: this profile has none, and the findings read ``bench``)."""
     validation_max_steps: int = 2000
     latency_batches: tuple[int, ...] = LATENCY_BATCHES
+    """Comma-separated batch sizes Table IV times."""
     latency_iterations: int = LATENCY_ITERATIONS
+    """Timed decisions per stage and batch size."""
     latency_warmup: int = LATENCY_WARMUP
+    """Untimed decisions before them."""
     latency_precisions: tuple[str, ...] = ("float32",)
     """Precisions Table IV measures (``era.eval.perf.latency.PRECISIONS``; float16 is gone: this CPU emulates it)."""
     scale_sizes: tuple[int, ...] = (100_000, 300_000, 1_000_000)
+    """Synthetic bank sizes Table V grows from the last checkpoint's bank."""
     scale_backends: tuple[str, ...] = ("exact", "hnsw", "ivf")
+    """Retrieval indexes Table V measures."""
     robustness: RobustnessConfig | None = None
     """The robustness experiment (fork blocks, imperfect perception, quadrotor dynamics; None: skipped)."""
     ablation: AblationConfig | None = None

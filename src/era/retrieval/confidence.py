@@ -2,7 +2,7 @@
 
 **Confidence.** Every retrieving decision gets a confidence in [0, 1] from the candidates whose
 actions it averages (the *used* ones: those the stability filter accepted, in the chosen CWS
-cluster; the nearest alone on the filter's own fallback)::
+cluster; the nearest alone where the filter forced it)::
 
     confidence = Σ_{r used} ŵ_r · c(d_r) · min(1, ρ_r)
 
@@ -29,7 +29,7 @@ pretraining; nothing is tuned.
 
 **Fallback** (:func:`fallback_commands`). Below the threshold (or when the reliability gate left no
 candidate) the decision flies the on-board VPF teacher's command on the same observation. That
-command is *unsafe* when, held for ``FallbackConfig.horizon`` (0.5 s) with the ego tracking it
+command is *unsafe* when, held for ``CoverageFallbackConfig.horizon`` (0.5 s) with the ego tracking it
 under the acceleration limit and every intruder keeping its observed velocity, a predicted
 surface distance (intruders by type radius, the ground and ceiling planes) drops below 0 at one
 of ``samples`` instants; then the decision brakes (commands zero velocity) if braking is predicted
@@ -193,7 +193,7 @@ def confidence(distances: np.ndarray, reliability: np.ndarray, weights: np.ndarr
     return out
 
 
-# -- the fallback --------------------------------------------------------------------------------
+# -- the coverage fallback -------------------------------------------------------------------------
 
 
 @numba.njit(cache=True, nogil=True)
@@ -234,7 +234,7 @@ def predicted_clearance(obs: Observation, command: np.ndarray, cfg: ERAConfig) -
     """[B] the least surface distance (m) over the fallback horizon if ``command`` [B,3] is held
     (ego tracking it under ``a_max``; intruders at their observed velocity; planes at rest); inf
     when nothing is in the list."""
-    fb = cfg.fallback
+    fb = cfg.coverage_fallback
     t = fb.horizon * np.arange(1, fb.samples + 1) / fb.samples
     out = np.empty(obs.batch_size)
     _clearance_rows(np.ascontiguousarray(obs.events, np.float64), np.ascontiguousarray(obs.mask, np.bool_),
@@ -263,4 +263,4 @@ def settings(cfg: ERAConfig) -> dict[str, Any]:
     """The settings a report should print beside confidence figures."""
     return {"reliability_floor": cfg.reliability_floor, "confidence_fallback": cfg.confidence_fallback,
             "confidence_quantile": cfg.confidence_quantile, "confidence_samples": cfg.confidence_samples,
-            "fallback": to_dict(cfg.fallback)}
+            "coverage_fallback": to_dict(cfg.coverage_fallback)}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from era.config import require_integer, require_non_negative, require_positive, require_vector3
 from era.controllers.config import OracleConfig, VPFConfig
@@ -20,24 +20,30 @@ class IndexConfig:
     """Approximate retrieval indexes behind the bank's one ``search`` (FAISS)."""
 
     auto_threshold: int = 5000
-    """``auto``: exact search below this bank size; from it on, the index measured fastest for one
-    query at recall@5 ≥ 0.99 (exact, HNSW at the smallest efSearch or IVF at the smallest nprobe that
-    reaches it; HNSW whenever within 50 % of the fastest), measured again each time the bank doubles
-    and cached in the checkpoint's index file (:mod:`era.retrieval.index`)."""
+    """``auto``: exact search below this bank size; from it on, the cheapest index (distance computations
+    counted per query) whose decisions are exact search's on a probe of real event lists (exact, HNSW at
+    the smallest efSearch or IVF at the smallest nprobe that matches; HNSW whenever within 50 % of the
+    cheapest), chosen again each time the bank doubles and cached in the checkpoint's index file
+    (:mod:`era.retrieval.index`)."""
     hnsw_m: int = 32
+    """HNSW links per node."""
     hnsw_ef_construction: int = 40
+    """HNSW efConstruction."""
     hnsw_ef_search: int = 64
+    """HNSW efSearch."""
     ivf_nlist: int = 1024
-    """Inverted lists (capped at size/39 for small banks)."""
+    """IVF inverted lists (capped at size/39 for small banks)."""
     ivf_nprobe: int = 16
+    """IVF lists probed."""
     ivf_train_per_list: int = 256
-    """k-means training samples per inverted list (FAISS's default cap; fewer trains a fleet-sized
-    bank's lists in minutes instead of an hour)."""
+    """IVF k-means samples per list (FAISS's default cap; fewer trains a fleet-sized bank's lists in
+    minutes instead of an hour)."""
     pq_m: int = 16
-    """IVF-PQ: sub-quantizers (must divide the latent dimension) ..."""
+    """IVF-PQ sub-quantizers (must divide the latent dimension)."""
     pq_bits: int = 8
+    """IVF-PQ bits per sub-quantizer code."""
     rerank_factor: int = 4
-    """... and exact re-ranking of this many times k candidates."""
+    """ivf-pq / hnsw-sq8: candidates re-ranked exactly, × k."""
     threads: int = 1
     """FAISS OpenMP threads (single queries are fastest on one)."""
     recall_floor: float | None = None
@@ -58,7 +64,7 @@ class IndexConfig:
 
 
 @dataclass(frozen=True)
-class FallbackConfig:
+class CoverageFallbackConfig:
     """The coverage fallback of an ERA decision (``era.retrieval.confidence``): the on-board teacher, or a brake."""
 
     teacher: VPFConfig = field(default_factory=VPFConfig)
@@ -118,6 +124,9 @@ PAPER_ERA: dict[str, Any] = {"reliability_floor": 0.0, "confidence_fallback": Fa
 class ERAConfig:
     """The deployed ERA pipeline: retrieve, gate, filter, fuse, and the coverage fallback."""
 
+    #: Files written before a field's rename carry its old name (:func:`era.config.from_dict` reads both).
+    RENAMED_FIELDS: ClassVar[dict[str, str]] = {"fallback": "coverage_fallback"}
+
     k: int = 5
     """Candidates retrieved per decision."""
     tau: float = 0.1
@@ -142,13 +151,13 @@ class ERAConfig:
     none left flies the coverage fallback (0: no gate)."""
     confidence_fallback: bool = True
     """A decision whose confidence (``era.retrieval.confidence``) is below the checkpoint's calibrated threshold
-    flies the coverage fallback (``fallback``) instead of the retrieved action."""
+    flies the coverage fallback (``coverage_fallback``) instead of the retrieved action."""
     confidence_quantile: float = 0.05
     """The calibrated threshold: this quantile of the confidence of held-out bank scenes (each sampled
     entry's own scene, retrieved against the entries of other episodes) ..."""
     confidence_samples: int = 2000
     """... on this many sampled entries (also the sample of nearest-neighbour distances stored)."""
-    fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    coverage_fallback: CoverageFallbackConfig = field(default_factory=CoverageFallbackConfig)
     """What the coverage fallback flies."""
     verify: bool = True
     """Check every candidate against the event list's forecast after fusion (``verification``); false
@@ -184,6 +193,7 @@ class PretrainConfig:
     """Encoder pretraining ``λ_m L_metric + λ_i L_imitation`` and the offline bank."""
 
     epochs: int = 30
+    """Training epochs."""
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 0.0
@@ -194,6 +204,7 @@ class PretrainConfig:
     holdout: float = 0.1
     """Fraction of episodes held out for validation."""
     seed: int = 0
+    """Training seed."""
     threads: int = 2
     """Torch intra-op threads (fixed, so runs repeat exactly)."""
     dphys_nearest: int = 3
@@ -207,12 +218,12 @@ class PretrainConfig:
     ridge: float = 1e-3
     """Ridge factor (times the sample count) of the Ψ, Γ fit."""
     bank_every: int = 1
-    """A condensed bank (:mod:`era.retrieval.condense`): at most this many consecutive engaged steps of
-    an episode become one bank entry (its first step's latent, action and scene, their span kept as its
-    provenance); the encoder, Ψ, Γ and τ still learn from every pair. 1: every pair its own entry."""
+    """At most this many consecutive engaged steps of an episode become one bank entry, which keeps their
+    span as its provenance (the encoder and the dynamics still learn from every pair; 1: every pair its
+    own entry). The entry holds its first step's latent, action and scene (:mod:`era.retrieval.condense`)."""
     bank_merge_latent: float | None = None
-    """... and a run only grows while its steps' latents stay within this squared distance of its first
-    (None: runs of exactly ``bank_every`` steps)."""
+    """A run of ``bank_every`` only grows while its latents stay within this squared distance of its
+    first (None: no such limit)."""
     era: ERAConfig = field(default_factory=ERAConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     events: EventConfig = field(default_factory=EventConfig)

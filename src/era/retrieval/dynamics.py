@@ -85,8 +85,8 @@ def stability_mask(delta_v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, 
     if delta_v.shape != valid.shape:
         raise InputError(f"delta_v {delta_v.shape} and valid {valid.shape} disagree")
     accepted = valid & (delta_v < 0)
-    fallback = ~accepted.any(axis=1) & valid.any(axis=1)
-    if fallback.any():
-        rows = np.flatnonzero(fallback)
+    forced_nearest = ~accepted.any(axis=1) & valid.any(axis=1)
+    if forced_nearest.any():
+        rows = np.flatnonzero(forced_nearest)
         accepted[rows, np.argmax(valid[rows], axis=1)] = True
-    return accepted, fallback
+    return accepted, forced_nearest

@@ -43,9 +43,9 @@ class DatasetConfig:
     episodes: int = 100
     """Teacher episodes to fly."""
     max_steps: int = 2000
-    """Step limit per episode (the benchmark's)."""
+    """Step limit per episode."""
     seed: int = 0
-    """Base seed. Expert episode ``j`` has seed ``derive_seed(seed, j)`` (the paper set's) and the default
+    """Seed of the episodes. Expert episode ``j`` has seed ``derive_seed(seed, j)`` (the paper set's) and the default
     goal; curriculum episode ``j`` of profile ``p`` has seed ``derive_seed(seed, "dataset/p", j)`` and the
     goal :func:`era.world.goals.sample_goal` draws for block ``"dataset/p"``, episode ``j``: names no benchmark
     (``medium``, ``extreme``) or refinement (``refine``) episode uses."""
@@ -69,12 +69,11 @@ class DatasetConfig:
     """``mix``: share of the episodes flown under the expert spawner."""
     episode_rule: str = "all"
     """Which pairs are kept: ``reached-only`` (the paper's: goal-reaching episodes, whole), ``all`` (every
-    step of every episode, the default) or ``trim`` (every episode, less the decisions whose own or next
-    ``trim_horizon − 1`` outcomes include a collision). ``all`` keeps the failing episodes' scenes too:
-    ``trim`` drops the teacher's recoveries from the ground, and ERA then sinks through it (the three
-    are compared in docs/results.md).
-    ``corrections`` (teacher ``era`` only) keeps the decisions the forecast's check corrected: those whose
-    fused action was overridden or handed to the wide search, labelled with what flew instead."""
+    step of every episode), ``trim`` (every episode, less the decisions whose own or next ``trim_horizon − 1``
+    outcomes include a collision) or ``corrections`` (teacher ``era`` only: the decisions the forecast's
+    check corrected, overridden or handed to the wide search, labelled with what flew instead). ``all``
+    keeps the failing episodes' scenes too: ``trim`` drops the teacher's recoveries from the ground,
+    and ERA then sinks through it (compared in docs/results.md)."""
     trim_horizon: int = 5
     """H of ``trim`` (as refinement's ``growth_horizon``)."""
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -132,13 +131,15 @@ class BCConfig:
     """Goal offsets in the observation are shortened to this length (m); None keeps them raw."""
     hidden: tuple[int, ...] = (256, 256)
     epochs: int = 30
+    """Training epochs."""
     batch_size: int = 512
     lr: float = 1e-3
     holdout: float = 0.1
     seed: int = 0
+    """Training seed."""
     threads: int = 2
     fraction: float = 1.0
-    """Share of the expert episodes used (the paper's 25 % / 50 % rows)."""
+    """Share of the expert episodes, in (0, 1] (the paper's 25 % / 50 % rows)."""
 
     def __post_init__(self) -> None:
         require_integer(self, 1, "nearest", "epochs", "batch_size", "threads")
@@ -156,8 +157,12 @@ DEFAULT_PPO_TIMESTEPS = 2_500_000
 
 @dataclass(frozen=True)
 class PPOConfig:
+    """PPO training settings (stable-baselines3)."""
+
     timesteps: int = DEFAULT_PPO_TIMESTEPS
+    """Training budget in environment steps (the default takes about an hour on 2 cores)."""
     n_envs: int = 4
+    """Vectorised environments."""
     nearest: int = MLP_NEAREST
     goal_range: float | None = MLP_GOAL_RANGE
     max_steps: int = 1000
@@ -174,6 +179,7 @@ class PPOConfig:
     eval_episodes: int = 5
     checkpoint_every: int = 250_000
     seed: int = 0
+    """Training seed."""
 
     def __post_init__(self) -> None:
         require_integer(self, 1, "timesteps", "n_envs", "nearest", "max_steps", "n_steps", "batch_size", "n_epochs",

@@ -115,7 +115,8 @@ class WorldConfig:
     """Drones and birds keep their centre at least this high (m) (and this far below a ceiling): spawned
     above it and held at it when their motion would take them lower; statics stand on the ground or above."""
     dynamics: str = "point"
-    """Ego motion model: ``point`` (velocity tracking under ``a_max``) or ``quadrotor`` (``quadrotor``'s model)."""
+    """The ego's motion model: ``point`` (velocity tracking under ``a_max``) or ``quadrotor``
+    (``era.world.quadrotor``: a PX4-like velocity loop, tilt and thrust limits, attitude lag, drag)."""
     quadrotor: QuadrotorConfig = field(default_factory=QuadrotorConfig)
     """The quadrotor's parameters (used with ``dynamics = "quadrotor"``)."""
 

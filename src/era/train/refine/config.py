@@ -19,14 +19,16 @@ class RefineConfig:
     """Online refinement under the adversarial curriculum."""
 
     episodes: int = 700
+    """Refinement episodes."""
     save_every: int = 100
+    """Write a checkpoint RUN/epNNN every this many episodes."""
     seed: int = 0
+    """Curriculum seed."""
     max_steps: int = 1000
-    """Step limit of a refinement episode."""
+    """Step limit per refinement episode."""
     recalibrate_every: int = 50
-    """The coverage-confidence calibration of the bank being refined is recomputed every this many
-    episodes (0: never), on its own cadence, so that how often a run writes checkpoints does not
-    change what it flies (runs written before this field recalibrated at every checkpoint)."""
+    """Recompute the coverage calibration of the growing bank every this many episodes (0: never), on its
+    own cadence, so that how often a run writes checkpoints does not change what it flies."""
     warning_factor: float = 0.5
     """Reliability of the entries used for a warning step is multiplied by this ..."""
     collision_factor: float = 0.01
@@ -42,10 +44,11 @@ class RefineConfig:
     merge_action: float = 0.1
     """... whose action differs by less than this (m/s) is merged into it (not appended)."""
     capacity: int | None = None
-    """Bank capacity; when full, a new entry replaces the one ``replacement`` picks."""
+    """Bank capacity; a full bank replaces an entry by ``replacement`` (None: unbounded)."""
     replacement: str = "nearest"
-    """``nearest`` (the entry closest to the new one: the most redundant once it arrives; best in
-    our comparison), ``least-reliable`` (lowest ρ, the oldest among equals) or ``fifo`` (the oldest)."""
+    """Which entry a full bank gives up: ``nearest`` (the entry closest to the new one, the most redundant
+    once it arrives; best in our comparison), ``least-reliable`` (lowest ρ, the oldest among equals) or
+    ``fifo`` (the oldest)."""
     use_rphys: bool = True
     """Update Ψ from observed transitions (false: the paper's "w/o R_phys" ablation)."""
     label: str = "self"

@@ -451,7 +451,7 @@ def forecast_events(obs: Observation, rows: np.ndarray, cmds: np.ndarray, nomina
     the deployable controllers, not a second model."""
     smooth = bool(config.smoothness_cost) and prev is not None and prev.shape == (len(rows), 3)
     rows, world_args = compiled_inputs(obs, rows, config, v_max, world, events, smooth)
-    out = _forecast_rows(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta, rows,
+    out = forecast_rows(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta, rows,
                          np.ascontiguousarray(cmds, dtype=np.float64), np.ascontiguousarray(nominal, dtype=np.float64),
                          np.ascontiguousarray(prev, dtype=np.float64) if smooth else np.zeros((len(rows), 3)),
                          *world_args)
@@ -484,7 +484,7 @@ def _step_weights(config: OracleConfig, dt: float, a_max: float) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _cost_terms(config: OracleConfig, world: WorldConfig, sensing: float, smooth: bool) -> np.ndarray:
-    """The scalars of :func:`_forecast_rows`, in its order, made once per setting."""
+    """The scalars of :func:`forecast_rows`, in its order, made once per setting."""
     out = np.array([sensing, world.dt, world.a_max, world.ego_radius, world.warning_distance,
                     (world.ego_radius + world.warning_distance) + config.margin, config.margin,
                     1.0 if world.ground else 0.0, 0.0 if world.ceiling is None else world.ceiling,
@@ -496,9 +496,10 @@ def _cost_terms(config: OracleConfig, world: WorldConfig, sensing: float, smooth
 
 
 @numba.njit(cache=True, nogil=True)
-def _forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, radius_of, lo_of, hi_of,
-                   ks, t, ramp_max, w_step, terms, v_reach, has_ceiling):  # pragma: no cover - compiled
-    """:func:`forecast_events`'s rows, each on its own (the reach bound ``v_reach`` aside). Every sum is
+def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, radius_of, lo_of, hi_of,
+                  ks, t, ramp_max, w_step, terms, v_reach, has_ceiling):  # pragma: no cover - compiled
+    """The compiled pass of :func:`forecast_events` (its rows each on their own, the reach bound ``v_reach``
+    aside; its arguments after ``prev``: :func:`compiled_inputs`). Every sum is
     NumPy's order in :func:`predict` and :func:`score`: a 3-vector's squared norm ``(x² + z²) + y²``
     as ``einsum`` adds it, the float32 distances ``(x² + y²) + z²``, steps and cumulative sums in turn."""
     sensing, dt, a_max, ego_r, wd = terms[0], terms[1], terms[2], terms[3], terms[4]

@@ -41,10 +41,10 @@ from era.retrieval.config import VerifyConfig
 from era.retrieval.forecast import (
     BODY_CEILING,
     BODY_GROUND,
-    _forecast_rows,
     compiled_inputs,
     direction_pattern,
     forecast_events,
+    forecast_rows,
     search_candidates,
     world_terms,
 )
@@ -125,7 +125,7 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
      free_any) = _verify_rows(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta, rows, f64(proposal), f64(nominal),
                               f64(actions), f64(weights), np.ascontiguousarray(accepted, dtype=np.bool_),
                               np.ascontiguousarray(cluster, dtype=np.int64), v_lim, float(config.slack),
-                              bool(config.search), *world_args)
+                              bool(config.search), 0.0 if world.ceiling is None else float(world.ceiling), *world_args)
     scored = valid.sum(axis=1)
     if searched.any():
         s = np.nonzero(searched)[0]
@@ -144,7 +144,7 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
 
 @numba.njit(cache=True, nogil=True)
 def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, actions, weights, accepted, cluster,
-                 v_lim, slack, search, radius_of, lo_of, hi_of, ks, t, ramp_max, w_step, terms, v_reach,
+                 v_lim, slack, search, ceiling, radius_of, lo_of, hi_of, ks, t, ramp_max, w_step, terms, v_reach,
                  has_ceiling):  # pragma: no cover - compiled
     """:func:`verify`'s candidates, their forecast and the rule, row by row in one compiled pass (the
     wide search aside). Sums in :func:`cluster_means`' and ``speed_clip``'s NumPy order."""
@@ -190,10 +190,9 @@ def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, act
             x, y, z = cmds[r, c, 0], cmds[r, c, 1], cmds[r, c, 2]
             scale = min(1.0, v_lim / max(np.sqrt(x * x + z * z + y * y), 1e-12))
             cmds[r, c, 0], cmds[r, c, 1], cmds[r, c, 2] = x * scale, y * scale, z * scale
-    safety, cost, clear, c_time, c_body, _, ego_z = _forecast_rows(
+    safety, cost, clear, c_time, c_body, _, ego_z = forecast_rows(
         events, mask, ego_vel, goal_delta, rows, cmds, nominal, np.zeros((n, 3)), radius_of, lo_of, hi_of, ks, t,
         ramp_max, w_step, terms, v_reach, has_ceiling)
-    ceiling = terms[8]
     flown = np.zeros(n, np.int64)
     command = np.empty((n, 3))
     contact0 = np.empty(n, np.bool_)

@@ -59,7 +59,7 @@ def test_killed_dataset_leaves_nothing_half_written_and_a_rerun_matches(tmp_path
 
 @pytest.mark.xdist_group("ray-and-reproduction")
 def test_killed_reproduce_resumes_to_the_rows_of_an_uninterrupted_run(tiny_reproduction, tmp_path):
-    args = ["reproduce", "--profile", "tiny", "--quiet"]
+    args = ["reproduce", "--profile", "tiny", "--only", "table2", "--quiet"]  # the reference's stages
     ref = tiny_reproduction
     out = tmp_path / "killed"
     rng = random.Random(1)
@@ -75,5 +75,5 @@ def test_killed_reproduce_resumes_to_the_rows_of_an_uninterrupted_run(tiny_repro
     for ckpt in ("models/era0", "runs/main/ep002", "runs/norphys/ep001"):
         a, b = (json.loads((root / ckpt / "manifest.json").read_text())["files"] for root in (ref, out))
         assert a == b, ckpt
-    assert (out / "report.md").is_file()
+    assert (out / "stages" / "table2.json").is_file()  # it ran to the end (the report after a resume: test_reproduce)
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]  # the re-run swept the killed writes' leftovers

@@ -171,3 +171,22 @@ def chromium(tmp_path_factory):
             if r.returncode or path is None:
                 pytest.skip(f"could not install chromium (apt-get exit {r.returncode}): {r.stderr.strip()[-300:]}")
     return path
+
+
+def einsum_sums_as_the_kernels():
+    """Whether this CPU's NumPy sums a 3-vector's squared norm in ``einsum`` as ``(x² + z²) + y²`` and a
+    5-term contraction in turn, the order the compiled forecast reproduces (NumPy's SIMD dispatch picks
+    the order by CPU; where it differs the kernels and NumPy agree to the last bit or two, not bit for bit)."""
+    import numpy as np
+
+    v = np.random.default_rng(0).normal(size=(4096, 3))
+    x, y, z = (v[:, j] * v[:, j] for j in range(3))
+    w, a = np.random.default_rng(1).random((512, 5, 1)), np.random.default_rng(2).normal(size=(512, 5, 3))
+    turn = sum(w[:, r] * a[:, r] for r in range(5))
+    return (np.array_equal(np.einsum("bk,bk->b", v, v), (x + z) + y)
+            and np.array_equal(np.einsum("nrc,nrj->ncj", w, a)[:, 0], turn))
+
+
+#: The compiled forecast's tests compare it with NumPy bit for bit where NumPy sums as it does.
+needs_kernel_order = pytest.mark.skipif(not einsum_sums_as_the_kernels(),
+                                        reason="this CPU's NumPy einsum sums in another order than the compiled forecast")

@@ -4,6 +4,7 @@ and its compiled pass (``forecast_events``) gives the NumPy forecast's numbers b
 import numpy as np
 import pytest
 
+from conftest import needs_kernel_order
 from era.controllers.config import OracleConfig
 from era.controllers.oracle import OracleController
 from era.retrieval.forecast import (
@@ -85,6 +86,7 @@ def _rows(obs, rows):
     return Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
 
 
+@needs_kernel_order
 @pytest.mark.parametrize("world", [WorldConfig(), WorldConfig(ceiling=4.0, ego_radius=0.4)], ids=["ground", "ceiling"])
 @pytest.mark.parametrize("config", [OracleConfig(), OracleConfig(margin=0.2, check_every=3, smoothness_cost=0.5,
                                                                  discount=0.8)], ids=["default", "margin"])
@@ -110,6 +112,7 @@ def test_the_compiled_forecast_is_the_numpy_forecast_bit_for_bit(world, config):
         assert world.ceiling is None or (body == BODY_CEILING).any()
 
 
+@needs_kernel_order
 def test_the_planners_search_is_the_oracles_search_on_the_event_scene():
     config = OracleConfig()
     obs = engaged_observations(48, 5, "medium")

@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from conftest import busy_observations
+from conftest import busy_observations, needs_kernel_order
 from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.planner import PlannerController
 from era.retrieval.config import VerifyConfig
@@ -128,6 +128,7 @@ def _rule_in_numpy(obs, rows, proposal, nominal, actions, weights, accepted, clu
             "needs_search": ~(free & retrieved).any(axis=1) & ~acceptable[:, 0]}
 
 
+@needs_kernel_order
 def test_the_compiled_check_is_the_rule_on_the_numpy_forecast_bit_for_bit():
     rng = np.random.default_rng(0)
     obs = engaged_observations(80, 2, "extreme")

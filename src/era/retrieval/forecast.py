@@ -22,7 +22,8 @@ path: :func:`forecast_events` (and :func:`search_events`, the planner) computes 
 as :func:`predict` and :func:`score` on :func:`scene_from_events`, bit for bit, in one pass over
 rows × candidates × steps × bodies that allocates no array per step, about ten times faster at a
 single decision. The NumPy path stays the definition (and the oracle's, whose truth oscillates,
-manoeuvres and pursues); a test holds the two equal.
+manoeuvres and pursues); a test holds the two equal (where this CPU's NumPy sums in the same
+order: ``einsum``'s order follows its SIMD dispatch).
 """
 
 from __future__ import annotations

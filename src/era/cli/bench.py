@@ -171,7 +171,8 @@ def add_ablate(sub) -> None:
     base = AblationConfig()
     ab = common.command(sub, "ablate", "every refinement or verification lever alone and together, on the powered "
                         "protocol (re-running resumes)", cmd_ablate)
-    ab.add_argument("--study", choices=tuple(ABLATION_STUDIES), default="refinement",
+    study = next(k for k, rows in ABLATION_STUDIES.items() if rows == base.rows)  # the config's default rows
+    ab.add_argument("--study", choices=tuple(ABLATION_STUDIES), default=study,
                     help="the rows to run: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in ABLATION_STUDIES.items()))
     ab.add_argument("--checkpoint", required=True,
                     help="the given ERA-0 the lever rows start from (e.g. the demo's era0); data rows pretrain as it was")

@@ -155,3 +155,26 @@ def test_the_compiled_check_is_the_rule_on_the_numpy_forecast_bit_for_bit():
         assert (got.flown != 0).any() and (got.flown == 0).any()
         local = got.flown != SEARCHED
         np.testing.assert_array_equal(got.command[local], got.commands[np.arange(n), got.flown][local])
+
+
+def _compiled_signatures():
+    import numba
+
+    from era.retrieval import confidence, forecast, selection
+    from era.retrieval import verify as verify_module
+
+    return {(m.__name__, n): len(f.signatures) for m in (confidence, forecast, selection, verify_module)
+            for n, f in vars(m).items() if isinstance(f, numba.core.registry.CPUDispatcher)}
+
+
+def test_a_controller_compiles_its_kernels_when_made_and_none_in_flight(tiny_checkpoint):
+    _, ckpt, _ = tiny_checkpoint
+    controller = ERAController(ckpt, verify=True)
+    made = _compiled_signatures()
+    assert made and all(made.values())  # every kernel a decision can reach, the wide search's and the fallback's too
+    for obs in busy_observations(steps=6):
+        sliced = Observation(obs.events[:, ::-1], obs.mask[:, ::-1], obs.ego_velocity, obs.goal_delta)  # views
+        for o in (obs, sliced, _static_ahead(2)):
+            controller.reset(0, o.batch_size)
+            controller.act(o)
+    assert _compiled_signatures() == made

@@ -16,10 +16,9 @@ from era.controllers.vpf import VPFController
 from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.config import PAPER_ERA, ERAConfig
-from era.retrieval.decide import Decision, decide, traces
+from era.retrieval.decide import Decision, compile_kernels, decide, traces
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
-from era.world.probe import warm_up_observation
 
 
 def coverage_teacher(cfg: ERAConfig) -> Callable[[Observation], np.ndarray]:
@@ -69,8 +68,7 @@ class ERAController(Controller):
         self.v_max = cfg.v_max
         self._counts = dict.fromkeys(_COUNTERS, 0)
         self.last_decision: Decision | None = None
-        # compile (or load) the decision's kernels now: the first decision in flight must not pay for it
-        decide(checkpoint, cfg, warm_up_observation(), world, events, self._teacher)
+        compile_kernels(checkpoint, cfg, world, events, self._teacher)  # now, not in the first decision in flight
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         super().reset(seed, batch_size)

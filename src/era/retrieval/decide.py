@@ -29,12 +29,14 @@ from era.retrieval.confidence import (
     REASON_OUT_OF_RANGE,
     REASONS,
     fallback_commands,
+    predicted_clearance,
 )
 from era.retrieval.confidence import confidence as decision_confidence
 from era.retrieval.confidence import used_weights as fused_weights
 from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import stability_mask
 from era.retrieval.encoder import encode_arrays
+from era.retrieval.forecast import forecast_events
 from era.retrieval.selection import fuse, members, retrieval_weights
 from era.retrieval.verify import (
     CLUSTER,
@@ -51,6 +53,7 @@ from era.retrieval.verify import (
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
+from era.world.probe import warm_up_observation
 
 if TYPE_CHECKING:  # annotations only: a checkpoint holds the bank, so it sits above retrieval
     from era.retrieval.checkpoint import Checkpoint
@@ -201,6 +204,20 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
         residual[over] = command[over] - nominal[over]
     return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, forced_nearest, cluster, chosen,
                     gated, conf, reason, action, proposal, ver)
+
+
+def compile_kernels(ckpt: Checkpoint, cfg: ERAConfig, world: WorldConfig | None = None,
+                    events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None
+                    ) -> None:
+    """Call every compiled kernel a decision can reach once, on :func:`era.world.probe.warm_up_observation`
+    (numba compiles them, or loads them from its cache, on a first call): a controller does this when
+    made, so that no decision in flight pays for it, the wide search's and the coverage fallback's included."""
+    obs = warm_up_observation()
+    decide(ckpt, cfg, obs, world, events, teacher)
+    rows = np.zeros(1, np.int64)
+    forecast_events(obs, rows, obs.ego_velocity[:, None], obs.ego_velocity, cfg.verification.planner, cfg.v_max,
+                    world, events)  # the wide search's entry to the forecast
+    predicted_clearance(obs, np.zeros((1, 3)), cfg)  # the coverage fallback's check
 
 
 def _take(obs: Observation, rows: np.ndarray) -> Observation:

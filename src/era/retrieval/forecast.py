@@ -452,11 +452,17 @@ def forecast_events(obs: Observation, rows: np.ndarray, cmds: np.ndarray, nomina
     the deployable controllers, not a second model."""
     smooth = bool(config.smoothness_cost) and prev is not None and prev.shape == (len(rows), 3)
     rows, world_args = compiled_inputs(obs, rows, config, v_max, world, events, smooth)
-    out = forecast_rows(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta, rows,
+    out = forecast_rows(*observation_arrays(obs), rows,
                          np.ascontiguousarray(cmds, dtype=np.float64), np.ascontiguousarray(nominal, dtype=np.float64),
                          np.ascontiguousarray(prev, dtype=np.float64) if smooth else np.zeros((len(rows), 3)),
                          *world_args)
     return EventForecast(*out)
+
+
+def observation_arrays(obs: Observation) -> tuple[np.ndarray, ...]:
+    """``(events, mask, ego_velocity, goal_delta)`` as C-contiguous arrays (views stay views only when
+    they already are): the one layout the kernels are compiled for, so that none compiles in flight."""
+    return tuple(np.ascontiguousarray(a) for a in (obs.events, obs.mask, obs.ego_velocity, obs.goal_delta))
 
 
 def compiled_inputs(obs: Observation, rows: np.ndarray, config: OracleConfig, v_max: float | None,

@@ -45,6 +45,7 @@ from era.retrieval.forecast import (
     direction_pattern,
     forecast_events,
     forecast_rows,
+    observation_arrays,
     search_candidates,
     world_terms,
 )
@@ -122,7 +123,7 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
     rows, world_args = compiled_inputs(obs, rows, planner, v_max, world, events)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - the kernel's dtypes
     (cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0, searched,
-     free_any) = _verify_rows(obs.events, obs.mask, obs.ego_velocity, obs.goal_delta, rows, f64(proposal), f64(nominal),
+     free_any) = _verify_rows(*observation_arrays(obs), rows, f64(proposal), f64(nominal),
                               f64(actions), f64(weights), np.ascontiguousarray(accepted, dtype=np.bool_),
                               np.ascontiguousarray(cluster, dtype=np.int64), v_lim, float(config.slack),
                               bool(config.search), 0.0 if world.ceiling is None else float(world.ceiling), *world_args)

@@ -10,7 +10,7 @@ from era.controllers.planner import PlannerController
 from era.retrieval.config import VerifyConfig
 from era.retrieval.decide import decide, traces, used_entries
 from era.retrieval.forecast import BODY_NONE, predict, scene_from_events, score
-from era.retrieval.verify import SEARCHED, cluster_means, verify
+from era.retrieval.verify import SEARCHED, verify
 from era.world.actions import speed_clip
 from era.world.events import Observation, from_lists
 from era.world.probe import engaged_observations
@@ -102,13 +102,27 @@ def test_the_planner_stops_short_of_the_static():
     assert planner.stats()["scored"] == 3 * 249
 
 
+def _cluster_means(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray,
+                   cluster: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each CWS cluster's weighted mean action ``[n,k,3]`` and whether it exists ``[n,k]`` (the
+    fusion's rule: members of zero total weight count equally)."""
+    k = cluster.shape[1]
+    member = accepted[:, :, None] & (cluster[:, :, None] == np.arange(k)[None, None, :])  # [n,r,c]
+    w = weights[:, :, None] * member
+    total = w.sum(axis=1)  # [n,c]
+    w = np.where(total[:, None, :] > 0, w, member.astype(np.float64))
+    norm = w.sum(axis=1)
+    means = np.einsum("nrc,nrj->ncj", w, actions) / np.maximum(norm, 1e-300)[..., None]
+    return means, member.any(axis=1)
+
+
 def _rule_in_numpy(obs, rows, proposal, nominal, actions, weights, accepted, cluster, config, v_max):
     """The check as the module docstring states it, on the NumPy forecast (no wide search): what
     the compiled pass must reproduce bit for bit."""
     n, k = accepted.shape
     sub = Observation(obs.events[rows], obs.mask[rows], obs.ego_velocity[rows], obs.goal_delta[rows])
     scene = scene_from_events(sub)
-    means, formed = cluster_means(actions, weights, accepted, cluster)
+    means, formed = _cluster_means(actions, weights, accepted, cluster)
     cmds = speed_clip(np.concatenate([proposal[:, None], nominal[:, None] + actions, nominal[:, None] + means,
                                       nominal[:, None], np.zeros((n, 1, 3))], axis=1), min(v_max, scene.v_max))
     cmds[:, 0] = proposal

@@ -71,7 +71,8 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
     corr = r["heldout_latent_dphys_pearson"]
     print(f"  held-out Pearson(latent distance, D_phys) = {corr:.3f}" if corr is not None else
           "  held-out correlation: undefined")
-    print(f"  bank {r['bank_size']} entries ({r['bank_ratio']:.1%} of {r['bank_pairs']} pairs), tau {r['tau']:.4g}, max singular value of Psi "
+    print(f"  bank {r['bank_size']} entries ({r['bank_ratio']:.1%} of {r['bank_pairs']} pairs), tau {r['tau']:.4g}, "
+          f"max singular value of Psi "
           f"{r['psi_max_singular_value']:.4f}, one-step latent MSE {r['dynamics_one_step_mse']:.4g}, "
           f"bank actions the filter would reject {r['bank_own_action_rejected_fraction']:.1%}")
     c = r.get("index_choice")

@@ -154,7 +154,8 @@ def format_step(item: dict[str, Any]) -> str:
         lines.append(f"    latent energy ‖z‖² = {tr['latent_energy']:.4f}; chosen cluster {tr['chosen_cluster']}"
                      + ("; FORCED to the nearest entry (every candidate raised the energy)"
                         if tr["forced_nearest"] else ""))
-        lines.append("    rank  entry    source  ep   step       d²       weight  w used  ΔV        accepted cluster action (m/s)")
+        lines.append("    rank  entry    source  ep   step       d²       weight  w used  ΔV        "
+                     "accepted cluster action (m/s)")
         for r, c in enumerate(tr["candidates"]):
             used = f"{c['used_weight']:<6.3f}" if c.get("used") else "-     "
             steps = f"{c['step']}-{c['step'] + c['span'] - 1}" if c.get("span", 1) > 1 else str(c["step"])

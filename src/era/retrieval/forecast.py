@@ -340,7 +340,7 @@ def _steps(horizon: float, check_every: int, dt: float, a_max: float) -> tuple[n
 def safety_cost(pred: Prediction, config: OracleConfig, warning_distance: float) -> np.ndarray:
     """[B,C] the collision and warning terms of the cost, each predicted step weighted ``discount ** t``."""
     d, wd = pred.clearance, float(warning_distance)
-    w = (config.discount ** pred.t * np.diff(np.concatenate([[0], pred.steps])))[None, :, None]  # steps per check
+    w = step_weights(config.discount, pred.steps, pred.t)[None, :, None]
     per_step = (config.collision_cost * (d < 0.0) + config.collision_depth_cost * np.maximum(-d, 0.0)
                 + config.warning_cost * (d < wd) + config.warning_depth_cost * np.maximum(wd - d, 0.0))
     return (w * per_step).sum(axis=1)
@@ -480,11 +480,16 @@ def compiled_inputs(obs: Observation, rows: np.ndarray, config: OracleConfig, v_
                   _cost_terms(config, world, sensing, smooth), v_reach, world.ceiling is not None)
 
 
+def step_weights(discount: float, ks: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """[K] the safety cost's weight per checked step: ``discount ** t`` times the physics steps it stands for."""
+    return discount ** t * np.diff(np.concatenate([[0], ks]))
+
+
 @lru_cache(maxsize=16)
 def _step_weights(config: OracleConfig, dt: float, a_max: float) -> np.ndarray:
-    """:func:`safety_cost`'s weight per checked step (``discount ** t`` times the steps it stands for)."""
+    """:func:`step_weights` of a setting, made once (read-only)."""
     ks, t, _ = _steps(config.horizon, config.check_every, dt, a_max)
-    w = np.ascontiguousarray(config.discount ** t * np.diff(np.concatenate([[0], ks])), dtype=np.float64)
+    w = np.ascontiguousarray(step_weights(config.discount, ks, t), dtype=np.float64)
     w.flags.writeable = False
     return w
 

@@ -97,20 +97,6 @@ def entry_column(r: int) -> int:
     return 1 + r
 
 
-def cluster_means(actions: np.ndarray, weights: np.ndarray, accepted: np.ndarray,
-                  cluster: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each CWS cluster's weighted mean action ``[n,k,3]`` and whether it exists ``[n,k]`` (the
-    fusion's rule: members of zero total weight count equally)."""
-    k = cluster.shape[1]
-    member = accepted[:, :, None] & (cluster[:, :, None] == np.arange(k)[None, None, :])  # [n,r,c]
-    w = weights[:, :, None] * member
-    total = w.sum(axis=1)  # [n,c]
-    w = np.where(total[:, None, :] > 0, w, member.astype(np.float64))
-    norm = w.sum(axis=1)
-    means = np.einsum("nrc,nrj->ncj", w, actions) / np.maximum(norm, 1e-300)[..., None]
-    return means, member.any(axis=1)
-
-
 def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np.ndarray, actions: np.ndarray,
            weights: np.ndarray, accepted: np.ndarray, cluster: np.ndarray, config: VerifyConfig, v_max: float,
            world: WorldConfig | None = None, events: EventConfig | None = None) -> Verification:
@@ -148,7 +134,8 @@ def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, act
                  v_lim, slack, search, ceiling, radius_of, lo_of, hi_of, ks, t, ramp_max, w_step, terms, v_reach,
                  has_ceiling):  # pragma: no cover - compiled
     """:func:`verify`'s candidates, their forecast and the rule, row by row in one compiled pass (the
-    wide search aside). Sums in :func:`cluster_means`' and ``speed_clip``'s NumPy order."""
+    wide search aside). Cluster means are the fusion's (members of zero total weight count equally),
+    summed over the members in turn; the speed clip is ``speed_clip``'s, its norm summed as ``einsum`` adds it."""
     n, k = accepted.shape
     C = 2 * k + 3
     cmds = np.empty((n, C, 3))

@@ -1,9 +1,10 @@
 """The demonstration data set ERA-0's bank is built from (the covering default: docs/definitions.md).
 
 A teacher (``vpf``, the ``oracle`` planner limited to the event trigger's radius, the deployable
-``planner``, or a verified ``era`` checkpoint) flies seeded episodes under a spawner, and every step becomes a pair: the event list ``E_t`` (ragged, stored
-as one events array plus offsets), the teacher's command, the nominal velocity, the residual
-action ``a* = v_teacher − v_nominal``, the step's outcome, the ego state and ids.
+``planner``, or a verified ``era`` checkpoint) flies seeded episodes under a spawner, and every step
+becomes a pair: the event list ``E_t`` (ragged, stored as one events array plus offsets), the teacher's
+command, the nominal velocity, the residual action ``a* = v_teacher − v_nominal``, the step's outcome,
+the ego state and ids.
 
 Which episodes (``DatasetConfig.spawner``):
 

@@ -231,7 +231,8 @@ def build_checkpoint(dataset: ExpertDataset, cfg: PretrainConfig | None = None, 
     calibration = calibrate(bank, dyn, tau, cfg.era, cfg.seed, event_ranges(ds.events)) if len(bank) >= 2 else None
     report = {
         **result.report, "bank_size": len(bank), "bank_pairs": pairs,
-        "bank_ratio": len(bank) / max(pairs, 1), "bank_every": cfg.bank_every, "bank_merge_latent": cfg.bank_merge_latent, "tau": tau, "fraction": fraction,
+        "bank_ratio": len(bank) / max(pairs, 1), "bank_every": cfg.bank_every, "bank_merge_latent": cfg.bank_merge_latent,
+        "tau": tau, "fraction": fraction,
         "psi_max_singular_value": float(psi_sv.max()),
         "dynamics_one_step_mse": float((fit_res ** 2).sum(1).mean()),
         "latent_variance": float(bank.z.var(axis=0).sum()),

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from conftest import busy_observations
 from era.controllers.era import ERAController, coverage_teacher
@@ -16,6 +17,7 @@ def test_ablation_switches_change_the_pipeline(tiny_checkpoint):
     assert nofilter.accepted.all() and not nofilter.forced_nearest.any()
 
 
+@pytest.mark.every_dispatch
 def test_checkpoint_round_trip_gives_bit_identical_actions(tiny_checkpoint, tmp_path):
     path, ckpt, _ = tiny_checkpoint
     loaded = checkpoint.load(path)

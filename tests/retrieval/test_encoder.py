@@ -5,6 +5,8 @@ from era.errors import InputError
 from era.retrieval.encoder import EncoderParams, encode, encode_arrays, predict_action
 from era.world.events import from_lists
 
+pytestmark = pytest.mark.every_dispatch  # run again under another CPU's dispatch (tests/test_portability.py)
+
 
 def test_permutation_invariance_and_padding(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint

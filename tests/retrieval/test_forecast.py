@@ -26,6 +26,8 @@ from era.world.probe import engaged_observations
 from era.world.scenario import FixedIntruders
 from era.world.sim import World
 
+pytestmark = pytest.mark.every_dispatch  # run again under another CPU's dispatch (tests/test_portability.py)
+
 START, GOAL = np.array([0.0, 0.0, 2.0]), np.array([40.0, 0.0, 2.0])
 # two drones on straight lines and a static, all inside the 5 m sensing radius, near the ground
 INTRUDERS = FixedIntruders(

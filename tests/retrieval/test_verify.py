@@ -3,6 +3,7 @@
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from conftest import busy_observations, needs_kernel_order
 from era.controllers.era import ERAController, coverage_teacher
@@ -35,6 +36,7 @@ def _static_ahead(n=3):
     return from_lists(lists, np.tile([4.0, 0.0, 0.0], (n, 1)), np.tile([20.0, 0.0, 0.0], (n, 1)))
 
 
+@pytest.mark.every_dispatch
 def test_verification_off_is_the_unverified_pipeline_bit_for_bit(tiny_checkpoint):
     _, ckpt, _ = tiny_checkpoint
     for obs in busy_observations(steps=6):
@@ -142,6 +144,7 @@ def _rule_in_numpy(obs, rows, proposal, nominal, actions, weights, accepted, clu
             "needs_search": ~(free & retrieved).any(axis=1) & ~acceptable[:, 0]}
 
 
+@pytest.mark.every_dispatch
 @needs_kernel_order
 def test_the_compiled_check_is_the_rule_on_the_numpy_forecast_bit_for_bit():
     rng = np.random.default_rng(0)

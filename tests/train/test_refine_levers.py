@@ -142,6 +142,7 @@ def _paper_run(out: Path, label: str, learner=None) -> tuple[list[dict], dict[st
     return summary, _digest(out / label, f"ep{kw['episodes']:03d}")
 
 
+@pytest.mark.every_dispatch
 @pytest.mark.parametrize("label", list(PAPER_RUNS))
 def test_paper_mode_is_the_refinement_before_the_levers_bit_for_bit(tmp_path, label):
     """``--mode paper`` gives exactly the bank arrays, Ψ and log of the learner as it was before the
@@ -150,16 +151,44 @@ def test_paper_mode_is_the_refinement_before_the_levers_bit_for_bit(tmp_path, la
     assert _paper_run(tmp_path / "new", label) == _paper_run(tmp_path / "old", label, PaperLearner)
 
 
+#: The reference's arrays that hold integers (sources, episodes, steps): the same on every machine.
+INTEGER_ARRAYS = ("bank.source", "bank.episode", "bank.step")
+
+
+def _reference() -> dict:
+    ref = json.loads((REFERENCE / "reference.json").read_text())
+    assert ref.get("format") == "era-refine-reference" and ref.get("version") == 2, "reference.json: another format"
+    return ref
+
+
+@pytest.mark.every_dispatch
 @pytest.mark.parametrize("label", list(PAPER_RUNS))
-def test_paper_mode_matches_the_stored_reference_hashes(tmp_path, label):
-    """``tests/data/refine_paper``: a small source checkpoint and the hashes of bank, Ψ and log that
-    the refinement before the levers produced from it (``python tests/test_refine_levers.py`` captures
-    them anew with :class:`PaperLearner`, after a change elsewhere, e.g. to seeding or the world,
-    legitimately moves every run)."""
-    ref = json.loads((REFERENCE / "reference.json").read_text())[label]
+def test_paper_mode_keeps_the_stored_integer_summaries(tmp_path, label):
+    """``tests/train/data/refine_paper``: what a run of the paper's mode from the stored source checkpoint
+    cannot move on any machine: each episode's steps, appended, merged, replaced and downweighted
+    entries, and the bank's integer arrays."""
+    ref = _reference()["integers"][label]
     episodes, hashes = _paper_run(tmp_path, label)
     assert episodes == ref["episodes"]  # the first episode that differs, if any
-    assert hashes == ref["hashes"]
+    assert {k: hashes[k] for k in INTEGER_ARRAYS} == ref["hashes"]
+
+
+@pytest.mark.every_dispatch
+@pytest.mark.parametrize("label", list(PAPER_RUNS))
+def test_paper_mode_matches_the_float_hashes_stored_for_this_dispatch(tmp_path, label):
+    """The bank's latents, actions and reliabilities, Ψ, Γ and the log, bit for bit as the refinement
+    before the levers wrote them on a machine that dispatches as this one (:func:`era.machine.fingerprint`:
+    NumPy's SIMD targets and the BLAS kernels decide the last bits). ``python tests/train/test_refine_levers.py``
+    adds this machine's capture (made with :class:`PaperLearner`)."""
+    from era import machine
+
+    captures = {c["fingerprint"]: c for c in _reference()["captures"]}
+    here = machine.fingerprint()
+    if here not in captures:
+        pytest.skip(f"no float hashes captured on this dispatch ({machine.describe()}); "
+                    f"captured on: {'; '.join(c['machine'] for c in captures.values())}")
+    episodes, hashes = _paper_run(tmp_path, label)
+    assert hashes == captures[here]["hashes"][label]
 
 
 def test_modes_and_bad_lever_settings():
@@ -308,16 +337,30 @@ def test_a_run_directory_from_before_the_levers_resumes_in_paper_mode(tiny_check
                progress=False)
 
 
-if __name__ == "__main__":  # capture the reference anew (see test_paper_mode_matches_the_stored_reference_hashes)
+if __name__ == "__main__":  # add (or renew) this dispatch's capture; the integer part must agree with every machine's
     import tempfile
 
+    from era import machine
+    from era.artifacts.io import write_text
+
+    path = REFERENCE / "reference.json"
+    ref = json.loads(path.read_text()) if path.exists() else {}
+    if ref.get("version") != 2:
+        ref = {"format": "era-refine-reference", "version": 2, "integers": {}, "captures": []}
     with tempfile.TemporaryDirectory() as tmp:
-        ref = {}
-        for name in PAPER_RUNS:
-            episodes, hashes = _paper_run(Path(tmp), name, PaperLearner)
-            ref[name] = {"config": PAPER_RUNS[name], "hashes": hashes, "episodes": episodes}
-        (REFERENCE / "reference.json").write_text(json.dumps(ref, indent=1) + "\n")
-        print(f"wrote {REFERENCE / 'reference.json'}")
+        runs = {name: _paper_run(Path(tmp), name, PaperLearner) for name in PAPER_RUNS}
+    integers = {name: {"config": PAPER_RUNS[name], "episodes": episodes, "hashes": {k: hashes[k] for k in INTEGER_ARRAYS}}
+                for name, (episodes, hashes) in runs.items()}
+    if ref["integers"] and ref["integers"] != integers:
+        raise SystemExit("the integer summaries differ from the stored ones: a change moved every machine's run; "
+                         f"remove {path} to start the reference afresh")
+    ref["integers"] = integers
+    here = machine.fingerprint()
+    ref["captures"] = [c for c in ref["captures"] if c["fingerprint"] != here] + [
+        {"fingerprint": here, "machine": machine.describe(), "dispatch": machine.dispatch(),
+         "hashes": {name: hashes for name, (_, hashes) in runs.items()}}]
+    write_text(path, json.dumps(ref, indent=1) + "\n")
+    print(f"wrote {path}: {len(ref['captures'])} capture(s), this one {machine.describe()}")
 
 
 # -- the goal-side deadlock of the paper's refinement (README, "Why refined ERA never reaches the goal") --

@@ -8,6 +8,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from era import machine
 from era.artifacts.outputs import check_output
 from era.cli import common
 from era.cli.common import WORKERS_FLAG
@@ -108,7 +109,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"## Benchmark: {names} against the VPF teacher and the planner\n\n```\n" + table + "```\n\n"
         "![rates](results.png)\n\n"
         f"Wall time: {wall:.0f} s. Rows: results.json / results.csv; checkpoints: "
-        + ", ".join(f"{k}: {Path(v).relative_to(out)}/" for k, v in checkpoints.items()) + ".\n"))
+        + ", ".join(f"{k}: {Path(v).relative_to(out)}/" for k, v in checkpoints.items()) + ".\n\n"
+        + machine.made_on() + "\n"))
     print(f"report -> {out}/report.md ({wall:.0f} s)")
     return 0
 

@@ -145,13 +145,17 @@ def plot_rates(rows: list[dict[str, Any]], path: str | os.PathLike) -> Path:
 
 
 def write_results(result: BenchResult, out_dir: str | os.PathLike, meta: dict[str, Any] | None = None) -> Path:
-    """Write ``results.json`` (``{"rows": [...], "episodes": [...]}``), ``results.csv`` and ``results.png``."""
+    """Write ``results.json`` (``{"rows": [...], "episodes": [...]}``), ``results.csv`` and ``results.png``;
+    its ``meta`` records the machine's dispatch (:func:`era.machine.dispatch`) beside ``meta``."""
+    from era import machine
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "results.csv", rows_to_csv(result.rows))
     plot_rates(result.rows, out / "results.png")
     # the JSON is written last: it carries the hashes of the renderings beside it, and its own
-    write_json(out / "results.json", {"format": RESULTS_FORMAT, "version": RESULTS_VERSION, "meta": meta or {},
+    write_json(out / "results.json", {"format": RESULTS_FORMAT, "version": RESULTS_VERSION,
+                                      "meta": {**(meta or {}), "machine": machine.dispatch()},
                                       "files": {n: file_sha256(out / n) for n in ("results.csv", "results.png")},
                                       "rows": result.rows, "episodes": result.episodes})
     return out

@@ -14,6 +14,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+from era import machine
 from era.artifacts.io import file_sha256, read_json, write_json, write_text
 from era.artifacts.tables import markdown_table
 from era.eval.perf.latency import read_latency
@@ -99,6 +100,7 @@ def build_report(lay: Layout, cfg: ReproduceConfig, spans: dict[str, tuple[float
                if unfinished else [])
     blocks: list[Block] = [
         ("h1", f"ERA reproduction report (profile {cfg.profile})"), *partial,
+        ("p", machine.made_on(table.get("meta", {}).get("machine") or machine.dispatch())),
         ("p", f"Every number below was produced by `era reproduce --profile {cfg.profile}` on this machine, from the "
               f"files under this folder; the paper's values (Isaac Sim, their hardware) stand beside ours. Our simulator "
               f"is not Isaac Sim, so absolute numbers differ; orderings and effects are what we compare. Refinement "

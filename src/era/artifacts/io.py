@@ -11,6 +11,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any, Callable
@@ -35,11 +36,28 @@ def follow_umask(path: str | os.PathLike, directory: bool = False) -> None:
     os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
+#: A temporary's name: ``.NAME.pidPID.RANDOM.tmp`` (or ``.NAME.old-PID``, a folder being replaced); older
+#: ERA versions wrote ``.NAME.RANDOM.tmp``, naming no writer.
+_WRITER = re.compile(r"\.pid(\d+)\.[^.]+\.tmp$|\.old-(\d+)$")
+
+
+def temp_prefix(final: Path) -> str:
+    """The start of a temporary's name for ``final``: hidden, and naming the writing process, so that
+    a sweep of leftovers can tell a live writer's temporary from a dead one's."""
+    return f".{final.name}.pid{os.getpid()}."
+
+
+def temp_writer(name: str) -> int | None:
+    """The pid of the process that made the temporary ``name`` (``None``: its name carries none)."""
+    m = _WRITER.search(name)
+    return int(m.group(1) or m.group(2)) if m else None
+
+
 def make_temp_dir(final: Path) -> Path:
     """A hidden temporary directory beside ``final`` (renamed into place when complete), with
     the mode the user's umask gives new directories."""
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(final), suffix=".tmp", dir=final.parent))
     follow_umask(tmp, directory=True)
     return tmp
 
@@ -49,7 +67,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], mode: st
     (the file gets the mode the user's umask gives new files)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path), suffix=".tmp", dir=path.parent)
     try:
         follow_umask(tmp)
         with os.fdopen(fd, mode) as f:

@@ -184,12 +184,11 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
             raise InputError("--report-only runs nothing, so --only has nothing to select; give one of them")
         return partial_report(cfg, out)
     tic = time.perf_counter()
-    store = StageStore.open(out, cfg)
-    lay = Layout(Path(out))
     wanted = [e for e in EXPERIMENTS if e in (only or EXPERIMENTS) or
               any(e in AFTER.get(o, ()) for o in (only or ()))]
     needs = {n for e in wanted for n in NEEDS[e]}
-    with use_backend(backend, address):
+    lay = Layout(Path(out))
+    with StageStore.open(out, cfg) as store, use_backend(backend, address):  # the folder is this process's till the end
         _prepare(store, lay, cfg, needs, progress)
         from era.reproduce import experiments  # here, not at the top: `era --help` stays light (no SciPy)
 
@@ -206,11 +205,12 @@ def reproduce(cfg: ReproduceConfig, out: str | os.PathLike, backend: str = "loca
 def partial_report(cfg: ReproduceConfig, out: str | os.PathLike) -> ReproduceResult:
     """The report of a run that has not finished (a multi-hour profile, or one that was stopped):
     every finished experiment's section, a line for each unfinished one. Runs no stage; the run's
-    Table II must be done (it is what the report is built on)."""
+    Table II must be done (it is what the report is built on). It takes no lock, so that it works
+    beside the process running the stages (the report's files are written atomically)."""
     tic = time.perf_counter()
     if not (Path(out) / "manifest.json").is_file():
         raise InputError(f"--report-only: {out} holds no era reproduce run")
-    store = StageStore.open(out, cfg)
+    store = StageStore.view(out, cfg)
     if not store.done("table2"):
         raise InputError(f"--report-only: {out} has not finished Table II yet, and the report is built on it; "
                          "re-run without --report-only to go on")

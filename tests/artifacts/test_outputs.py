@@ -12,7 +12,7 @@ import pytest
 from era.artifacts.io import atomic_write, make_temp_dir, write_json
 from era.artifacts.outputs import OUTPUTS, check_output, is_own_output
 from era.cli.main import main
-from era.errors import InputError
+from era.errors import DataFormatError, InputError
 
 #: Every command that writes, with the smallest arguments besides --out (inputs need not exist:
 #: --out is checked before anything is read).
@@ -106,6 +106,21 @@ def test_own_earlier_output_needs_force_unless_the_command_resumes(command, tmp_
     assert check_output(out, command, force=True) == out
 
 
+def test_an_unfinished_run_of_a_command_that_keeps_a_resume_state_is_accepted(tmp_path):
+    from era.artifacts.io import save_arrays
+    from era.artifacts.outputs import is_own_unfinished
+
+    kind = OUTPUTS["train-ppo"]
+    out = tmp_path / "ppo"
+    (rel, fmt), = kind.unfinished
+    save_arrays(out / rel, fmt, 1, {"x": [0]})
+    assert not is_own_output(out, kind) and is_own_unfinished(out, kind)
+    assert check_output(out, "train-ppo") == out == check_output(out, "train-ppo", force=True)
+    (out / rel).write_bytes(b"PK\x03\x04 damaged")
+    with pytest.raises(DataFormatError, match="unreadable"):
+        check_output(out, "train-ppo", force=True)
+
+
 def test_force_replaces_own_output(tmp_path, capsys):
     out = tmp_path / "d.npz"
     assert run(capsys, "dataset", out)[0] == 0
@@ -162,6 +177,9 @@ def test_output_formats_are_the_modules_own():
     assert fmt["refine"]["run.json"] == refine.RUN_FORMAT and fmt["soak"]["soak.json"] == soak.FORMAT
     assert fmt["latency"]["latency.json"] == latency.FORMAT and fmt["scale"]["scale.json"] == scale.FORMAT
     assert fmt["reproduce"]["manifest.json"] == stages.FORMAT
+    from era.train import ppo_state
+
+    assert dict(OUTPUTS["train-ppo"].unfinished) == {f"{ppo_state.RESUME_DIR}/{ppo_state.STATE_FILE}": ppo_state.KIND}
     assert fmt["robustness"]["robustness.json"] == robustness.FORMAT
 
 

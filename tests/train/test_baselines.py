@@ -90,8 +90,10 @@ def test_ppo_export_acts_like_the_sb3_model(tmp_path):
     sb3, _ = model.predict(venv.normalize_obs(x), deterministic=True)
     np.testing.assert_allclose(policy.forward(x), np.clip(sb3, -1, 1) * 5.0, rtol=1e-4, atol=1e-4)
     assert (path / "learning_curve.png").is_file() and (path / "learning_curve.csv").is_file()
-    written = [p.name for p in path.rglob("*") if p.is_file()]
-    assert not [n for n in written if n.endswith((".pkl", ".zip"))], written  # nothing pickle-based on disk
+    from era.train.ppo_state import RESUME_DIR
+
+    pickle_based = [p.relative_to(path) for p in path.rglob("*") if p.is_file() and p.name.endswith((".pkl", ".zip"))]
+    assert [p.parent.as_posix() for p in pickle_based] == [RESUME_DIR], pickle_based  # SB3's zip: the resume state only
     assert load_policy(next((path / "checkpoints").iterdir()), "ppo").nearest == policy.nearest
 
 

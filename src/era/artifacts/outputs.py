@@ -2,9 +2,10 @@
 
 A path that exists is one of: nothing yet (missing, or an empty folder) — written; the
 command's own earlier output (its marker file says so) — resumed by commands that resume,
-replaced by the others only with ``--force``; anything else — refused. A file where a folder
-is expected (or the other way round) is refused too. Refusals are :class:`InputError`s, which
-the CLI prints as one line naming the flag.
+replaced by the others only with ``--force``; the command's own unfinished run (its resume
+state, for commands that keep one) — resumed, or started afresh with ``--force``; anything
+else — refused. A file where a folder is expected (or the other way round) is refused too.
+Refusals are :class:`InputError`s, which the CLI prints as one line naming the flag.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ class OutputKind:
     """A folder (else a single file)."""
     resumes: bool = False
     """Re-running the same command on its own output resumes it (no ``--force`` needed)."""
+    unfinished: tuple[tuple[str, str], ...] = ()
+    """Markers (as ``markers``) of the command's own unfinished run: re-running resumes it without
+    ``--force`` (with it, the command starts afresh). Empty: the command keeps no resume state."""
     replaced_whole: tuple[str, ...] | None = None
     """For folders the writer replaces as a whole: the names, besides the files the marker's
     manifest lists, that may be in it. Anything else in it is the user's, and is refused even
@@ -49,7 +53,8 @@ OUTPUTS: dict[str, OutputKind] = {
     "explain": OutputKind("ERA explanation", (("explain.json", "era-explain"),)),
     "replay": OutputKind("ERA replay page", (("replay.json", "era-replay"),)),
     "train-bc": OutputKind("ERA BC model", (("manifest.json", "era-mlp-policy"),)),
-    "train-ppo": OutputKind("ERA PPO model", (("manifest.json", "era-mlp-policy"),)),
+    "train-ppo": OutputKind("ERA PPO model", (("manifest.json", "era-mlp-policy"),),
+                            unfinished=(("resume/state.npz", "era-ppo-resume"),)),
     "refine": OutputKind("ERA refinement run", (("run.json", "era-refine-run"),), resumes=True),
     "validate": OutputKind("ERA validation", (("validate.json", "era-validate"),)),
     "latency": OutputKind("ERA latency report", (("latency.json", "era-latency"),)),
@@ -86,7 +91,17 @@ def is_own_output(path: Path, kind: OutputKind) -> bool:
     """Whether ``path`` holds this kind of output (every marker present with its format). A marker
     file that is there but unreadable (truncated, bit-flipped) is refused as corrupt: it is
     neither safely ours nor safely someone else's."""
-    for rel, fmt in kind.markers:
+    return _marked(path, kind.markers, kind)
+
+
+def is_own_unfinished(path: Path, kind: OutputKind) -> bool:
+    """Whether ``path`` holds this command's own unfinished run (its resume state's markers)."""
+    return bool(kind.unfinished) and _marked(path, kind.unfinished, kind)
+
+
+def _marked(path: Path, markers: tuple[tuple[str, str], ...], kind: OutputKind) -> bool:
+    """Whether every marker is present with its format (an unreadable one is refused as corrupt)."""
+    for rel, fmt in markers:
         marker = path / rel if rel else path
         found = file_format(marker)
         if found is None and marker.is_file() and (rel or marker.suffix == ".npz"):
@@ -129,6 +144,8 @@ def check_output(path: str | Path, command: str, force: bool = False, flag: str 
     if kind.folder and not any(p.iterdir()):
         return p  # an empty folder holds nothing to lose
     if not is_own_output(p, kind):
+        if is_own_unfinished(p, kind):
+            return p  # resumed, or started afresh with --force
         holds = "holds files that are not" if kind.folder else "is not"
         raise InputError(f"{flag} {p} exists and {holds} an {kind.what}; choose another path "
                          "(ERA never writes over what it did not write)")

@@ -113,11 +113,14 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     check_output(args.out, "train-ppo", args.force)
     cfg = config_from_args(PPOConfig, args, _PPO)
     tic = time.perf_counter()
-    result = train_ppo(cfg, args.out, progress=not args.quiet)
+    result = train_ppo(cfg, args.out, progress=not args.quiet, fresh=args.force)
     wall = time.perf_counter() - tic
     last = result["curve"][-1] if result["curve"] else {}
-    print(f"PPO trained for {cfg.timesteps:,} timesteps in {wall / 60:.1f} min ({cfg.timesteps / wall:,.0f} steps/s)"
-          f" -> {args.out}; last evaluation: reward {last.get('eval_reward')}, success {last.get('eval_success_rate')}")
+    start = result["resumed_from"] or 0
+    resumed = f" (resumed at step {start:,})" if result["resumed_from"] is not None else ""
+    print(f"PPO trained to {result['timesteps_reached']:,} timesteps{resumed} in {wall / 60:.1f} min "
+          f"({(result['timesteps_reached'] - start) / wall:,.0f} steps/s) -> {args.out}; "
+          f"last evaluation: reward {last.get('eval_reward')}, success {last.get('eval_success_rate')}")
     return 0
 
 
@@ -178,10 +181,16 @@ def add_train_bc(sub) -> None:
 
 
 def add_train_ppo(sub) -> None:
-    o = common.command(sub, "train-ppo", "train the PPO baseline (stable-baselines3) under the curriculum",
-                       cmd_train_ppo)
+    o = common.command(sub, "train-ppo", "train the PPO baseline (stable-baselines3) under the curriculum "
+                       "(re-running an unfinished run resumes)", cmd_train_ppo)
     add_flags(o, PPOConfig, _PPO)
-    common.out(o, "model folder")
+    o.add_argument("--out", required=True,
+                   help="model folder; re-running the same command (same settings) on its unfinished run resumes it "
+                        f"from its last resume state (written about every {PPOConfig.checkpoint_every:,} steps); "
+                        "a finished run is replaced only with --force")
+    o.add_argument("--force", action="store_true",
+                   help="start afresh at --out, replacing this command's own earlier or unfinished run there "
+                        "(never anything else)")
     common.quiet(o)
 
 

@@ -63,6 +63,11 @@ class TrainTask:
     """Refinement: ``paper`` (``cfg.refine`` as it is) or ``improved`` (``IMPROVED_REFINEMENT`` on top)."""
 
 
+#: Training kinds that go on from their own half-written output folder (refinement from its checkpoints, PPO
+#: from its resume state); the others' folders are cleared before they run again.
+RESUMING_KINDS = ("refine", "ppo")
+
+
 #: BLAS threads of every training run, wherever it runs: float results depend on the count, so it
 #: is fixed (in-process, pool workers and Ray workers would otherwise each pick their own).
 TRAINING_BLAS_THREADS = 2
@@ -130,7 +135,7 @@ def _train_group(store: StageStore, group: list[tuple[str, TrainTask]], progress
     todo = [(name, t) for name, t in group if not store.done(name)]
     store.skipped += [name for name, _ in group if store.done(name)]
     for _, t in todo:
-        if t.kind != "refine":  # refinement resumes from its own checkpoints; the others start clean
+        if t.kind not in RESUMING_KINDS:  # the others start clean
             shutil.rmtree(t.out, ignore_errors=True)
     if not todo:
         return

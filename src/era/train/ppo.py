@@ -6,8 +6,14 @@ nothing is in range), is rewarded by :mod:`era.world.rewards`' shaping, and trai
 every rollout, each environment's profile and difficulty follow the refinement schedule over
 the training budget (ramp over the first half), nudged by recent success. Observations are
 normalised by ``VecNormalize``; periodic evaluation on the medium profile, policy snapshots
-and a learning curve are written (no SB3 zip or pickle files). The deployable export is an :class:`~era.controllers.mlp.MLPPolicy`
+and a learning curve are written. The deployable export is an :class:`~era.controllers.mlp.MLPPolicy`
 (the deterministic actor with the observation statistics), so acting never needs SB3.
+
+The run resumes: at the first rollout boundary at or after every ``checkpoint_every`` steps (and at the
+end) it writes a policy snapshot and its resume state (:mod:`era.train.ppo_state`: SB3's zip, read back
+without unpickling, and the rest as arrays), then restarts the training environments from seeds of
+(seed, step). A killed run re-run on the same folder goes on from its last state and ends bit for bit
+where the uninterrupted run ends.
 """
 
 from __future__ import annotations
@@ -15,7 +21,9 @@ from __future__ import annotations
 import csv
 import io
 import os
+import shutil
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +34,17 @@ from era.artifacts.plots import pyplot, save_figure
 from era.codes import SAFE
 from era.controllers.mlp import MLPPolicy, save_policy
 from era.eval.metrics import engaged_rate
+from era.seeding import derive_seed
+from era.train import ppo_state
 from era.train.config import PPOConfig
 from era.train.curriculum import difficulty, profile_for
+from era.train.ppo_state import RECENT_EPISODES, RESUME_DIR, ResumeState
 from era.train.refine.config import RefineConfig
 from era.world.config import V_MAX
 from era.world.env import UAVAvoidEnv
+
+#: Where the policy snapshots go inside the output folder (``ppo_STEPS``).
+CHECKPOINTS = "checkpoints"
 
 
 def _env_factory(cfg: PPOConfig, spawner: str, difficulty: float | None, seed: int):
@@ -45,49 +59,155 @@ def _env_factory(cfg: PPOConfig, spawner: str, difficulty: float | None, seed: i
     return make
 
 
-def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, return_model: bool = False) -> Any:
-    """Train PPO and write ``OUT/`` (the policy export, snapshots in the same format, curves).
+@dataclass(frozen=True)
+class _Run:
+    """One training run's fixed parts: config, output folder, environments, curriculum schedule."""
 
-    Returns the run's summary, or ``(summary, sb3_model, vec_normalize)`` with ``return_model``
-    (to compare the export against SB3 in memory; neither is written to disk).
-    """
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
+    cfg: PPOConfig
+    out: Path
+    venv: Any
+    eval_env: Any
+    sched: RefineConfig
+    progress: bool
+
+
+def _make_run(cfg: PPOConfig, out: Path, progress: bool) -> _Run:
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
     venv = VecNormalize(DummyVecEnv([_env_factory(cfg, "easy", 0.05, cfg.seed + i) for i in range(cfg.n_envs)]),
                         norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=cfg.gamma)
     venv.seed(cfg.seed)
     eval_env = VecNormalize(DummyVecEnv([_env_factory(cfg, "medium", None, cfg.seed + 10_000)]),
                             norm_obs=True, norm_reward=False, clip_obs=10.0, training=False)
     sched = RefineConfig(ramp_steps=max(1, cfg.timesteps // 2))  # refinement's schedule over this budget
-    curve: list[dict[str, Any]] = []
+    return _Run(cfg, out, venv, eval_env, sched, progress)
+
+
+def _new_model(cfg: PPOConfig, venv):
+    from stable_baselines3 import PPO
+
+    return PPO("MlpPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+               n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
+               policy_kwargs={"net_arch": list(cfg.hidden)}, seed=cfg.seed, device="cpu", verbose=0)
+
+
+def clear_run(out: Path) -> None:
+    """Delete a run's own resume state and policy snapshots (a fresh start must not mix with them)."""
+    for name in (RESUME_DIR, CHECKPOINTS):
+        shutil.rmtree(out / name, ignore_errors=True)
+
+
+def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, return_model: bool = False,
+              fresh: bool = False) -> Any:
+    """Train PPO into ``OUT/`` (the policy export, snapshots in the same format, curves, the resume state),
+    going on from a resume state of this config in ``OUT`` (a finished one is exported again, not retrained).
+
+    ``fresh`` discards a resume state and starts from zero. Returns the run's summary, or
+    ``(summary, sb3_model, vec_normalize)`` with ``return_model`` (to compare the export against SB3 in memory).
+    """
+    import torch
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    state = None if fresh else ppo_state.read_state(out, cfg)
+    if state is None:
+        clear_run(out)  # snapshots of a run killed before its first resume state (or --force)
+    run = _make_run(cfg, out, progress)
+    model = _new_model(cfg, run.venv) if state is None else ppo_state.load_model(out, state, run.venv, cfg)
+    callback = _curriculum(run, state)
+    if state is not None:
+        ppo_state.restore_normalisation(state, run.venv)
+    if state is None or not state.finished:
+        model.learn(total_timesteps=cfg.timesteps - model.num_timesteps, callback=callback,
+                    reset_num_timesteps=state is None)
+        callback.finish()
+    save_policy(export_policy(model, run.venv, cfg), out)
+    write_learning_curve(callback.curve, out)
+    summary = {"timesteps": cfg.timesteps, "timesteps_reached": int(model.num_timesteps),
+               "resumed_from": None if state is None else state.num_timesteps, "curve": callback.curve}
+    return (summary, model, run.venv) if return_model else summary
+
+
+def _curriculum(run: _Run, state: ResumeState | None):
+    """The callback that runs the curriculum, evaluates, checkpoints and restarts the environments."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    cfg = run.cfg
 
     class Curriculum(BaseCallback):
         """Sets profile and difficulty every rollout; evaluates and checkpoints periodically."""
 
         def __init__(self):
             super().__init__()
-            self.recent: deque[float] = deque(maxlen=10)
+            self.recent: deque[float] = deque(maxlen=RECENT_EPISODES)
             self.ep_steps = np.zeros(cfg.n_envs)
             self.ep_safe = np.zeros(cfg.n_envs)
             self.next_eval, self.next_ckpt = cfg.eval_every, cfg.checkpoint_every
+            self.curve: list[dict[str, Any]] = []
+            self.pending = state  # restored at the resumed run's first rollout boundary
+            self.difficulty = 0.0
             self.bar = None
+            if state is not None:
+                self._restore(state)
+
+        def _restore(self, s: ResumeState) -> None:
+            self.recent.extend(float(x) for x in s.arrays["recent"])
+            self.ep_steps, self.ep_safe = s.arrays["ep_steps"].copy(), s.arrays["ep_safe"].copy()
+            self.next_eval, self.next_ckpt, self.curve = s.next_eval, s.next_ckpt, list(s.curve)
+
+        def snapshot(self, finished: bool = False) -> ResumeState:
+            """This moment as a resume state (RNGs, statistics, counters, the curve so far)."""
+            rng_arrays, rng = ppo_state.capture_rngs(run.eval_env)
+            arrays = {**ppo_state.normalisation_arrays(run.venv), **ppo_state.info_arrays(self.model), **rng_arrays,
+                      "recent": np.asarray(self.recent, dtype=np.float64), "ep_steps": self.ep_steps.copy(),
+                      "ep_safe": self.ep_safe.copy()}
+            return ResumeState(int(self.model.num_timesteps), finished, self.next_eval, self.next_ckpt,
+                               tuple(self.curve), arrays, rng)
 
         def _on_training_start(self) -> None:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=cfg.timesteps, desc="train-ppo", unit="step", disable=not progress,
-                            dynamic_ncols=True, unit_scale=True)
+            self.bar = tqdm(total=cfg.timesteps, initial=self.num_timesteps, desc="train-ppo", unit="step",
+                            disable=not run.progress, dynamic_ncols=True, unit_scale=True)
 
         def _on_rollout_start(self) -> None:
-            d = difficulty(sched, self.num_timesteps, float(np.mean(self.recent)) if self.recent else 0.0)
-            self.training_env.env_method("set_curriculum", profile_for(sched, d), d)
+            resumed = self.pending is not None
+            if resumed:  # back to the moment the state was written, then on as the uninterrupted run went
+                ppo_state.restore_rngs(self.pending, run.eval_env)
+                self.pending = None
+            d = difficulty(run.sched, self.num_timesteps, float(np.mean(self.recent)) if self.recent else 0.0)
+            self.training_env.env_method("set_curriculum", profile_for(run.sched, d), d)
             self.difficulty = d
+            due = self.num_timesteps >= self.next_ckpt
+            if due:
+                while self.next_ckpt <= self.num_timesteps:
+                    self.next_ckpt += cfg.checkpoint_every
+                self._checkpoint()
+            if due or resumed:
+                self._restart()
+
+        def _checkpoint(self, finished: bool = False) -> None:
+            """A policy snapshot in ERA's format, then the resume state (the snapshot first: a state never
+            outruns its snapshot)."""
+            save_policy(export_policy(self.model, run.venv, cfg), run.out / CHECKPOINTS / f"ppo_{self.num_timesteps}")
+            ppo_state.write_state(run.out, cfg, self.snapshot(finished), self.model)
+
+        def finish(self) -> None:
+            """At the end: the last snapshot if one is due, and the finished resume state."""
+            if self.num_timesteps >= self.next_ckpt:
+                self.next_ckpt += cfg.checkpoint_every
+                self._checkpoint(finished=True)
+            else:
+                ppo_state.write_state(run.out, cfg, self.snapshot(finished=True), self.model)
+
+        def _restart(self) -> None:
+            """Reset every training environment from seeds of (seed, step) and hand SB3 the new observations, so
+            the rollouts after a checkpoint depend only on what the state holds (cut episodes bootstrap as at a time limit)."""
+            run.venv.seed(derive_seed(cfg.seed, "ppo/restart", self.num_timesteps))
+            self.model._last_obs = run.venv.reset()
+            self.model._last_episode_starts = np.ones(cfg.n_envs, dtype=bool)
+            self.ep_steps[:] = self.ep_safe[:] = 0
 
         def _on_step(self) -> bool:
             for i, info in enumerate(self.locals["infos"]):
@@ -101,23 +221,18 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
             self.bar.update(cfg.n_envs)
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += cfg.eval_every
-                curve.append(self._evaluate())
-            if self.num_timesteps >= self.next_ckpt:
-                self.next_ckpt += cfg.checkpoint_every
-                # snapshots in ERA's own policy format (safetensors + hashed manifest); SB3's zip and
-                # VecNormalize's pickle are never written, so nothing here is ever loaded with pickle
-                save_policy(export_policy(self.model, venv, cfg), out / "checkpoints" / f"ppo_{self.num_timesteps}")
+                self.curve.append(self._evaluate())
             return True
 
         def _evaluate(self) -> dict[str, Any]:
-            eval_env.obs_rms = venv.obs_rms
+            run.eval_env.obs_rms = run.venv.obs_rms
             rewards, safe, engaged, reached = [], 0, 0, 0
             for _ in range(cfg.eval_episodes):
-                obs = eval_env.reset()
+                obs = run.eval_env.reset()
                 done, total = False, 0.0
                 while not done:
                     action, _ = self.model.predict(obs, deterministic=True)
-                    obs, r, dones, infos = eval_env.step(action)
+                    obs, r, dones, infos = run.eval_env.step(action)
                     total += float(r[0])
                     done = bool(dones[0])
                     info = infos[0]
@@ -135,16 +250,7 @@ def train_ppo(cfg: PPOConfig, out: str | os.PathLike, progress: bool = True, ret
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    model = PPO("MlpPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-                n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
-                policy_kwargs={"net_arch": list(cfg.hidden)}, seed=cfg.seed, device="cpu", verbose=0)
-    callback = Curriculum()
-    model.learn(total_timesteps=cfg.timesteps, callback=callback)
-    policy = export_policy(model, venv, cfg)
-    save_policy(policy, out)
-    write_learning_curve(curve, out)
-    summary = {"timesteps": cfg.timesteps, "curve": curve}
-    return (summary, model, venv) if return_model else summary
+    return Curriculum()
 
 
 def export_policy(model, venv, cfg: PPOConfig) -> MLPPolicy:

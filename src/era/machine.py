@@ -91,8 +91,8 @@ def made_on(info: dict[str, Any] | None = None) -> str:
     """The sentence a report carries about the machine that made its numbers (``info``: the
     :func:`dispatch` recorded in its results; this process's when None)."""
     return (f"Made on {describe(info)}. Numbers that ERA's decisions shape (its rows, DAgger corrections, "
-            "refined banks) are exact only where the fingerprint is the same; on another CPU family expect "
-            "them within their intervals (docs/hardening.md, where a decision depends on the CPU).")
+            "refined banks) are exact only where the fingerprint is the same; on another CPU family they move, "
+            "by more than intervals over episodes cover (docs/hardening.md, where a decision depends on the CPU).")
 
 
 def other_dispatch_env(info: dict[str, Any] | None = None) -> dict[str, str]:

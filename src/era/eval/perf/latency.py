@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from era import machine
 from era.artifacts.io import read_json, write_json, write_text
 from era.artifacts.tables import text_table
 from era.controllers import base as controller_base
@@ -178,7 +179,7 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
                            "backend": ckpt.bank.backend, "threads": threads,
                            "batch_threads": batch_threads, "warmup": warmup, "iterations": iters, "results": {},
                            "thread_info": {}, "load_average": list(os.getloadavg()),
-                           "recall_at_5": index_recall(ckpt)}
+                           "recall_at_5": index_recall(ckpt), "machine": machine.dispatch()}
     models = {name: deployed(ckpt, name) for name in precisions}
     bar = tqdm(total=len(batches) * len(models) + int(compare_mpc), desc="latency", unit="table",
                disable=not progress, dynamic_ncols=True)
@@ -254,8 +255,9 @@ def read_latency(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def format_latency(report: dict[str, Any]) -> str:
-    """The printed Table IV: the run's setting, then per batch and precision every stage's times."""
-    lines = [f"backend {report['backend']}, {report['threads']} thread(s) at batch 1, {report['batch_threads']} for "
+    """The printed Table IV: the machine, the run's setting, then per batch and precision every stage's times."""
+    lines = [f"on {machine.describe(report['machine'])}" if "machine" in report else "on an unrecorded machine",
+             f"backend {report['backend']}, {report['threads']} thread(s) at batch 1, {report['batch_threads']} for "
              f"larger batches; parameters "
              f"{report['footprint']['parameters_mb']:.3f} MB, bank payload {report['footprint']['bank_payload_mb']:.2f} MB "
              f"({report['footprint']['bank_size']} entries), recall@5 {report['recall_at_5']:.3f}; load average "

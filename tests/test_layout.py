@@ -86,9 +86,11 @@ def test_the_cycle_check_finds_a_cycle():
 
 #: Each stage and the stages built on it, which it never imports (not even in a function).
 LATER_STAGES = {
-    "era.world": ("era.artifacts", "era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce",
-                  "era.cli"),
-    "era.artifacts": ("era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli"),
+    "era.world": ("era.artifacts", "era.forecast", "era.controllers", "era.retrieval", "era.train", "era.eval",
+                  "era.reproduce", "era.cli"),
+    "era.artifacts": ("era.forecast", "era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce",
+                      "era.cli"),
+    "era.forecast": ("era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli"),
     "era.retrieval": ("era.train", "era.eval", "era.reproduce", "era.cli"),
     "era.controllers": ("era.train", "era.eval", "era.reproduce", "era.cli"),
     "era.train": ("era.reproduce", "era.cli"),

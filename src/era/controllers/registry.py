@@ -23,7 +23,10 @@ from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError, UnknownNameError
+from era.forecast.config import TrackerConfig
 from era.retrieval.checkpoint import Checkpoint, load
+from era.world.config import PerceptionConfig
+from era.world.perception import perception_preset
 
 #: What a missing required option is, said in the CLI's words (``{name}``: the method).
 _NEEDS = {"checkpoint": "a checkpoint (--checkpoint DIR)", "model": "a trained model (--models {name}=DIR)"}
@@ -99,6 +102,13 @@ def _oracle(sensing_radius: float | None = None, oracle_config: OracleConfig | N
 
 _ERA = ("checkpoint", "backend")
 
+
+def _planner_tracked(perception: str | PerceptionConfig | None = None) -> PlannerController:
+    """The planner on tracks; the tracker knows its sensor (noise, latency) from ``perception``."""
+    if isinstance(perception, str):
+        perception = perception_preset(perception)
+    return PlannerController(tracker=TrackerConfig.for_sensor(perception))
+
 CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("vpf", _vpf, ("vpf_config",), doc="the virtual-potential-field teacher"),
     ControllerSpec("vpf-paper", _vpf_paper, doc="the authors' VPF, blind to the ground and a ceiling"),
@@ -122,6 +132,8 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),
     ControllerSpec("planner", PlannerController, doc="the oracle's search on the event list's forecast (deployable)"),
+    ControllerSpec("planner-tracked", _planner_tracked, ("perception",),
+                   doc="the planner on the tracker's filtered event list, its sensor model the benchmark's (deployable)"),
     ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,
                    doc="privileged planner on the true state: the ceiling, never deployable"),
 )}

@@ -16,7 +16,7 @@ import numpy as np
 from era.codes import STATIC
 from era.controllers.base import Controller
 from era.controllers.failsafe import Failsafe
-from era.controllers.registry import make_controller
+from era.controllers.registry import CONTROLLERS, make_controller
 from era.errors import InputError
 from era.eval.config import BenchConfig
 from era.eval.metrics import EpisodeMetrics, block_row, episode_metrics
@@ -102,7 +102,10 @@ def make_episode(cfg: BenchConfig, block: str, index: int, scenario: Scenario | 
 
 
 def build_controller(name: str, options: dict[str, Any], cfg: BenchConfig) -> Controller:
-    """The controller registered as ``name``, inside a :class:`Failsafe` when ``cfg.failsafe`` is set."""
+    """The controller registered as ``name``, inside a :class:`Failsafe` when ``cfg.failsafe`` is set; a method
+    that models its sensor (``perception`` among its options) is told the benchmark's perception."""
+    if name in CONTROLLERS and "perception" in CONTROLLERS[name].options and "perception" not in options:
+        options = {**options, "perception": cfg.perception}
     controller = make_controller(name, **options)
     return Failsafe(controller) if cfg.failsafe else controller
 

@@ -57,7 +57,7 @@ def test_a_dropped_detection_keeps_its_body_on_its_track():
     for t, obs in enumerate(flight):
         listed = tr.step(obs)
         if t == 11:  # the fourth missed step: still listed, coasted along its velocity, with a grown radius
-            assert obs.mask.sum() == 0 and listed.observation.mask.sum() == 1 and listed.coasting[0, 0]
+            assert obs.mask.sum() == 0 and listed.observation.intruder_mask.sum() == 1 and listed.coasting[0, 0]
             np.testing.assert_allclose(listed.observation.events[0, 0, 1:4], _true_rel(body, 11), atol=1e-6)
             assert listed.uncertainty[0, 0] == pytest.approx(4 * TrackerConfig().radius_growth)
     assert not listed.coasting.any() and listed.uncertainty[0, 0] == 0.0
@@ -70,13 +70,13 @@ def test_a_stale_track_is_deleted_after_coasting_its_steps():
     tr = Tracker(cfg, dt=DT)
     for t, obs in enumerate(_flight([body], 12, seen=lambda t, i: t < 4)):
         listed = tr.step(obs)
-        assert listed.observation.mask.sum() == (1 if t < 4 + 5 else 0), t
+        assert listed.observation.intruder_mask.sum() == (1 if t < 4 + 5 else 0), t
 
 
 def test_a_phantom_seen_once_is_listed_once_and_never_coasts():
     tr = Tracker(dt=DT)
     flight = _flight([(DRONE, [1.5, 0.5, 0.0], [1.0, 0.0, 0.0])], 3, seen=lambda t, i: t == 0)
-    assert [int(tr.step(obs).observation.mask.sum()) for obs in flight] == [1, 0, 0]
+    assert [int(tr.step(obs).observation.intruder_mask.sum()) for obs in flight] == [1, 0, 0]
     assert not tr.tracks().alive.any()
 
 
@@ -120,9 +120,9 @@ def test_rows_are_independent_and_reset_forgets():
         both = from_lists([obs.events[0][obs.mask[0]], np.zeros((0, 13))], np.repeat(obs.ego_velocity, 2, 0),
                           np.repeat(obs.goal_delta, 2, 0))
         listed = tr.step(both)
-    assert listed.observation.mask.sum(axis=1).tolist() == [1, 0]
+    assert listed.observation.intruder_mask.sum(axis=1).tolist() == [1, 0]
     tr.reset(1)
-    assert tr.step(empty).observation.mask.shape == (1, 0) and not tr.tracks().alive.any()
+    assert tr.step(empty).observation.intruder_mask.sum() == 0 and not tr.tracks().alive.any()
 
 
 def test_planes_pass_through_as_listed():
@@ -131,6 +131,35 @@ def test_planes_pass_through_as_listed():
     listed = Tracker(dt=DT).step(obs)
     np.testing.assert_array_equal(listed.observation.events, obs.events)
     assert listed.track.tolist() == [[-1]]
+
+
+def _ground_flight(altitudes, ego_vz):
+    """Observations of an ego at ``altitudes`` climbing at ``ego_vz``: the ground listed below 5 m only."""
+    out = []
+    for z in altitudes:
+        ego = np.array([[2.0, 0.0, ego_vz]])
+        rows = [[GROUND, 0.0, 0.0, -z, -2.0, 0.0, -ego_vz, 2.0, 0.0, ego_vz, 20.0, 0.0, -z]] if z < 5.0 else []
+        out.append(from_lists([np.array(rows).reshape(-1, 13)], ego, np.array([[20.0, 0.0, -z]])))
+    return out
+
+
+def test_the_ground_is_listed_where_it_was_last_seen_once_the_ego_climbs_out_of_range():
+    """Climbing at 2 m/s from 3 m: above 5 m the event list drops the ground; the tracker keeps it,
+    dead-reckoned, where the raw list's forecast would put it only 5 m below."""
+    altitudes = 3.0 + 2.0 * DT * np.arange(1, 120)  # the world moves the ego by its new velocity
+    tr = Tracker(dt=DT)
+    for z, obs in zip(altitudes, _ground_flight(altitudes, 2.0)):
+        out = tr.step(obs).observation
+    ground = out.events[0][out.mask[0] & (out.events[0, :, 0] == GROUND)]
+    assert altitudes[-1] > 14 and len(ground) == 1
+    assert ground[0, 3] == pytest.approx(-altitudes[-1], abs=1e-9)
+
+
+def test_a_ground_never_seen_is_out_of_reach_and_the_list_alone_is_kept_when_asked():
+    obs = _ground_flight([12.0], 0.0)[0]
+    out = Tracker(dt=DT).step(obs).observation
+    assert out.events[0, out.mask[0], 3].tolist() == [-tracker_module.UNSEEN_GROUND]
+    assert Tracker(TrackerConfig(remember_ground=False), dt=DT).step(obs).observation.mask.sum() == 0
 
 
 def test_bad_settings_are_refused_by_name():

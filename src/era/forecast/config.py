@@ -42,6 +42,9 @@ class TrackerConfig:
     """Its growth per metre of range ((m/s)/m)."""
     latency: int = 0
     """The sensor's latency (steps): each detection is advanced this many steps along its own velocity."""
+    remember_ground: bool = True
+    """List the ground where it was last seen (dead-reckoned) while its event is not listed, and far below
+    (out of every forecast's reach) before it was ever seen; off, the planes are only what the list says."""
 
     def __post_init__(self) -> None:
         require_non_negative(self, "gate", "gate_sigmas", "radius_growth", "acceleration_noise", "position_noise",

@@ -13,6 +13,11 @@ velocity). A body is at ``e + Δp`` in it and moves at ``Δv + v_ego``; the fram
 since a forecast needs positions relative to the ego only. Nothing here reads the world's truth:
 the tracker sees the observations it is given, nothing else.
 
+The ground is remembered too: the event list drops it once the ego is higher than the sensing
+radius, and a forecast of the list alone then puts it right at that radius, below a UAV that has
+climbed over traffic (a lower goal looks underground). The tracker lists it where it was last seen,
+dead-reckoned, and far below, out of any forecast's reach, before it was ever seen.
+
 Each track keeps one 2×2 covariance of (position, velocity) shared by the three axes: the process
 and measurement noises are isotropic, so the axes are three copies of the same filter.
 """
@@ -28,12 +33,17 @@ from era.forecast.config import TrackerConfig
 from era.world.events import EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE, Observation, make_observation
 
 
+#: How far below the ego a ground never seen is listed (m): below anything a forecast can reach.
+UNSEEN_GROUND = 1000.0
+
+
 @dataclass(frozen=True)
 class TrackedList:
     """The tracker's view of one step: a filtered event list in the observation's format.
 
     Every detected intruder appears at its track's filtered state, a confirmed track that was not
-    detected at its coasted one; planes (ground, ceiling) pass through as listed.
+    detected at its coasted one; listed planes (ground, ceiling) pass through as listed, and an unlisted
+    ground is added where it is remembered (``TrackerConfig.remember_ground``).
     """
 
     observation: Observation
@@ -140,6 +150,7 @@ class Tracker:
         self.hits = np.zeros((B, T), np.int64)
         self.misses = np.zeros((B, T), np.int64)
         self.age = np.zeros((B, T), np.int64)
+        self.ground = np.full(B, np.nan)  # the ground's altitude in the frame (nan: never listed)
         self._started = False
 
     @property
@@ -165,6 +176,10 @@ class Tracker:
         self.age += self.alive
         ev, mask = obs.events, obs.mask
         is_body = mask & (ev[..., TYPE] < GROUND)
+        ground_row = mask & (ev[..., TYPE] == GROUND)
+        listed = ground_row.any(axis=1)
+        # the ground event is the plane's point below the ego: Δp = (0, 0, −z); remember where it is
+        self.ground = np.where(listed, self.ego[:, 2] + np.where(ground_row, ev[..., 3], 0.0).sum(axis=1), self.ground)
         rng = np.linalg.norm(ev[..., REL_POS], axis=-1)
         z_vel = ev[..., REL_VEL] + obs.ego_velocity[:, None, :]
         z_pos = self.ego[:, None, :] + ev[..., REL_POS] + z_vel * (cfg.latency * dt)  # advanced by the latency
@@ -212,6 +227,17 @@ class Tracker:
         B, T = self.alive.shape
         planes = mask & (ev[..., TYPE] >= GROUND)
         keep_raw = planes | untracked
+        if self.config.remember_ground:  # an unlisted ground: where it was last seen, or out of reach
+            unlisted = ~(planes & (ev[..., TYPE] == GROUND)).any(axis=1)
+            depth = np.where(np.isnan(self.ground), UNSEEN_GROUND, self.ego[:, 2] - self.ground)
+            ground = np.zeros((B, 1, ev.shape[-1]))
+            ground[:, 0, TYPE], ground[:, 0, 3] = GROUND, -depth
+            ground[:, 0, REL_VEL], ground[:, 0, EGO_VEL] = -obs.ego_velocity, obs.ego_velocity
+            ground[:, 0, GOAL] = obs.goal_delta
+            ev = np.concatenate([ev, ground], axis=1)
+            keep_raw = np.concatenate([keep_raw, unlisted[:, None]], axis=1)
+            planes = np.concatenate([planes, unlisted[:, None]], axis=1)
+            mask = np.concatenate([mask, unlisted[:, None]], axis=1)
         rel_p = self.position - self.ego[:, None, :]
         track_rows = np.zeros((B, T, ev.shape[-1]))
         track_rows[..., TYPE] = self.kind

@@ -32,7 +32,6 @@ from era.codes import GROUND
 from era.forecast.config import TrackerConfig
 from era.world.events import EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE, Observation, make_observation
 
-
 #: How far below the ego a ground never seen is listed (m): below anything a forecast can reach.
 UNSEEN_GROUND = 1000.0
 

@@ -103,11 +103,21 @@ def _oracle(sensing_radius: float | None = None, oracle_config: OracleConfig | N
 _ERA = ("checkpoint", "backend")
 
 
+def _sensor_tracker(perception: str | PerceptionConfig | None) -> TrackerConfig:
+    """The tracker of a sensor: its noise and latency from ``perception`` (a preset name or a config)."""
+    return TrackerConfig.for_sensor(perception_preset(perception) if isinstance(perception, str) else perception)
+
+
 def _planner_tracked(perception: str | PerceptionConfig | None = None) -> PlannerController:
-    """The planner on tracks; the tracker knows its sensor (noise, latency) from ``perception``."""
-    if isinstance(perception, str):
-        perception = perception_preset(perception)
-    return PlannerController(tracker=TrackerConfig.for_sensor(perception))
+    """The planner on tracks."""
+    return PlannerController(tracker=_sensor_tracker(perception))
+
+
+def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None
+                 ) -> Controller:
+    """The verified ERA whose check forecasts tracks."""
+    return ERAController(_checkpoint(str(checkpoint), backend), name="era-tracked", verify=True,
+                         tracker=_sensor_tracker(perception))
 
 CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("vpf", _vpf, ("vpf_config",), doc="the virtual-potential-field teacher"),
@@ -128,6 +138,9 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
                    ignores=frozenset()),
     ControllerSpec("era-nosearch", partial(_era, name="era-nosearch", search=False), _ERA, needs="checkpoint",
                    doc="ERA verified without the wide search", ignores=frozenset()),
+    ControllerSpec("era-tracked", _era_tracked, (*_ERA, "perception"), needs="checkpoint",
+                   doc="ERA whose check forecasts the tracker's filtered event list, its sensor model the benchmark's",
+                   ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),

@@ -14,6 +14,8 @@ from era.forecast.tracker import Tracker, gated_pairs
 from era.world.config import PERCEPTION_PRESETS
 from era.world.events import from_lists
 
+pytestmark = pytest.mark.every_dispatch  # run again under another CPU's dispatch (tests/test_portability.py)
+
 DT = 0.05
 
 
@@ -164,7 +166,7 @@ def test_a_ground_never_seen_is_out_of_reach_and_the_list_alone_is_kept_when_ask
 
 def test_bad_settings_are_refused_by_name():
     for field, value in [("gate", -1.0), ("max_tracks", 0), ("coast_steps", -1), ("latency", 1.5),
-                         ("position_noise", float("nan"))]:
+                         ("position_noise", float("nan")), ("velocity_noise", 0.0)]:
         with pytest.raises(ConfigError, match=field):
             TrackerConfig(**{field: value})
 

@@ -51,8 +51,9 @@ class TrackerConfig:
                              "position_noise_per_m", "velocity_noise", "velocity_noise_per_m")
         require_integer(self, 1, "max_tracks", "confirm_hits")
         require_integer(self, 0, "coast_steps", "latency")
-        if self.position_noise + self.position_noise_per_m <= 0 or self.velocity_noise + self.velocity_noise_per_m <= 0:
-            raise ConfigError("position_noise", self.position_noise, "a sensor with some noise (the filter divides by it)")
+        for name in ("position_noise", "velocity_noise"):  # the filter divides by the measurement's spread
+            if getattr(self, name) <= 0:
+                raise ConfigError(name, getattr(self, name), "a noise std > 0 (a sensor without noise cannot be filtered)")
 
     @classmethod
     def for_sensor(cls, perception: PerceptionConfig | None, **overrides) -> "TrackerConfig":

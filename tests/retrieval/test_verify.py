@@ -8,11 +8,13 @@ import pytest
 from conftest import busy_observations, needs_kernel_order
 from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.planner import PlannerController
+from era.errors import ConfigError
 from era.retrieval.config import VerifyConfig
 from era.retrieval.decide import decide, traces, used_entries
 from era.retrieval.forecast import BODY_NONE, predict, scene_from_events, score
 from era.retrieval.verify import SEARCHED, verify
 from era.world.actions import speed_clip
+from era.world.config import WorldConfig
 from era.world.events import Observation, from_lists
 from era.world.probe import engaged_observations
 
@@ -195,3 +197,29 @@ def test_a_controller_compiles_its_kernels_when_made_and_none_in_flight(tiny_che
             controller.reset(0, o.batch_size)
             controller.act(o)
     assert _compiled_signatures() == made
+
+
+def test_the_search_on_warning_runs_where_no_retrieved_candidate_keeps_out_of_warning_range(tiny_checkpoint):
+    """``search_trigger="warning"``: the wide search also runs where every retrieved candidate comes within
+    warning range; its command replaces the chosen one only where it is safer by more than the slack,
+    and every row the search does not take flies what the contact trigger flies."""
+    _, ckpt, _ = tiny_checkpoint
+    contact = replace(ckpt.era, verify=True)
+    warning = replace(contact, verification=replace(contact.verification, search_trigger="warning"))
+    teacher = coverage_teacher(contact)
+    newly = 0
+    for obs in busy_observations(batch=8, steps=25):
+        a = decide(ckpt, contact, obs, teacher=teacher)
+        b = decide(ckpt, warning, obs, teacher=teacher)
+        va, vb = a.verification, b.verification
+        assert (vb.searched >= va.searched).all()
+        new = vb.searched & ~va.searched
+        newly += int(new.sum())
+        k = a.accepted.shape[1]
+        retrieved_clear = np.where(va.valid[:, : 2 * k + 1], va.min_clearance[:, : 2 * k + 1], -np.inf).max(axis=1)
+        assert (retrieved_clear[new] < WorldConfig().warning_distance).all()
+        stayed = ~(new & (vb.flown == SEARCHED))
+        np.testing.assert_array_equal(b.command[b.rows[stayed]], a.command[a.rows[stayed]])
+    assert newly > 0  # the scenes hold such rows: the test exercises the trigger
+    with pytest.raises(ConfigError, match="search_trigger"):
+        replace(contact.verification, search_trigger="always")

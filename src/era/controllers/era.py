@@ -38,8 +38,8 @@ class ERAController(Controller):
 
     Args:
         checkpoint: the deployed model.
-        cws, stability_filter, confidence_fallback, verify, search: override the checkpoint's settings
-            (ablations; ``search``: the verification's wide search).
+        cws, stability_filter, confidence_fallback, verify, search, search_trigger: override the checkpoint's
+            settings (ablations; ``search``: the verification's wide search, ``search_trigger`` when it runs).
         paper: fly the paper's decision (:data:`~era.retrieval.config.PAPER_ERA`: no reliability gate,
             coverage fallback or check) on the checkpoint's bank, before the overrides.
         name: the method name rows carry.
@@ -52,7 +52,7 @@ class ERAController(Controller):
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
                  name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
                  search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None,
-                 paper: bool = False, tracker: TrackerConfig | None = None):
+                 paper: bool = False, tracker: TrackerConfig | None = None, search_trigger: str | None = None):
         self.checkpoint = checkpoint
         self.tracker = None if tracker is None else Tracker(tracker, (world or WorldConfig()).dt)
         self.world, self.events = world, events
@@ -61,6 +61,8 @@ class ERAController(Controller):
             cfg = replace(cfg, verify=verify)
         if search is not None:
             cfg = replace(cfg, verification=replace(cfg.verification, search=search))
+        if search_trigger is not None:
+            cfg = replace(cfg, verification=replace(cfg.verification, search_trigger=search_trigger))
         if cws is not None:
             cfg = replace(cfg, cws=cws)
         if stability_filter is not None:

@@ -113,11 +113,11 @@ def _planner_tracked(perception: str | PerceptionConfig | None = None) -> Planne
     return PlannerController(tracker=_sensor_tracker(perception))
 
 
-def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None
-                 ) -> Controller:
+def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None, *,
+                 name: str = "era-tracked", **overrides: Any) -> Controller:
     """The verified ERA whose check forecasts tracks."""
-    return ERAController(_checkpoint(str(checkpoint), backend), name="era-tracked", verify=True,
-                         tracker=_sensor_tracker(perception))
+    return ERAController(_checkpoint(str(checkpoint), backend), name=name, verify=True,
+                         tracker=_sensor_tracker(perception), **overrides)
 
 CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("vpf", _vpf, ("vpf_config",), doc="the virtual-potential-field teacher"),
@@ -140,6 +140,10 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
                    doc="ERA verified without the wide search", ignores=frozenset()),
     ControllerSpec("era-tracked", _era_tracked, (*_ERA, "perception"), needs="checkpoint",
                    doc="ERA whose check forecasts the tracker's filtered event list, its sensor model the benchmark's",
+                   ignores=frozenset()),
+    ControllerSpec("era-tracked-search", partial(_era_tracked, name="era-tracked-search", search_trigger="warning"),
+                   (*_ERA, "perception"), needs="checkpoint",
+                   doc="era-tracked whose wide search also runs when no retrieved candidate keeps out of warning range",
                    ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),

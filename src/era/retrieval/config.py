@@ -92,6 +92,10 @@ class CoverageFallbackConfig:
             raise ConfigError("teacher", self.teacher, "a VPFConfig")
 
 
+#: When verification's wide search runs (``VerifyConfig.search_trigger``).
+SEARCH_TRIGGERS = ("contact", "warning")
+
+
 @dataclass(frozen=True)
 class VerifyConfig:
     """Verified retrieval: every decision's candidates checked against the event list's forecast
@@ -103,6 +107,10 @@ class VerifyConfig:
     search: bool = True
     """... when every retrieved candidate is predicted to collide, the planner's wide search decides
     (false: the safer of the nominal and a brake)."""
+    search_trigger: str = "contact"
+    """When the wide search runs: ``contact``, when every retrieved candidate is predicted to collide;
+    ``warning``, also when none is predicted to keep out of warning range (its command then flies only
+    where its safety cost is lower than the chosen candidate's by more than ``slack``)."""
     planner: OracleConfig = field(default_factory=OracleConfig)
     """The forecast's horizon and cost weights, and the wide search's candidates (the oracle's)."""
 
@@ -110,6 +118,8 @@ class VerifyConfig:
         require_non_negative(self, "slack")
         if not isinstance(self.search, bool):
             raise ConfigError("search", self.search, "true or false")
+        if self.search_trigger not in SEARCH_TRIGGERS:
+            raise ConfigError("search_trigger", self.search_trigger, " or ".join(map(repr, SEARCH_TRIGGERS)))
         if not isinstance(self.planner, OracleConfig):
             raise ConfigError("planner", self.planner, "an OracleConfig")
 

@@ -16,7 +16,9 @@ The rule, per row (``VerifyConfig``):
 2. The proposal flies when it is acceptable.
 3. Otherwise, when every retrieved candidate (proposal, entries, clusters) is predicted to make
    contact and ``search`` is on, the planner's wide search decides (its cheapest contact-free
-   command, or its cheapest when none is).
+   command, or its cheapest when none is). With ``search_trigger="warning"`` the search also runs
+   when no retrieved candidate is predicted to keep out of warning range, and its command then
+   replaces the one rules 2 and 4 chose only where its safety cost is lower by more than ``slack``.
 4. Otherwise the cheapest acceptable retrieved candidate flies, or, if none is acceptable, the
    cheapest acceptable of the nominal and the brake.
 
@@ -114,15 +116,25 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
                               np.ascontiguousarray(cluster, dtype=np.int64), v_lim, float(config.slack),
                               bool(config.search), 0.0 if world.ceiling is None else float(world.ceiling), *world_args)
     scored = valid.sum(axis=1)
+    warned = np.zeros(n, bool)  # searched because no retrieved candidate keeps out of warning range
+    if config.search and config.search_trigger == "warning":
+        retrieved = slice(0, 2 * k + 1)
+        keeps_out = valid[:, retrieved] & (clear[:, retrieved] >= float(world.warning_distance))
+        warned = ~keeps_out.any(axis=1) & ~searched
+        searched = searched | warned
     if searched.any():
         s = np.nonzero(searched)[0]
         wide = search_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], planner, _pattern(planner), v_lim)
         wide_fc = forecast_events(obs, rows[s], wide, wide[:, 0], planner, v_max, world, events)
         wide_free = wide_fc.min_clearance >= 0.0
         wide_cost = np.where(wide_free | ~wide_free.any(axis=1, keepdims=True), wide_fc.cost, np.inf)
-        # the search's command flies unless it makes contact where a local candidate (nominal, brake) does not
+        best = wide_cost.argmin(axis=1)
+        # the search's command flies unless it makes contact where a local candidate (nominal, brake) does not;
+        # searched on warning alone, only where it is safer than the chosen candidate by more than the slack
         use = wide_free.any(axis=1) | ~free_any[s]
-        command[s[use]] = wide[np.arange(len(s)), wide_cost.argmin(axis=1)][use]
+        safer = wide_fc.safety[np.arange(len(s)), best] < safety[s, flown[s]] - float(config.slack)
+        use &= ~warned[s] | safer
+        command[s[use]] = wide[np.arange(len(s)), best][use]
         flown[s[use]] = SEARCHED
         scored = scored + np.where(searched, wide.shape[1], 0)
     return Verification(cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0,

@@ -23,6 +23,7 @@ from era.cli.methods import parse_models, run_bench
 from era.errors import InputError
 from era.eval.config import BenchConfig, RobustnessConfig
 from era.eval.perf.world_speed import measure
+from era.forecast.config import FORECASTS
 from era.reproduce.config import ABLATION_ROWS, ABLATION_STUDIES, AblationConfig
 from era.world.config import DYNAMICS, PERCEPTION_PRESETS, WorldConfig
 
@@ -41,7 +42,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     with use_backend(args.executor, args.address):
         table = run_bench(args.methods, cfg, out, args.scenario, args.quiet, args.checkpoint,
                           parse_models(args.models), args.index, jitter=args.jitter, record=args.record,
-                          paired=args.paired)
+                          paired=args.paired, forecast=args.forecast)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -129,6 +130,9 @@ def add_bench(sub, methods: str) -> None:
                         "collision steps per flight: differences with 95 %% intervals and a holds / does not hold / "
                         "inconclusive verdict)")
     b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
+    b.add_argument("--forecast", type=comma_list, metavar="RUNG[,RUNG]",
+                   help=f"the world model the tracked methods fly, among {', '.join(FORECASTS)} (default: tracked); "
+                        "several: one row each, named METHOD:RUNG, on the same episodes")
     common.index(b, "retrieval index for ERA methods (default: the checkpoint's own)")
     add_flags(b, BenchConfig, {**BLOCKS_FLAG, **_PROTOCOL})
     common.workers(b)

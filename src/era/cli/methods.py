@@ -52,10 +52,38 @@ def parse_checkpoints(text: str | None) -> dict[str, str] | None:
 
 
 def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
-                 index: str | None = None) -> list:
+                 index: str | None = None, forecast: list[str] | None = None) -> list:
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
-    all on the same seeded episodes, so they can be compared pairwise."""
+    all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
+    every method that flies a world model expands to one row per rung (``METHOD:RUNG``; the default
+    rung ``tracked`` keeps the plain name)."""
+    specs = _checkpoint_specs(methods, checkpoint, models, index)
+    if not forecast:
+        return specs
+    from era.controllers.registry import CONTROLLERS
+    from era.eval.protocol import MethodSpec
+    from era.forecast.config import FORECASTS
+
+    bad = [f for f in forecast if f not in FORECASTS]
+    if bad or len(set(forecast)) != len(forecast):
+        raise InputError(f"--forecast: expected distinct rungs among {', '.join(FORECASTS)}, got {','.join(forecast)}")
+    takes = [s for s in specs if s.name in CONTROLLERS and "forecast" in CONTROLLERS[s.name].options]
+    if not takes:
+        raise InputError("--forecast: none of the methods flies a world model (planner-tracked, era-tracked, ...)")
+    out = []
+    for s in specs:
+        if s not in takes:
+            out.append(s)
+            continue
+        out += [MethodSpec(s.label if f == "tracked" else f"{s.label}:{f}", s.name, {**s.options, "forecast": f})
+                for f in forecast]
+    return out
+
+
+def _checkpoint_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None,
+                      index: str | None) -> list:
+    """:func:`method_specs` before the forecast rungs."""
     from era.eval.protocol import MethodSpec
 
     labelled = parse_checkpoints(checkpoint)
@@ -91,7 +119,8 @@ def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
 
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
               quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
-              index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None) -> str:
+              index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None,
+              forecast: list[str] | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
     every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
     other is compared with, episode by episode; ``A,B``: each in turn)."""
@@ -108,13 +137,13 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     cfg = replace(cfg, scenario_jitter=jitter)
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
-    specs = method_specs(methods, checkpoint, models, index)
+    specs = method_specs(methods, checkpoint, models, index, forecast)
     baselines = [] if paired is None else [p.strip() for p in paired.split(",") if p.strip()]
     for p in baselines:
         if p not in [s.label for s in specs]:
             raise InputError(f"--paired: {p!r} is not one of the methods ({', '.join(s.label for s in specs)})")
     result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
-    meta = {"era_version": __version__, "methods": methods, "config": to_dict(cfg),
+    meta = {"era_version": __version__, "methods": methods, "forecast": forecast, "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)

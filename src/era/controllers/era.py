@@ -13,8 +13,8 @@ from era.codes import GROUND
 from era.controllers.base import Controller
 from era.controllers.config import VPFConfig
 from era.controllers.vpf import VPFController
-from era.forecast.config import TrackerConfig
-from era.forecast.tracker import Tracker
+from era.forecast.config import WorldModelConfig
+from era.forecast.world_model import WorldModel
 from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.config import PAPER_ERA, ERAConfig
@@ -45,16 +45,17 @@ class ERAController(Controller):
         name: the method name rows carry.
         world, events: what the verification's forecast knows of the world (radii, limits, planes,
             sensing radius; the defaults when None).
-        tracker: the verification forecasts the tracker's filtered event list (:mod:`era.forecast.tracker`)
-            instead of the raw one; retrieval still reads the raw list, as its bank was built on raw lists.
+        world_model: the verification forecasts a world model's belief (:mod:`era.forecast.world_model`:
+            tracks, their motion models and uncertainty) instead of the raw list; retrieval still reads
+            the raw list, as its bank was built on raw lists.
     """
 
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
                  name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
                  search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None,
-                 paper: bool = False, tracker: TrackerConfig | None = None, search_trigger: str | None = None):
+                 paper: bool = False, world_model: WorldModelConfig | None = None, search_trigger: str | None = None):
         self.checkpoint = checkpoint
-        self.tracker = None if tracker is None else Tracker(tracker, (world or WorldConfig()).dt)
+        self.world_model = None if world_model is None else WorldModel(world_model, (world or WorldConfig()).dt)
         self.world, self.events = world, events
         cfg = replace(checkpoint.era, **PAPER_ERA) if paper else checkpoint.era
         if verify is not None:
@@ -79,13 +80,14 @@ class ERAController(Controller):
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         super().reset(seed, batch_size)
-        if self.tracker is not None:
-            self.tracker.reset(batch_size)
+        if self.world_model is not None:
+            self.world_model.reset(batch_size)
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        tracked = None if self.tracker is None else self.tracker.step(obs).observation
-        dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher, tracked)
+        belief = None if self.world_model is None else self.world_model.step(obs)
+        dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher,
+                     None if belief is None else belief.observation, None if belief is None else belief.motion)
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size

@@ -18,8 +18,8 @@ import numpy as np
 
 from era.controllers.base import Controller
 from era.controllers.config import OracleConfig
-from era.forecast.config import TrackerConfig
-from era.forecast.tracker import Tracker
+from era.forecast.config import WorldModelConfig
+from era.forecast.world_model import WorldModel
 from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, search_events
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
@@ -33,20 +33,22 @@ class PlannerController(Controller):
         config: the search's candidates, horizon and cost weights (the oracle's).
         world: the radii, ``a_max``, ``dt``, warning distance and planes the forecast uses.
         events: the sensing radius (the ego's altitude when no ground event is listed).
-        tracker: plan on the tracker's filtered event list (:mod:`era.forecast.tracker`: each body
-            filtered from its history, kept through missed detections) instead of the raw one.
+        world_model: plan on a world model's belief (:mod:`era.forecast.world_model`: each body tracked,
+            filtered, kept through missed detections, moved by its own motion model, its uncertainty
+            subtracted from the clearance) instead of the raw list.
+        name: the method name rows carry (``planner``, or ``planner-tracked`` with a world model).
     """
 
     name = "planner"
 
     def __init__(self, config: OracleConfig | None = None, world: WorldConfig | None = None,
-                 events: EventConfig | None = None, tracker: TrackerConfig | None = None):
+                 events: EventConfig | None = None, world_model: WorldModelConfig | None = None,
+                 name: str | None = None):
         self.config = config or OracleConfig()
         self.world = world or WorldConfig()
         self.events = events or EventConfig()
-        self.tracker = None if tracker is None else Tracker(tracker, self.world.dt)
-        if self.tracker is not None:
-            self.name = "planner-tracked"
+        self.world_model = None if world_model is None else WorldModel(world_model, self.world.dt)
+        self.name = name or ("planner" if world_model is None else "planner-tracked")
         self.v_max = float(self.world.v_max)
         self._pattern = direction_pattern(self.config)
         self._prev: np.ndarray | None = None
@@ -57,16 +59,18 @@ class PlannerController(Controller):
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         super().reset(seed, batch_size)
-        if self.tracker is not None:
-            self.tracker.reset(batch_size)
+        if self.world_model is not None:
+            self.world_model.reset(batch_size)
         self._prev = None
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any]]:
-        if self.tracker is not None:
-            obs = self.tracker.step(obs).observation
+        motion = None
+        if self.world_model is not None:
+            belief = self.world_model.step(obs)
+            obs, motion = belief.observation, belief.motion
         cmd, info = search_events(obs, np.arange(obs.batch_size), self.config, self._pattern, self.v_max, self.world,
-                                  self.events, self._prev)
+                                  self.events, self._prev, motion)
         self._prev = cmd.copy()
         c = self._counts
         c["plans"] += obs.batch_size

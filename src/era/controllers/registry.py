@@ -23,7 +23,7 @@ from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError, UnknownNameError
-from era.forecast.config import TrackerConfig
+from era.forecast.config import WorldModelConfig, forecast_config
 from era.retrieval.checkpoint import Checkpoint, load
 from era.world.config import PerceptionConfig
 from era.world.perception import perception_preset
@@ -103,21 +103,22 @@ def _oracle(sensing_radius: float | None = None, oracle_config: OracleConfig | N
 _ERA = ("checkpoint", "backend")
 
 
-def _sensor_tracker(perception: str | PerceptionConfig | None) -> TrackerConfig:
-    """The tracker of a sensor: its noise and latency from ``perception`` (a preset name or a config)."""
-    return TrackerConfig.for_sensor(perception_preset(perception) if isinstance(perception, str) else perception)
+def _world_model(forecast: str, perception: str | PerceptionConfig | None) -> WorldModelConfig | None:
+    """The world model of a forecast rung (:data:`~era.forecast.config.FORECASTS`) for a sensor: its noise
+    and latency from ``perception`` (a preset name or a config)."""
+    return forecast_config(forecast, perception_preset(perception) if isinstance(perception, str) else perception)
 
 
-def _planner_tracked(perception: str | PerceptionConfig | None = None) -> PlannerController:
-    """The planner on tracks."""
-    return PlannerController(tracker=_sensor_tracker(perception))
+def _planner_tracked(perception: str | PerceptionConfig | None = None, forecast: str = "tracked") -> PlannerController:
+    """The planner on a world model's belief."""
+    return PlannerController(world_model=_world_model(forecast, perception), name="planner-tracked")
 
 
-def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None, *,
-                 name: str = "era-tracked", **overrides: Any) -> Controller:
-    """The verified ERA whose check forecasts tracks."""
+def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None,
+                 forecast: str = "tracked", *, name: str = "era-tracked", **overrides: Any) -> Controller:
+    """The verified ERA whose check forecasts a world model's belief."""
     return ERAController(_checkpoint(str(checkpoint), backend), name=name, verify=True,
-                         tracker=_sensor_tracker(perception), **overrides)
+                         world_model=_world_model(forecast, perception), **overrides)
 
 CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("vpf", _vpf, ("vpf_config",), doc="the virtual-potential-field teacher"),
@@ -138,19 +139,21 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
                    ignores=frozenset()),
     ControllerSpec("era-nosearch", partial(_era, name="era-nosearch", search=False), _ERA, needs="checkpoint",
                    doc="ERA verified without the wide search", ignores=frozenset()),
-    ControllerSpec("era-tracked", _era_tracked, (*_ERA, "perception"), needs="checkpoint",
-                   doc="ERA whose check forecasts the tracker's filtered event list, its sensor model the benchmark's",
+    ControllerSpec("era-tracked", _era_tracked, (*_ERA, "perception", "forecast"), needs="checkpoint",
+                   doc="ERA whose check forecasts the world model's tracks, motion models and uncertainty, its "
+                       "sensor model the benchmark's",
                    ignores=frozenset()),
     ControllerSpec("era-tracked-search", partial(_era_tracked, name="era-tracked-search", search_trigger="warning"),
-                   (*_ERA, "perception"), needs="checkpoint",
+                   (*_ERA, "perception", "forecast"), needs="checkpoint",
                    doc="era-tracked whose wide search also runs when no retrieved candidate keeps out of warning range",
                    ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),
     ControllerSpec("planner", PlannerController, doc="the oracle's search on the event list's forecast (deployable)"),
-    ControllerSpec("planner-tracked", _planner_tracked, ("perception",),
-                   doc="the planner on the tracker's filtered event list, its sensor model the benchmark's (deployable)"),
+    ControllerSpec("planner-tracked", _planner_tracked, ("perception", "forecast"),
+                   doc="the planner on the world model's tracks, motion models and uncertainty, its sensor model "
+                       "the benchmark's (deployable)"),
     ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,
                    doc="privileged planner on the true state: the ceiling, never deployable"),
 )}

@@ -8,6 +8,9 @@ from era.config import require_integer, require_non_negative
 from era.errors import ConfigError
 from era.world.config import PerceptionConfig
 
+#: The motion models a track may fly, in the order of their codes (:mod:`era.forecast.motion`).
+MODELS = ("cv", "sway", "turn")
+
 
 @dataclass(frozen=True)
 class TrackerConfig:
@@ -66,3 +69,94 @@ class TrackerConfig:
                  "velocity_noise": max(perception.velocity_noise, base.velocity_noise),
                  "velocity_noise_per_m": perception.velocity_noise_per_m, "latency": perception.latency}
         return cls(**{**noise, **overrides})
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """How :class:`era.forecast.motion.MotionModels` fits, chooses and trusts each track's motion model.
+
+    The sway band is a prior on what sways (a bird's wingbeat-driven oscillation), not the world's
+    truth: the grid spans it with room on both sides.
+    """
+
+    models: tuple[str, ...] = ("cv", "sway", "turn")
+    """The models a track may fly (``cv`` always; ``sway``: base velocity plus a sinusoid; ``turn``:
+    a coordinated turn with a speed change)."""
+    history: int = 40
+    """Detections a track keeps (2 s at the world's 20 Hz): the sway fit's window."""
+    holdout: int = 4
+    """The last this many detections score each model fitted on the ones before."""
+    min_samples: int = 8
+    """Detections a track needs, beside the held-out ones, before a model is fitted (younger: ``cv``)."""
+    turn_window: int = 12
+    """The turn is fitted on at most this many latest detections (a manoeuvre's segments are short)."""
+    improvement: float = 0.5
+    """A richer model replaces a simpler one where its held-out error is below this times the simpler's."""
+    noise_floor: float = 0.05
+    """Held-out velocity errors below this (m/s, rms per axis) are noise: no richer model is chosen."""
+    uncertainty_sigmas: float = 1.0
+    """The forecast's uncertainty radius grows by this times the chosen model's held-out rms velocity error,
+    per second ahead (0: no growth from the fit)."""
+    young_growth: float = 0.3
+    """A track too young to fit grows its radius by this (m per second ahead)."""
+    sway_hz: tuple[float, float] = (0.25, 1.1)
+    """The band of sway frequencies searched (Hz) ..."""
+    sway_grid: int = 18
+    """... on this many evenly spaced frequencies."""
+    min_turn_speed: float = 0.5
+    """A body slower than this (m/s) has no heading to turn: no turn model."""
+
+    def __post_init__(self) -> None:
+        m = self.models
+        if not (isinstance(m, tuple) and "cv" in m and all(x in MODELS for x in m) and len(set(m)) == len(m)):
+            raise ConfigError("models", m, f"a tuple of distinct names from {MODELS}, 'cv' among them")
+        require_integer(self, 1, "holdout", "sway_grid")
+        require_integer(self, 3, "min_samples", "turn_window")
+        require_integer(self, 2, "history")
+        if self.history < self.min_samples + self.holdout:
+            raise ConfigError("history", self.history, f"at least min_samples + holdout = {self.min_samples + self.holdout}")
+        require_non_negative(self, "noise_floor", "uncertainty_sigmas", "young_growth", "min_turn_speed")
+        if not (isinstance(self.improvement, (int, float)) and 0.0 < self.improvement <= 1.0):
+            raise ConfigError("improvement", self.improvement, "a number in (0, 1]")
+        lo, hi = self.sway_hz if isinstance(self.sway_hz, tuple) and len(self.sway_hz) == 2 else (None, None)
+        if not (isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and 0.0 < lo <= hi):
+            raise ConfigError("sway_hz", self.sway_hz, "(low, high) frequencies with 0 < low <= high (Hz)")
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    """What :class:`era.forecast.world_model.WorldModel` keeps: tracks, their motion models, their uncertainty."""
+
+    tracker: TrackerConfig = TrackerConfig()
+    """Association, filtering and life rules, and the sensor's noise and latency."""
+    tracks: bool = True
+    """Forecast the tracks; off, the raw list (with the ground where it is remembered, if the tracker remembers it)."""
+    motion: MotionConfig | None = MotionConfig()
+    """Each track's motion model; None: every track at its filtered velocity."""
+    uncertainty: bool = True
+    """Subtract each row's uncertainty radius (a coasting track's, and the model's growth over the horizon)
+    from the clearance the forecast scores."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.tracker, TrackerConfig):
+            raise ConfigError("tracker", self.tracker, "a TrackerConfig")
+        if self.motion is not None and not isinstance(self.motion, MotionConfig):
+            raise ConfigError("motion", self.motion, "a MotionConfig or None")
+
+
+#: The forecast ladder, from the raw list's (``cv``) to the whole world model (``tracked``): each rung
+#: adds one thing to the one before (:func:`forecast_config`).
+FORECASTS = ("cv", "ground", "tracks", "sway", "turn", "tracked")
+
+
+def forecast_config(name: str, perception: PerceptionConfig | None = None) -> WorldModelConfig | None:
+    """The world model of a rung of :data:`FORECASTS` for a sensor (None for ``cv``: the raw list, no world model):
+    ``ground`` the raw list with the ground remembered, ``tracks`` the tracks at constant velocity, ``sway`` and
+    ``turn`` their motion models added in turn, ``tracked`` the uncertainty radius too."""
+    if name not in FORECASTS:
+        raise ConfigError("forecast", name, f"one of {FORECASTS}")
+    if name == "cv":
+        return None
+    tracker = TrackerConfig.for_sensor(perception)
+    motion = {"ground": None, "tracks": None, "sway": MotionConfig(models=("cv", "sway"))}.get(name, MotionConfig())
+    return WorldModelConfig(tracker, tracks=name != "ground", motion=motion, uncertainty=name == "tracked")

@@ -146,12 +146,13 @@ def stage_fuse(actions: np.ndarray, w: np.ndarray, accepted: np.ndarray, cfg: ER
 
 def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfig | None = None,
            events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None,
-           forecast: Observation | None = None) -> Decision:
+           forecast: Observation | None = None, motion: np.ndarray | None = None) -> Decision:
     """Run the ERA pipeline on a batch of observations; ``world`` / ``events``: the radii, limits,
     planes and sensing radius the verification's forecast uses (the defaults when None); ``teacher``:
     the policy the coverage fallback flies (:func:`era.controllers.era.coverage_teacher`; a decision
     that needs it without one is refused); ``forecast``: the event list the verification forecasts
-    (a tracker's filtered list of the same batch; ``obs`` when None), while retrieval reads ``obs``."""
+    (a world model's filtered list of the same batch; ``obs`` when None), while retrieval reads ``obs``,
+    and ``motion`` its rows' motion models (:class:`era.forecast.world_model.Belief`; None: constant velocity)."""
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
     B = obs.batch_size
     residual = np.zeros((B, 3))
@@ -198,7 +199,7 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
     proposal = ver = None
     if cfg.verify and n:
         ver = verify(obs if forecast is None else forecast, rows, command[rows], nominal[rows], actions, w, accepted,
-                     cluster, cfg.verification, cfg.v_max, world, events)
+                     cluster, cfg.verification, cfg.v_max, world, events, motion)
         proposal = command.copy()
         over = rows[ver.overridden]
         command[over] = ver.command[ver.overridden]

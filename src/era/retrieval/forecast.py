@@ -36,6 +36,8 @@ import numpy as np
 
 from era.codes import GROUND, STATIC
 from era.controllers.config import OracleConfig
+from era.errors import InputError
+from era.forecast.motion import PARAMS
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation
@@ -404,12 +406,13 @@ def search(scene: Scene, config: OracleConfig, pattern: np.ndarray, v_max: float
 
 def search_events(obs: Observation, rows: np.ndarray, config: OracleConfig, pattern: np.ndarray, v_max: float,
                   world: WorldConfig | None = None, events: EventConfig | None = None,
-                  prev: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+                  prev: np.ndarray | None = None, motion: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """The planner: :func:`search` on the event list's forecast of the observation rows ``rows``
-    (:func:`forecast_events`, the same numbers as :func:`search` on :func:`scene_from_events`)."""
+    (:func:`forecast_events`, the same numbers as :func:`search` on :func:`scene_from_events`; ``motion``:
+    each row's motion model, as :func:`forecast_events` takes it)."""
     v_lim = min(float(v_max), float((world or WorldConfig()).v_max))
     cmds = search_candidates(obs.goal_delta[rows], obs.ego_velocity[rows], config, pattern, v_lim)
-    f = forecast_events(obs, rows, cmds, cmds[:, NOMINAL], config, v_max, world, events, prev)
+    f = forecast_events(obs, rows, cmds, cmds[:, NOMINAL], config, v_max, world, events, prev, motion)
     return _cheapest(cmds, f.cost, f.min_clearance, f.considered)
 
 
@@ -443,15 +446,19 @@ class EventForecast:
 
 def forecast_events(obs: Observation, rows: np.ndarray, cmds: np.ndarray, nominal: np.ndarray,
                     config: OracleConfig, v_max: float | None = None, world: WorldConfig | None = None,
-                    events: EventConfig | None = None, prev: np.ndarray | None = None) -> EventForecast:
+                    events: EventConfig | None = None, prev: np.ndarray | None = None,
+                    motion: np.ndarray | None = None) -> EventForecast:
     """Score the commands ``cmds`` [n,C,3] of the observation rows ``rows`` [n] (a validated ``obs``)
     on the event list's forecast: one compiled pass, no array per step, body or candidate.
 
-    The arithmetic is :func:`predict`'s and :func:`score`'s, operation for operation (float32
-    distances, the same reach bound over the rows scored together), so it is their fast path for
-    the deployable controllers, not a second model."""
+    Without ``motion``, the arithmetic is :func:`predict`'s and :func:`score`'s on
+    :func:`scene_from_events`, operation for operation (float32 distances, the same reach bound over
+    the rows scored together), so it is their fast path for the deployable controllers, not a
+    second model. ``motion`` [B,K,PARAMS] (a world model's :class:`~era.forecast.world_model.Belief`):
+    each event row moves by its own model (:func:`era.forecast.motion.body_positions`) and its
+    clearance is reduced by its uncertainty radius, ``radius + growth·t``."""
     smooth = bool(config.smoothness_cost) and prev is not None and prev.shape == (len(rows), 3)
-    rows, world_args = compiled_inputs(obs, rows, config, v_max, world, events, smooth)
+    rows, world_args = compiled_inputs(obs, rows, config, v_max, world, events, smooth, motion)
     out = forecast_rows(*observation_arrays(obs), rows,
                          np.ascontiguousarray(cmds, dtype=np.float64), np.ascontiguousarray(nominal, dtype=np.float64),
                          np.ascontiguousarray(prev, dtype=np.float64) if smooth else np.zeros((len(rows), 3)),
@@ -466,10 +473,18 @@ def observation_arrays(obs: Observation) -> tuple[np.ndarray, ...]:
 
 
 def compiled_inputs(obs: Observation, rows: np.ndarray, config: OracleConfig, v_max: float | None,
-                    world: WorldConfig | None, events: EventConfig | None, smooth: bool = False) -> tuple:
+                    world: WorldConfig | None, events: EventConfig | None, smooth: bool = False,
+                    motion: np.ndarray | None = None) -> tuple:
     """``(rows, args)``: the rows as the compiled pass reads them, and its arguments after the
-    commands: the world's per-type terms, the step pattern, the cost's scalars and the reach bound
-    (:func:`predict`'s: the fastest command or ego speed among ``rows``)."""
+    commands: the world's per-type terms, the step pattern, the cost's scalars, the reach bound
+    (:func:`predict`'s: the fastest command or ego speed among ``rows``) and each event row's motion."""
+    if motion is None:
+        motion_args = (_NO_MOTION, False)
+    elif motion.shape != (*obs.mask.shape, PARAMS):
+        raise InputError(f"motion: expected shape {(*obs.mask.shape, PARAMS)} (the observation's rows), "
+                         f"got {motion.shape}")
+    else:
+        motion_args = (np.ascontiguousarray(motion, dtype=np.float64), True)
     world, sensing, radius_of, lo, hi = world_terms(world, events)
     ks, t, ramp_max = _steps(config.horizon, config.check_every, float(world.dt), float(world.a_max))
     rows = np.ascontiguousarray(rows, dtype=np.int64)
@@ -477,7 +492,12 @@ def compiled_inputs(obs: Observation, rows: np.ndarray, config: OracleConfig, v_
     v_reach = max(float(world.v_max) if v_max is None else float(v_max), float(world.v_max),
                   float(np.sqrt((v0 * v0).sum(axis=1)).max(initial=0.0)))
     return rows, (radius_of, lo, hi, ks, t, ramp_max, _step_weights(config, float(world.dt), float(world.a_max)),
-                  _cost_terms(config, world, sensing, smooth), v_reach, world.ceiling is not None)
+                  _cost_terms(config, world, sensing, smooth), v_reach, world.ceiling is not None, *motion_args)
+
+
+#: The motion argument of a forecast without one (the kernel reads no row of it).
+_NO_MOTION = np.zeros((1, 1, PARAMS))
+_NO_MOTION.flags.writeable = False
 
 
 def step_weights(discount: float, ks: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -509,11 +529,13 @@ def _cost_terms(config: OracleConfig, world: WorldConfig, sensing: float, smooth
 
 @numba.njit(cache=True, nogil=True)
 def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, radius_of, lo_of, hi_of,
-                  ks, t, ramp_max, w_step, terms, v_reach, has_ceiling):  # pragma: no cover - compiled
+                  ks, t, ramp_max, w_step, terms, v_reach, has_ceiling, motion, has_motion):  # pragma: no cover
     """The compiled pass of :func:`forecast_events` (its rows each on their own, the reach bound ``v_reach``
     aside; its arguments after ``prev``: :func:`compiled_inputs`). Every sum is
     NumPy's order in :func:`predict` and :func:`score`: a 3-vector's squared norm ``(x² + z²) + y²``
-    as ``einsum`` adds it, the float32 distances ``(x² + y²) + z²``, steps and cumulative sums in turn."""
+    as ``einsum`` adds it, the float32 distances ``(x² + y²) + z²``, steps and cumulative sums in turn.
+    With ``has_motion``, each body moves by its row of ``motion`` as :func:`era.forecast.motion.body_positions`
+    moves it, and its radius grows by its uncertainty."""
     sensing, dt, a_max, ego_r, wd = terms[0], terms[1], terms[2], terms[3], terms[4]
     thresh, margin, ground, ceiling = terms[5], terms[6], terms[7] > 0.0, terms[8]
     cc, cdc, wc, wdc, pc, nc, sc = terms[9], terms[10], terms[11], terms[12], terms[13], terms[14], terms[15]
@@ -530,9 +552,10 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
     ego_zs = np.empty(n)
     q = np.empty((M, K, 3))
     qf = np.empty((M, K, 3), np.float32)
-    reach_r = np.empty(M, np.float32)
+    reach_r = np.empty((M, K), np.float32)
     live = np.empty(M, np.int64)
     ego = np.empty((K, 3))
+    path = np.empty((N + 1, 3))
     for r in range(n):
         b = rows[r]
         v0x, v0y, v0z = ego_vel[b, 0], ego_vel[b, 1], ego_vel[b, 2]
@@ -560,23 +583,54 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
             vz = events[b, m, 6] + v0z if moving else 0.0
             zlo, zhi = lo_of[kind] - z0, hi_of[kind] - z0
             rad = radius_of[kind]
+            model, r0, grow = 0, 0.0, 0.0
+            if has_motion and moving:
+                model, r0, grow = int(motion[b, m, 0]), motion[b, m, 15], motion[b, m, 14]
+            elif has_motion:
+                r0 = motion[b, m, 15]
+            if model == 2:  # a turn: stepped every physics step, moved before it turns
+                yaw = motion[b, m, 11] * dt
+                cy_, sy_ = np.cos(yaw), np.sin(yaw)
+                wx, wy, wz = motion[b, m, 1], motion[b, m, 2], motion[b, m, 3]
+                path[0, 0], path[0, 1], path[0, 2] = px, py, pz
+                for j in range(1, N + 1):
+                    path[j, 0] = path[j - 1, 0] + wx * dt
+                    path[j, 1] = path[j - 1, 1] + wy * dt
+                    path[j, 2] = path[j - 1, 2] + wz * dt
+                    sp = np.hypot(wx, wy)
+                    wx, wy = cy_ * wx - sy_ * wy, sy_ * wx + cy_ * wy
+                    scale = max(sp + motion[b, m, 12] * dt, 0.0) / max(sp, 1e-12)
+                    wx, wy = wx * scale, wy * scale
             gmin = np.inf
             for k in range(K):
                 tk = t[k]
-                qx, qy = px + tk * vx, py + tk * vy
-                qz = min(max(pz + tk * vz, zlo), zhi)
+                if model == 1:  # a sway: base velocity plus the sinusoid's displacement since now
+                    w, since = motion[b, m, 10], motion[b, m, 13]
+                    dc = np.cos(w * since) - np.cos(w * (since + tk))
+                    ds = np.sin(w * (since + tk)) - np.sin(w * since)
+                    qx = px + tk * motion[b, m, 1] + dc * motion[b, m, 4] / w + ds * motion[b, m, 7] / w
+                    qy = py + tk * motion[b, m, 2] + dc * motion[b, m, 5] / w + ds * motion[b, m, 8] / w
+                    qz = pz + tk * motion[b, m, 3] + dc * motion[b, m, 6] / w + ds * motion[b, m, 9] / w
+                elif model == 2:
+                    qx, qy, qz = path[ks[k], 0], path[ks[k], 1], path[ks[k], 2]
+                else:
+                    qx, qy = px + tk * vx, py + tk * vy
+                    qz = pz + tk * vz
+                qz = min(max(qz, zlo), zhi)
                 q[n_live, k, 0], q[n_live, k, 1], q[n_live, k, 2] = qx, qy, qz
                 dx, dy, dz = qx - tk * v0x, qy - tk * v0y, qz - tk * v0z
                 g1 = np.sqrt(qx * qx + qz * qz + qy * qy) - v_reach * tk
                 g2 = np.sqrt(dx * dx + dz * dz + dy * dy) - 0.5 * a_max * tk * (tk + dt)
-                g = max(g1, g2) - rad
+                rk = rad + (r0 + grow * tk) if has_motion else rad
+                g = max(g1, g2) - rk
                 if g < gmin:
                     gmin = g
             if gmin < thresh:
                 for k in range(K):
                     for j in range(3):
                         qf[n_live, k, j] = np.float32(q[n_live, k, j])
-                reach_r[n_live] = np.float32(ego_r + rad)
+                    rk = rad + (r0 + grow * t[k]) if has_motion else rad
+                    reach_r[n_live, k] = np.float32(ego_r + rk)
                 live[n_live] = m
                 n_live += 1
         considered[r] = n_live
@@ -610,7 +664,7 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
                     ax = qf[i, k, 0] - ex
                     ay = qf[i, k, 1] - ey
                     az = qf[i, k, 2] - ez
-                    dd = np.sqrt(ax * ax + ay * ay + az * az) - reach_r[i]
+                    dd = np.sqrt(ax * ax + ay * ay + az * az) - reach_r[i, k]
                     if dd < best:
                         best = dd
                         body = live[i]

@@ -101,14 +101,16 @@ def entry_column(r: int) -> int:
 
 def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np.ndarray, actions: np.ndarray,
            weights: np.ndarray, accepted: np.ndarray, cluster: np.ndarray, config: VerifyConfig, v_max: float,
-           world: WorldConfig | None = None, events: EventConfig | None = None) -> Verification:
+           world: WorldConfig | None = None, events: EventConfig | None = None,
+           motion: np.ndarray | None = None) -> Verification:
     """Check the engaged ``rows`` of a decision (a validated ``obs``; ``proposal`` / ``nominal`` [n,3]
-    commands, ``actions`` [n,k,3], ``weights`` / ``accepted`` / ``cluster`` [n,k] of the retrieval)."""
+    commands, ``actions`` [n,k,3], ``weights`` / ``accepted`` / ``cluster`` [n,k] of the retrieval;
+    ``motion``: each event row's motion model, :func:`~era.retrieval.forecast.forecast_events`')."""
     n, k = accepted.shape
     world = world_terms(world, events)[0]
     v_lim = min(float(v_max), float(world.v_max))
     planner = config.planner
-    rows, world_args = compiled_inputs(obs, rows, planner, v_max, world, events)
+    rows, world_args = compiled_inputs(obs, rows, planner, v_max, world, events, motion=motion)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - the kernel's dtypes
     (cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0, searched,
      free_any) = _verify_rows(*observation_arrays(obs), rows, f64(proposal), f64(nominal),
@@ -125,7 +127,7 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
     if searched.any():
         s = np.nonzero(searched)[0]
         wide = search_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], planner, _pattern(planner), v_lim)
-        wide_fc = forecast_events(obs, rows[s], wide, wide[:, 0], planner, v_max, world, events)
+        wide_fc = forecast_events(obs, rows[s], wide, wide[:, 0], planner, v_max, world, events, motion=motion)
         wide_free = wide_fc.min_clearance >= 0.0
         wide_cost = np.where(wide_free | ~wide_free.any(axis=1, keepdims=True), wide_fc.cost, np.inf)
         best = wide_cost.argmin(axis=1)
@@ -144,7 +146,7 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
 @numba.njit(cache=True, nogil=True)
 def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, actions, weights, accepted, cluster,
                  v_lim, slack, search, ceiling, radius_of, lo_of, hi_of, ks, t, ramp_max, w_step, terms, v_reach,
-                 has_ceiling):  # pragma: no cover - compiled
+                 has_ceiling, motion, has_motion):  # pragma: no cover - compiled
     """:func:`verify`'s candidates, their forecast and the rule, row by row in one compiled pass (the
     wide search aside). Cluster means are the fusion's (members of zero total weight count equally),
     summed over the members in turn; the speed clip is ``speed_clip``'s, its norm summed as ``einsum`` adds it."""
@@ -192,7 +194,7 @@ def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, act
             cmds[r, c, 0], cmds[r, c, 1], cmds[r, c, 2] = x * scale, y * scale, z * scale
     safety, cost, clear, c_time, c_body, _, ego_z = forecast_rows(
         events, mask, ego_vel, goal_delta, rows, cmds, nominal, np.zeros((n, 3)), radius_of, lo_of, hi_of, ks, t,
-        ramp_max, w_step, terms, v_reach, has_ceiling)
+        ramp_max, w_step, terms, v_reach, has_ceiling, motion, has_motion)
     flown = np.zeros(n, np.int64)
     command = np.empty((n, 3))
     contact0 = np.empty(n, np.bool_)

@@ -1,0 +1,347 @@
+"""Motion models of each track, estimated from its own history: how a tracked body will move next.
+
+Every detected step, a track's filtered absolute velocity joins its history (the last
+``MotionConfig.history`` detections, stamped with their step). Each model is fitted on the history
+but its last ``holdout`` samples, and scored by how well it predicts those held-out velocities:
+
+- ``cv``: the velocity held (today's forecast);
+- ``sway``: a base velocity plus a sinusoid, ``v(t) = c + a·sin ωt + b·cos ωt`` (a bird's lateral
+  oscillation), least squares for each ω on a grid, the best ω kept;
+- ``turn``: a coordinated turn, the horizontal heading and the speed each linear in time over the
+  last ``turn_window`` samples (a manoeuvring or pursuing intruder: a pursuer is a turn whose rate
+  follows the bearing, which over a horizon of 1.5 s the last rate approximates).
+
+A richer model replaces a simpler one only where its held-out error is below ``improvement`` times
+the simpler one's (and above the noise floor): predictive validation, so that every model is judged
+by the one thing the forecast needs. The chosen model is refitted on the whole history and its
+held-out error sets the track's uncertainty growth (m/s): what its forecast subtracts from the
+clearance, per second ahead. A track too young to fit flies ``cv`` and grows by ``young_growth``.
+Nothing here reads the world's truth: only the tracker's state, step by step.
+
+Each row's parameters, ``[B,T,PARAMS]`` per track slot (:data:`PARAM_NAMES`), are what the
+forecast's kernel reads; positions over the horizon follow :func:`body_positions`, the definition.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from era.codes import BIRD, STATIC
+from era.forecast.config import MODELS, MotionConfig
+
+CV, SWAY, TURN = (MODELS.index(name) for name in ("cv", "sway", "turn"))
+
+#: The parameter vector of one track (``MotionModels.params[b, t]``): the model's code, its velocity terms
+#: (``c``: the velocity, or the sway's base; ``a``, ``b``: the sway's sine and cosine terms), ``omega``
+#: (rad/s), ``turn_rate`` (rad/s), ``accel`` (m/s²), ``since`` (s since the last sample), ``growth`` (the
+#: uncertainty radius's, m/s) and ``radius`` (its value now, m: set per listed row, a coasting track's).
+PARAM_NAMES = ("model", "cx", "cy", "cz", "ax", "ay", "az", "bx", "by", "bz", "omega", "turn_rate", "accel",
+               "since", "growth", "radius")
+MODEL, C0, A0, B0, OMEGA, TURN_RATE, ACCEL, SINCE, GROWTH, RADIUS = 0, 1, 4, 7, 10, 11, 12, 13, 14, 15
+PARAMS = len(PARAM_NAMES)
+
+#: The sway fit's sines and cosines are tabled for sample lags up to this many steps (longer: computed).
+TRIG_LAGS = 128
+
+
+class MotionModels:
+    """Each track slot's history and fitted model, for a batch of environments (reset per episode).
+
+    ``observe(tracker)`` after every :meth:`era.forecast.tracker.Tracker.step`; ``params`` then holds
+    every slot's model (``PARAM_NAMES``), ``rows(slot)`` the parameters of a tracked list's rows.
+    """
+
+    def __init__(self, config: MotionConfig | None = None, dt: float = 0.05):
+        self.config = config or MotionConfig()
+        self.dt = float(dt)
+        cfg = self.config
+        self._omegas = 2.0 * np.pi * np.linspace(cfg.sway_hz[0], cfg.sway_hz[1], cfg.sway_grid)
+        lags = np.arange(-TRIG_LAGS, TRIG_LAGS + 1) * self.dt  # sin and cos of ω·lag·dt, made once
+        self._trig = np.stack([np.sin(self._omegas[:, None] * lags), np.cos(self._omegas[:, None] * lags)], axis=1)
+        self._allowed = np.array([name in cfg.models for name in MODELS])
+        self._terms = np.array([cfg.holdout, cfg.min_samples, cfg.turn_window, cfg.improvement, cfg.noise_floor,
+                                cfg.uncertainty_sigmas, cfg.young_growth, self.dt, cfg.min_turn_speed], np.float64)
+        self.reset(1, 1)
+
+    def reset(self, batch_size: int = 1, slots: int = 1) -> None:
+        """Forget every history: a new episode in each of ``batch_size`` environments of ``slots`` tracks."""
+        B, T, H = int(batch_size), int(slots), self.config.history
+        self.velocity = np.zeros((B, T, H, 3))
+        self.stamp = np.zeros((B, T, H), np.int64)
+        self.count = np.zeros((B, T), np.int64)
+        self.params = np.zeros((B, T, PARAMS))
+        self.clock = 0
+
+    def observe(self, tracker) -> None:
+        """Take the tracker's state after its step: a detected track's velocity joins its history and its
+        model is refitted; a coasting one keeps its model, one step older; a dead or new one starts over."""
+        if tracker.alive.shape != self.count.shape:
+            self.reset(*tracker.alive.shape)
+        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.hits, tracker.misses, tracker.age,
+                       self.velocity, self.stamp, self.count, self.params, self.clock, self._omegas, self._trig,
+                       self._allowed, self._terms)
+        self.clock += 1
+
+    def rows(self, slot: np.ndarray) -> np.ndarray:
+        """[B,K,PARAMS] the models of a tracked list's rows (``TrackedList.track``; -1: a plane or an
+        untracked detection, which flies ``cv`` with no growth)."""
+        B = slot.shape[0]
+        out = self.params[np.arange(B)[:, None], np.maximum(slot, 0)]
+        return np.where((slot >= 0)[..., None], out, 0.0)
+
+
+def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: np.ndarray, dt: float) -> np.ndarray:
+    """[n,K,3] where bodies at ``rel_pos`` [n,3] with velocity ``vel`` [n,3] and models ``params`` [n,PARAMS]
+    are ``t`` [K] seconds ahead (the altitude bands aside). ``cv``: ``p + v·t``; ``sway``:
+    ``p + c·t + (a/ω)(cos ωδ − cos ω(δ+t)) + (b/ω)(sin ω(δ+t) − sin ωδ)``, δ the time since the last
+    sample; ``turn``: the velocity stepped every ``dt``, turned by ``turn_rate·dt`` about the vertical,
+    its speed moved by ``accel·dt`` (never below 0), the position advanced by it before each turn."""
+    out = np.empty((len(rel_pos), len(t), 3))
+    for i in range(len(rel_pos)):
+        model = int(params[i, MODEL])
+        if model == SWAY:
+            w, d = params[i, OMEGA], params[i, SINCE]
+            c, a, b = params[i, C0:C0 + 3], params[i, A0:A0 + 3] / w, params[i, B0:B0 + 3] / w
+            out[i] = (rel_pos[i] + t[:, None] * c + (np.cos(w * d) - np.cos(w * (d + t)))[:, None] * a
+                      + (np.sin(w * (d + t)) - np.sin(w * d))[:, None] * b)
+        elif model == TURN:
+            n = int(round(t[-1] / dt))
+            p, v = rel_pos[i].copy(), params[i, C0:C0 + 3].copy()
+            path = np.empty((n + 1, 3))
+            path[0] = p
+            yaw = params[i, TURN_RATE] * dt
+            for j in range(1, n + 1):
+                p = p + v * dt
+                path[j] = p
+                s = np.hypot(v[0], v[1])
+                c, sn = np.cos(yaw), np.sin(yaw)
+                v = np.array([c * v[0] - sn * v[1], sn * v[0] + c * v[1], v[2]])
+                target = max(s + params[i, ACCEL] * dt, 0.0)
+                v[:2] *= target / max(s, 1e-12)
+            out[i] = path[np.rint(t / dt).astype(int)]
+        else:
+            out[i] = rel_pos[i] + t[:, None] * vel[i]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _sway_fit(vel, stamp, lo, hi, last, omegas, trig, dt, out):  # pragma: no cover - compiled
+    """Least squares of ``c + a·sin ωt + b·cos ωt`` on samples ``[lo, hi)`` (t relative to sample ``last``),
+    the best ω of the grid: writes ``(c, a, b)`` into ``out[0:9]``, ``ω`` into ``out[9]``; returns the
+    residual sum of squares (inf: no ω well posed)."""
+    best = np.inf
+    yy = 0.0
+    for h in range(lo, hi):
+        yy += vel[h, 0] * vel[h, 0] + vel[h, 1] * vel[h, 1] + vel[h, 2] * vel[h, 2]
+    span = (stamp[hi - 1] - stamp[lo]) * dt
+    A = np.empty((3, 3))
+    R = np.empty((3, 3))
+    X = np.empty((3, 3))
+    lags = (trig.shape[2] - 1) // 2
+    for f in range(omegas.shape[0]):
+        w = omegas[f]
+        if w * span < 0.5 * np.pi:  # less than a quarter period seen: a sinusoid and a trend look alike
+            continue
+        A[:] = 0.0
+        R[:] = 0.0
+        for h in range(lo, hi):
+            lag = stamp[h] - stamp[last]
+            if -lags <= lag <= lags:
+                f0, f1, f2 = 1.0, trig[f, 0, lag + lags], trig[f, 1, lag + lags]
+            else:
+                f0, f1, f2 = 1.0, np.sin(w * lag * dt), np.cos(w * lag * dt)
+            A[0, 0] += f0 * f0
+            A[0, 1] += f0 * f1
+            A[0, 2] += f0 * f2
+            A[1, 1] += f1 * f1
+            A[1, 2] += f1 * f2
+            A[2, 2] += f2 * f2
+            for j in range(3):
+                R[0, j] += f0 * vel[h, j]
+                R[1, j] += f1 * vel[h, j]
+                R[2, j] += f2 * vel[h, j]
+        A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+        det = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+               + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+        if not det > 1e-9 * A[0, 0] ** 3:
+            continue
+        inv = np.empty((3, 3))
+        inv[0, 0] = (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) / det
+        inv[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) / det
+        inv[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) / det
+        inv[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) / det
+        inv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / det
+        inv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / det
+        inv[1, 0], inv[2, 0], inv[2, 1] = inv[0, 1], inv[0, 2], inv[1, 2]
+        rss = yy
+        for i in range(3):
+            for j in range(3):
+                X[i, j] = inv[i, 0] * R[0, j] + inv[i, 1] * R[1, j] + inv[i, 2] * R[2, j]
+                rss -= X[i, j] * R[i, j]
+        if rss < best:
+            best = rss
+            for i in range(3):
+                for j in range(3):
+                    out[3 * i + j] = X[i, j]
+            out[9] = w
+            out[10] = f
+    return max(best, 0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _turn_fit(vel, stamp, lo, hi, last, dt, min_speed, out):  # pragma: no cover - compiled
+    """Heading and speed each linear in time on samples ``[lo, hi)`` (t relative to sample ``last``), the
+    vertical velocity their mean: writes ``(heading, rate, speed, accel, vz)`` into ``out[0:5]``; returns
+    False where the body is too slow for a heading or fewer than 3 samples are given."""
+    n = hi - lo
+    if n < 3:
+        return False
+    prev = 0.0
+    st = 0.0
+    stt = 0.0
+    sh = 0.0
+    sth = 0.0
+    ss = 0.0
+    sts = 0.0
+    sz = 0.0
+    for h in range(lo, hi):
+        s = np.hypot(vel[h, 0], vel[h, 1])
+        if s < min_speed:
+            return False
+        psi = np.arctan2(vel[h, 1], vel[h, 0])
+        if h > lo:  # unwrap
+            while psi - prev > np.pi:
+                psi -= 2.0 * np.pi
+            while psi - prev < -np.pi:
+                psi += 2.0 * np.pi
+        prev = psi
+        th = (stamp[h] - stamp[last]) * dt
+        st += th
+        stt += th * th
+        sh += psi
+        sth += th * psi
+        ss += s
+        sts += th * s
+        sz += vel[h, 2]
+    den = n * stt - st * st
+    if not den > 1e-12:
+        return False
+    rate = (n * sth - st * sh) / den
+    acc = (n * sts - st * ss) / den
+    out[0] = (sh - rate * st) / n
+    out[1] = rate
+    out[2] = (ss - acc * st) / n
+    out[3] = acc
+    out[4] = sz / n
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _predicted_error(vel, stamp, lo, hi, last, model, coef, trig):  # pragma: no cover - compiled
+    """Mean squared velocity error of a fitted model (``coef``: :func:`_sway_fit`'s or :func:`_turn_fit`'s,
+    relative to sample ``last``; cv: the velocity at ``last`` held) on samples ``[lo, hi)``, per axis."""
+    err = 0.0
+    for h in range(lo, hi):
+        lag = stamp[h] - stamp[last]
+        th = lag * coef[15]
+        if model == 1:
+            lags, f = (trig.shape[2] - 1) // 2, int(coef[16])
+            if -lags <= lag <= lags:
+                sn, cs = trig[f, 0, lag + lags], trig[f, 1, lag + lags]
+            else:
+                sn, cs = np.sin(coef[9] * th), np.cos(coef[9] * th)
+            px = coef[0] + coef[3] * sn + coef[6] * cs
+            py = coef[1] + coef[4] * sn + coef[7] * cs
+            pz = coef[2] + coef[5] * sn + coef[8] * cs
+        elif model == 2:
+            psi = coef[10] + coef[11] * th
+            s = max(coef[12] + coef[13] * th, 0.0)
+            px, py, pz = s * np.cos(psi), s * np.sin(psi), coef[14]
+        else:
+            px, py, pz = vel[last, 0], vel[last, 1], vel[last, 2]
+        ex, ey, ez = vel[h, 0] - px, vel[h, 1] - py, vel[h, 2] - pz
+        err += ex * ex + ey * ey + ez * ez
+    return err / (3.0 * max(hi - lo, 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_slot(vel, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma: no cover - compiled
+    """Choose and fit one track's model from its ``n`` samples (oldest first); writes ``out[0:PARAMS]``."""
+    holdout, min_samples, turn_window = int(terms[0]), int(terms[1]), int(terms[2])
+    improvement, floor, sigmas, young, dt, min_speed = terms[3], terms[4], terms[5], terms[6], terms[7], terms[8]
+    out[:] = 0.0
+    last = n - 1
+    for j in range(3):
+        out[1 + j] = vel[last, j]
+    if kind == STATIC:  # a static body does not move
+        return
+    if n < min_samples + holdout:
+        out[14] = young
+        return
+    coef = np.zeros(17)
+    coef[15] = dt
+    cut = n - holdout  # fit on [0, cut), score on [cut, n)
+    best_model = 0
+    best_err = _predicted_error(vel, stamp, cut, n, cut - 1, 0, coef, trig)
+    turn = np.zeros(5)
+    if allowed[2] and _turn_fit(vel, stamp, max(cut - turn_window, 0), cut, cut - 1, dt, min_speed, turn):
+        for j in range(5):
+            coef[10 + j] = turn[j]
+        e = _predicted_error(vel, stamp, cut, n, cut - 1, 2, coef, trig)
+        if best_err > floor * floor and e < improvement * best_err:
+            best_model, best_err = 2, e
+    sway = np.zeros(11)
+    if allowed[1] and kind == BIRD and np.isfinite(_sway_fit(vel, stamp, 0, cut, cut - 1, omegas, trig, dt, sway)):
+        for j in range(10):
+            coef[j] = sway[j]
+        coef[16] = sway[10]
+        e = _predicted_error(vel, stamp, cut, n, cut - 1, 1, coef, trig)
+        if best_err > floor * floor and e < improvement * best_err:
+            best_model, best_err = 1, e
+    # refit the chosen model on every sample, relative to the last
+    if best_model == 1 and np.isfinite(_sway_fit(vel, stamp, 0, n, last, omegas, trig, dt, sway)):
+        out[0] = 1.0
+        for j in range(9):
+            out[1 + j] = sway[j]
+        out[10] = sway[9]
+    elif best_model == 2 and _turn_fit(vel, stamp, max(n - turn_window, 0), n, last, dt, min_speed, turn):
+        out[0] = 2.0
+        s = max(turn[2], 0.0)
+        out[1], out[2], out[3] = s * np.cos(turn[0]), s * np.sin(turn[0]), turn[4]
+        out[11], out[12] = turn[1], turn[3]
+    out[14] = sigmas * np.sqrt(max(best_err, floor * floor))
+
+
+@numba.njit(cache=True, nogil=True)
+def observe_tracks(alive, kind, velocity, hits, misses, age, hist_v, hist_t, count, params, clock, omegas, trig,
+                   allowed, terms):  # pragma: no cover - compiled
+    """:meth:`MotionModels.observe` over every slot: push the detected velocities, refit, age the coasting."""
+    B, T = alive.shape
+    H = hist_v.shape[2]
+    for b in range(B):
+        for t in range(T):
+            if not alive[b, t]:
+                count[b, t] = 0
+                params[b, t, :] = 0.0
+                continue
+            if age[b, t] == 0:  # a track started this step
+                count[b, t] = 0
+            if misses[b, t] > 0:  # coasting: the model stays, its last sample one step older
+                params[b, t, 13] += terms[7]
+                continue
+            n = count[b, t]
+            if n == H:  # drop the oldest sample
+                for h in range(H - 1):
+                    hist_t[b, t, h] = hist_t[b, t, h + 1]
+                    for j in range(3):
+                        hist_v[b, t, h, j] = hist_v[b, t, h + 1, j]
+                n -= 1
+            hist_t[b, t, n] = clock
+            for j in range(3):
+                hist_v[b, t, n, j] = velocity[b, t, j]
+            count[b, t] = n + 1
+            _fit_slot(hist_v[b, t], hist_t[b, t], n + 1, kind[b, t], omegas, trig, allowed, terms, params[b, t])
+
+
+__all__ = ["CV", "MODELS", "MotionModels", "PARAMS", "PARAM_NAMES", "SWAY", "TURN", "body_positions"]

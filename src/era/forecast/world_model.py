@@ -1,0 +1,77 @@
+"""What a deployable controller believes each step: tracks, their motion models and their uncertainty.
+
+:class:`WorldModel` is one stateful object per controller (``reset(batch)`` per episode): each step it
+takes the observation and gives a :class:`Belief`, the filtered event list (:mod:`era.forecast.tracker`)
+with each row's motion model and uncertainty (:mod:`era.forecast.motion`), which the forecast's
+kernel reads as it is. The forecast ladder of the ablation is a :class:`~era.forecast.config.WorldModelConfig`
+per rung (:data:`~era.forecast.config.FORECASTS`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from era.codes import GROUND
+from era.forecast.config import WorldModelConfig
+from era.forecast.motion import GROWTH, PARAMS, RADIUS, MotionModels
+from era.forecast.tracker import Tracker, TrackedList
+from era.world.events import TYPE, Observation, make_observation
+
+
+@dataclass(frozen=True)
+class Belief:
+    """One step's belief: the list the forecast reads and, per row, its motion (None: every row at its
+    listed velocity, no uncertainty: the raw list's forecast)."""
+
+    observation: Observation
+    motion: np.ndarray | None  # [B,K,PARAMS] each row's model (era.forecast.motion.PARAM_NAMES)
+    tracked: TrackedList | None  # the tracker's view (None: the raw list)
+
+
+class WorldModel:
+    """The forecast's inputs from a stream of observations (per-row state, reset per episode)."""
+
+    def __init__(self, config: WorldModelConfig | None = None, dt: float = 0.05):
+        self.config = config or WorldModelConfig()
+        self.dt = float(dt)
+        self.tracker = Tracker(self.config.tracker, self.dt)
+        self.motion = None if self.config.motion is None else MotionModels(self.config.motion, self.dt)
+
+    def reset(self, batch_size: int = 1) -> None:
+        """A new episode in each of ``batch_size`` environments."""
+        self.tracker.reset(batch_size)
+        if self.motion is not None:
+            self.motion.reset(batch_size, self.config.tracker.max_tracks)
+
+    def step(self, obs: Observation) -> Belief:
+        """Take one step's validated observation; returns what the forecast should believe."""
+        tracked = self.tracker.step(obs)
+        if not self.config.tracks:  # the raw list, with the remembered ground where it is unlisted
+            listed = (obs.mask & (obs.events[..., TYPE] == GROUND)).any(axis=1)
+            if not self.config.tracker.remember_ground or listed.all():
+                return Belief(obs, None, None)
+            return Belief(_with_ground(obs, tracked.observation, listed), None, None)
+        if self.motion is not None:
+            self.motion.observe(self.tracker)
+            params = self.motion.rows(tracked.track)
+        else:
+            params = np.zeros((*tracked.track.shape, PARAMS))
+        if self.config.uncertainty:
+            params[..., RADIUS] = tracked.uncertainty
+        else:
+            params[..., GROWTH] = 0.0
+        return Belief(tracked.observation, params, tracked)
+
+
+def _with_ground(obs: Observation, tracked: Observation, listed: np.ndarray) -> Observation:
+    """``obs`` with the tracker's ground row added to the environments that list none (``~listed``)."""
+    add = tracked.mask & (tracked.events[..., TYPE] == GROUND) & ~listed[:, None]
+    row = np.where(add[..., None], tracked.events, 0.0).sum(axis=1)  # at most one ground row each
+    events = np.concatenate([obs.events, row[:, None]], axis=1)
+    mask = np.concatenate([obs.mask, add.any(axis=1)[:, None]], axis=1)
+    return make_observation(events, mask, obs.ego_velocity, obs.goal_delta)
+
+
+__all__ = ["Belief", "WorldModel"]

@@ -16,7 +16,7 @@ import numpy as np
 from era.codes import GROUND
 from era.forecast.config import WorldModelConfig
 from era.forecast.motion import GROWTH, PARAMS, RADIUS, MotionModels
-from era.forecast.tracker import Tracker, TrackedList
+from era.forecast.tracker import TrackedList, Tracker
 from era.world.events import TYPE, Observation, make_observation
 
 

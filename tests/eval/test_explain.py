@@ -101,3 +101,17 @@ def test_format_step_says_why_the_forecast_passed_an_entry_over():
     text = format_step({"step": 1, "outcome": "safe", "min_surface_distance": 2.0, "events": [], "trace": trace})
     assert "forecast check: nominal flew (5 candidates scored; the fused action was predicted to make contact)" in text
     assert "entry 7 (rank 0) passed over: contact with the drone at 3.1 m in 0.60 s" in text
+
+
+def test_a_tracked_planners_steps_say_what_its_world_model_believed():
+    """Each believed body's track, model (a bird's sway with its frequency and amplitude) and uncertainty."""
+    from era.controllers.registry import make_controller
+    from era.eval.config import BenchConfig
+    from era.eval.explain import explain_episode
+
+    ex = explain_episode(make_controller("planner-tracked"), BenchConfig(seed=8191, max_steps=150), "medium", 0,
+                         n_steps=3)
+    believed = [w for t in ex.steps for w in ex.step(t)["trace"]["world_model"]]
+    assert believed and {"type", "track", "model", "radius", "growth", "coasting"} <= set(believed[0])
+    text = "\n".join(format_step(ex.step(t)) for t in ex.steps)
+    assert "world model:" in text and "uncertainty" in text

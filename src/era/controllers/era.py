@@ -76,6 +76,7 @@ class ERAController(Controller):
         self.v_max = cfg.v_max
         self._counts = dict.fromkeys(_COUNTERS, 0)
         self.last_decision: Decision | None = None
+        self.last_belief = None  # the world model's belief of the last decision (None: the raw list)
         compile_kernels(checkpoint, cfg, world, events, self._teacher)  # now, not in the first decision in flight
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
@@ -85,7 +86,7 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        belief = None if self.world_model is None else self.world_model.step(obs)
+        self.last_belief = belief = None if self.world_model is None else self.world_model.step(obs)
         dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher,
                      None if belief is None else belief.observation, None if belief is None else belief.motion)
         self.last_decision = dec
@@ -127,7 +128,11 @@ class ERAController(Controller):
 
     def _act_with_trace(self, obs: Observation) -> tuple[np.ndarray, list[dict[str, Any]]]:
         dec = self._decide(obs)
-        return dec.command, traces(self.checkpoint, dec, len(dec.command), self.name)
+        out = traces(self.checkpoint, dec, len(dec.command), self.name)
+        if self.last_belief is not None:
+            for b, t in enumerate(out):
+                t["world_model"] = self.last_belief.describe(b)
+        return dec.command, out
 
     def row_fields(self) -> dict[str, Any]:
         """The bank's entries and the checkpoint's refinement episodes (0: the expert bank, ERA-0)."""

@@ -49,6 +49,7 @@ class PlannerController(Controller):
         self.events = events or EventConfig()
         self.world_model = None if world_model is None else WorldModel(world_model, self.world.dt)
         self.name = name or ("planner" if world_model is None else "planner-tracked")
+        self.last_belief = None  # the world model's belief of the last decision
         self.v_max = float(self.world.v_max)
         self._pattern = direction_pattern(self.config)
         self._prev: np.ndarray | None = None
@@ -67,7 +68,7 @@ class PlannerController(Controller):
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any]]:
         motion = None
         if self.world_model is not None:
-            belief = self.world_model.step(obs)
+            self.last_belief = belief = self.world_model.step(obs)
             obs, motion = belief.observation, belief.motion
         cmd, info = search_events(obs, np.arange(obs.batch_size), self.config, self._pattern, self.v_max, self.world,
                                   self.events, self._prev, motion)
@@ -94,6 +95,8 @@ class PlannerController(Controller):
                 "predicted_min_clearance": float(info["min_clearance"][b]), "cost": float(info["cost"][b]),
                 "command": cmd[b].tolist(),
             })
+            if self.world_model is not None:
+                traces[-1]["world_model"] = self.last_belief.describe(b)
         return cmd, traces
 
     def stats(self) -> dict[str, int]:

@@ -145,6 +145,16 @@ def format_step(item: dict[str, Any]) -> str:
     for e in item["events"]:
         lines.append(f"    {e['type']:<7} at {np.round(e['rel_pos'], 2).tolist()} m, rel. velocity "
                      f"{np.round(e['rel_vel'], 2).tolist()} m/s")
+    believed = tr.get("world_model")
+    if believed:
+        lines.append(f"    world model: {len(believed)} bod{'y' if len(believed) == 1 else 'ies'} believed")
+        for w in believed:
+            terms = {"sway": lambda w: f" {w['sway_hz']:.2f} Hz, {w['sway_amplitude']:.2f} m",
+                     "turn": lambda w: f" {w['turn_rate_deg']:+.1f} deg/s, {w['accel']:+.2f} m/s²"}.get(w["model"])
+            track = "untracked" if w["track"] is None or w["track"] < 0 else f"track {w['track']}"
+            lines.append(f"      {w['type']:<7} {track}{' (coasting)' if w['coasting'] else ''} at "
+                         f"{np.round(w['rel_pos'], 2).tolist()} m: {w['model']}{terms(w) if terms else ''}, "
+                         f"uncertainty {w['radius']:.2f} m + {w['growth']:.2f} m/s")
     if tr.get("failsafe"):
         lines.append(f"    FAILSAFE ({tr['failsafe']}): {tr.get('safe_action')} - {tr.get('reason', '')}")
     if not tr.get("engaged"):

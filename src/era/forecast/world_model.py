@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from era.codes import GROUND
-from era.forecast.config import WorldModelConfig
-from era.forecast.motion import GROWTH, PARAMS, RADIUS, MotionModels
+from era.codes import GROUND, INTRUDER_TYPES
+from era.forecast.config import MODELS, WorldModelConfig
+from era.forecast.motion import A0, ACCEL, GROWTH, MODEL, OMEGA, PARAMS, RADIUS, TURN_RATE, MotionModels
 from era.forecast.tracker import TrackedList, Tracker
-from era.world.events import TYPE, Observation, make_observation
+from era.world.events import REL_POS, REL_VEL, TYPE, Observation, make_observation
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,32 @@ class Belief:
     observation: Observation
     motion: np.ndarray | None  # [B,K,PARAMS] each row's model (era.forecast.motion.PARAM_NAMES)
     tracked: TrackedList | None  # the tracker's view (None: the raw list)
+
+    def describe(self, b: int) -> list[dict]:
+        """Environment ``b``'s believed bodies, nearest first, as a trace keeps them: type, position and
+        velocity (relative to the ego; m, m/s), track slot, whether it coasts, model and its terms, and the
+        uncertainty radius now and its growth (m, m/s)."""
+        obs, m = self.observation, self.motion
+        names = {code: name for name, code in INTRUDER_TYPES.items()}
+        out = []
+        for j in np.flatnonzero(obs.mask[b] & (obs.events[b, :, TYPE] < GROUND)):
+            row = {"type": names[int(obs.events[b, j, TYPE])], "rel_pos": obs.events[b, j, REL_POS].round(3).tolist(),
+                   "rel_vel": obs.events[b, j, REL_VEL].round(3).tolist(), "track": None, "coasting": False,
+                   "model": "cv", "radius": 0.0, "growth": 0.0}
+            if self.tracked is not None:
+                row["track"], row["coasting"] = int(self.tracked.track[b, j]), bool(self.tracked.coasting[b, j])
+            if m is not None:
+                p = m[b, j]
+                row.update(model=MODELS[int(p[MODEL])], radius=round(float(p[RADIUS]), 3),
+                           growth=round(float(p[GROWTH]), 3))
+                if row["model"] == "sway":
+                    w = float(p[OMEGA])
+                    row.update(sway_hz=round(w / (2 * np.pi), 3),
+                               sway_amplitude=round(float(np.linalg.norm(p[A0:A0 + 6].reshape(2, 3), axis=1).max()) / w, 3))
+                elif row["model"] == "turn":
+                    row.update(turn_rate_deg=round(float(np.degrees(p[TURN_RATE])), 2), accel=round(float(p[ACCEL]), 3))
+            out.append(row)
+        return out
 
 
 class WorldModel:

@@ -112,6 +112,7 @@ def test_a_tracked_planners_steps_say_what_its_world_model_believed():
     ex = explain_episode(make_controller("planner-tracked"), BenchConfig(seed=8191, max_steps=150), "medium", 0,
                          n_steps=3)
     believed = [w for t in ex.steps for w in ex.step(t)["trace"]["world_model"]]
-    assert believed and {"type", "track", "model", "radius", "growth", "coasting"} <= set(believed[0])
+    assert believed and {"type", "track", "model", "radius", "growth", "coasting", "path", "path_radius"} <= set(believed[0])
+    assert all(len(w["path"]) == len(w["path_radius"]) == 6 for w in believed)
     text = "\n".join(format_step(ex.step(t)) for t in ex.steps)
     assert "world model:" in text and "uncertainty" in text

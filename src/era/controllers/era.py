@@ -131,7 +131,7 @@ class ERAController(Controller):
         out = traces(self.checkpoint, dec, len(dec.command), self.name)
         if self.last_belief is not None:
             for b, t in enumerate(out):
-                t["world_model"] = self.last_belief.describe(b)
+                t["world_model"] = self.last_belief.describe(b, self.world_model.dt)
         return dec.command, out
 
     def row_fields(self) -> dict[str, Any]:

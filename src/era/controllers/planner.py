@@ -96,7 +96,7 @@ class PlannerController(Controller):
                 "command": cmd[b].tolist(),
             })
             if self.world_model is not None:
-                traces[-1]["world_model"] = self.last_belief.describe(b)
+                traces[-1]["world_model"] = self.last_belief.describe(b, self.world.dt)
         return cmd, traces
 
     def stats(self) -> dict[str, int]:

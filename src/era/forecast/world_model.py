@@ -13,11 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from era.codes import GROUND, INTRUDER_TYPES
+from era.codes import GROUND, INTRUDER_TYPES, STATIC
 from era.forecast.config import MODELS, WorldModelConfig
-from era.forecast.motion import A0, ACCEL, GROWTH, MODEL, OMEGA, PARAMS, RADIUS, TURN_RATE, MotionModels
+from era.forecast.motion import A0, ACCEL, GROWTH, MODEL, OMEGA, PARAMS, RADIUS, TURN_RATE, MotionModels, body_positions
 from era.forecast.tracker import TrackedList, Tracker
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation, make_observation
+
+
+#: The times ahead (s) at which a belief's description gives each body's forecast path.
+PATH_TIMES = np.round(np.arange(1, 7) * 0.25, 2)
 
 
 @dataclass(frozen=True)
@@ -29,11 +33,16 @@ class Belief:
     motion: np.ndarray | None  # [B,K,PARAMS] each row's model (era.forecast.motion.PARAM_NAMES)
     tracked: TrackedList | None  # the tracker's view (None: the raw list)
 
-    def describe(self, b: int) -> list[dict]:
+    def describe(self, b: int, dt: float = 0.05) -> list[dict]:
         """Environment ``b``'s believed bodies, nearest first, as a trace keeps them: type, position and
-        velocity (relative to the ego; m, m/s), track slot, whether it coasts, model and its terms, and the
-        uncertainty radius now and its growth (m, m/s)."""
+        velocity (relative to the ego; m, m/s), track slot, whether it coasts, model and its terms, the
+        uncertainty radius now and its growth (m, m/s), and its forecast ``path`` [PATH_TIMES] with the
+        uncertainty radius ``path_radius`` at each time (relative to the ego's position now; the altitude
+        bands aside)."""
         obs, m = self.observation, self.motion
+        vel = obs.events[b, :, REL_VEL] + obs.ego_velocity[b]
+        params = np.zeros((obs.mask.shape[1], PARAMS)) if m is None else m[b]
+        paths = body_positions(obs.events[b, :, REL_POS], vel, params, PATH_TIMES, dt)
         names = {code: name for name, code in INTRUDER_TYPES.items()}
         out = []
         for j in np.flatnonzero(obs.mask[b] & (obs.events[b, :, TYPE] < GROUND)):
@@ -52,6 +61,10 @@ class Belief:
                                sway_amplitude=round(float(np.linalg.norm(p[A0:A0 + 6].reshape(2, 3), axis=1).max()) / w, 3))
                 elif row["model"] == "turn":
                     row.update(turn_rate_deg=round(float(np.degrees(p[TURN_RATE])), 2), accel=round(float(p[ACCEL]), 3))
+            if obs.events[b, j, TYPE] == STATIC:
+                paths[j] = obs.events[b, j, REL_POS]
+            row["path"] = paths[j].round(3).tolist()
+            row["path_radius"] = (row["radius"] + row["growth"] * PATH_TIMES).round(3).tolist()
             out.append(row)
         return out
 

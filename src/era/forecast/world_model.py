@@ -19,7 +19,6 @@ from era.forecast.motion import A0, ACCEL, GROWTH, MODEL, OMEGA, PARAMS, RADIUS,
 from era.forecast.tracker import TrackedList, Tracker
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation, make_observation
 
-
 #: The times ahead (s) at which a belief's description gives each body's forecast path.
 PATH_TIMES = np.round(np.arange(1, 7) * 0.25, 2)
 

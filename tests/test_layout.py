@@ -91,7 +91,7 @@ LATER_STAGES = {
     "era.artifacts": ("era.forecast", "era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce",
                       "era.cli"),
     "era.forecast": ("era.controllers", "era.retrieval", "era.train", "era.eval", "era.reproduce", "era.cli"),
-    "era.retrieval": ("era.train", "era.eval", "era.reproduce", "era.cli"),
+    "era.retrieval": ("era.controllers", "era.train", "era.eval", "era.reproduce", "era.cli"),
     "era.controllers": ("era.train", "era.eval", "era.reproduce", "era.cli"),
     "era.train": ("era.reproduce", "era.cli"),
     "era.eval": ("era.reproduce", "era.cli"),
@@ -125,10 +125,12 @@ def test_the_benchmark_never_imports_training_nor_the_ablation():
         assert not [d for d in _closure(graph, name) if d.startswith(("era.train", "era.reproduce"))], name
 
 
-def test_retrieval_reads_the_controllers_configs_only_and_is_handed_the_coverage_fallbacks_teacher():
-    for name, deps in _graph().items():
-        if name.startswith("era.retrieval"):
-            assert not [d for d in deps if d.startswith("era.controllers.") and d != "era.controllers.config"], name
+def test_retrieval_imports_nothing_from_the_controllers_and_is_handed_the_coverage_fallbacks_teacher():
+    """Retrieval's configs hold the search and the VPF teacher's settings from the stages below it
+    (``era.forecast.config``, ``era.world.config``); the teacher's policy is handed to ``decide``."""
+    graph = _graph()
+    for name in (n for n in graph if n == "era.retrieval" or n.startswith("era.retrieval.")):
+        assert not [d for d in _closure(graph, name) if d == "era.controllers" or d.startswith("era.controllers.")], name
 
 
 def test_package_inits_import_nothing_heavy():

@@ -78,15 +78,19 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Rebuild a (nested) config written by :func:`to_dict`; unknown keys are refused, and a field the
-    class renamed (its ``RENAMED_FIELDS``: old name -> new) is read under its new name."""
+    """Rebuild a (nested) config written by :func:`to_dict`; unknown keys are refused, a field the
+    class renamed (its ``RENAMED_FIELDS``: old name -> new) is read under its new name, and one it
+    no longer has (its ``RETIRED_FIELDS``, a field that set nothing there) is dropped."""
     if not isinstance(data, dict):
         raise ConfigError(cls.__name__, data, "a mapping of fields")
     known = {f.name: f for f in fields(cls)}
     renamed = getattr(cls, "RENAMED_FIELDS", {})
+    retired = getattr(cls, "RETIRED_FIELDS", ())
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         key = renamed.get(key, key) if key not in known else key
+        if key not in known and key in retired:
+            continue
         if key not in known:
             raise ConfigError(f"{cls.__name__}.{key}", value, f"one of the fields {', '.join(known)}")
         default = getattr(cls(), key) if _has_all_defaults(cls) else None

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from era.codes import EVENT_DIM, EVENT_TYPES, MAX_MAGNITUDE
 from era.controllers.base import Controller
-from era.controllers.config import FailsafeConfig, VPFConfig
+from era.controllers.config import FailsafeConfig
 from era.controllers.failsafe import Failsafe
 from era.controllers.registry import CONTROLLERS, make_controller
 from era.controllers.vpf import VPFController
@@ -16,7 +16,7 @@ from era.errors import ConfigError, InputError
 from era.eval.config import BenchConfig
 from era.eval.metrics import block_row, episode_metrics
 from era.eval.protocol import run_benchmark
-from era.world.config import WorldConfig
+from era.world.config import VPFConfig, WorldConfig
 from era.world.events import Observation, make_observation
 from era.world.rollout import run_episode
 from era.world.sim import World

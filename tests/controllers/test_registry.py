@@ -3,10 +3,10 @@
 import pytest
 
 from era.controllers.base import Controller
-from era.controllers.config import VPFConfig
 from era.controllers.registry import CONTROLLERS, ControllerSpec, make_controller
 from era.controllers.vpf import VPFController
 from era.errors import InputError
+from era.world.config import VPFConfig
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))

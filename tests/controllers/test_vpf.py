@@ -63,7 +63,7 @@ def ground_event(z, v=(0.0, 0.0, 0.0), goal=(10.0, 0.0, 0.0)):
 
 
 def test_ground_repulsion_pushes_up_and_the_paper_variant_ignores_it():
-    from era.controllers.config import VPFConfig
+    from era.world.config import VPFConfig
 
     goal = np.array([[10.0, 0, 0]])
     for z in (0.5, 1.5, 3.0, -1.0):  # -1: through the ground, still pushed up
@@ -89,7 +89,7 @@ def test_the_deadlock_push_considers_intruders_only():
 
 
 def test_vpf_climbs_away_from_the_ground_and_never_touches_it():
-    from era.controllers.config import VPFConfig
+    from era.world.config import VPFConfig
 
     start, goal = np.array([0.0, 0, 0.4]), np.array([40.0, 0, 0.4])  # a goal inside the warning band
     rec = run_episode(World(WorldConfig(), 1, None), VPFController(), 0, 1000, start=start, goal=goal)

@@ -7,12 +7,12 @@ import io
 import pytest
 
 from era.artifacts.io import write_json
-from era.controllers.config import VPFConfig
 from era.errors import DataFormatError
 from era.eval.config import BenchConfig
 from era.eval.metrics import INTERVAL_RATES, ROW_COLUMNS, compare_methods
 from era.eval.protocol import MethodSpec, run_methods
 from era.eval.report import LEGEND, RESULTS_FORMAT, RESULTS_VERSION, format_table, read_results, write_results
+from era.world.config import VPFConfig
 
 #: Two methods on the same seeded episodes: the VPF teacher and one with half its repulsion.
 SPECS = [MethodSpec("vpf", "vpf"), MethodSpec("vpf-weak", "vpf", {"vpf_config": VPFConfig(repulsion_gain=7.5)})]

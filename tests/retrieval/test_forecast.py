@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from conftest import needs_kernel_order
-from era.controllers.config import OracleConfig
 from era.controllers.oracle import OracleController
+from era.forecast.config import SearchConfig
 from era.retrieval.forecast import (
     BODY_CEILING,
     BODY_GROUND,
@@ -50,8 +50,8 @@ def test_forecast_from_events_is_the_worlds_stepping_for_straight_bodies_and_sta
     assert obs.intruder_mask.sum() == 3  # every body is listed, and so is the ground
     scene = scene_from_events(obs)
     np.testing.assert_allclose(scene.ego_z, world.state.ego_pos[:, 2])  # from the ground event
-    cmds = search_candidates(scene.goal_delta, scene.ego_vel, OracleConfig(), direction_pattern(OracleConfig()), 5.0)
-    pred = predict(scene, cmds, OracleConfig(), bodies=True)
+    cmds = search_candidates(scene.goal_delta, scene.ego_vel, SearchConfig(), direction_pattern(SearchConfig()), 5.0)
+    pred = predict(scene, cmds, SearchConfig(), bodies=True)
     C = cmds.shape[1]
     copies = _world(C)
     seen = np.array([copies.step(cmds[0]).min_surface_distance for _ in range(pred.steps[-1])])[pred.steps - 1]
@@ -90,7 +90,7 @@ def _rows(obs, rows):
 
 @needs_kernel_order
 @pytest.mark.parametrize("world", [WorldConfig(), WorldConfig(ceiling=4.0, ego_radius=0.4)], ids=["ground", "ceiling"])
-@pytest.mark.parametrize("config", [OracleConfig(), OracleConfig(margin=0.2, check_every=3, smoothness_cost=0.5,
+@pytest.mark.parametrize("config", [SearchConfig(), SearchConfig(margin=0.2, check_every=3, smoothness_cost=0.5,
                                                                  discount=0.8)], ids=["default", "margin"])
 def test_the_compiled_forecast_is_the_numpy_forecast_bit_for_bit(world, config):
     obs = engaged_observations(96, 3, "extreme")
@@ -116,7 +116,7 @@ def test_the_compiled_forecast_is_the_numpy_forecast_bit_for_bit(world, config):
 
 @needs_kernel_order
 def test_the_planners_search_is_the_oracles_search_on_the_event_scene():
-    config = OracleConfig()
+    config = SearchConfig()
     obs = engaged_observations(48, 5, "medium")
     rows = np.arange(48)
     want, want_info = search(scene_from_events(obs), config, direction_pattern(config), 5.0)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from era.codes import BIRD, DRONE
-from era.controllers.config import OracleConfig
 from era.errors import ConfigError
+from era.forecast.config import SearchConfig
 from era.retrieval.forecast import manoeuvre_positions, scene_from_truth
 from era.world.config import WorldConfig
 from era.world.sim import World
@@ -71,7 +71,7 @@ def test_the_oracles_forecast_steps_a_manoeuvring_intruder_exactly_as_the_world_
     *_, w = fly(1, 90, batch=16, block=block)  # with the ground: intruders held in their altitude band
     truth = w.truth()
     scene = scene_from_truth(truth)
-    n = int(round(OracleConfig().horizon / w.config.dt))
+    n = int(round(SearchConfig().horizon / w.config.dt))
     predicted = manoeuvre_positions(scene, n)  # relative to the ego now
     ego0, age0 = truth.ego_pos.copy(), w.state.intr_age.copy()
     on = truth.manoeuvre.on
@@ -130,7 +130,7 @@ def test_the_oracles_forecast_steps_a_pursuer_along_the_candidates_path_exactly_
     truth = w.truth()
     assert truth.pursuit is not None and truth.pursuit.on.any()
     scene = scene_from_truth(truth)
-    cfg = OracleConfig()
+    cfg = SearchConfig()
     pred = predict(scene, np.tile(FORWARD, (w.batch_size, 1, 1)), cfg)  # every step checked: check_every 1
     assert cfg.check_every == 1
     slots = np.argsort(~truth.pursuit.on, axis=1, kind="stable")[:, :int(truth.pursuit.on.sum(axis=1).max())]

@@ -11,7 +11,6 @@ import numpy as np
 
 from era.codes import GROUND
 from era.controllers.base import Controller
-from era.controllers.config import VPFConfig
 from era.controllers.vpf import VPFController
 from era.forecast.config import TrackerConfig
 from era.forecast.tracker import Tracker
@@ -19,7 +18,7 @@ from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.config import PAPER_ERA, ERAConfig
 from era.retrieval.decide import Decision, compile_kernels, decide, traces
-from era.world.config import EventConfig, WorldConfig
+from era.world.config import EventConfig, VPFConfig, WorldConfig
 from era.world.events import Observation
 
 

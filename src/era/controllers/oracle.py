@@ -40,7 +40,7 @@ import numpy as np
 
 from era.config import replace
 from era.controllers.base import Controller
-from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.config import OracleConfig
 from era.controllers.vpf import VPFController
 from era.errors import InputError
 from era.retrieval.forecast import (
@@ -53,7 +53,7 @@ from era.retrieval.forecast import (
     search,
     search_candidates,
 )
-from era.world.config import WorldConfig
+from era.world.config import VPFConfig, WorldConfig
 from era.world.events import Observation
 
 
@@ -61,7 +61,7 @@ class OracleController(Controller):
     """Privileged sampling planner on the world's true state; a ceiling, not a controller to deploy.
 
     Args:
-        config: planner settings (horizon, candidates, cost weights).
+        config: the search it flies (horizon, candidates, cost weights) and its sensing radius.
         sensing_radius: overrides ``config.sensing_radius`` (m); None keeps the config's.
         v_max: commands never exceed this (m/s), nor the world's own limit.
     """

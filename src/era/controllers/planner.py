@@ -5,7 +5,7 @@ velocity (``Δv + v_ego``; statics at rest), the ground and ceiling from their e
 the type code, and the ego's own velocity and goal (:func:`era.retrieval.forecast.search_events`, the
 compiled forecast of :func:`era.retrieval.forecast.scene_from_events`).
 On that forecast it runs the privileged oracle's sampling search: the same candidates (nominal,
-hold, brake and 246 sampled commands by default), horizon and cost (:class:`OracleConfig`). Nothing
+hold, brake and 246 sampled commands by default), horizon and cost (:class:`~era.forecast.config.SearchConfig`). Nothing
 is privileged: where the forecast is wrong (a bird's sway, a turning drone, a body beyond the
 sensing radius) the planner is wrong with it.
 """
@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from era.controllers.base import Controller
-from era.controllers.config import OracleConfig
-from era.forecast.config import TrackerConfig
+from era.errors import ConfigError
+from era.forecast.config import SearchConfig, TrackerConfig
 from era.forecast.tracker import Tracker
 from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, search_events
 from era.world.config import EventConfig, WorldConfig
@@ -30,7 +30,8 @@ class PlannerController(Controller):
     """The search on the event list's forecast (deployable).
 
     Args:
-        config: the search's candidates, horizon and cost weights (the oracle's).
+        config: the search's candidates, horizon and cost weights (an oracle's settings: its
+            ``OracleConfig.search``).
         world: the radii, ``a_max``, ``dt``, warning distance and planes the forecast uses.
         events: the sensing radius (the ego's altitude when no ground event is listed).
         tracker: plan on the tracker's filtered event list (:mod:`era.forecast.tracker`: each body
@@ -39,9 +40,11 @@ class PlannerController(Controller):
 
     name = "planner"
 
-    def __init__(self, config: OracleConfig | None = None, world: WorldConfig | None = None,
+    def __init__(self, config: SearchConfig | None = None, world: WorldConfig | None = None,
                  events: EventConfig | None = None, tracker: TrackerConfig | None = None):
-        self.config = config or OracleConfig()
+        self.config = config or SearchConfig()
+        if type(self.config) is not SearchConfig:  # an OracleConfig's sensing radius would mean nothing here
+            raise ConfigError("config", self.config, "a SearchConfig (an OracleConfig's is its .search)")
         self.world = world or WorldConfig()
         self.events = events or EventConfig()
         self.tracker = None if tracker is None else Tracker(tracker, self.world.dt)

@@ -15,7 +15,7 @@ from functools import lru_cache, partial
 from typing import Any, Callable
 
 from era.controllers.base import Controller
-from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.config import OracleConfig
 from era.controllers.era import ERAController
 from era.controllers.mlp import MLPController, MLPPolicy, load_policy
 from era.controllers.mpc import MPCController
@@ -25,7 +25,7 @@ from era.controllers.vpf import VPFController
 from era.errors import InputError, UnknownNameError
 from era.forecast.config import TrackerConfig
 from era.retrieval.checkpoint import Checkpoint, load
-from era.world.config import PerceptionConfig
+from era.world.config import PerceptionConfig, VPFConfig
 from era.world.perception import perception_preset
 
 #: What a missing required option is, said in the CLI's words (``{name}``: the method).

@@ -18,8 +18,8 @@ import numpy as np
 
 from era.codes import GROUND
 from era.controllers.base import Controller
-from era.controllers.config import VPFConfig
 from era.world.actions import nominal_velocity, speed_clip
+from era.world.config import VPFConfig
 from era.world.events import REL_POS, TYPE, Observation
 from era.world.geometry import cross, norm
 

@@ -1,12 +1,84 @@
-"""The tracker's settings, every default in one place."""
+"""The forecast stage's settings, every default in one place: the search the oracle, the planner and
+ERA's verification fly (:class:`SearchConfig`), and the tracker (:class:`TrackerConfig`)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar
 
-from era.config import require_integer, require_non_negative
+from era.config import require_integer, require_non_negative, require_positive
 from era.errors import ConfigError
-from era.world.config import PerceptionConfig
+from era.world.config import NominalConfig, PerceptionConfig
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The forecast's search: each candidate velocity command held over the horizon, its predicted
+    clearances scored, the cheapest flown (:mod:`era.forecast.search`).
+
+    The privileged oracle flies it on the world's truth (:class:`era.controllers.config.OracleConfig`
+    adds its sensing radius), the deployable planner and ERA's verification on the event list. The
+    weights say what a learner imitating it would trade: a predicted collision step outweighs any
+    number of warning steps in practice, a warning step outweighs metres of progress.
+    """
+
+    #: Fields that configs written before the search had a config of its own may carry, read and
+    #: dropped (:func:`era.config.from_dict`): the oracle's sensing radius, which no search reads.
+    RETIRED_FIELDS: ClassVar[tuple[str, ...]] = ("sensing_radius",)
+
+    horizon: float = 1.5
+    """Prediction horizon (s)."""
+    check_every: int = 1
+    """Predicted states are checked every this many physics steps (1: exactly the world's steps)."""
+    elevations_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 45.0, -45.0, 90.0, -90.0)
+    """Rings of candidate directions at these elevations (deg), in the goal's heading frame ..."""
+    ring_sizes: tuple[int, ...] = (24, 16, 16, 12, 12, 1, 1)
+    """... with this many evenly spaced directions each (82 by default)."""
+    speeds: tuple[float, ...] = (1.5, 3.0, 5.0)
+    """Candidate speeds along every direction (m/s); the nominal velocity, the current velocity
+    and a brake (zero) are always candidates too."""
+    collision_cost: float = 1000.0
+    """Per predicted collision step (the surfaces overlap)."""
+    collision_depth_cost: float = 1000.0
+    """Per metre of predicted overlap, per step (ranks the candidates when every one collides)."""
+    warning_cost: float = 10.0
+    """Per predicted warning step (surface distance below the world's warning distance)."""
+    warning_depth_cost: float = 10.0
+    """Per metre inside the warning distance, per step."""
+    discount: float = 0.5
+    """A predicted step ``t`` seconds ahead weighs ``discount ** t`` (later steps can still be replanned)."""
+    progress_cost: float = 1.0
+    """Per metre of goal distance left at the end of the horizon."""
+    nominal_cost: float = 0.5
+    """Per m/s between the command and the nominal velocity. Below ``progress_cost · horizon`` (the
+    default) it flies ``v_max`` toward the goal in free space; above, the nominal 3 m/s (residual 0:
+    what a teacher for residual actions wants)."""
+    smoothness_cost: float = 0.0
+    """Per m/s between the command and the previous one."""
+    margin: float = 0.0
+    """Predicted surface distances are reduced by this before scoring (m). The prediction is exact,
+    so 0 lets it skim bodies by millimetres; a teacher may want a margin."""
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    """The goal-directed base velocity (the VPF's)."""
+
+    def __post_init__(self) -> None:
+        require_positive(self, "horizon")
+        require_integer(self, 1, "check_every")
+        require_non_negative(self, "collision_cost", "collision_depth_cost", "warning_cost", "warning_depth_cost",
+                             "progress_cost", "nominal_cost", "smoothness_cost", "margin")
+        if not (isinstance(self.discount, (int, float)) and 0.0 < self.discount <= 1.0):
+            raise ConfigError("discount", self.discount, "a number in (0, 1]")
+        e, r = self.elevations_deg, self.ring_sizes
+        if not (isinstance(e, tuple) and e and all(isinstance(v, (int, float)) and -90 <= v <= 90 for v in e)):
+            raise ConfigError("elevations_deg", e, "a non-empty tuple of angles in [-90, 90]")
+        if not (isinstance(r, tuple) and len(r) == len(e)
+                and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in r)):
+            raise ConfigError("ring_sizes", r, f"{len(e)} integers >= 1, one per elevation")
+        v = self.speeds
+        if not (isinstance(v, tuple) and v and all(isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+                                                   for x in v)):
+            raise ConfigError("speeds", v, "a non-empty tuple of speeds > 0")
 
 
 @dataclass(frozen=True)

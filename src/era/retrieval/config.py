@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from era.config import require_integer, require_non_negative, require_positive, require_vector3
-from era.controllers.config import OracleConfig, VPFConfig
 from era.errors import ConfigError
-from era.world.config import V_MAX, EventConfig, NominalConfig, WorldConfig
+from era.forecast.config import SearchConfig
+from era.world.config import V_MAX, EventConfig, NominalConfig, VPFConfig, WorldConfig
 
 INDEX_KINDS = ("exact", "faiss-flat", "hnsw", "hnsw-sq8", "ivf", "ivf-pq", "sq-fp16", "auto")
 
@@ -111,8 +111,8 @@ class VerifyConfig:
     """When the wide search runs: ``contact``, when every retrieved candidate is predicted to collide;
     ``warning``, also when none is predicted to keep out of warning range (its command then flies only
     where its safety cost is lower than the chosen candidate's by more than ``slack``)."""
-    planner: OracleConfig = field(default_factory=OracleConfig)
-    """The forecast's horizon and cost weights, and the wide search's candidates (the oracle's)."""
+    planner: SearchConfig = field(default_factory=SearchConfig)
+    """The forecast's horizon and cost weights, and the wide search's candidates (the planner's search)."""
 
     def __post_init__(self) -> None:
         require_non_negative(self, "slack")
@@ -120,8 +120,8 @@ class VerifyConfig:
             raise ConfigError("search", self.search, "true or false")
         if self.search_trigger not in SEARCH_TRIGGERS:
             raise ConfigError("search_trigger", self.search_trigger, " or ".join(map(repr, SEARCH_TRIGGERS)))
-        if not isinstance(self.planner, OracleConfig):
-            raise ConfigError("planner", self.planner, "an OracleConfig")
+        if type(self.planner) is not SearchConfig:  # an OracleConfig's sensing radius would mean nothing here
+            raise ConfigError("planner", self.planner, "a SearchConfig")
 
 
 #: The paper's ERA (§II): reliability acts only inside the softmax (no gate), there is no coverage

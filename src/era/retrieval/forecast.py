@@ -13,7 +13,7 @@ One implementation serves three callers:
 :func:`predict` holds each candidate command over the horizon; the ego tracks it exactly as the
 world steps it (``v ← v + clip(v_cmd − v, a_max·dt)``, ``p ← p + v·dt``, in closed form) and every
 physics step is checked. :func:`score` turns the predicted clearances into the planner's cost
-(:class:`~era.controllers.config.OracleConfig`'s weights), and :func:`search` is the oracle's
+(:class:`~era.forecast.config.SearchConfig`'s weights), and :func:`search` is the oracle's
 sampling search over a fixed pattern of commands. Everything is batched over environments ×
 candidates × predicted steps × bodies; no loop over any of them.
 
@@ -35,7 +35,7 @@ import numba
 import numpy as np
 
 from era.codes import GROUND, STATIC
-from era.controllers.config import OracleConfig
+from era.forecast.config import SearchConfig
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation
@@ -165,7 +165,7 @@ class Prediction:
         return time, np.where(any_hit, body, BODY_NONE)
 
 
-def predict(scene: Scene, cmds: np.ndarray, config: OracleConfig, v_max: float | None = None,
+def predict(scene: Scene, cmds: np.ndarray, config: SearchConfig, v_max: float | None = None,
             bodies: bool = False) -> Prediction:
     """Predict every command [B,C,3] held over ``config.horizon`` against every body's motion.
 
@@ -337,7 +337,7 @@ def _steps(horizon: float, check_every: int, dt: float, a_max: float) -> tuple[n
     return out
 
 
-def safety_cost(pred: Prediction, config: OracleConfig, warning_distance: float) -> np.ndarray:
+def safety_cost(pred: Prediction, config: SearchConfig, warning_distance: float) -> np.ndarray:
     """[B,C] the collision and warning terms of the cost, each predicted step weighted ``discount ** t``."""
     d, wd = pred.clearance, float(warning_distance)
     w = step_weights(config.discount, pred.steps, pred.t)[None, :, None]
@@ -346,7 +346,7 @@ def safety_cost(pred: Prediction, config: OracleConfig, warning_distance: float)
     return (w * per_step).sum(axis=1)
 
 
-def score(scene: Scene, pred: Prediction, cmds: np.ndarray, nominal: np.ndarray, config: OracleConfig,
+def score(scene: Scene, pred: Prediction, cmds: np.ndarray, nominal: np.ndarray, config: SearchConfig,
           prev: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(safety, cost)`` [B,C]: the safety terms, and the planner's whole cost (safety, the goal
     distance left at the horizon's end, the distance to the ``nominal`` [B,3] velocity and, with
@@ -362,7 +362,7 @@ def score(scene: Scene, pred: Prediction, cmds: np.ndarray, nominal: np.ndarray,
     return safety, cost
 
 
-def direction_pattern(config: OracleConfig) -> np.ndarray:
+def direction_pattern(config: SearchConfig) -> np.ndarray:
     """Unit directions [Nd,3] in a heading frame (forward, left, up): one ring per elevation."""
     rings = []
     for elevation, n in zip(config.elevations_deg, config.ring_sizes):
@@ -372,7 +372,7 @@ def direction_pattern(config: OracleConfig) -> np.ndarray:
     return np.concatenate(rings)
 
 
-def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: OracleConfig, pattern: np.ndarray,
+def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: SearchConfig, pattern: np.ndarray,
                       v_max: float) -> np.ndarray:
     """The search's commands [B,C,3] (m/s) for egos with ``goal_delta`` and ``ego_vel`` [B,3]: nominal,
     hold, brake, then ``pattern`` [Nd,3] (a heading frame's unit directions, :func:`direction_pattern`)
@@ -391,7 +391,7 @@ def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: Oracl
     return speed_clip(np.concatenate([fixed, sampled], axis=1), v_max)
 
 
-def search(scene: Scene, config: OracleConfig, pattern: np.ndarray, v_max: float,
+def search(scene: Scene, config: SearchConfig, pattern: np.ndarray, v_max: float,
            prev: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """The oracle's search: score every search candidate on ``scene``, fly the cheapest (ties: the
     earliest, nominal first). Returns the commands [B,3] and what the search saw (``index``,
@@ -402,7 +402,7 @@ def search(scene: Scene, config: OracleConfig, pattern: np.ndarray, v_max: float
     return _cheapest(cmds, cost, pred.min_clearance, pred.considered)
 
 
-def search_events(obs: Observation, rows: np.ndarray, config: OracleConfig, pattern: np.ndarray, v_max: float,
+def search_events(obs: Observation, rows: np.ndarray, config: SearchConfig, pattern: np.ndarray, v_max: float,
                   world: WorldConfig | None = None, events: EventConfig | None = None,
                   prev: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """The planner: :func:`search` on the event list's forecast of the observation rows ``rows``
@@ -442,7 +442,7 @@ class EventForecast:
 
 
 def forecast_events(obs: Observation, rows: np.ndarray, cmds: np.ndarray, nominal: np.ndarray,
-                    config: OracleConfig, v_max: float | None = None, world: WorldConfig | None = None,
+                    config: SearchConfig, v_max: float | None = None, world: WorldConfig | None = None,
                     events: EventConfig | None = None, prev: np.ndarray | None = None) -> EventForecast:
     """Score the commands ``cmds`` [n,C,3] of the observation rows ``rows`` [n] (a validated ``obs``)
     on the event list's forecast: one compiled pass, no array per step, body or candidate.
@@ -465,7 +465,7 @@ def observation_arrays(obs: Observation) -> tuple[np.ndarray, ...]:
     return tuple(np.ascontiguousarray(a) for a in (obs.events, obs.mask, obs.ego_velocity, obs.goal_delta))
 
 
-def compiled_inputs(obs: Observation, rows: np.ndarray, config: OracleConfig, v_max: float | None,
+def compiled_inputs(obs: Observation, rows: np.ndarray, config: SearchConfig, v_max: float | None,
                     world: WorldConfig | None, events: EventConfig | None, smooth: bool = False) -> tuple:
     """``(rows, args)``: the rows as the compiled pass reads them, and its arguments after the
     commands: the world's per-type terms, the step pattern, the cost's scalars and the reach bound
@@ -486,7 +486,7 @@ def step_weights(discount: float, ks: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 @lru_cache(maxsize=16)
-def _step_weights(config: OracleConfig, dt: float, a_max: float) -> np.ndarray:
+def _step_weights(config: SearchConfig, dt: float, a_max: float) -> np.ndarray:
     """:func:`step_weights` of a setting, made once (read-only)."""
     ks, t, _ = _steps(config.horizon, config.check_every, dt, a_max)
     w = np.ascontiguousarray(step_weights(config.discount, ks, t), dtype=np.float64)
@@ -495,7 +495,7 @@ def _step_weights(config: OracleConfig, dt: float, a_max: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=32)
-def _cost_terms(config: OracleConfig, world: WorldConfig, sensing: float, smooth: bool) -> np.ndarray:
+def _cost_terms(config: SearchConfig, world: WorldConfig, sensing: float, smooth: bool) -> np.ndarray:
     """The scalars of :func:`forecast_rows`, in its order, made once per setting."""
     out = np.array([sensing, world.dt, world.a_max, world.ego_radius, world.warning_distance,
                     (world.ego_radius + world.warning_distance) + config.margin, config.margin,

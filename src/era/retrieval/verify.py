@@ -38,7 +38,7 @@ import numba
 import numpy as np
 
 from era.codes import BIRD, DRONE, STATIC
-from era.controllers.config import OracleConfig
+from era.forecast.config import SearchConfig
 from era.retrieval.config import VerifyConfig
 from era.retrieval.forecast import (
     BODY_CEILING,
@@ -261,7 +261,7 @@ def passed_over(ver: Verification, j: int, c: int) -> str | None:
 
 
 @lru_cache(maxsize=8)
-def _pattern(planner: OracleConfig) -> np.ndarray:
+def _pattern(planner: SearchConfig) -> np.ndarray:
     """The search's direction pattern, made once per planner config."""
     return direction_pattern(planner)
 

@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from era.config import require_integer, require_positive
-from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.config import OracleConfig
 from era.errors import ConfigError
-from era.world.config import EventConfig, GoalSamplingConfig, WorldConfig
+from era.world.config import EventConfig, GoalSamplingConfig, VPFConfig, WorldConfig
 from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES, ExpertSpawnerConfig
 
 #: ``DatasetConfig.spawner`` / ``teacher`` / ``episode_rule`` choices.
@@ -83,7 +83,8 @@ class DatasetConfig:
     vpf: VPFConfig = field(default_factory=VPFConfig)
     """The VPF teacher's settings."""
     oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=EventConfig().sensing_radius))
-    """The oracle teacher's settings (its ``sensing_radius`` is replaced by ``events.sensing_radius``)."""
+    """The oracle teacher's settings (its ``sensing_radius`` is replaced by ``events.sensing_radius``); the
+    planner teacher flies its search."""
     goals: GoalSamplingConfig = field(default_factory=lambda: GoalSamplingConfig())
     """Goal sampling of the curriculum episodes (the benchmark's)."""
 

@@ -212,7 +212,7 @@ def make_teacher(cfg: DatasetConfig) -> tuple[Controller, Any]:
     if cfg.teacher == "vpf":
         return VPFController(cfg.vpf), cfg.vpf.nominal
     if cfg.teacher == "planner":
-        return PlannerController(cfg.oracle, cfg.world, cfg.events), cfg.oracle.nominal
+        return PlannerController(cfg.oracle.search, cfg.world, cfg.events), cfg.oracle.nominal
     return (OracleController(cfg.oracle, sensing_radius=cfg.events.sensing_radius, v_max=cfg.world.v_max),
             cfg.oracle.nominal)
 

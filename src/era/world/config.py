@@ -1,11 +1,13 @@
-"""The world's configs: the arena and its parameters (``V_MAX``), the ego's dynamics, events, rewards,
-goals, perception. The spawner families' configs are in :mod:`era.world.spawners.config`.
+"""The world's configs: the arena and its parameters (``V_MAX``), the ego's dynamics, events, the nominal
+velocity and the VPF teacher's field, rewards, goals, perception. The spawner families' configs are in
+:mod:`era.world.spawners.config`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from era.codes import INTRUDER_CAP
 from era.config import (
@@ -176,6 +178,46 @@ class NominalConfig:
 
     def __post_init__(self) -> None:
         require_positive(self, "gain", "slowdown_radius")
+
+
+#: Default VPF ground repulsion gain (m^3/s): ``4/h^2`` is 1.8 m/s up at the 1.5 m start altitude,
+#: 16 m/s (clipped to v_max) at 0.5 m. Chosen by measurement (docs/definitions.md): on medium
+#: benchmark episodes the ego's bottom was below z = 0 on 0.6-0.9 % of steps (gain 1: 1.8 %, the
+#: paper's field without ground repulsion: 72 %), and a 40 m flight at 1.5 m with no intruder
+#: peaks at 3.6 m (gain 1: 2.5 m, gain 6: 4.0 m) and takes 263 steps (258 without ground repulsion).
+GROUND_GAIN = 4.0
+
+
+@dataclass(frozen=True)
+class VPFConfig:
+    """The virtual-potential-field teacher (the authors' gains); with the world's configs, below both the
+    controllers that fly it and retrieval's coverage fallback that holds it."""
+
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    repulsion_gain: float = 15.0
+    """Repulsion magnitude ``gain / d^2`` from each intruder within range (d: centre distance)."""
+    sensing_radius: float = SENSING_RADIUS
+    """Intruders farther than this repel nothing (m)."""
+    min_distance: float = 0.05
+    """Centre distances are floored here so the repulsion stays finite (m)."""
+    tangential_gain: float = 0.6
+    """Tangential push, as a fraction of the repulsion, applied on a dead-lock."""
+    deadlock_speed: float = 1.0
+    """A dead-lock: the command's component across the nearest threat's bearing is below this (m/s)."""
+    v_max: float = V_MAX
+    """Command speed limit (m/s)."""
+    ground_gain: float = GROUND_GAIN
+    """Repulsion ``ground_gain / h^2`` straight away from the ground (up) or a ceiling (down), h: the ego
+    centre's distance to the plane (floored at ``min_distance``); 0 ignores planes (``paper()``)."""
+
+    def __post_init__(self) -> None:
+        require_positive(self, "repulsion_gain", "sensing_radius", "min_distance", "v_max")
+        require_non_negative(self, "tangential_gain", "deadlock_speed", "ground_gain")
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> "VPFConfig":
+        """The authors' teacher as published: intruder repulsion only, blind to the ground and a ceiling."""
+        return cls(**{"ground_gain": 0.0, **overrides})
 
 
 @dataclass(frozen=True)

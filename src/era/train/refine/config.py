@@ -6,9 +6,9 @@ from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
 from era.config import require_integer, require_non_negative
-from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.config import OracleConfig
 from era.errors import ConfigError
-from era.world.config import EventConfig, GoalSamplingConfig, RewardConfig, WorldConfig
+from era.world.config import EventConfig, GoalSamplingConfig, RewardConfig, VPFConfig, WorldConfig
 
 #: Which entry a full bank gives up for a new one (``RefineConfig.replacement``).
 REPLACEMENT_RULES = ("least-reliable", "fifo", "nearest")

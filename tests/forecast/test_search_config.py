@@ -1,0 +1,58 @@
+"""The search's config and the oracle's: each name says what it sets, and configs written before the
+search had a config of its own read as they did."""
+
+import pytest
+
+from era.config import from_dict, to_dict
+from era.controllers.config import OracleConfig
+from era.controllers.planner import PlannerController
+from era.errors import ConfigError
+from era.forecast.config import SearchConfig
+from era.retrieval.config import ERAConfig, VerifyConfig
+from era.train.config import DatasetConfig
+
+#: The fields an OracleConfig was written with before the split (the search's, and the sensing radius).
+ORACLE_FIELDS_BEFORE = {"horizon", "check_every", "elevations_deg", "ring_sizes", "speeds", "collision_cost",
+                        "collision_depth_cost", "warning_cost", "warning_depth_cost", "discount", "progress_cost",
+                        "nominal_cost", "smoothness_cost", "margin", "sensing_radius", "nominal"}
+
+
+@pytest.mark.parametrize("field,value", [("horizon", 0.0), ("check_every", 0), ("ring_sizes", (24,)),
+                                         ("speeds", ()), ("discount", 1.5), ("warning_cost", -1.0), ("margin", -0.1),
+                                         ("elevations_deg", (0.0, 95.0, 0, 0, 0, 0, 0))])
+def test_the_search_config_refuses_bad_values_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        SearchConfig(**{field: value})
+
+
+def test_the_oracles_config_is_the_search_it_flies_and_its_sensing_radius_written_as_before():
+    oracle = OracleConfig(margin=0.2, horizon=1.0, sensing_radius=5.0)
+    assert oracle.search == SearchConfig(margin=0.2, horizon=1.0) and type(oracle.search) is SearchConfig
+    assert set(to_dict(oracle)) == ORACLE_FIELDS_BEFORE and from_dict(OracleConfig, to_dict(oracle)) == oracle
+    assert "sensing_radius" not in to_dict(SearchConfig())
+    with pytest.raises(ConfigError, match="sensing_radius"):
+        OracleConfig(sensing_radius=-5.0)
+    data = DatasetConfig(teacher="planner")
+    assert from_dict(DatasetConfig, to_dict(data)) == data and set(to_dict(data)["oracle"]) == ORACLE_FIELDS_BEFORE
+
+
+def test_the_planner_and_the_verification_take_the_search_alone():
+    assert PlannerController().config == SearchConfig() and VerifyConfig().planner == SearchConfig()
+    assert PlannerController(OracleConfig(margin=0.2).search).config.margin == 0.2
+    with pytest.raises(ConfigError, match="config"):
+        PlannerController(OracleConfig())
+    with pytest.raises(ConfigError, match="planner"):
+        VerifyConfig(planner=OracleConfig())
+
+
+@pytest.mark.parametrize("sensing_radius", [None, 5.0])
+def test_a_verification_written_with_the_oracles_sensing_radius_reads_as_its_search(sensing_radius):
+    """The verification's config was an OracleConfig, whose sensing radius it never read (its forecast
+    keeps to ``EventConfig.sensing_radius``): a file that carries one reads it and drops it."""
+    search = SearchConfig(margin=0.1, check_every=2)
+    written = to_dict(ERAConfig(verification=VerifyConfig(planner=search)))
+    written["verification"]["planner"]["sensing_radius"] = sensing_radius
+    era = from_dict(ERAConfig, written)
+    assert era.verification.planner == search and type(era.verification.planner) is SearchConfig
+    with pytest.raises(ConfigError, match="SearchConfig.sensing_raduis"):  # a misspelt field is still refused
+        from_dict(SearchConfig, {"sensing_raduis": 5.0})

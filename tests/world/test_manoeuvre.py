@@ -4,7 +4,7 @@ import pytest
 from era.codes import BIRD, DRONE
 from era.errors import ConfigError
 from era.forecast.config import SearchConfig
-from era.retrieval.forecast import manoeuvre_positions, scene_from_truth
+from era.forecast.predict import manoeuvre_positions, scene_from_truth
 from era.world.config import WorldConfig
 from era.world.sim import World
 from era.world.spawners.config import ManoeuvreConfig
@@ -124,7 +124,7 @@ def test_pursuers_turn_toward_the_ego_within_their_limit_slower_than_it_can_fly(
 
 
 def test_the_oracles_forecast_steps_a_pursuer_along_the_candidates_path_exactly_as_the_world_does():
-    from era.retrieval.forecast import predict, pursuit_positions
+    from era.forecast.predict import predict, pursuit_positions
 
     *_, w = chase(3, 20)
     truth = w.truth()

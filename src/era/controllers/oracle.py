@@ -43,7 +43,7 @@ from era.controllers.base import Controller
 from era.controllers.config import OracleConfig
 from era.controllers.vpf import VPFController
 from era.errors import InputError
-from era.retrieval.forecast import (
+from era.forecast.predict import (
     SEARCH_KINDS,
     Prediction,
     Scene,
@@ -152,7 +152,7 @@ class OracleController(Controller):
 
     def predict(self, truth: Any, cmds: np.ndarray) -> Prediction:
         """Predict every command [B,C,3] held over the horizon against the true motion of every body
-        (:func:`era.retrieval.forecast.predict`)."""
+        (:func:`era.forecast.predict.predict`)."""
         return predict(self.scene(truth), cmds, self.config, self.v_max)
 
     def plan(self, truth: Any) -> tuple[np.ndarray, dict[str, Any]]:

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from era.errors import InputError
+from era.forecast.predict import forecast_events
 from era.retrieval.confidence import (
     ACTION_BRAKE,
     ACTION_TEACHER,
@@ -36,7 +37,6 @@ from era.retrieval.confidence import used_weights as fused_weights
 from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import stability_mask
 from era.retrieval.encoder import encode_arrays
-from era.retrieval.forecast import forecast_events
 from era.retrieval.selection import fuse, members, retrieval_weights
 from era.retrieval.verify import (
     CLUSTER,

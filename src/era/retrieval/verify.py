@@ -1,7 +1,7 @@
 """Verified retrieval: ERA's candidates checked against the event list's forecast before one flies.
 
 After fusion, each engaged row's candidates are predicted over the planner's horizon on the event
-list alone (:func:`era.retrieval.forecast.forecast_events`) and scored with the planner's cost:
+list alone (:func:`era.forecast.predict.forecast_events`) and scored with the planner's cost:
 
 - the **proposal** (the fused action, or what the coverage fallback flies),
 - each **accepted entry**'s action (``nominal + a``),
@@ -23,9 +23,9 @@ The rule, per row (``VerifyConfig``):
    cheapest acceptable of the nominal and the brake.
 
 So a candidate predicted to make contact never flies while one predicted contact-free exists. One
-compiled pass builds every row's candidates, forecasts them (:func:`era.retrieval.forecast.forecast_events`'s
+compiled pass builds every row's candidates, forecasts them (:func:`era.forecast.predict.forecast_events`'s
 arithmetic) and applies the rule, the same numbers as the rule written in NumPy on
-:func:`era.retrieval.forecast.predict` (a test compares them); the wide search runs on the rows
+:func:`era.forecast.predict.predict` (a test compares them); the wide search runs on the rows
 that need it only.
 """
 
@@ -39,8 +39,7 @@ import numpy as np
 
 from era.codes import BIRD, DRONE, STATIC
 from era.forecast.config import SearchConfig
-from era.retrieval.config import VerifyConfig
-from era.retrieval.forecast import (
+from era.forecast.predict import (
     BODY_CEILING,
     BODY_GROUND,
     compiled_inputs,
@@ -51,6 +50,7 @@ from era.retrieval.forecast import (
     search_candidates,
     world_terms,
 )
+from era.retrieval.config import VerifyConfig
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
 

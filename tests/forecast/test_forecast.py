@@ -7,7 +7,7 @@ import pytest
 from conftest import needs_kernel_order
 from era.controllers.oracle import OracleController
 from era.forecast.config import SearchConfig
-from era.retrieval.forecast import (
+from era.forecast.predict import (
     BODY_CEILING,
     BODY_GROUND,
     BODY_NONE,

@@ -7,19 +7,10 @@ import pytest
 from conftest import needs_kernel_order
 from era.controllers.oracle import OracleController
 from era.forecast.config import SearchConfig
-from era.forecast.predict import (
-    BODY_CEILING,
-    BODY_GROUND,
-    BODY_NONE,
-    direction_pattern,
-    forecast_events,
-    predict,
-    scene_from_events,
-    score,
-    search,
-    search_candidates,
-    search_events,
-)
+from era.forecast.kernels import forecast_events
+from era.forecast.predict import BODY_CEILING, BODY_GROUND, BODY_NONE, predict, score
+from era.forecast.scene import scene_from_events
+from era.forecast.search import direction_pattern, search, search_candidates, search_events
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation, observe
 from era.world.probe import engaged_observations

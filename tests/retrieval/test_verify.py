@@ -9,7 +9,8 @@ from conftest import busy_observations, needs_kernel_order
 from era.controllers.era import ERAController, coverage_teacher
 from era.controllers.planner import PlannerController
 from era.errors import ConfigError
-from era.forecast.predict import BODY_NONE, predict, scene_from_events, score
+from era.forecast.predict import BODY_NONE, predict, score
+from era.forecast.scene import scene_from_events
 from era.retrieval.config import VerifyConfig
 from era.retrieval.decide import decide, traces, used_entries
 from era.retrieval.verify import SEARCHED, verify
@@ -179,11 +180,11 @@ def test_the_compiled_check_is_the_rule_on_the_numpy_forecast_bit_for_bit():
 def _compiled_signatures():
     import numba
 
-    from era.forecast import predict
+    from era.forecast import kernels
     from era.retrieval import confidence, selection
     from era.retrieval import verify as verify_module
 
-    return {(m.__name__, n): len(f.signatures) for m in (confidence, predict, selection, verify_module)
+    return {(m.__name__, n): len(f.signatures) for m in (confidence, kernels, selection, verify_module)
             for n, f in vars(m).items() if isinstance(f, numba.core.registry.CPUDispatcher)}
 
 

@@ -4,7 +4,8 @@ import pytest
 from era.codes import BIRD, DRONE
 from era.errors import ConfigError
 from era.forecast.config import SearchConfig
-from era.forecast.predict import manoeuvre_positions, scene_from_truth
+from era.forecast.predict import manoeuvre_positions
+from era.forecast.scene import scene_from_truth
 from era.world.config import WorldConfig
 from era.world.sim import World
 from era.world.spawners.config import ManoeuvreConfig

@@ -43,16 +43,9 @@ from era.controllers.base import Controller
 from era.controllers.config import OracleConfig
 from era.controllers.vpf import VPFController
 from era.errors import InputError
-from era.forecast.predict import (
-    SEARCH_KINDS,
-    Prediction,
-    Scene,
-    direction_pattern,
-    predict,
-    scene_from_truth,
-    search,
-    search_candidates,
-)
+from era.forecast.predict import Prediction, predict
+from era.forecast.scene import Scene, scene_from_truth
+from era.forecast.search import SEARCH_KINDS, direction_pattern, search, search_candidates
 from era.world.config import VPFConfig, WorldConfig
 from era.world.events import Observation
 

@@ -2,12 +2,12 @@
 
 It sees exactly what ERA sees: each listed body at its listed position, moving at its listed
 velocity (``Δv + v_ego``; statics at rest), the ground and ceiling from their events, the radii from
-the type code, and the ego's own velocity and goal (:func:`era.forecast.predict.search_events`, the
-compiled forecast of :func:`era.forecast.predict.scene_from_events`).
+the type code, and the ego's own velocity and goal (:func:`era.forecast.search.search_events`, the
+compiled forecast of :func:`era.forecast.scene.scene_from_events`).
 On that forecast it runs the privileged oracle's sampling search: the same candidates (nominal,
-hold, brake and 246 sampled commands by default), horizon and cost (:class:`~era.forecast.config.SearchConfig`). Nothing
-is privileged: where the forecast is wrong (a bird's sway, a turning drone, a body beyond the
-sensing radius) the planner is wrong with it.
+hold, brake and 246 sampled commands by default), horizon and cost
+(:class:`~era.forecast.config.SearchConfig`). Nothing is privileged: where the forecast is wrong (a
+bird's sway, a turning drone, a body beyond the sensing radius) the planner is wrong with it.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from era.controllers.base import Controller
 from era.errors import ConfigError
 from era.forecast.config import SearchConfig, TrackerConfig
-from era.forecast.predict import SEARCH_KINDS, direction_pattern, search_events
+from era.forecast.search import SEARCH_KINDS, direction_pattern, search_events
 from era.forecast.tracker import Tracker
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from era.errors import InputError
-from era.forecast.predict import forecast_events
+from era.forecast.kernels import forecast_events
 from era.retrieval.confidence import (
     ACTION_BRAKE,
     ACTION_TEACHER,

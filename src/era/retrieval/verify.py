@@ -1,7 +1,7 @@
 """Verified retrieval: ERA's candidates checked against the event list's forecast before one flies.
 
 After fusion, each engaged row's candidates are predicted over the planner's horizon on the event
-list alone (:func:`era.forecast.predict.forecast_events`) and scored with the planner's cost:
+list alone (:func:`era.forecast.kernels.forecast_events`) and scored with the planner's cost:
 
 - the **proposal** (the fused action, or what the coverage fallback flies),
 - each **accepted entry**'s action (``nominal + a``),
@@ -23,7 +23,7 @@ The rule, per row (``VerifyConfig``):
    cheapest acceptable of the nominal and the brake.
 
 So a candidate predicted to make contact never flies while one predicted contact-free exists. One
-compiled pass builds every row's candidates, forecasts them (:func:`era.forecast.predict.forecast_events`'s
+compiled pass builds every row's candidates, forecasts them (:func:`era.forecast.kernels.forecast_events`'s
 arithmetic) and applies the rule, the same numbers as the rule written in NumPy on
 :func:`era.forecast.predict.predict` (a test compares them); the wide search runs on the rows
 that need it only.
@@ -39,17 +39,10 @@ import numpy as np
 
 from era.codes import BIRD, DRONE, STATIC
 from era.forecast.config import SearchConfig
-from era.forecast.predict import (
-    BODY_CEILING,
-    BODY_GROUND,
-    compiled_inputs,
-    direction_pattern,
-    forecast_events,
-    forecast_rows,
-    observation_arrays,
-    search_candidates,
-    world_terms,
-)
+from era.forecast.kernels import compiled_inputs, forecast_events, forecast_rows, observation_arrays
+from era.forecast.predict import BODY_CEILING, BODY_GROUND
+from era.forecast.scene import world_terms
+from era.forecast.search import direction_pattern, search_candidates
 from era.retrieval.config import VerifyConfig
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
@@ -72,8 +65,8 @@ class Verification:
     cost: np.ndarray  # [n,C] the planner's whole cost (inf: not a candidate)
     min_clearance: np.ndarray  # [n,C] smallest predicted surface clearance over the horizon (m)
     contact_time: np.ndarray  # [n,C] first predicted contact (s; inf: none)
-    contact_body: np.ndarray  # [n,C] the event row met (forecast.BODY_* for planes and none)
-    contact_kind: np.ndarray  # [n,C] its type code (forecast.BODY_* for planes and none)
+    contact_body: np.ndarray  # [n,C] the event row met (predict.BODY_* for planes and none)
+    contact_kind: np.ndarray  # [n,C] its type code (predict.BODY_* for planes and none)
     contact_range: np.ndarray  # [n,C] its centre distance now (m; the ego's altitude for the ground; nan: none)
     flown: np.ndarray  # [n] the candidate that flies (SEARCHED: the wide search's command)
     command: np.ndarray  # [n,3] what flies

@@ -1,0 +1,88 @@
+"""The search: a fixed pattern of candidate commands, each scored on the forecast, the cheapest flown.
+
+The candidates (:func:`search_candidates`) are the nominal velocity, hold and brake, then rings of
+directions in the goal's heading frame (:func:`direction_pattern`) at each of the speeds. The
+oracle's :func:`search` scores them on a :class:`~era.forecast.scene.Scene` (:mod:`era.forecast.predict`),
+the planner's :func:`search_events` on the event list's compiled forecast (:mod:`era.forecast.kernels`):
+the same numbers. ERA's verification scores the same candidates in its wide search. Ties go to the
+earliest, nominal first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from era.forecast.config import SearchConfig
+from era.forecast.kernels import forecast_events
+from era.forecast.predict import predict, score
+from era.forecast.scene import Scene
+from era.world.actions import nominal_velocity, speed_clip
+from era.world.config import EventConfig, WorldConfig
+from era.world.events import Observation
+
+#: Candidate kinds of the search, in the order they come first in its candidate set.
+NOMINAL, HOLD, BRAKE = 0, 1, 2
+SEARCH_KINDS = ("nominal", "hold", "brake")
+
+
+def direction_pattern(config: SearchConfig) -> np.ndarray:
+    """Unit directions [Nd,3] in a heading frame (forward, left, up): one ring per elevation."""
+    rings = []
+    for elevation, n in zip(config.elevations_deg, config.ring_sizes):
+        e = np.deg2rad(elevation)
+        az = 2.0 * np.pi * np.arange(n) / n
+        rings.append(np.stack([np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.full(n, np.sin(e))], axis=1))
+    return np.concatenate(rings)
+
+
+def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: SearchConfig, pattern: np.ndarray,
+                      v_max: float) -> np.ndarray:
+    """The search's commands [B,C,3] (m/s) for egos with ``goal_delta`` and ``ego_vel`` [B,3]: nominal,
+    hold, brake, then ``pattern`` [Nd,3] (a heading frame's unit directions, :func:`direction_pattern`)
+    at each of ``config.speeds``, clipped to ``v_max``."""
+    B = goal_delta.shape[0]
+    g = goal_delta
+    yaw = np.arctan2(g[:, 1], g[:, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    zero = np.zeros(B)
+    frame = np.stack([np.stack([c, s, zero], axis=1), np.stack([-s, c, zero], axis=1),
+                      np.tile([0.0, 0.0, 1.0], (B, 1))], axis=1)  # [B,3,3]
+    dirs = np.einsum("dj,bjk->bdk", pattern, frame)  # [B,Nd,3]
+    speeds = np.asarray(config.speeds, dtype=np.float64)
+    sampled = (speeds[None, :, None, None] * dirs[:, None]).reshape(B, -1, 3)
+    fixed = np.stack([nominal_velocity(g, config.nominal), ego_vel, np.zeros((B, 3))], axis=1)
+    return speed_clip(np.concatenate([fixed, sampled], axis=1), v_max)
+
+
+def search(scene: Scene, config: SearchConfig, pattern: np.ndarray, v_max: float,
+           prev: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """The oracle's search: score every search candidate on ``scene``, fly the cheapest (ties: the
+    earliest, nominal first). Returns the commands [B,3] and what the search saw (``index``,
+    ``n_candidates``, ``considered``, ``free`` candidates, ``min_clearance`` and ``cost`` of the chosen)."""
+    cmds = search_candidates(scene.goal_delta, scene.ego_vel, config, pattern, min(float(v_max), scene.v_max))
+    pred = predict(scene, cmds, config, v_max)
+    _, cost = score(scene, pred, cmds, cmds[:, NOMINAL], config, prev)
+    return _cheapest(cmds, cost, pred.min_clearance, pred.considered)
+
+
+def search_events(obs: Observation, rows: np.ndarray, config: SearchConfig, pattern: np.ndarray, v_max: float,
+                  world: WorldConfig | None = None, events: EventConfig | None = None,
+                  prev: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """The planner: :func:`search` on the event list's forecast of the observation rows ``rows``
+    (:func:`~era.forecast.kernels.forecast_events`, the same numbers as :func:`search` on
+    :func:`~era.forecast.scene.scene_from_events`)."""
+    v_lim = min(float(v_max), float((world or WorldConfig()).v_max))
+    cmds = search_candidates(obs.goal_delta[rows], obs.ego_velocity[rows], config, pattern, v_lim)
+    f = forecast_events(obs, rows, cmds, cmds[:, NOMINAL], config, v_max, world, events, prev)
+    return _cheapest(cmds, f.cost, f.min_clearance, f.considered)
+
+
+def _cheapest(cmds: np.ndarray, cost: np.ndarray, min_clearance: np.ndarray, considered: np.ndarray
+              ) -> tuple[np.ndarray, dict]:
+    """The search's choice: each row's cheapest command (the first of equal costs) and what it saw."""
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(len(best))
+    info = {"index": best, "n_candidates": cmds.shape[1], "considered": considered,
+            "free": (min_clearance >= 0.0).sum(axis=1), "min_clearance": min_clearance[rows, best],
+            "cost": cost[rows, best]}
+    return cmds[rows, best], info

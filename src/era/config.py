@@ -1,6 +1,6 @@
 """What every stage's config shares: field validators that name the bad field, and JSON round trips.
 
-Each stage package owns its configs (``era.world.config``, ``era.controllers.config``,
+Each stage package owns its configs (``era.world.config``, ``era.forecast.config``, ``era.controllers.config``,
 ``era.retrieval.config``, ``era.train.config``, ``era.eval.config``, ``era.reproduce.config``); each is a
 frozen dataclass whose ``__post_init__`` refuses out-of-range values with a
 :class:`~era.errors.ConfigError` that names the field. Units: metres, seconds, m/s.

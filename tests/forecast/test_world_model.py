@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 
 from era.codes import BIRD, DRONE, GROUND
-from era.controllers.config import OracleConfig
 from era.errors import InputError
-from era.forecast.config import FORECASTS, WorldModelConfig, forecast_config
+from era.forecast.config import FORECASTS, SearchConfig, WorldModelConfig, forecast_config
+from era.forecast.kernels import forecast_events
 from era.forecast.motion import GROWTH, PARAMS, RADIUS, body_positions
+from era.forecast.predict import predict
+from era.forecast.scene import scene_from_events
+from era.forecast.search import direction_pattern, search_candidates
 from era.forecast.world_model import WorldModel
-from era.retrieval.forecast import direction_pattern, forecast_events, predict, scene_from_events, search_candidates
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import from_lists
 
@@ -50,7 +52,7 @@ def _motion(rng, obs):
 
 def test_each_row_flies_its_own_model_in_the_kernel_as_body_positions_defines_it():
     rng = np.random.default_rng(3)
-    world, cfg = WorldConfig(), OracleConfig()
+    world, cfg = WorldConfig(), SearchConfig()
     for trial in range(5):
         obs = _observation(rng)
         motion = _motion(rng, obs)
@@ -73,7 +75,7 @@ def test_each_row_flies_its_own_model_in_the_kernel_as_body_positions_defines_it
 
 def test_rows_at_constant_velocity_with_no_uncertainty_are_the_raw_lists_forecast_bit_for_bit():
     rng = np.random.default_rng(5)
-    obs, cfg = _observation(rng), OracleConfig()
+    obs, cfg = _observation(rng), SearchConfig()
     cmds = search_candidates(obs.goal_delta, obs.ego_velocity, cfg, direction_pattern(cfg), 5.0)
     raw = forecast_events(obs, np.arange(1), cmds, cmds[:, 0], cfg, 5.0)
     still = forecast_events(obs, np.arange(1), cmds, cmds[:, 0], cfg, 5.0, motion=np.zeros((*obs.mask.shape, PARAMS)))
@@ -82,7 +84,7 @@ def test_rows_at_constant_velocity_with_no_uncertainty_are_the_raw_lists_forecas
 
 
 def test_a_motion_array_that_does_not_fit_the_list_is_refused():
-    obs, cfg = _observation(np.random.default_rng(1)), OracleConfig()
+    obs, cfg = _observation(np.random.default_rng(1)), SearchConfig()
     with pytest.raises(InputError, match="motion"):
         forecast_events(obs, np.arange(1), obs.ego_velocity[:, None], obs.ego_velocity, cfg,
                         motion=np.zeros((1, 2, PARAMS)))

@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 
 from era.codes import BIRD, DRONE
-from era.controllers.config import OracleConfig
 from era.errors import ConfigError
-from era.retrieval.forecast import manoeuvre_positions, scene_from_truth
+from era.forecast.config import SearchConfig
+from era.forecast.predict import manoeuvre_positions
+from era.forecast.scene import scene_from_truth
 from era.world.config import WorldConfig
 from era.world.sim import World
 from era.world.spawners.config import ManoeuvreConfig
@@ -71,7 +72,7 @@ def test_the_oracles_forecast_steps_a_manoeuvring_intruder_exactly_as_the_world_
     *_, w = fly(1, 90, batch=16, block=block)  # with the ground: intruders held in their altitude band
     truth = w.truth()
     scene = scene_from_truth(truth)
-    n = int(round(OracleConfig().horizon / w.config.dt))
+    n = int(round(SearchConfig().horizon / w.config.dt))
     predicted = manoeuvre_positions(scene, n)  # relative to the ego now
     ego0, age0 = truth.ego_pos.copy(), w.state.intr_age.copy()
     on = truth.manoeuvre.on
@@ -124,13 +125,13 @@ def test_pursuers_turn_toward_the_ego_within_their_limit_slower_than_it_can_fly(
 
 
 def test_the_oracles_forecast_steps_a_pursuer_along_the_candidates_path_exactly_as_the_world_does():
-    from era.retrieval.forecast import predict, pursuit_positions
+    from era.forecast.predict import predict, pursuit_positions
 
     *_, w = chase(3, 20)
     truth = w.truth()
     assert truth.pursuit is not None and truth.pursuit.on.any()
     scene = scene_from_truth(truth)
-    cfg = OracleConfig()
+    cfg = SearchConfig()
     pred = predict(scene, np.tile(FORWARD, (w.batch_size, 1, 1)), cfg)  # every step checked: check_every 1
     assert cfg.check_every == 1
     slots = np.argsort(~truth.pursuit.on, axis=1, kind="stable")[:, :int(truth.pursuit.on.sum(axis=1).max())]

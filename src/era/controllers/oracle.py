@@ -40,20 +40,13 @@ import numpy as np
 
 from era.config import replace
 from era.controllers.base import Controller
-from era.controllers.config import OracleConfig, VPFConfig
+from era.controllers.config import OracleConfig
 from era.controllers.vpf import VPFController
 from era.errors import InputError
-from era.retrieval.forecast import (
-    SEARCH_KINDS,
-    Prediction,
-    Scene,
-    direction_pattern,
-    predict,
-    scene_from_truth,
-    search,
-    search_candidates,
-)
-from era.world.config import WorldConfig
+from era.forecast.predict import Prediction, predict
+from era.forecast.scene import Scene, scene_from_truth
+from era.forecast.search import SEARCH_KINDS, direction_pattern, search, search_candidates
+from era.world.config import VPFConfig, WorldConfig
 from era.world.events import Observation
 
 
@@ -61,7 +54,7 @@ class OracleController(Controller):
     """Privileged sampling planner on the world's true state; a ceiling, not a controller to deploy.
 
     Args:
-        config: planner settings (horizon, candidates, cost weights).
+        config: the search it flies (horizon, candidates, cost weights) and its sensing radius.
         sensing_radius: overrides ``config.sensing_radius`` (m); None keeps the config's.
         v_max: commands never exceed this (m/s), nor the world's own limit.
     """
@@ -152,7 +145,7 @@ class OracleController(Controller):
 
     def predict(self, truth: Any, cmds: np.ndarray) -> Prediction:
         """Predict every command [B,C,3] held over the horizon against the true motion of every body
-        (:func:`era.retrieval.forecast.predict`)."""
+        (:func:`era.forecast.predict.predict`)."""
         return predict(self.scene(truth), cmds, self.config, self.v_max)
 
     def plan(self, truth: Any) -> tuple[np.ndarray, dict[str, Any]]:

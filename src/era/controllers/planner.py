@@ -2,12 +2,12 @@
 
 It sees exactly what ERA sees: each listed body at its listed position, moving at its listed
 velocity (``Δv + v_ego``; statics at rest), the ground and ceiling from their events, the radii from
-the type code, and the ego's own velocity and goal (:func:`era.retrieval.forecast.search_events`, the
-compiled forecast of :func:`era.retrieval.forecast.scene_from_events`).
+the type code, and the ego's own velocity and goal (:func:`era.forecast.search.search_events`, the
+compiled forecast of :func:`era.forecast.scene.scene_from_events`).
 On that forecast it runs the privileged oracle's sampling search: the same candidates (nominal,
-hold, brake and 246 sampled commands by default), horizon and cost (:class:`OracleConfig`). Nothing
-is privileged: where the forecast is wrong (a bird's sway, a turning drone, a body beyond the
-sensing radius) the planner is wrong with it.
+hold, brake and 246 sampled commands by default), horizon and cost
+(:class:`~era.forecast.config.SearchConfig`). Nothing is privileged: where the forecast is wrong (a
+bird's sway, a turning drone, a body beyond the sensing radius) the planner is wrong with it.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from era.controllers.base import Controller
-from era.controllers.config import OracleConfig
-from era.forecast.config import WorldModelConfig
+from era.errors import ConfigError
+from era.forecast.config import SearchConfig, WorldModelConfig
+from era.forecast.search import SEARCH_KINDS, direction_pattern, search_events
 from era.forecast.world_model import WorldModel
-from era.retrieval.forecast import SEARCH_KINDS, direction_pattern, search_events
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
 from era.world.probe import warm_up_observation
@@ -30,7 +30,8 @@ class PlannerController(Controller):
     """The search on the event list's forecast (deployable).
 
     Args:
-        config: the search's candidates, horizon and cost weights (the oracle's).
+        config: the search's candidates, horizon and cost weights (an oracle's settings: its
+            ``OracleConfig.search``).
         world: the radii, ``a_max``, ``dt``, warning distance and planes the forecast uses.
         events: the sensing radius (the ego's altitude when no ground event is listed).
         world_model: plan on a world model's belief (:mod:`era.forecast.world_model`: each body tracked,
@@ -41,10 +42,12 @@ class PlannerController(Controller):
 
     name = "planner"
 
-    def __init__(self, config: OracleConfig | None = None, world: WorldConfig | None = None,
+    def __init__(self, config: SearchConfig | None = None, world: WorldConfig | None = None,
                  events: EventConfig | None = None, world_model: WorldModelConfig | None = None,
                  name: str | None = None):
-        self.config = config or OracleConfig()
+        self.config = config or SearchConfig()
+        if type(self.config) is not SearchConfig:  # an OracleConfig's sensing radius would mean nothing here
+            raise ConfigError("config", self.config, "a SearchConfig (an OracleConfig's is its .search)")
         self.world = world or WorldConfig()
         self.events = events or EventConfig()
         self.world_model = None if world_model is None else WorldModel(world_model, self.world.dt)

@@ -16,6 +16,7 @@ from era.cli.flags import (
     non_negative_float,
     non_negative_int,
     param_default,
+    positive_floats,
     positive_int,
     positive_ints,
 )
@@ -42,7 +43,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     with use_backend(args.executor, args.address):
         table = run_bench(args.methods, cfg, out, args.scenario, args.quiet, args.checkpoint,
                           parse_models(args.models), args.index, jitter=args.jitter, record=args.record,
-                          paired=args.paired, forecast=args.forecast)
+                          paired=args.paired, forecast=args.forecast,
+                          warning_weights=args.warning_weights)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -133,6 +135,9 @@ def add_bench(sub, methods: str) -> None:
     b.add_argument("--forecast", type=comma_list, metavar="RUNG[,RUNG]",
                    help=f"the world model the tracked methods fly, among {', '.join(FORECASTS)} (default: tracked); "
                         "several: one row each, named METHOD:RUNG, on the same episodes")
+    b.add_argument("--warning-weights", type=positive_floats, metavar="W[,W]",
+                   help="the planners' warning terms scaled by W (default: 1); several: one row each, named "
+                        "METHOD:wW, on the same episodes")
     common.index(b, "retrieval index for ERA methods (default: the checkpoint's own)")
     add_flags(b, BenchConfig, {**BLOCKS_FLAG, **_PROTOCOL})
     common.workers(b)

@@ -9,6 +9,7 @@ from era.artifacts.outputs import check_output
 from era.cli import common
 from era.cli.flags import Flag, add_flags, config_from_args, param_default
 from era.errors import InputError
+from era.forecast.config import FORECASTS
 from era.retrieval.config import PretrainConfig
 from era.train.build import build_and_save
 from era.train.config import DATASET_RULES, DATASET_SPAWNERS, DATASET_TEACHERS, BCConfig, DatasetConfig, PPOConfig
@@ -25,6 +26,7 @@ _DATASET = {
     "teacher": Flag(choices=DATASET_TEACHERS, unset=True, note=_BY_MODE["teacher"]),
     "teacher_checkpoint": Flag(unset=True),
     "episode_rule": Flag(name="--rule", choices=DATASET_RULES, unset=True, note=_BY_MODE["episode_rule"]),
+    "forecast": Flag(choices=FORECASTS),
 }
 
 

@@ -53,6 +53,17 @@ def non_negative_float(text: str) -> float:
     return v
 
 
+def positive_floats(text: str) -> list[float]:
+    """``1,3,10`` -> ``[1.0, 3.0, 10.0]``: finite numbers > 0."""
+    out = []
+    for x in comma_list(text):
+        v = non_negative_float(x)
+        if v == 0:
+            raise argparse.ArgumentTypeError(f"expected numbers > 0, got {x}")
+        out.append(v)
+    return out
+
+
 def positive_ints(text: str) -> list[int]:
     return [positive_int(x) for x in comma_list(text)]
 

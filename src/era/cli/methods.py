@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, Callable
 
 from era import __version__
 from era.cli.flags import comma_list
@@ -52,32 +53,43 @@ def parse_checkpoints(text: str | None) -> dict[str, str] | None:
 
 
 def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
-                 index: str | None = None, forecast: list[str] | None = None) -> list:
+                 index: str | None = None, forecast: list[str] | None = None,
+                 warning_weights: list[float] | None = None) -> list:
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
     all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
     every method that flies a world model expands to one row per rung (``METHOD:RUNG``; the default
-    rung ``tracked`` keeps the plain name)."""
-    specs = _checkpoint_specs(methods, checkpoint, models, index)
-    if not forecast:
-        return specs
-    from era.controllers.registry import CONTROLLERS
-    from era.eval.protocol import MethodSpec
+    rung ``tracked`` keeps the plain name), and with ``--warning-weights W,...`` every planner to
+    one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name)."""
     from era.forecast.config import FORECASTS
 
-    bad = [f for f in forecast if f not in FORECASTS]
-    if bad or len(set(forecast)) != len(forecast):
-        raise InputError(f"--forecast: expected distinct rungs among {', '.join(FORECASTS)}, got {','.join(forecast)}")
-    takes = [s for s in specs if s.name in CONTROLLERS and "forecast" in CONTROLLERS[s.name].options]
-    if not takes:
-        raise InputError("--forecast: none of the methods flies a world model (planner-tracked, era-tracked, ...)")
+    specs = _checkpoint_specs(methods, checkpoint, models, index)
+    if forecast:
+        bad = [f for f in forecast if f not in FORECASTS]
+        if bad or len(set(forecast)) != len(forecast):
+            raise InputError(f"--forecast: expected distinct rungs among {', '.join(FORECASTS)}, "
+                             f"got {','.join(forecast)}")
+        specs = _expand(specs, "forecast", forecast, lambda f: "" if f == "tracked" else f":{f}",
+                        "--forecast: none of the methods flies a world model (planner-tracked, era-tracked, ...)")
+    if warning_weights:
+        if len(set(warning_weights)) != len(warning_weights):
+            raise InputError(f"--warning-weights: expected distinct weights, got {warning_weights}")
+        specs = _expand(specs, "warning_weight", warning_weights, lambda w: "" if w == 1 else f":w{w:g}",
+                        "--warning-weights: none of the methods is a planner (planner, planner-tracked)")
+    return specs
+
+
+def _expand(specs: list, option: str, values: list, suffix: Callable[[Any], str], none_takes: str) -> list:
+    """Every spec whose method takes ``option``, one row per value (its label plus ``suffix(value)``)."""
+    from era.controllers.registry import CONTROLLERS
+    from era.eval.protocol import MethodSpec
+
+    takes = [s.name in CONTROLLERS and option in CONTROLLERS[s.name].options for s in specs]
+    if not any(takes):
+        raise InputError(none_takes)
     out = []
-    for s in specs:
-        if s not in takes:
-            out.append(s)
-            continue
-        out += [MethodSpec(s.label if f == "tracked" else f"{s.label}:{f}", s.name, {**s.options, "forecast": f})
-                for f in forecast]
+    for s, t in zip(specs, takes):
+        out += [MethodSpec(s.label + suffix(v), s.name, {**s.options, option: v}) for v in values] if t else [s]
     return out
 
 
@@ -120,7 +132,7 @@ def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
               quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
               index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None,
-              forecast: list[str] | None = None) -> str:
+              forecast: list[str] | None = None, warning_weights: list[float] | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
     every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
     other is compared with, episode by episode; ``A,B``: each in turn)."""
@@ -137,13 +149,14 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     cfg = replace(cfg, scenario_jitter=jitter)
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
-    specs = method_specs(methods, checkpoint, models, index, forecast)
+    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights)
     baselines = [] if paired is None else [p.strip() for p in paired.split(",") if p.strip()]
     for p in baselines:
         if p not in [s.label for s in specs]:
             raise InputError(f"--paired: {p!r} is not one of the methods ({', '.join(s.label for s in specs)})")
     result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
-    meta = {"era_version": __version__, "methods": methods, "forecast": forecast, "config": to_dict(cfg),
+    meta = {"era_version": __version__, "methods": methods, "forecast": forecast, "warning_weights": warning_weights,
+            "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}
     write_results(result, out, meta)

@@ -10,7 +10,8 @@ line below; the contract test (``tests/controllers/test_contract.py``) then chec
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from functools import lru_cache, partial
 from typing import Any, Callable
 
@@ -22,8 +23,8 @@ from era.controllers.mpc import MPCController
 from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
-from era.errors import InputError, UnknownNameError
-from era.forecast.config import WorldModelConfig, forecast_config
+from era.errors import ConfigError, InputError, UnknownNameError
+from era.forecast.config import SearchConfig, WorldModelConfig, forecast_config
 from era.retrieval.checkpoint import Checkpoint, load
 from era.world.config import PerceptionConfig, VPFConfig
 from era.world.perception import perception_preset
@@ -109,9 +110,27 @@ def _world_model(forecast: str, perception: str | PerceptionConfig | None) -> Wo
     return forecast_config(forecast, perception_preset(perception) if isinstance(perception, str) else perception)
 
 
-def _planner_tracked(perception: str | PerceptionConfig | None = None, forecast: str = "tracked") -> PlannerController:
+def weighted_search(warning_weight: float = 1.0) -> SearchConfig:
+    """The planner's search with its warning terms (per step and per metre inside the warning distance)
+    scaled by ``warning_weight``: a more cautious planner buys success with time."""
+    if not (isinstance(warning_weight, (int, float)) and not isinstance(warning_weight, bool)
+            and math.isfinite(warning_weight) and warning_weight > 0):
+        raise ConfigError("warning_weight", warning_weight, "a finite number > 0")
+    base = SearchConfig()
+    return replace(base, warning_cost=base.warning_cost * warning_weight,
+                   warning_depth_cost=base.warning_depth_cost * warning_weight)
+
+
+def _planner(warning_weight: float = 1.0) -> PlannerController:
+    """The planner on the raw list."""
+    return PlannerController(weighted_search(warning_weight))
+
+
+def _planner_tracked(perception: str | PerceptionConfig | None = None, forecast: str = "tracked",
+                     warning_weight: float = 1.0) -> PlannerController:
     """The planner on a world model's belief."""
-    return PlannerController(world_model=_world_model(forecast, perception), name="planner-tracked")
+    return PlannerController(weighted_search(warning_weight), world_model=_world_model(forecast, perception),
+                             name="planner-tracked")
 
 
 def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None,
@@ -150,8 +169,9 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),
-    ControllerSpec("planner", PlannerController, doc="the oracle's search on the event list's forecast (deployable)"),
-    ControllerSpec("planner-tracked", _planner_tracked, ("perception", "forecast"),
+    ControllerSpec("planner", _planner, ("warning_weight",),
+                   doc="the oracle's search on the event list's forecast (deployable)"),
+    ControllerSpec("planner-tracked", _planner_tracked, ("perception", "forecast", "warning_weight"),
                    doc="the planner on the world model's tracks, motion models and uncertainty, its sensor model "
                        "the benchmark's (deployable)"),
     ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,

@@ -10,6 +10,7 @@ from typing import Any
 from era.config import require_integer, require_positive
 from era.controllers.config import OracleConfig
 from era.errors import ConfigError
+from era.forecast.config import FORECASTS
 from era.world.config import EventConfig, GoalSamplingConfig, VPFConfig, WorldConfig
 from era.world.spawners.config import BEHAVIOUR_BLOCKS, PROFILES, ExpertSpawnerConfig
 
@@ -62,6 +63,10 @@ class DatasetConfig:
     (the checkpoint ``teacher_checkpoint``, verified: what flew after the check of its candidates)."""
     teacher_checkpoint: str | None = None
     """``teacher = "era"``: the ERA checkpoint folder that flies."""
+    forecast: str = "cv"
+    """The forecast the ``planner`` teacher and the ``era`` teacher's check fly: a rung of
+    :data:`era.forecast.config.FORECASTS` (``cv``: the event list's own; ``tracked``: the world model's
+    tracks, motion models and uncertainty)."""
     profiles: tuple[str, ...] = ("medium", "extreme")
     """Blocks the curriculum episodes alternate over (the benchmark's): curriculum profiles, or
     ``manoeuvre`` / ``gust`` / ``pursuit``."""
@@ -95,6 +100,8 @@ class DatasetConfig:
             raise ConfigError("spawner", self.spawner, f"one of {', '.join(DATASET_SPAWNERS)}")
         if self.teacher not in DATASET_TEACHERS:
             raise ConfigError("teacher", self.teacher, f"one of {', '.join(DATASET_TEACHERS)}")
+        if self.forecast not in FORECASTS:
+            raise ConfigError("forecast", self.forecast, f"one of {', '.join(FORECASTS)}")
         if self.episode_rule not in DATASET_RULES:
             raise ConfigError("episode_rule", self.episode_rule, f"one of {', '.join(DATASET_RULES)}")
         if (self.teacher == "era") != isinstance(self.teacher_checkpoint, str):

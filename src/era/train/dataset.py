@@ -47,6 +47,7 @@ from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import DataFormatError, InputError
+from era.forecast.config import forecast_config
 from era.parallel import parallel_map
 from era.seeding import derive_seed
 from era.train.config import DatasetConfig
@@ -208,11 +209,14 @@ def make_teacher(cfg: DatasetConfig) -> tuple[Controller, Any]:
     """The teacher and its nominal-velocity settings (residuals are taken against them)."""
     if cfg.teacher == "era":
         ckpt = _era_checkpoint(cfg.teacher_checkpoint)
-        return CorrectionLog(ERAController(ckpt, verify=True, world=cfg.world, events=cfg.events)), ckpt.era.nominal
+        era = ERAController(ckpt, verify=True, world=cfg.world, events=cfg.events,
+                            world_model=forecast_config(cfg.forecast))
+        return CorrectionLog(era), ckpt.era.nominal
     if cfg.teacher == "vpf":
         return VPFController(cfg.vpf), cfg.vpf.nominal
     if cfg.teacher == "planner":
-        return PlannerController(cfg.oracle.search, cfg.world, cfg.events), cfg.oracle.nominal
+        return (PlannerController(cfg.oracle.search, cfg.world, cfg.events, forecast_config(cfg.forecast)),
+                cfg.oracle.nominal)
     return (OracleController(cfg.oracle, sensing_radius=cfg.events.sensing_radius, v_max=cfg.world.v_max),
             cfg.oracle.nominal)
 

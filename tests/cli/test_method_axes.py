@@ -1,0 +1,34 @@
+"""``era bench --forecast`` and ``--warning-weights``: one row per rung or weighting, on the same episodes."""
+
+import pytest
+
+from era.cli.methods import method_specs
+from era.controllers.registry import make_controller, weighted_search
+from era.errors import ConfigError, InputError
+from era.forecast.config import SearchConfig
+
+
+def test_each_rung_and_weighting_is_a_row_of_the_methods_that_take_it():
+    specs = method_specs(["vpf", "planner", "planner-tracked"], None, forecast=["cv", "tracked"],
+                         warning_weights=[1.0, 3.0])
+    assert [s.label for s in specs] == ["vpf", "planner", "planner:w3", "planner-tracked:cv", "planner-tracked:cv:w3",
+                                        "planner-tracked", "planner-tracked:w3"]
+    assert specs[-1].options == {"forecast": "tracked", "warning_weight": 3.0}
+
+
+def test_a_rung_no_method_flies_or_an_unknown_rung_is_refused():
+    with pytest.raises(InputError, match="--forecast"):
+        method_specs(["vpf"], None, forecast=["tracked"])
+    with pytest.raises(InputError, match="--forecast"):
+        method_specs(["planner-tracked"], None, forecast=["psychic"])
+    with pytest.raises(InputError, match="--warning-weights"):
+        method_specs(["vpf"], None, warning_weights=[3.0])
+
+
+def test_a_weighting_scales_the_warning_terms_only():
+    base, w = SearchConfig(), weighted_search(10.0)
+    assert (w.warning_cost, w.warning_depth_cost) == (10 * base.warning_cost, 10 * base.warning_depth_cost)
+    assert w.collision_cost == base.collision_cost and w.progress_cost == base.progress_cost
+    assert make_controller("planner", warning_weight=3.0).config.warning_cost == 3 * base.warning_cost
+    with pytest.raises(ConfigError, match="warning_weight"):
+        weighted_search(0.0)

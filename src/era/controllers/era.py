@@ -37,8 +37,9 @@ class ERAController(Controller):
 
     Args:
         checkpoint: the deployed model.
-        cws, stability_filter, confidence_fallback, verify, search, search_trigger: override the checkpoint's
-            settings (ablations; ``search``: the verification's wide search, ``search_trigger`` when it runs).
+        cws, stability_filter, confidence_fallback, verify, search, search_trigger, search_candidates: override
+            the checkpoint's settings (ablations; ``search``: the verification's wide search, ``search_trigger``
+            when it runs, ``search_candidates`` which it scores).
         paper: fly the paper's decision (:data:`~era.retrieval.config.PAPER_ERA`: no reliability gate,
             coverage fallback or check) on the checkpoint's bank, before the overrides.
         name: the method name rows carry.
@@ -52,7 +53,8 @@ class ERAController(Controller):
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
                  name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
                  search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None,
-                 paper: bool = False, world_model: WorldModelConfig | None = None, search_trigger: str | None = None):
+                 paper: bool = False, world_model: WorldModelConfig | None = None, search_trigger: str | None = None,
+                 search_candidates: str | None = None):
         self.checkpoint = checkpoint
         self.world_model = None if world_model is None else WorldModel(world_model, (world or WorldConfig()).dt)
         self.world, self.events = world, events
@@ -63,6 +65,8 @@ class ERAController(Controller):
             cfg = replace(cfg, verification=replace(cfg.verification, search=search))
         if search_trigger is not None:
             cfg = replace(cfg, verification=replace(cfg.verification, search_trigger=search_trigger))
+        if search_candidates is not None:
+            cfg = replace(cfg, verification=replace(cfg.verification, search_candidates=search_candidates))
         if cws is not None:
             cfg = replace(cfg, cws=cws)
         if stability_filter is not None:

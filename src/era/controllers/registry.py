@@ -166,6 +166,11 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
                    (*_ERA, "perception", "forecast"), needs="checkpoint",
                    doc="era-tracked whose wide search also runs when no retrieved candidate keeps out of warning range",
                    ignores=frozenset()),
+    ControllerSpec("era-tracked-seeded", partial(_era_tracked, name="era-tracked-seeded", search_trigger="warning",
+                                                 search_candidates="seeded"),
+                   (*_ERA, "perception", "forecast"), needs="checkpoint",
+                   doc="era-tracked-search whose wide search scores a quarter of the planner's candidates: a coarse ring "
+                       "and perturbations of the best retrieved ones", ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),

@@ -10,6 +10,8 @@ earliest, nominal first.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from era.forecast.config import SearchConfig
@@ -52,6 +54,34 @@ def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: Searc
     sampled = (speeds[None, :, None, None] * dirs[:, None]).reshape(B, -1, 3)
     fixed = np.stack([nominal_velocity(g, config.nominal), ego_vel, np.zeros((B, 3))], axis=1)
     return speed_clip(np.concatenate([fixed, sampled], axis=1), v_max)
+
+
+#: The seeded search's coarse ring: directions in the goal's heading frame (8 level, 4 at ±35°, up and
+#: down) at two speeds (m/s), beside the perturbations of its seeds.
+COARSE_ELEVATIONS, COARSE_RING_SIZES, COARSE_SPEEDS = (0.0, 35.0, -35.0, 90.0, -90.0), (8, 4, 4, 1, 1), (2.0, 4.5)
+#: Each seed's perturbations: turned by these yaws and pitches (deg), and scaled by these speed factors.
+SEED_YAWS_DEG, SEED_PITCHES_DEG, SEED_SCALES = (-40.0, -20.0, 20.0, 40.0), (-20.0, 20.0), (0.5, 1.5)
+
+
+def seeded_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, seeds: np.ndarray, config: SearchConfig,
+                      v_max: float) -> np.ndarray:
+    """A cheaper search's commands [n,C,3]: nominal, hold and brake, a coarse ring (:data:`COARSE_SPEEDS`
+    along :data:`COARSE_ELEVATIONS`' rings), and each of ``seeds`` [n,S,3] (e.g. the best retrieved
+    commands) with its perturbations (turned, pitched, scaled), clipped to ``v_max``."""
+    coarse = replace(config, elevations_deg=COARSE_ELEVATIONS, ring_sizes=COARSE_RING_SIZES, speeds=COARSE_SPEEDS)
+    base = search_candidates(goal_delta, ego_vel, coarse, direction_pattern(coarse), v_max)
+    n, S = seeds.shape[:2]
+    speed = np.sqrt(np.einsum("nsk,nsk->ns", seeds, seeds))
+    yaw = np.arctan2(seeds[..., 1], seeds[..., 0])
+    pitch = np.arcsin(np.clip(seeds[..., 2] / np.maximum(speed, 1e-12), -1.0, 1.0))
+    turns = [(np.deg2rad(dy), 0.0, 1.0) for dy in SEED_YAWS_DEG] + [(0.0, np.deg2rad(dp), 1.0) for dp in SEED_PITCHES_DEG]
+    turns += [(0.0, 0.0, f) for f in SEED_SCALES]
+    out = [seeds]
+    for dy, dp, f in turns:
+        y, p, v = yaw + dy, np.clip(pitch + dp, -np.pi / 2, np.pi / 2), speed * f
+        out.append(np.stack([v * np.cos(p) * np.cos(y), v * np.cos(p) * np.sin(y), v * np.sin(p)], axis=-1))
+    perturbed = np.stack(out, axis=2).reshape(n, S * len(out), 3)
+    return np.concatenate([base, speed_clip(perturbed, v_max)], axis=1)
 
 
 def search(scene: Scene, config: SearchConfig, pattern: np.ndarray, v_max: float,

@@ -94,6 +94,8 @@ class CoverageFallbackConfig:
 
 #: When verification's wide search runs (``VerifyConfig.search_trigger``).
 SEARCH_TRIGGERS = ("contact", "warning")
+#: ``VerifyConfig.search_candidates`` choices.
+SEARCH_CANDIDATES = ("full", "seeded")
 
 
 @dataclass(frozen=True)
@@ -113,9 +115,19 @@ class VerifyConfig:
     where its safety cost is lower than the chosen candidate's by more than ``slack``)."""
     planner: SearchConfig = field(default_factory=SearchConfig)
     """The forecast's horizon and cost weights, and the wide search's candidates (the planner's search)."""
+    search_candidates: str = "full"
+    """The wide search's candidates: ``full``, the planner's (249 by default); ``seeded``, a quarter as many
+    (:func:`era.forecast.search.seeded_candidates`: a coarse ring, and perturbations of the ``seeds``
+    retrieved candidates of least predicted safety cost)."""
+    seeds: int = 3
+    """``seeded``: the retrieved candidates (entries and clusters) the search perturbs."""
 
     def __post_init__(self) -> None:
         require_non_negative(self, "slack")
+        require_integer(self, 1, "seeds")
+        if self.search_candidates not in SEARCH_CANDIDATES:
+            raise ConfigError("search_candidates", self.search_candidates,
+                              " or ".join(map(repr, SEARCH_CANDIDATES)))
         if not isinstance(self.search, bool):
             raise ConfigError("search", self.search, "true or false")
         if self.search_trigger not in SEARCH_TRIGGERS:

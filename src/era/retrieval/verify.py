@@ -42,7 +42,7 @@ from era.forecast.config import SearchConfig
 from era.forecast.kernels import compiled_inputs, forecast_events, forecast_rows, observation_arrays
 from era.forecast.predict import BODY_CEILING, BODY_GROUND
 from era.forecast.scene import world_terms
-from era.forecast.search import direction_pattern, search_candidates
+from era.forecast.search import direction_pattern, search_candidates, seeded_candidates
 from era.retrieval.config import VerifyConfig
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
@@ -119,7 +119,14 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
         searched = searched | warned
     if searched.any():
         s = np.nonzero(searched)[0]
-        wide = search_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], planner, _pattern(planner), v_lim)
+        if config.search_candidates == "seeded":  # around the retrieved candidates of least safety cost
+            retrieved = np.where(valid[s, :2 * k + 1], safety[s, :2 * k + 1], np.inf)
+            best = np.argsort(retrieved, axis=1, kind="stable")[:, :config.seeds]
+            seeds = cmds[s[:, None], best]
+            wide = seeded_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], seeds, planner, v_lim)
+        else:
+            wide = search_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], planner, _pattern(planner),
+                                     v_lim)
         wide_fc = forecast_events(obs, rows[s], wide, wide[:, 0], planner, v_max, world, events, motion=motion)
         wide_free = wide_fc.min_clearance >= 0.0
         wide_cost = np.where(wide_free | ~wide_free.any(axis=1, keepdims=True), wide_fc.cost, np.inf)

@@ -164,6 +164,96 @@ def test_a_version_1_recording_loads_with_its_fallback_column_named_forced_neare
     assert "fallback" not in back
 
 
+def test_a_version_2_recording_loads_as_it_is(era_recording, tmp_path):
+    """Version 2 (before the belief columns) is today's recording of a controller without a world model."""
+    from era.eval.recording import KIND
+
+    _, r = era_recording
+    assert not r.has_beliefs
+    save_arrays(tmp_path / "v2.npz", KIND, 2, r.arrays, r.meta, compress=True)
+    back = Recording.load(tmp_path / "v2.npz")
+    assert set(back.arrays) == set(r.arrays) and not back.has_beliefs and back.beliefs_at(0) == []
+    for name, value in back.arrays.items():
+        np.testing.assert_array_equal(value, r.arrays[name], err_msg=name)
+
+
+def _tracked(method="planner-tracked"):
+    """A short episode of a controller with (planner-tracked) or without (planner) a world model, recorded."""
+    world, seed, kwargs = make_episode(BenchConfig(seed=8191, max_steps=120), "medium", 0)
+    return record_episode(world, make_controller(method), seed, {"method": method, "label": method}, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def tracked_recording():
+    return _tracked()
+
+
+def test_a_tracked_recording_keeps_what_the_world_model_believed(tracked_recording, tmp_path):
+    from era.eval.recording import BELIEF_COLUMNS
+    from era.forecast.world_model import PATH_TIMES
+
+    rec, r = tracked_recording
+    back = Recording.load(r.save(tmp_path / "tracked.npz"))
+    assert back.has_beliefs and set(BELIEF_COLUMNS) <= set(back.arrays)
+    a, T, P = back.arrays, rec.steps, len(PATH_TIMES)
+    B = sum(len(tr["world_model"]) for tr in rec.traces)
+    assert B and a["belief_offsets"].shape == (T + 1,) and a["belief_offsets"][-1] == B
+    assert a["belief_path"].shape == (B, P, 3) and a["belief_path_radius"].shape == (B, P)
+    assert back.meta["belief_times"] == PATH_TIMES.tolist() and back.meta["belief_models"] == ["cv", "sway", "turn"]
+    for t in (0, T // 2, T - 1):  # each step's bodies read back as its trace kept them (float32)
+        got, want = back.beliefs_at(t), rec.traces[t]["world_model"]
+        assert [(w["type"], w["track"], w["coasting"], w["model"]) for w in got] == \
+               [(w["type"], w["track"], w["coasting"], w["model"]) for w in want]
+        for g, w in zip(got, want):
+            for key in ("rel_pos", "rel_vel", "radius", "growth", "path", "path_radius", "sway_hz", "sway_amplitude"):
+                if key in w:
+                    np.testing.assert_allclose(g[key], w[key], atol=1e-5, err_msg=key)
+    for name, value in back.arrays.items():
+        np.testing.assert_array_equal(value, r.arrays[name], err_msg=name)
+
+
+def test_a_believed_body_is_matched_to_the_slot_it_saw_and_its_true_path(tracked_recording):
+    _, r = tracked_recording
+    a = r.arrays
+    slots = r.believed_slots()
+    seen = ~a["belief_coasting"]
+    assert seen.any() and (slots[seen] >= 0).all()  # every body seen this step is a world slot ...
+    t = np.repeat(np.arange(r.steps), np.diff(a["belief_offsets"]))
+    where = a["ego_pos"][t] + a["belief_rel_pos"]
+    np.testing.assert_allclose(where[seen], a["intr_pos"][t[seen], slots[seen]], atol=0.01)  # ... where it is
+    assert (a["intr_type"][t[seen], slots[seen]] == a["belief_type"][seen]).all()
+    # the true path: up to the 1.5 s horizon (30 steps), cut by the episode's end; a straight drone's
+    # forecast 0.25 s ahead (5 steps) is where it then was
+    steps = r.true_path_steps(slots)
+    assert steps.max() == 30 and (steps[slots < 0] == 0).all() and (t + steps <= r.steps).all()
+    cv = seen & (a["belief_model"] == 0) & (a["belief_type"] == 0) & (steps >= 5)
+    ahead = a["ego_pos"][t[cv]] + a["belief_path"][cv, 0]
+    assert np.median(np.linalg.norm(ahead - a["intr_pos"][t[cv] + 5, slots[cv]], axis=1)) < 0.05
+
+
+def test_a_recording_without_a_world_model_has_no_belief_columns(era_recording):
+    _, planner = _tracked("planner")
+    for r in (planner, era_recording[1]):
+        assert not r.has_beliefs and not any(name.startswith("belief") for name in r.arrays)
+        assert "belief_times" not in r.meta
+
+
+def test_belief_columns_that_do_not_fit_are_refused_naming_the_column(tracked_recording, tmp_path):
+    from era.eval.recording import KIND, VERSION, belief_columns
+
+    _, r = tracked_recording
+    for drop, edit, word in (("belief_path", {}, "belief_path"),
+                             (None, {"belief_offsets": r.arrays["belief_offsets"][:-1]}, "belief_offsets"),
+                             (None, {"belief_radius": r.arrays["belief_radius"][:3]}, "belief_radius")):
+        arrays = {**{k: v for k, v in r.arrays.items() if k != drop}, **edit}
+        save_arrays(tmp_path / "bad.npz", KIND, VERSION, arrays, r.meta, compress=True)
+        with pytest.raises(DataFormatError, match=word):
+            Recording.load(tmp_path / "bad.npz")
+    body = r.beliefs_at(r.steps // 2)[0]
+    with pytest.raises(InputError, match="model 'spin'"):
+        belief_columns([{"world_model": [{**body, "model": "spin"}]}])
+
+
 def test_a_corrupt_or_foreign_file_is_refused(era_recording, tmp_path):
     _, r = era_recording
     good = r.save(tmp_path / "r.npz")

@@ -63,6 +63,23 @@ The forecast's check (only when some decision was verified; older recordings lac
     cand_contact_range [T,k]  f32   the body met's centre distance now (m; the altitude for the ground)
     cand_contact_code [T,k]   i8    the body met: its type code, -1 ground, -2 ceiling (-3: none)
 
+The world model's belief (only when some step's trace holds one, ``trace["world_model"]``: the tracked
+controllers, :meth:`era.forecast.world_model.Belief.describe`; B believed bodies in all, P path times)::
+
+    belief_offsets  [T+1]     i64   rows belief_offsets[t]:belief_offsets[t+1] are step t's bodies, nearest first
+    belief_type     [B]       i8    type code (0 drone, 1 bird, 2 static)
+    belief_rel_pos  [B,3]     f32   believed position relative to the ego at state t (m)
+    belief_rel_vel  [B,3]     f32   believed velocity relative to the ego (m/s)
+    belief_track    [B]       i16   the tracker's slot (-1: untracked, or no tracker)
+    belief_coasting [B]       bool  the track coasts (not seen this step)
+    belief_model    [B]       i8    motion model, index into meta ``belief_models`` (era.forecast.config.MODELS)
+    belief_terms    [B,2]     f32   the model's terms: sway (Hz, amplitude m), turn (rate deg/s, accel m/s²);
+                                    nan for cv
+    belief_radius   [B]       f32   uncertainty radius now (m)
+    belief_growth   [B]       f32   its growth (m/s)
+    belief_path     [B,P,3]   f32   forecast position at meta ``belief_times`` (s), relative to the ego at state t
+    belief_path_radius [B,P]  f32   the uncertainty radius there (m)
+
 Stored scenes (one per distinct retrieved entry; see :mod:`era.retrieval.scenes` for where they come from)::
 
     scene_source, scene_episode, scene_step  [N]  i8/i32/i32  provenance
@@ -73,9 +90,11 @@ Stored scenes (one per distinct retrieved entry; see :mod:`era.retrieval.scenes`
 
 The header's ``meta`` holds the episode's identity and world: method, label, block, index,
 seed, start, goal, reached, steps, dt, ego_radius, warning_distance, goal_radius, ground,
-ceiling, intruder_radius (by type), checkpoint, and the era version. The file is deflated: 0.35 to
+ceiling, intruder_radius (by type), checkpoint, the era version, and with a belief ``belief_times``
+(era.forecast.world_model.PATH_TIMES) and ``belief_models``. The file is deflated: 0.35 to
 0.46 MB per 1,000 steps of an ERA episode in the benchmark world's 25 slots, 0.23 to 0.25 MB for a
-controller without a decision trace (raw arrays: 1.0 and 0.67 MB).
+controller without a decision trace (raw arrays: 1.0 and 0.67 MB); a belief adds about 75 bytes per
+believed body (0.48 MB per 1,000 steps of ``planner-tracked``, 6.4 bodies a step).
 
 The columns of a flight recording (:mod:`era.eval.recording`), built from one episode's steps:
 its event lists, its decision traces and the stored scenes of the entries it retrieved.
@@ -93,8 +112,10 @@ import numpy as np
 
 from era import __version__
 from era.artifacts.io import HEADER, load_arrays, save_arrays
+from era.codes import INTRUDER_TYPES
 from era.controllers.base import Controller
 from era.errors import DataFormatError, InputError
+from era.forecast.config import MODELS
 from era.world.actions import nominal_velocity
 from era.world.config import NominalConfig, WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE
@@ -228,9 +249,99 @@ def scene_columns(cols: dict[str, np.ndarray], scenes: Any) -> dict[str, np.ndar
     }
 
 
-#: 2: the stability filter's forced nearest is the column ``forced_nearest`` (version 1 named it
-#: ``fallback``, and is still read).
-KIND, VERSION = "era-recording", 2
+#: The world model's belief columns (:func:`belief_columns`) with their dtype and per-body shape (P: the
+#: path times), kept only when some step's trace holds ``world_model``: recordings of other controllers,
+#: and of versions before 3, have none of them.
+BELIEF_SPEC = {
+    "belief_type": (np.int8, ()), "belief_rel_pos": (np.float32, (3,)), "belief_rel_vel": (np.float32, (3,)),
+    "belief_track": (np.int16, ()), "belief_coasting": (bool, ()), "belief_model": (np.int8, ()),
+    "belief_terms": (np.float32, (2,)), "belief_radius": (np.float32, ()), "belief_growth": (np.float32, ()),
+    "belief_path": (np.float32, ("P", 3)), "belief_path_radius": (np.float32, ("P",)),
+}
+BELIEF_COLUMNS = ("belief_offsets", *BELIEF_SPEC)
+#: ``belief_terms`` by model: the trace keys of its two terms (cv has none: nan).
+BELIEF_TERMS = {"sway": ("sway_hz", "sway_amplitude"), "turn": ("turn_rate_deg", "accel")}
+#: A believed body is matched to a true slot within its uncertainty radius plus this (m): see
+#: :meth:`Recording.believed_slots`.
+MATCH_SLACK = 1.0
+#: A slot whose intruder moves faster than this in one step (m/s) was recycled, respawned elsewhere (every
+#: spawner's intruders fly below 12 m/s): the true path a believed body flew ends there.
+RESPAWN_SPEED = 30.0
+
+
+def path_times() -> list[float]:
+    """The times ahead (s) of a belief's forecast path (era.forecast.world_model.PATH_TIMES), imported
+    here only when a belief is recorded: reading and drawing recordings needs no forecast kernel."""
+    from era.forecast.world_model import PATH_TIMES
+
+    return PATH_TIMES.tolist()
+
+
+def _shape(shape: tuple, n: int) -> tuple[int, ...]:
+    """A belief column's per-body shape with the path times ``P`` as ``n``."""
+    return tuple(n if d == "P" else d for d in shape)
+
+
+def _belief_row(w: dict, n: int) -> dict[str, Any]:
+    """One believed body of a trace (``Belief.describe``'s dict) as the belief columns' values."""
+    if w.get("type") not in INTRUDER_TYPES:
+        raise InputError(f"trace world_model: type {w.get('type')!r} is not one of {sorted(INTRUDER_TYPES)}")
+    if w.get("model") not in MODELS:
+        raise InputError(f"trace world_model: model {w.get('model')!r} is not one of {list(MODELS)}")
+    path, radius = np.asarray(w.get("path"), np.float64), np.asarray(w.get("path_radius"), np.float64)
+    if path.shape != (n, 3) or radius.shape != (n,):
+        raise InputError(f"trace world_model: path {list(path.shape)} and path_radius {list(radius.shape)} are not "
+                         f"[{n},3] and [{n}] (era.forecast.world_model.PATH_TIMES)")
+    track = w.get("track")
+    return {"belief_type": INTRUDER_TYPES[w["type"]], "belief_rel_pos": w["rel_pos"], "belief_rel_vel": w["rel_vel"],
+            "belief_track": -1 if track is None else int(track), "belief_coasting": bool(w.get("coasting")),
+            "belief_model": MODELS.index(w["model"]),
+            "belief_terms": [w.get(key, np.nan) for key in BELIEF_TERMS.get(w["model"], ())] or [np.nan, np.nan],
+            "belief_radius": w.get("radius", 0.0), "belief_growth": w.get("growth", 0.0), "belief_path": path,
+            "belief_path_radius": radius}
+
+
+def belief_columns(traces: list[dict]) -> dict[str, np.ndarray]:
+    """The belief columns of the module docstring from every step's ``trace["world_model"]`` (a step
+    without one believes nothing); none at all when no trace holds one."""
+    if not any("world_model" in tr for tr in traces):
+        return {}
+    n = len(path_times())
+    lists = [tr.get("world_model") or [] for tr in traces]
+    rows = [_belief_row(w, n) for ws in lists for w in ws]
+    counts = np.array([len(ws) for ws in lists], dtype=np.int64)
+    out = {"belief_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)}
+    for col, (dtype, shape) in BELIEF_SPEC.items():
+        out[col] = np.asarray([row[col] for row in rows], dtype=dtype).reshape(len(rows), *_shape(shape, n))
+    return out
+
+
+def check_beliefs(arrays: dict[str, np.ndarray], meta: dict[str, Any], path: Any) -> None:
+    """Refuse belief columns that do not fit together (DataFormatError naming the column): all or none,
+    offsets over the steps, one row per believed body, paths at meta ``belief_times``."""
+    if not any(c in arrays for c in BELIEF_COLUMNS):
+        return
+    missing = [c for c in BELIEF_COLUMNS if c not in arrays]
+    if missing:
+        raise DataFormatError(f"{path}: recording with belief columns but without {', '.join(missing)}")
+    o, T = arrays["belief_offsets"], len(arrays["command"])
+    if o.shape != (T + 1,) or o[0] != 0 or (np.diff(o) < 0).any():
+        raise DataFormatError(f"{path}: belief_offsets is not {T + 1} non-decreasing offsets from 0")
+    B, n, models = int(o[-1]), len(meta.get("belief_times") or ()), meta.get("belief_models") or ()
+    for col, (_, shape) in BELIEF_SPEC.items():
+        want = (B, *_shape(shape, n))
+        if arrays[col].shape != want:
+            raise DataFormatError(f"{path}: {col} has shape {list(arrays[col].shape)}, expected {list(want)} "
+                                  f"(belief_offsets and meta belief_times)")
+    if B and not (0 <= arrays["belief_model"].min() and arrays["belief_model"].max() < len(models)):
+        raise DataFormatError(f"{path}: belief_model outside meta belief_models {list(models)}")
+
+
+#: 3: the world model's belief columns (only where a controller kept one). 2: the stability filter's
+#: forced nearest is the column ``forced_nearest`` (version 1 named it ``fallback``, and is still read).
+KIND, VERSION = "era-recording", 3
+#: The versions this ERA reads: versions 1 and 2 have no belief columns, and read as they are.
+READS = (1, 2, 3)
 
 
 @dataclass(frozen=True)
@@ -263,6 +374,69 @@ class Recording:
         o = self.arrays["scene_offsets"]
         return self.arrays["scene_events"][o[i] : o[i + 1]]
 
+    @property
+    def has_beliefs(self) -> bool:
+        """The recording keeps a world model's belief (the belief columns)."""
+        return "belief_offsets" in self.arrays
+
+    def beliefs_at(self, t: int) -> list[dict[str, Any]]:
+        """Step ``t``'s believed bodies as its trace kept them (``Belief.describe``; float32), nearest
+        first; empty without a belief."""
+        if not self.has_beliefs:
+            return []
+        a, o = self.arrays, self.arrays["belief_offsets"]
+        types = {code: name for name, code in INTRUDER_TYPES.items()}
+        out = []
+        for i in range(int(o[t]), int(o[t + 1])):
+            model = self.meta["belief_models"][int(a["belief_model"][i])]
+            row = {"type": types[int(a["belief_type"][i])], "rel_pos": a["belief_rel_pos"][i].tolist(),
+                   "rel_vel": a["belief_rel_vel"][i].tolist(),
+                   "track": None if a["belief_track"][i] < 0 else int(a["belief_track"][i]),
+                   "coasting": bool(a["belief_coasting"][i]), "model": model,
+                   "radius": float(a["belief_radius"][i]), "growth": float(a["belief_growth"][i])}
+            row.update(zip(BELIEF_TERMS.get(model, ()), a["belief_terms"][i].tolist()))
+            row.update(path=a["belief_path"][i].tolist(), path_radius=a["belief_path_radius"][i].tolist())
+            out.append(row)
+        return out
+
+    def believed_slots(self, slack: float = MATCH_SLACK) -> np.ndarray:
+        """For every believed body [B], the world slot it believed (-1: none): the active slot of its type
+        whose true centre at state t is nearest to ``ego_pos[t] + rel_pos``, if within the body's uncertainty
+        radius plus ``slack`` m (a coasting track whose body has gone is matched to nothing)."""
+        a = self.arrays
+        if not self.has_beliefs:
+            return np.zeros(0, np.int32)
+        o = a["belief_offsets"]
+        t = np.repeat(np.arange(len(o) - 1), np.diff(o))
+        where = a["ego_pos"][t] + a["belief_rel_pos"]
+        ok = a["active"][t] & (a["intr_type"][t] == a["belief_type"][:, None])
+        dist = np.where(ok, np.linalg.norm(a["intr_pos"][t] - where[:, None], axis=-1), np.inf)
+        if not dist.size:
+            return np.full(len(t), -1, np.int32)
+        j = dist.argmin(axis=1)
+        near = dist[np.arange(len(t)), j] <= a["belief_radius"] + slack
+        return np.where(near, j, -1).astype(np.int32)
+
+    def true_path_steps(self, slots: np.ndarray, horizon: float | None = None) -> np.ndarray:
+        """For every believed body [B] matched to world slot ``slots`` (:meth:`believed_slots`), how many states
+        after its step its slot's true path continues (0: matched to none): up to ``horizon`` s (the belief's
+        last path time), the episode's end, the slot's deactivation or its respawn (:data:`RESPAWN_SPEED`)."""
+        a = self.arrays
+        if not self.has_beliefs:
+            return np.zeros(0, np.int16)
+        o, dt = a["belief_offsets"], float(self.meta["dt"])
+        if len(slots) != o[-1]:
+            raise InputError(f"slots: {len(slots)} for the recording's {int(o[-1])} believed bodies")
+        n = int(round((horizon if horizon is not None else self.meta["belief_times"][-1]) / dt))
+        t = np.repeat(np.arange(len(o) - 1), np.diff(o))
+        j = np.maximum(slots, 0)
+        u = np.minimum(t[:, None] + np.arange(n + 1), len(a["ego_pos"]) - 1)  # [B,n+1] states t .. t+n
+        pos, on = a["intr_pos"][u, j[:, None]], a["active"][u, j[:, None]]
+        jump = np.linalg.norm(np.diff(pos, axis=1), axis=-1) > RESPAWN_SPEED * dt
+        ok = on[:, 1:] & on[:, :1] & ~jump & (t[:, None] + np.arange(1, n + 1) < len(a["ego_pos"]))
+        steps = np.cumprod(ok, axis=1).sum(axis=1)
+        return np.where(slots >= 0, steps, 0).astype(np.int16)
+
     def nbytes(self) -> int:
         return int(sum(a.nbytes for a in self.arrays.values()))
 
@@ -273,12 +447,13 @@ class Recording:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Recording":
         """Read and verify a recording; anything else raises DataFormatError."""
-        arrays, meta = load_arrays(path, KIND, (1, VERSION))
+        arrays, meta = load_arrays(path, KIND, READS)
         if "fallback" in arrays and "forced_nearest" not in arrays:  # a version-1 recording
             arrays["forced_nearest"] = arrays.pop("fallback")
         missing = sorted(set(COLUMNS) - set(arrays))
         if missing:
             raise DataFormatError(f"{path}: recording without the columns {', '.join(missing)}")
+        check_beliefs(arrays, meta, path)
         return cls(arrays, meta)
 
 
@@ -314,6 +489,7 @@ def from_record(rec: EpisodeRecord, world: WorldConfig, meta: dict[str, Any] | N
         "intr_pos": f32(rec.world["intr_pos"]), "intr_type": rec.world["intr_type"].astype(np.int8),
         "intr_radius": f32(rec.world["intr_radius"]), "active": rec.world["active"].astype(bool),
         "event_offsets": offsets, "events": events, **cols, **scene_columns(cols, scenes),
+        **belief_columns(rec.traces),
     }
     info = {
         "method": None, "label": None, "block": None, "index": None, "checkpoint": None, **(meta or {}),
@@ -324,6 +500,8 @@ def from_record(rec: EpisodeRecord, world: WorldConfig, meta: dict[str, Any] | N
         "residual": "controller" if (own.all() if T else True) else "command minus nominal where the controller reports none",
         "failsafe_flags": list(FAILSAFE_FLAGS), "era_version": __version__,
     }
+    if "belief_offsets" in arrays:
+        info.update(belief_times=path_times(), belief_models=list(MODELS))
     return Recording(arrays, info)
 
 

@@ -172,6 +172,90 @@ def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
     print(f"browser test: {time.perf_counter() - tic:.1f} s")
 
 
+@pytest.fixture(scope="module")
+def tracked_page(tmp_path_factory):
+    """The planner on a world model's belief (planner-tracked) beside the plain planner, same seed, on one page."""
+    from era.controllers.registry import make_controller
+    from era.eval.config import BenchConfig
+    from era.eval.protocol import make_episode
+    from era.eval.recording import record_episode
+
+    recordings = []
+    for method in ("planner-tracked", "planner"):
+        world, seed, kwargs = make_episode(BenchConfig(seed=8191, max_steps=120), "medium", 0)
+        recordings.append(record_episode(world, make_controller(method), seed, {"method": method, "label": method},
+                                         **kwargs)[1])
+    return recordings, write_replay(recordings, tmp_path_factory.mktemp("tracked"))
+
+
+def _embedded(html: str) -> tuple[dict, list[dict[str, np.ndarray]]]:
+    """The page's data and, per run, its columns decoded from the blob (as app.js reads them)."""
+    import base64
+    import gzip
+
+    data = json.loads(re.search(r'<script type="application/json" id="era-data">(.*?)</script>', html, re.S).group(1))
+    blob = gzip.decompress(base64.b64decode(data["blob"]))
+    columns = [{name: np.frombuffer(blob, "<" + c["dtype"], int(np.prod(c["shape"])), c["offset"]).reshape(c["shape"])
+                for name, c in run["columns"].items()} for run in data["runs"]]
+    return data, columns
+
+
+def test_the_page_carries_the_world_models_belief(tracked_page):
+    (tracked, planner), page = tracked_page
+    data, (mine, plain) = _embedded(page.read_text(encoding="utf-8"))
+    assert data["runs"][0]["meta"]["belief_times"] == tracked.meta["belief_times"]
+    np.testing.assert_array_equal(mine["belief_path"], tracked.arrays["belief_path"])
+    np.testing.assert_array_equal(mine["belief_offsets"], tracked.arrays["belief_offsets"])
+    # each body's true slot, as the page numbers the slots it keeps, and how far its true path goes
+    kept = np.array(data["runs"][0]["slots"])
+    world = tracked.believed_slots()
+    np.testing.assert_array_equal(np.where(mine["belief_slot"] >= 0, kept[mine["belief_slot"]], -1), world)
+    np.testing.assert_array_equal(mine["belief_truth"], tracked.true_path_steps(world))
+    assert not any(name.startswith("belief") for name in plain)  # the plain planner believes nothing
+    size = page.stat().st_size
+    print(f"replay.html with a belief: {size / 1e6:.2f} MB for {tracked.steps + planner.steps} steps")
+
+
+def test_the_belief_layer_in_a_real_browser(tracked_page, chromium):
+    from playwright.sync_api import sync_playwright
+
+    from conftest import BROWSER_ARGS
+
+    (tracked, _), page_path = tracked_page
+    problems: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 820})
+            page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+            page.goto(page_path.as_uri())
+            page.wait_for_function("window.eraReplay && window.eraReplay.ready", timeout=30_000)
+            steps = page.evaluate("eraReplay.beliefSteps(0)")
+            t = steps[len(steps) // 2]
+            page.evaluate(f"eraReplay.setStep({t})")
+            shown = page.evaluate("eraReplay.belief(0)")
+            assert shown["shown"] and shown["bodies"] == len(tracked.beliefs_at(t)) and shown["matched"] >= 1
+            assert shown["objects"] > 3 * shown["bodies"]  # a body, its forecast and its points at least
+            ego = tracked.arrays["ego_pos"][t]
+            np.testing.assert_allclose(shown["rows"][0]["at"], ego + tracked.arrays["belief_rel_pos"][
+                tracked.arrays["belief_offsets"][t]], atol=1e-4)  # at ego_pos[t] + rel_pos: the state the decision saw
+            assert page.locator("#belief-table tbody tr").count() == shown["bodies"]
+            on = _pixels(page.locator("#view canvas").screenshot())
+            page.uncheck("#belief")  # the toggle hides the layer
+            page.wait_for_timeout(100)
+            assert page.evaluate("eraReplay.belief(0)")["objects"] == 0
+            off = _pixels(page.locator("#view canvas").screenshot())
+            assert np.abs(on - off).max() > 50
+            page.check("#belief")
+            page.check("input[name=focus][value='1']")  # the plain planner: no world model
+            assert "keeps no world model" in page.locator("#beliefnote").inner_text()
+            assert not page.evaluate("eraReplay.belief(0)")["shown"]  # overlay: the focused run's belief only
+        finally:
+            browser.close()
+    assert not problems, problems
+
+
 def test_write_replay_refuses_nothing_to_show(tmp_path):
     from era.errors import InputError
 

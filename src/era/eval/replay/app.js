@@ -146,12 +146,113 @@ for (const r of runs) {
   r.drops = new THREE.LineSegments(dg, new THREE.LineBasicMaterial({color: '#8090a0', transparent: true, opacity: 0.5}));
   r.drops.frustumCulled = false;
   g.add(r.drops);
+  r.beliefGroup = new THREE.Group();  // the world model's belief at the current state (updateBelief)
+  r.beliefKey = null;
+  g.add(r.beliefGroup);
 }
 
 // the stored scene of a selected entry, drawn around the ego of the focused run
 const ghosts = new THREE.Group();
 scene.add(ghosts);
 const ghostMaterial = new THREE.MeshBasicMaterial({color: GHOST, wireframe: true, transparent: true, opacity: 0.8});
+
+// -- the world model's belief (recordings of a tracked controller: the belief_* columns) -------------------
+// At state s (the one decision s saw), each believed body at ego_pos[s] + rel_pos, its forecast path (relative
+// to ego_pos[s] at the times meta.belief_times) with a ring of its uncertainty radius at each point, styled by
+// its motion model; beside it, the true path of the world slot it was matched to over the same horizon (page.py
+// belief_truth: belief_slot and belief_truth, the states the true path covers).
+
+const MODEL_DASH = {cv: [0.3, 0.2], sway: null, turn: [0.07, 0.11]};  // dash and gap (m); null: solid
+const TRUE_PATH = '#263238';
+const hasBelief = r => r.c.belief_offsets !== undefined;
+const anyBelief = runs.some(hasBelief);
+const ringGeometry = (() => {  // a unit circle in the horizontal plane, scaled to each uncertainty radius
+  const n = 40, pts = new Float32Array(3 * n);
+  for (let i = 0; i < n; i++) { pts[3 * i] = Math.cos(2 * Math.PI * i / n); pts[3 * i + 1] = Math.sin(2 * Math.PI * i / n); }
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(pts, 3));
+  return g;
+})();
+const beliefMaterials = {
+  body: TYPE_COLOURS.map(c => new THREE.MeshBasicMaterial({color: c, wireframe: true, transparent: true, opacity: 0.75})),
+  ring: TYPE_COLOURS.map(c => new THREE.LineBasicMaterial({color: c, transparent: true, opacity: 0.6, depthWrite: false})),
+  point: TYPE_COLOURS.map(c => new THREE.PointsMaterial({color: c, size: 5, sizeAttenuation: false})),
+  path: {},  // by `${type}:${model}` (pathMaterial)
+  truth: new THREE.LineBasicMaterial({color: TRUE_PATH, transparent: true, opacity: 0.9}),
+  truthPoint: new THREE.PointsMaterial({color: TRUE_PATH, size: 4, sizeAttenuation: false}),
+};
+
+function pathMaterial(type, model) {  // the forecast line: the body's colour, dashed by its model
+  const key = `${type}:${model}`, dash = MODEL_DASH[model];
+  if (!beliefMaterials.path[key]) {
+    beliefMaterials.path[key] = dash ? new THREE.LineDashedMaterial({color: TYPE_COLOURS[type], dashSize: dash[0], gapSize: dash[1]})
+      : new THREE.LineBasicMaterial({color: TYPE_COLOURS[type]});
+  }
+  return beliefMaterials.path[key];
+}
+
+function points(list) {  // [[x, y, z], ...] as a geometry
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(Float32Array.from(list.flat()), 3));
+  return g;
+}
+
+// The true centres of page slot j at states s .. s + n (n: belief_truth, cut where the slot was recycled).
+function truePath(r, j, s, n) {
+  const out = [];
+  for (let u = s; u <= s + n; u++) out.push(v3(r.c.intr_pos, u * r.S + j));
+  return out;
+}
+
+// Decision s's believed bodies (nearest first), in world coordinates, with the true path each then flew.
+function believed(r, s) {
+  if (!hasBelief(r) || s >= r.T) return [];
+  const c = r.c, times = r.meta.belief_times || [], P = times.length, models = r.meta.belief_models || [];
+  const step = r.meta.dt || dt, e = v3(c.ego_pos, s), add = q => [e[0] + q[0], e[1] + q[1], e[2] + q[2]];
+  const out = [];
+  for (let i = c.belief_offsets[s]; i < c.belief_offsets[s + 1]; i++) {
+    const path = [], radii = [];
+    for (let p = 0; p < P; p++) { path.push(add(v3(c.belief_path, i * P + p))); radii.push(c.belief_path_radius[i * P + p]); }
+    const slot = c.belief_slot[i];
+    const truth = slot >= 0 ? truePath(r, slot, s, c.belief_truth[i]) : null;
+    const marks = truth ? times.map(t => truth[Math.round(t / step)]).filter(q => q !== undefined) : [];
+    const miss = marks.length ? {t: times[marks.length - 1], m: norm(path[marks.length - 1].map((x, d) => x - marks[marks.length - 1][d]))} : null;
+    out.push({index: i, type: c.belief_type[i], rel: v3(c.belief_rel_pos, i), at: add(v3(c.belief_rel_pos, i)),
+              vel: v3(c.belief_rel_vel, i), track: c.belief_track[i], coasting: c.belief_coasting[i] === 1,
+              model: models[c.belief_model[i]] || 'cv', terms: [c.belief_terms[2 * i], c.belief_terms[2 * i + 1]],
+              radius: c.belief_radius[i], growth: c.belief_growth[i], path, radii, slot, truth, marks, miss});
+  }
+  return out;
+}
+
+// Redraw run r's belief layer for state s (only when the state or the toggle changed).
+function updateBelief(r, s) {
+  const key = state.belief ? s : -1;
+  if (r.beliefKey === key) return;
+  r.beliefKey = key;
+  const g = r.beliefGroup;
+  for (const o of g.children) if (o.geometry !== unitSphere && o.geometry !== ringGeometry) o.geometry.dispose();
+  g.clear();
+  if (!state.belief) return;
+  for (const b of believed(r, s)) {
+    const body = new THREE.Mesh(unitSphere, beliefMaterials.body[b.type]);
+    body.scale.setScalar((TYPE_RADIUS[b.type] || 0.3) * 1.25);  // a cage around the true sphere where they agree
+    body.position.set(...b.at);
+    const forecast = new THREE.Line(points([b.at, ...b.path]), pathMaterial(b.type, b.model));
+    if (MODEL_DASH[b.model]) forecast.computeLineDistances();
+    g.add(body, forecast, new THREE.Points(points(b.path), beliefMaterials.point[b.type]));
+    [[b.at, b.radius], ...b.path.map((q, p) => [q, b.radii[p]])].forEach(([q, radius]) => {
+      if (!(radius > 0.005)) return;
+      const ring = new THREE.LineLoop(ringGeometry, beliefMaterials.ring[b.type]);
+      ring.position.set(...q);
+      ring.scale.setScalar(radius);
+      g.add(ring);
+    });
+    if (b.truth && b.truth.length > 1) g.add(new THREE.Line(points(b.truth), beliefMaterials.truth));
+    if (b.marks.length) g.add(new THREE.Points(points(b.marks), beliefMaterials.truthPoint));
+  }
+  dirty = true;
+}
 
 // -- orbit control (drag: orbit, right-drag / shift-drag: pan, wheel: zoom) -------------------------
 
@@ -202,7 +303,7 @@ function placeCamera(run = state.focus) {
 
 // -- state and updates -------------------------------------------------------------------------------
 
-const state = {step: 0, focus: 0, side: false, follow: true, playing: false, speed: 1, selected: null};
+const state = {step: 0, focus: 0, side: false, follow: true, playing: false, speed: 1, selected: null, belief: anyBelief};
 let dirty = true;
 
 function updateRun(r, t) {
@@ -242,6 +343,7 @@ function updateRun(r, t) {
     } else drops.fill(0, 6 * j, 6 * j + 6);
   }
   r.drops.geometry.attributes.position.needsUpdate = true;
+  updateBelief(r, s);
 }
 
 function setStep(t) {
@@ -265,6 +367,7 @@ function visibility(only) {
     const mine = only !== null || i === state.focus;
     r.meshes.forEach(m => { if (!mine) m.visible = false; });
     r.drops.visible = mine;
+    r.beliefGroup.visible = mine && state.belief;
   });
 }
 
@@ -327,6 +430,18 @@ runs.forEach((r, i) => {
 const sideBox = document.getElementById('side');
 sideBox.disabled = runs.length < 2;
 sideBox.addEventListener('change', () => { state.side = sideBox.checked; api.layout = state.side ? 'side' : 'overlay'; dirty = true; });
+const beliefBox = document.getElementById('belief');
+beliefBox.checked = anyBelief;
+beliefBox.disabled = !anyBelief;
+beliefBox.addEventListener('change', () => setBelief(beliefBox.checked));
+function setBelief(on) {
+  state.belief = !!on && anyBelief;
+  beliefBox.checked = state.belief;
+  for (const r of runs) updateBelief(r, Math.min(state.step, r.T));
+  api.beliefShown = state.belief;
+  updatePanel();
+  dirty = true;
+}
 const followBox = document.getElementById('follow');
 followBox.addEventListener('change', () => { state.follow = followBox.checked; orbit.offset.set(0, 0, 0); if (!state.follow) orbit.dist = span * 0.9; else orbit.dist = 22; dirty = true; });
 
@@ -348,7 +463,14 @@ legend.innerHTML = runs.map(r => `<span class="sw" style="background:${r.colour}
   + ' <span class="sw" style="background:#2e9e5b"></span>nominal (1 m per m/s)'
   + `<br><span class="sw" style="background:${OUTCOME_COLOURS[1]};opacity:.5"></span>warning envelope (safe / warning / collision)`
   + `<br><span class="sw" style="background:${GHOST}"></span>stored scene of the selected entry`
-  + (runs.length > 1 ? '<br><span class="muted">overlay: the focused run\'s intruders</span>' : '');
+  + (anyBelief ? '<br>world model: ' + [['cv', '6 4'], ['sway', ''], ['turn', '2 3']].map(([m, dash]) => dashSwatch('#555', dash) + m).join(' ')
+    + ` forecast (the body's colour)<br><span class="sw" style="border:1.5px solid #555;background:none;width:8px;height:8px"></span>`
+    + `its uncertainty radius, ${dashSwatch(TRUE_PATH, '')}the true path it flew` : '')
+  + (runs.length > 1 ? '<br><span class="muted">overlay: the focused run\'s intruders' + (anyBelief ? ' and belief' : '') + '</span>' : '');
+
+function dashSwatch(colour, dash) {  // a short line in the legend, dashed like a forecast of that model
+  return `<svg width="20" height="8" style="margin-right:3px;vertical-align:0"><line x1="0" y1="4" x2="20" y2="4" stroke="${colour}" stroke-width="2"${dash ? ` stroke-dasharray="${dash}"` : ''}/></svg>`;
+}
 
 function decision(r, s) {
   const c = r.c, k = r.k;
@@ -379,6 +501,31 @@ function checkOf(c, i) {
       + `${fmt(c.cand_contact_range[i], 1)} m in ${fmt(t, 2)} s`};
   }
   return {flown: false, text: `predicted clearance ${fmt(c.cand_clearance[i], 2)} m`};
+}
+
+// The world model's terms of a believed body, as explain prints them.
+function modelText(b) {
+  if (b.model === 'sway') return `sway ${fmt(b.terms[0])} Hz, ${fmt(b.terms[1])} m`;
+  if (b.model === 'turn') return `turn ${b.terms[0] >= 0 ? '+' : ''}${fmt(b.terms[0], 1)}°/s, ${b.terms[1] >= 0 ? '+' : ''}${fmt(b.terms[1])} m/s²`;
+  return b.model;
+}
+
+function updateBeliefPanel(r, s) {
+  const note = document.getElementById('beliefnote'), body = document.querySelector('#belief-table tbody');
+  const list = believed(r, s);
+  if (!hasBelief(r)) note.textContent = `${r.name} keeps no world model.`;
+  else if (s >= r.T) note.textContent = 'no decision at the final state.';
+  else if (!list.length) note.textContent = 'nothing believed: the list is empty.';
+  else {
+    note.textContent = `${list.length} bod${list.length === 1 ? 'y' : 'ies'} believed, nearest first (grey: coasting, not seen `
+      + `this step); uncertainty: radius now (m) + growth (m/s); miss: the forecast against the true path at the latest `
+      + `time it reaches${state.belief ? '' : ' (the layer is hidden)'}.`;
+  }
+  body.innerHTML = list.map((b, n) => `<tr class="${b.coasting ? 'rejected' : ''}"><td>${n}</td>`
+    + `<td><span class="sw" style="background:${TYPE_COLOURS[b.type]}"></span>${TYPE_NAMES[b.type]}</td>`
+    + `<td>${b.track < 0 ? 'untracked' : b.track}${b.coasting ? ' coasting' : ''}</td><td class="model">${esc(modelText(b))}</td>`
+    + `<td>${fmt(norm(b.rel), 1)}</td><td>${fmt(b.radius)}+${fmt(b.growth)}</td>`
+    + `<td>${b.miss ? `${fmt(b.miss.m)} at&nbsp;${fmt(b.miss.t, 1)}&nbsp;s` : (b.truth ? '–' : 'no match')}</td></tr>`).join('');
 }
 
 function eventsAt(r, s) {
@@ -437,6 +584,7 @@ function updatePanel() {
     + `<td>${fmt(e.weight, 3)}</td><td>${e.used ? fmt(e.used_weight, 3) : '–'}</td><td>${fmt(e.delta_v, 4)}</td>`
     + `<td>${e.accepted ? '✓' : '✗'}</td><td>${e.cluster}</td><td class="check">${e.check ? e.check.text : '–'}</td></tr>`).join('');
   body.querySelectorAll('tr').forEach(tr => tr.addEventListener('click', () => select(Number(tr.dataset.rank))));
+  updateBeliefPanel(r, s);
   drawScenes(r, s, events, cands);
 }
 
@@ -616,7 +764,7 @@ function frame(now) {
 
 const api = {
   ready: false, step: 0, steps: Tmax, runs: runs.map(r => r.name), focus: 0, playing: false, layout: 'overlay',
-  selected: null, ghosts: 0, rendered: 0,
+  selected: null, ghosts: 0, rendered: 0, beliefShown: anyBelief,
   setStep: t => { setStep(t); render(); return api.step; },
   play, pause, setFocus, setLayout: side => { sideBox.checked = !!side; state.side = !!side && runs.length > 1; api.layout = state.side ? 'side' : 'overlay'; render(); },
   select: rank => { const out = select(rank); render(); return out; },
@@ -626,6 +774,16 @@ const api = {
   activeSlots: (run, t) => { const r = runs[run], s = Math.min(t, r.T), out = []; for (let j = 0; j < r.S; j++) if (r.c.active[s * r.S + j]) out.push(j); return out; },
   retrievingSteps: run => { const r = runs[run], out = []; for (let t = 0; t < r.T; t++) if (r.c.retrieved[t]) out.push(t); return out; },
   // steps where the forecast's check passed over an entry predicted to make contact (a verified ERA)
+  // the world model's belief: the steps where run believed something, and what its layer draws now
+  beliefSteps: run => { const r = runs[run], out = []; if (hasBelief(r)) for (let t = 0; t < r.T; t++) if (r.c.belief_offsets[t + 1] > r.c.belief_offsets[t]) out.push(t); return out; },
+  belief: run => {
+    const r = runs[run], list = believed(r, Math.min(state.step, r.T));
+    return {shown: state.belief && r.beliefGroup.visible, objects: r.beliefGroup.children.length, bodies: list.length,
+            matched: list.filter(b => b.truth).length,
+            rows: list.map(b => ({type: TYPE_NAMES[b.type], track: b.track, model: b.model, at: b.at, path: b.path,
+                                  radii: b.radii, truth: b.truth ? b.truth.length : 0, miss: b.miss}))};
+  },
+  setBelief: on => { setBelief(on); render(); return state.belief; },
   contactSteps: run => {
     const r = runs[run], c = r.c, out = [];
     if (!c.cand_verified) return out;

@@ -13,7 +13,9 @@ their true radius), a time slider with play/pause and the warning / collision / 
 marked on a timeline, orbit (drag), pan (right drag or shift-drag) and zoom (wheel); runs
 overlaid or side by side; a side panel with the current step's command decomposition and
 retrieved entries, whose stored scene (clicked) is drawn around the ego beside the current
-scene. ``window.eraReplay`` exposes its state (the step, rendered positions) for tests.
+scene. For a controller with a world model (the belief columns), the step's believed bodies are drawn
+around the ego with their forecast paths and uncertainty, beside the true path each body then flew
+(a toggle hides them), and the panel lists them. ``window.eraReplay`` exposes its state (the step, rendered positions) for tests.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import numpy as np
 from era import __version__
 from era.artifacts.io import file_sha256, write_json, write_text
 from era.errors import InputError
+from era.eval.recording import BELIEF_COLUMNS
 from era.world.config import WorldConfig
 
 FORMAT, VERSION = "era-replay", 1
@@ -96,13 +99,24 @@ _VERIFY_RUN_COLUMNS = ("verify_flown", "verify_unsafe", "cand_verified", "cand_f
                        "cand_contact_s", "cand_contact_range", "cand_contact_code")
 
 
+def belief_truth(rec: Any, slots: np.ndarray) -> dict[str, np.ndarray]:
+    """What the page draws as each believed body's true path: ``belief_slot`` [B], its matched slot as the
+    page numbers them (the kept ``slots``; -1: none), and ``belief_truth`` [B], how many states after the
+    step that slot's true positions continue the path (:meth:`era.eval.recording.Recording.true_path_steps`)."""
+    world = rec.believed_slots()
+    return {"belief_slot": np.where(world >= 0, np.searchsorted(slots, world), -1).astype(np.int16),
+            "belief_truth": rec.true_path_steps(world)}
+
+
 def run_data(rec: Any, blob: _Blob) -> dict[str, Any]:
     """One recording as the page reads it (its arrays packed into ``blob``)."""
     a = rec.arrays
     slots = np.flatnonzero(a["active"].any(axis=0))
-    cols = {name: blob.add(a[name]) for name in (*_RUN_COLUMNS, *_VERIFY_RUN_COLUMNS) if name in a}
+    cols = {name: blob.add(a[name]) for name in (*_RUN_COLUMNS, *_VERIFY_RUN_COLUMNS, *BELIEF_COLUMNS) if name in a}
     cols.update(intr_pos=blob.add(a["intr_pos"][:, slots]), intr_type=blob.add(a["intr_type"][:, slots]),
                 intr_radius=blob.add(a["intr_radius"][:, slots]), active=blob.add(a["active"][:, slots]))
+    if rec.has_beliefs:
+        cols.update({name: blob.add(v) for name, v in belief_truth(rec, slots).items()})
     meta = {k: v for k, v in rec.meta.items() if isinstance(v, (str, int, float, bool, list, type(None)))}
     return {"name": rec.name, "meta": meta, "steps": rec.steps, "k": rec.k, "slots": slots.tolist(), "columns": cols}
 

@@ -172,10 +172,12 @@ def test_bad_settings_are_refused_by_name():
 
 
 def test_the_tracker_reads_no_truth():
-    """It imports nothing of the simulator's state: it sees the observations it is given."""
-    tree = ast.parse(Path(tracker_module.__file__).read_text())
-    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    """It imports nothing of the simulator's state (nor do its kernels): it sees the observations it is given."""
+    imported = set()
+    for module in (tracker_module, tracker_module.kernels):
+        tree = ast.parse(Path(module.__file__).read_text())
+        imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert not {m for m in imported if m and m.startswith(("era.world.sim", "era.world.state", "era.world.spawners",
                                                            "era.world.perception"))}
 

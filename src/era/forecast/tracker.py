@@ -20,6 +20,12 @@ dead-reckoned, and far below, out of any forecast's reach, before it was ever se
 
 Each track keeps one 2×2 covariance of (position, velocity) shared by the three axes: the process
 and measurement noises are isotropic, so the axes are three copies of the same filter.
+
+:meth:`Tracker.step_numpy` composes those parts on arrays and is the definition; :meth:`Tracker.step`,
+the one the controllers call, is its compiled pass (:mod:`era.forecast.tracker_kernels`: one kernel per
+step, every row, slot and detection, the ambiguous associations included), equal to it bit for bit.
+Both sum in a fixed order, no ``einsum``, norm or BLAS product whose order NumPy or OpenBLAS picks by
+CPU, so the tracks are the same on every dispatch.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from era.codes import GROUND
+from era.codes import GROUND, MAX_MAGNITUDE
+from era.forecast import tracker_kernels as kernels
 from era.forecast.config import TrackerConfig
 from era.world.events import EGO_VEL, GOAL, REL_POS, REL_VEL, TYPE, Observation, make_observation
 
@@ -65,6 +72,17 @@ class Tracks:
     age: np.ndarray  # [B,T] steps since the track started
 
 
+def _norm2(v: np.ndarray) -> np.ndarray:
+    """The squared norm of 3-vectors [...,3], summed ``(x² + y²) + z²`` (the kernels' order)."""
+    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+
+
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Stacked products of 2×2 matrices [...,2,2] and 2×m ones [...,2,m], each entry
+    ``a[i,0]·b[0,j] + a[i,1]·b[1,j]`` (not ``@``: OpenBLAS's kernel, picked by CPU, fuses and orders them)."""
+    return a[..., :, 0, None] * b[..., None, 0, :] + a[..., :, 1, None] * b[..., None, 1, :]
+
+
 def predict(position: np.ndarray, velocity: np.ndarray, cov: np.ndarray, dt: float, accel_noise: float
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One constant-velocity step of ``dt``: states [...,3] and covariances [...,2,2] (white acceleration of std
@@ -89,13 +107,13 @@ def update(position: np.ndarray, velocity: np.ndarray, cov: np.ndarray, z_pos: n
     s_inv = np.empty_like(s)
     s_inv[:, 0, 0], s_inv[:, 1, 1] = s[:, 1, 1] / det, s[:, 0, 0] / det
     s_inv[:, 0, 1], s_inv[:, 1, 0] = -s[:, 0, 1] / det, -s[:, 1, 0] / det
-    gain = cov @ s_inv  # [n,2,2]
+    gain = _mm(cov, s_inv)  # [n,2,2]
     innovation = np.stack([z_pos - position, z_vel - velocity], axis=1)  # [n,2,3]
-    state = np.stack([position, velocity], axis=1) + gain @ innovation
+    state = np.stack([position, velocity], axis=1) + _mm(gain, innovation)
     i_kh = np.eye(2) - gain
     r = np.zeros_like(cov)
     r[:, 0, 0], r[:, 1, 1] = r_pos ** 2, r_vel ** 2
-    new_cov = i_kh @ cov @ i_kh.transpose(0, 2, 1) + gain @ r @ gain.transpose(0, 2, 1)
+    new_cov = _mm(_mm(i_kh, cov), i_kh.transpose(0, 2, 1)) + _mm(_mm(gain, r), gain.transpose(0, 2, 1))
     return state[:, 0], state[:, 1], new_cov
 
 
@@ -124,8 +142,28 @@ def gated_pairs(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.n
     return np.asarray(rows, np.intp), np.asarray(tracks, np.intp), np.asarray(dets, np.intp)
 
 
+def kernel_terms(config: TrackerConfig, dt: float) -> np.ndarray:
+    """The scalars of :func:`era.forecast.tracker_kernels.tracker_step`, in its order, each made as
+    :func:`predict` and :meth:`Tracker.step_numpy` make it (``2·dt``, ``q·dt⁴/4``, ``latency·dt`` ...)."""
+    q = config.acceleration_noise ** 2
+    terms = np.empty(kernels.N_TERMS)
+    terms[kernels.DT], terms[kernels.LATENCY_DT] = dt, config.latency * dt
+    terms[kernels.PREDICT_P01], terms[kernels.PREDICT_P11] = 2.0 * dt, dt * dt
+    terms[kernels.Q00], terms[kernels.Q01], terms[kernels.Q11] = q * dt ** 4 / 4.0, q * dt ** 3 / 2.0, q * dt * dt
+    terms[kernels.POSITION_NOISE], terms[kernels.POSITION_NOISE_PER_M] = config.position_noise, config.position_noise_per_m
+    terms[kernels.VELOCITY_NOISE], terms[kernels.VELOCITY_NOISE_PER_M] = config.velocity_noise, config.velocity_noise_per_m
+    terms[kernels.GATE], terms[kernels.GATE_SIGMAS] = config.gate, config.gate_sigmas
+    terms[kernels.RADIUS_GROWTH], terms[kernels.UNSEEN_DEPTH] = config.radius_growth, UNSEEN_GROUND
+    terms[kernels.MAX_MAGNITUDE] = MAX_MAGNITUDE
+    return terms
+
+
 class Tracker:
     """Tracks for a batch of environments (per-row state, reset per episode).
+
+    The state's arrays (``alive``, ``kind``, ``position``, ``velocity``, ``cov``, ``hits``, ``misses``,
+    ``age``, ``ground``, ``ego``: ``[B,T,...]`` slots) are made at :meth:`reset` and updated in place by
+    :meth:`step`: copy what is kept from one step to the next (:meth:`tracks` does).
 
     Args:
         config: gate, life rules, noises and the sensor's latency.
@@ -135,6 +173,9 @@ class Tracker:
     def __init__(self, config: TrackerConfig | None = None, dt: float = 0.05):
         self.config = config or TrackerConfig()
         self.dt = float(dt)
+        # compile (or load) the step's kernel now, on an empty list: the first step in flight must not pay for it
+        self.reset(1)
+        self.step(Observation(np.zeros((1, 0, 13)), np.zeros((1, 0), bool), np.zeros((1, 3)), np.zeros((1, 3))))
         self.reset(1)
 
     def reset(self, batch_size: int = 1) -> None:
@@ -151,6 +192,7 @@ class Tracker:
         self.age = np.zeros((B, T), np.int64)
         self.ground = np.full(B, np.nan)  # the ground's altitude in the frame (nan: never listed)
         self._started = False
+        self._terms = kernel_terms(self.config, self.dt)
 
     @property
     def batch_size(self) -> int:
@@ -163,7 +205,25 @@ class Tracker:
                       self.hits.copy(), self.misses.copy(), self.age.copy())
 
     def step(self, obs: Observation) -> TrackedList:
-        """Take one step's (validated) observation; returns the filtered event list."""
+        """Take one step's (validated) observation; returns the filtered event list: :meth:`step_numpy`'s
+        numbers, bit for bit, in one compiled pass (:func:`era.forecast.tracker_kernels.tracker_step`)."""
+        cfg = self.config
+        if obs.batch_size != self.batch_size:
+            self.reset(obs.batch_size)
+        ev, mask = np.ascontiguousarray(obs.events, np.float64), np.ascontiguousarray(obs.mask, np.bool_)
+        ego_vel, goal = np.ascontiguousarray(obs.ego_velocity, np.float64), np.ascontiguousarray(obs.goal_delta, np.float64)
+        events, kept, radius, track, coasting, ok = kernels.tracker_step(
+            ev, mask, ego_vel, goal, self.ego, self.alive, self.kind, self.position, self.velocity, self.cov, self.hits,
+            self.misses, self.age, self.ground, self._terms, cfg.confirm_hits, cfg.coast_steps, self._started,
+            cfg.remember_ground)
+        self._started = True
+        # the list is valid by construction (zero padding, legal codes) once its values are in bounds
+        out = Observation(events, kept, ego_vel, goal) if ok else make_observation(events, kept, ego_vel, goal)
+        return TrackedList(out, radius, track, coasting)
+
+    def step_numpy(self, obs: Observation) -> TrackedList:
+        """:meth:`step` on arrays, part by part (:func:`predict`, :func:`gated_pairs`, :func:`update`): the
+        definition the compiled step is held to."""
         cfg, dt = self.config, self.dt
         if obs.batch_size != self.batch_size:
             self.reset(obs.batch_size)
@@ -179,14 +239,13 @@ class Tracker:
         listed = ground_row.any(axis=1)
         # the ground event is the plane's point below the ego: Δp = (0, 0, −z); remember where it is
         self.ground = np.where(listed, self.ego[:, 2] + np.where(ground_row, ev[..., 3], 0.0).sum(axis=1), self.ground)
-        rng = np.linalg.norm(ev[..., REL_POS], axis=-1)
+        rng = np.sqrt(_norm2(ev[..., REL_POS]))
         z_vel = ev[..., REL_VEL] + obs.ego_velocity[:, None, :]
         z_pos = self.ego[:, None, :] + ev[..., REL_POS] + z_vel * (cfg.latency * dt)  # advanced by the latency
         r_pos = cfg.position_noise + cfg.position_noise_per_m * rng
         r_vel = cfg.velocity_noise + cfg.velocity_noise_per_m * rng
         # associate: same type, inside the gate (which widens with the predicted and measured spread)
-        diff = self.position[:, :, None, :] - z_pos[:, None, :, :]
-        d2 = np.einsum("btdk,btdk->btd", diff, diff)
+        d2 = _norm2(self.position[:, :, None, :] - z_pos[:, None, :, :])
         spread = np.sqrt(self.cov[:, :, None, 0, 0] + r_pos[:, None, :] ** 2)
         gate = np.maximum(cfg.gate, cfg.gate_sigmas * spread)
         allowed = (self.alive[:, :, None] & is_body[:, None, :] & (d2 <= gate * gate)
@@ -249,7 +308,7 @@ class Tracker:
         slot = np.concatenate([np.broadcast_to(np.arange(T), (B, T)), np.full(mask.shape, -1)], axis=1)
         radius = np.concatenate([self.misses * self.config.radius_growth, np.zeros(mask.shape)], axis=1)
         coast = np.concatenate([self.alive & (self.misses > 0), np.zeros(mask.shape, bool)], axis=1)
-        dist = np.where(rows[..., TYPE] >= GROUND, np.abs(rows[..., 3]), np.linalg.norm(rows[..., REL_POS], axis=-1))
+        dist = np.where(rows[..., TYPE] >= GROUND, np.abs(rows[..., 3]), np.sqrt(_norm2(rows[..., REL_POS])))
         order = np.argsort(np.where(valid, dist, np.inf), axis=1, kind="stable")
         K = int(valid.sum(axis=1).max(initial=0))
         order = order[:, :K]
@@ -260,4 +319,4 @@ class Tracker:
         return TrackedList(out, np.where(kept, take(radius), 0.0), np.where(kept, take(slot), -1), kept & take(coast))
 
 
-__all__ = ["TrackedList", "Tracker", "Tracks", "gated_pairs", "predict", "update"]
+__all__ = ["TrackedList", "Tracker", "Tracks", "gated_pairs", "kernel_terms", "predict", "update"]

@@ -102,10 +102,12 @@ def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     assert all(0 < s["p50_ms"] <= s["p99_ms"] for s in stages.values())
     assert rep["footprint"]["parameters_mb"] > 0 and rep["threads"] == 1
     # the other controllers on the same scenes, and one figure of them all
-    assert set(rep["planner"]) == set(rep["vpf"]) == {"batch1", "batch4"}
+    assert set(rep["planner"]) == set(rep["vpf"]) == set(rep["planner_tracked"]) == set(rep["era_tracked"]) == {
+        "batch1", "batch4"}
     from era.eval.perf.latency import latency_rows
 
-    assert {name for name, _, _ in latency_rows(rep)} >= {"ERA (as deployed)", "planner", "VPF"}
+    assert {name for name, _, _ in latency_rows(rep)} >= {"ERA (as deployed)", "planner", "VPF", "ERA (tracked)",
+                                                           "planner (tracked)"}
     assert (tmp_path / "lat" / "latency.png").stat().st_size > 10_000
     assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "5000",
                  "--index", "exact,hnsw,hnsw-sq8,ivf-pq", "--pq-m", "4", "--rerank-factor", "8",

@@ -38,6 +38,7 @@ from era.errors import InputError
 from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
 from era.eval.perf.scale import queries_from
 from era.eval.perf.timing import summary_ms, timings
+from era.forecast.config import TrackerConfig
 from era.retrieval import confidence
 from era.retrieval import decide as policy
 from era.retrieval.checkpoint import Checkpoint
@@ -200,6 +201,11 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
                 out.setdefault("unverified", {})[f"batch{b}"] = act_timings(ERAController(first, verify=False), scenes,
                                                                             warmup, iters)
             out.setdefault("planner", {})[f"batch{b}"] = act_timings(PlannerController(), scenes, warmup, iters)
+            # the same decisions on the tracker's filtered list (scenes in turn: every track starts, coasts, is dropped)
+            out.setdefault("planner_tracked", {})[f"batch{b}"] = act_timings(
+                PlannerController(tracker=TrackerConfig()), scenes, warmup, iters)
+            out.setdefault("era_tracked", {})[f"batch{b}"] = act_timings(
+                ERAController(first, name="era-tracked", verify=True, tracker=TrackerConfig()), scenes, warmup, iters)
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
@@ -277,6 +283,10 @@ def format_latency(report: dict[str, Any]) -> str:
         lines.append(f"ERA without verification, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("planner", {}).items():
         lines.append(f"planner (the search on the forecast), {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for name, label in (("planner_tracked", "planner-tracked (the planner on the tracker's list)"),
+                        ("era_tracked", "era-tracked (verified ERA, its check on the tracker's list)")):
+        for key, t in report.get(name, {}).items():
+            lines.append(f"{label}, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("vpf", {}).items():
         lines.append(f"VPF, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     mpc = report.get("mpc_batch1")
@@ -288,11 +298,13 @@ def format_latency(report: dict[str, Any]) -> str:
 
 def latency_rows(report: dict[str, Any]) -> list[tuple[str, str, dict[str, float]]]:
     """``(controller, batch, timings)`` of every ``act()`` the report timed on the same scenes: ERA as
-    deployed (its checkpoint's settings), ERA without the check, the planner, VPF and the MPC."""
+    deployed (its checkpoint's settings), ERA without the check, ERA and the planner on tracks, the planner, VPF
+    and the MPC."""
     verified = "verified" if any(k.endswith("batch1") for k in report.get("unverified", {})) else "as deployed"
     rows = [(f"ERA ({verified})", key.split("/")[-1], t["end_to_end"]) for key, t in report["results"].items()
             if key.startswith("float32/")]
-    for name, label in (("unverified", "ERA (unverified)"), ("planner", "planner"), ("vpf", "VPF")):
+    for name, label in (("unverified", "ERA (unverified)"), ("era_tracked", "ERA (tracked)"), ("planner", "planner"),
+                        ("planner_tracked", "planner (tracked)"), ("vpf", "VPF")):
         rows += [(label, key, t) for key, t in report.get(name, {}).items()]
     if report.get("mpc_batch1"):
         rows.append(("MPC (acados)", "batch1", report["mpc_batch1"]))

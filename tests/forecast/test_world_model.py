@@ -45,7 +45,7 @@ def _motion(rng, obs):
         m[0, j, 1:10] = rng.uniform(-2, 2, 9)
         m[0, j, 10] = rng.uniform(2.0, 6.0) if kind == 1 else 0.0
         m[0, j, 11], m[0, j, 12] = (rng.uniform(-1, 1), rng.uniform(-1, 1)) if kind == 2 else (0.0, 0.0)
-        m[0, j, 13] = rng.uniform(0, 0.3) if kind == 1 else 0.0
+        m[0, j, 13] = rng.uniform(0, 0.3) if kind in (1, 2) else 0.0  # since the last fit
         m[0, j, GROWTH], m[0, j, RADIUS] = rng.uniform(0, 0.5), rng.uniform(0, 0.3)
     return m
 

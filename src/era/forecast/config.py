@@ -177,12 +177,15 @@ class MotionConfig:
     """... on this many evenly spaced frequencies."""
     min_turn_speed: float = 0.5
     """A body slower than this (m/s) has no heading to turn: no turn model."""
+    refit_every: int = 3
+    """A track's model is chosen and fitted anew every this many detections (a young track's every one);
+    in between it flies on from its last fit, as a coasting track does."""
 
     def __post_init__(self) -> None:
         m = self.models
         if not (isinstance(m, tuple) and "cv" in m and all(x in MODELS for x in m) and len(set(m)) == len(m)):
             raise ConfigError("models", m, f"a tuple of distinct names from {MODELS}, 'cv' among them")
-        require_integer(self, 1, "holdout", "sway_grid")
+        require_integer(self, 1, "holdout", "sway_grid", "refit_every")
         require_integer(self, 3, "min_samples", "turn_window")
         require_integer(self, 2, "history")
         if self.history < self.min_samples + self.holdout:

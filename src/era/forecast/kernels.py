@@ -18,7 +18,7 @@ import numpy as np
 
 from era.errors import InputError
 from era.forecast.config import SearchConfig
-from era.forecast.motion import PARAMS
+from era.forecast.motion import PARAMS, turned_velocity
 from era.forecast.predict import checked_steps, step_weights
 from era.forecast.scene import world_terms
 from era.world.config import EventConfig, WorldConfig
@@ -184,7 +184,8 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
             if model == 2:  # a turn: stepped every physics step, moved before it turns
                 yaw = motion[b, m, 11] * dt
                 cy_, sy_ = np.cos(yaw), np.sin(yaw)
-                wx, wy, wz = motion[b, m, 1], motion[b, m, 2], motion[b, m, 3]
+                w0 = turned_velocity(motion[b, m])
+                wx, wy, wz = w0[0], w0[1], w0[2]
                 path[0, 0], path[0, 1], path[0, 2] = px, py, pz
                 for j in range(1, N + 1):
                     path[j, 0] = path[j - 1, 0] + wx * dt

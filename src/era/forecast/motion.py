@@ -61,7 +61,8 @@ class MotionModels:
         self._trig = np.stack([np.sin(self._omegas[:, None] * lags), np.cos(self._omegas[:, None] * lags)], axis=1)
         self._allowed = np.array([name in cfg.models for name in MODELS])
         self._terms = np.array([cfg.holdout, cfg.min_samples, cfg.turn_window, cfg.improvement, cfg.noise_floor,
-                                cfg.uncertainty_sigmas, cfg.young_growth, self.dt, cfg.min_turn_speed], np.float64)
+                                cfg.uncertainty_sigmas, cfg.young_growth, self.dt, cfg.min_turn_speed, cfg.refit_every],
+                               np.float64)
         self.reset(1, 1)
 
     def reset(self, batch_size: int = 1, slots: int = 1) -> None:
@@ -70,6 +71,7 @@ class MotionModels:
         self.velocity = np.zeros((B, T, H, 3))
         self.stamp = np.zeros((B, T, H), np.int64)
         self.count = np.zeros((B, T), np.int64)
+        self.pending = np.zeros((B, T), np.int64)  # detections since the slot's model was last fitted
         self.params = np.zeros((B, T, PARAMS))
         self.clock = 0
 
@@ -79,16 +81,47 @@ class MotionModels:
         if tracker.alive.shape != self.count.shape:
             self.reset(*tracker.alive.shape)
         observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.hits, tracker.misses, tracker.age,
-                       self.velocity, self.stamp, self.count, self.params, self.clock, self._omegas, self._trig,
-                       self._allowed, self._terms)
+                       self.velocity, self.stamp, self.count, self.pending, self.params, self.clock, self._omegas,
+                       self._trig, self._allowed, self._terms)
         self.clock += 1
 
-    def rows(self, slot: np.ndarray) -> np.ndarray:
+    def rows(self, slot: np.ndarray, radius: np.ndarray | None = None) -> np.ndarray:
         """[B,K,PARAMS] the models of a tracked list's rows (``TrackedList.track``; -1: a plane or an
-        untracked detection, which flies ``cv`` with no growth)."""
-        B = slot.shape[0]
-        out = self.params[np.arange(B)[:, None], np.maximum(slot, 0)]
-        return np.where((slot >= 0)[..., None], out, 0.0)
+        untracked detection, which flies ``cv`` with no growth), with ``radius`` [B,K] as each row's
+        uncertainty radius now (None: 0)."""
+        return row_params(self.params, np.ascontiguousarray(slot, dtype=np.int64),
+                          _NO_RADIUS if radius is None else np.ascontiguousarray(radius, dtype=np.float64),
+                          radius is not None)
+
+
+_NO_RADIUS = np.zeros((1, 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def turned_velocity(p):  # pragma: no cover - compiled
+    """A turn's velocity [3] now: its fitted one (at its last sample) turned by ``turn_rate·since`` and its
+    speed moved by ``accel·since`` (never below 0)."""
+    yaw = p[11] * p[13]
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx, vy = c * p[1] - s * p[2], s * p[1] + c * p[2]
+    sp = np.hypot(p[1], p[2])
+    scale = max(sp + p[12] * p[13], 0.0) / max(sp, 1e-12)
+    return np.array([vx * scale, vy * scale, p[3]])
+
+
+@numba.njit(cache=True, nogil=True)
+def row_params(params, slot, radius, has_radius):  # pragma: no cover - compiled
+    """:meth:`MotionModels.rows`: each row's slot parameters (zeros for -1), its radius set."""
+    B, K = slot.shape
+    out = np.zeros((B, K, params.shape[2]))
+    for b in range(B):
+        for j in range(K):
+            t = slot[b, j]
+            if t >= 0:
+                out[b, j, :] = params[b, t, :]
+            if has_radius:
+                out[b, j, 15] = radius[b, j]
+    return out
 
 
 def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: np.ndarray, dt: float) -> np.ndarray:
@@ -96,7 +129,8 @@ def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: 
     are ``t`` [K] seconds ahead (the altitude bands aside). ``cv``: ``p + v·t``; ``sway``:
     ``p + c·t + (a/ω)(cos ωδ − cos ω(δ+t)) + (b/ω)(sin ω(δ+t) − sin ωδ)``, δ the time since the last
     sample; ``turn``: the velocity stepped every ``dt``, turned by ``turn_rate·dt`` about the vertical,
-    its speed moved by ``accel·dt`` (never below 0), the position advanced by it before each turn."""
+    its speed moved by ``accel·dt`` (never below 0), the position advanced by it before each turn, from
+    the velocity its fit gives now (:func:`turned_velocity`)."""
     out = np.empty((len(rel_pos), len(t), 3))
     for i in range(len(rel_pos)):
         model = int(params[i, MODEL])
@@ -107,7 +141,7 @@ def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: 
                       + (np.sin(w * (d + t)) - np.sin(w * d))[:, None] * b)
         elif model == TURN:
             n = int(round(t[-1] / dt))
-            p, v = rel_pos[i].copy(), params[i, C0:C0 + 3].copy()
+            p, v = rel_pos[i].copy(), turned_velocity(params[i])
             path = np.empty((n + 1, 3))
             path[0] = p
             yaw = params[i, TURN_RATE] * dt
@@ -314,19 +348,23 @@ def _fit_slot(vel, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma
 
 
 @numba.njit(cache=True, nogil=True)
-def observe_tracks(alive, kind, velocity, hits, misses, age, hist_v, hist_t, count, params, clock, omegas, trig,
-                   allowed, terms):  # pragma: no cover - compiled
-    """:meth:`MotionModels.observe` over every slot: push the detected velocities, refit, age the coasting."""
+def observe_tracks(alive, kind, velocity, hits, misses, age, hist_v, hist_t, count, pending, params, clock, omegas,
+                   trig, allowed, terms):  # pragma: no cover - compiled
+    """:meth:`MotionModels.observe` over every slot: push the detected velocities, refit every ``refit_every``
+    detections (a young track every step), age the coasting and the models between fits."""
     B, T = alive.shape
     H = hist_v.shape[2]
+    refit_every, young_until = int(terms[9]), int(terms[0] + terms[1])
     for b in range(B):
         for t in range(T):
             if not alive[b, t]:
                 count[b, t] = 0
+                pending[b, t] = 0
                 params[b, t, :] = 0.0
                 continue
             if age[b, t] == 0:  # a track started this step
                 count[b, t] = 0
+                pending[b, t] = 0
             if misses[b, t] > 0:  # coasting: the model stays, its last sample one step older
                 params[b, t, 13] += terms[7]
                 continue
@@ -341,7 +379,12 @@ def observe_tracks(alive, kind, velocity, hits, misses, age, hist_v, hist_t, cou
             for j in range(3):
                 hist_v[b, t, n, j] = velocity[b, t, j]
             count[b, t] = n + 1
-            _fit_slot(hist_v[b, t], hist_t[b, t], n + 1, kind[b, t], omegas, trig, allowed, terms, params[b, t])
+            pending[b, t] += 1
+            if n + 1 <= young_until or pending[b, t] >= refit_every:
+                _fit_slot(hist_v[b, t], hist_t[b, t], n + 1, kind[b, t], omegas, trig, allowed, terms, params[b, t])
+                pending[b, t] = 0
+            else:  # between fits the model flies on from its last sample, as a coasting one does
+                params[b, t, 13] += terms[7]
 
 
 __all__ = ["CV", "MODELS", "MotionModels", "PARAMS", "PARAM_NAMES", "SWAY", "TURN", "body_positions"]

@@ -91,15 +91,16 @@ class WorldModel:
             if not self.config.tracker.remember_ground or listed.all():
                 return Belief(obs, None, None)
             return Belief(_with_ground(obs, tracked.observation, listed), None, None)
+        radius = tracked.uncertainty if self.config.uncertainty else None
         if self.motion is not None:
             self.motion.observe(self.tracker)
-            params = self.motion.rows(tracked.track)
+            params = self.motion.rows(tracked.track, radius)
+            if not self.config.uncertainty:
+                params[..., GROWTH] = 0.0
         else:
             params = np.zeros((*tracked.track.shape, PARAMS))
-        if self.config.uncertainty:
-            params[..., RADIUS] = tracked.uncertainty
-        else:
-            params[..., GROWTH] = 0.0
+            if radius is not None:
+                params[..., RADIUS] = radius
         return Belief(tracked.observation, params, tracked)
 
 

@@ -53,7 +53,7 @@ def _motion(rng, obs):
 def test_each_row_flies_its_own_model_in_the_kernel_as_body_positions_defines_it():
     rng = np.random.default_rng(3)
     world, cfg = WorldConfig(), SearchConfig()
-    for trial in range(5):
+    for trial in range(8):
         obs = _observation(rng)
         motion = _motion(rng, obs)
         cmds = search_candidates(obs.goal_delta, obs.ego_velocity, cfg, direction_pattern(cfg), world.v_max)
@@ -70,7 +70,10 @@ def test_each_row_flies_its_own_model_in_the_kernel_as_body_positions_defines_it
                  + motion[0, body, GROWTH][:, None] * pred.t[None])  # [n,K]
         d = np.linalg.norm(q[:, :, None, :] - pred.ego[0][None], axis=-1) - reach[..., None]  # [n,K,C]
         d = np.minimum(d.min(axis=0), scene.ego_z[0] + pred.ego[0, ..., 2] - world.ego_radius)  # the ground
-        np.testing.assert_allclose(got[0], d.min(axis=0) - cfg.margin, atol=2e-5, err_msg=f"trial {trial}")
+        # bodies that cannot come within the warning distance are left out (predict's rule): compare below it
+        cap = world.ego_radius + world.warning_distance
+        np.testing.assert_allclose(np.minimum(got[0], cap), np.minimum(d.min(axis=0) - cfg.margin, cap), atol=2e-5,
+                                   err_msg=f"trial {trial}")
 
 
 def test_rows_at_constant_velocity_with_no_uncertainty_are_the_raw_lists_forecast_bit_for_bit():

@@ -38,7 +38,7 @@ from era.errors import InputError
 from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
 from era.eval.perf.scale import queries_from
 from era.eval.perf.timing import summary_ms, timings
-from era.forecast.config import TrackerConfig
+from era.forecast.config import WorldModelConfig
 from era.retrieval import confidence
 from era.retrieval import decide as policy
 from era.retrieval.checkpoint import Checkpoint
@@ -201,11 +201,12 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
                 out.setdefault("unverified", {})[f"batch{b}"] = act_timings(ERAController(first, verify=False), scenes,
                                                                             warmup, iters)
             out.setdefault("planner", {})[f"batch{b}"] = act_timings(PlannerController(), scenes, warmup, iters)
-            # the same decisions on the tracker's filtered list (scenes in turn: every track starts, coasts, is dropped)
+            # the same decisions on the world model's belief (scenes in turn: every track starts, coasts, is dropped)
             out.setdefault("planner_tracked", {})[f"batch{b}"] = act_timings(
-                PlannerController(tracker=TrackerConfig()), scenes, warmup, iters)
+                PlannerController(world_model=WorldModelConfig(), name="planner-tracked"), scenes, warmup, iters)
             out.setdefault("era_tracked", {})[f"batch{b}"] = act_timings(
-                ERAController(first, name="era-tracked", verify=True, tracker=TrackerConfig()), scenes, warmup, iters)
+                ERAController(first, name="era-tracked", verify=True, world_model=WorldModelConfig()), scenes, warmup,
+                iters)
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)

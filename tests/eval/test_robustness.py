@@ -35,9 +35,10 @@ def test_conditions_set_perception_and_dynamics():
 
 
 def test_default_methods_are_every_available_one():
-    assert [s.label for s in default_methods(None)] == ["planner", "vpf", "mpc", "oracle"]
+    assert [s.label for s in default_methods(None)] == ["planner", "planner-tracked", "vpf", "mpc", "oracle"]
     labels = [s.label for s in default_methods("CK", {"bc": "M"})]
-    assert labels == ["era", "era-paper", "era-nocws", "planner", "vpf", "bc", "mpc", "oracle"]
+    assert labels == ["era", "era-paper", "era-nocws", "era-tracked-search", "planner", "planner-tracked", "vpf", "bc",
+                      "mpc", "oracle"]
     assert {"manoeuvre", "pursuit", "gust"} <= set(RobustnessConfig().blocks)
 
 

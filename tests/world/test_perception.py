@@ -122,3 +122,17 @@ def test_bench_perception_field_and_rows():
     cfg = BenchConfig(blocks=("medium",), episodes=1, max_steps=100, workers=1, bootstrap_resamples=0,
                       perception="noisy")
     assert run_benchmark(["vpf"], cfg, progress=False).rows[0]["engaged_steps"] >= 0
+
+
+def test_each_degraded_fault_alone_is_a_preset_clean_but_for_that_fault():
+    from dataclasses import fields
+
+    from era.world.config import DEGRADED_FAULTS
+
+    degraded, clean = PERCEPTION_PRESETS["degraded"], PERCEPTION_PRESETS["clean"]
+    for fault, names in DEGRADED_FAULTS.items():
+        preset = PERCEPTION_PRESETS[f"degraded-{fault}"]
+        for f in fields(PerceptionConfig):
+            want = getattr(degraded if f.name in names else clean, f.name)
+            assert getattr(preset, f.name) == want, (fault, f.name)
+        assert not preset.clean

@@ -302,3 +302,14 @@ PERCEPTION_PRESETS: dict[str, PerceptionConfig] = {
                                  velocity_noise_per_m=0.1, dropout=0.2, false_positive=0.1, latency=3,
                                  fov_deg=120.0),
 }
+
+#: Each of ``degraded``'s faults alone, on otherwise clean perception (``degraded-FAULT``): which of
+#: them a method survives, and which compound.
+DEGRADED_FAULTS: dict[str, tuple[str, ...]] = {
+    "fov": ("fov_deg",), "dropout": ("dropout",), "latency": ("latency",),
+    "noise": ("position_noise", "position_noise_per_m", "velocity_noise", "velocity_noise_per_m"),
+    "phantoms": ("false_positive",),
+}
+PERCEPTION_PRESETS.update({
+    f"degraded-{fault}": PerceptionConfig(**{f: getattr(PERCEPTION_PRESETS["degraded"], f) for f in fields_})
+    for fault, fields_ in DEGRADED_FAULTS.items()})

@@ -184,8 +184,11 @@ def _compiled_signatures():
     from era.retrieval import confidence, selection
     from era.retrieval import verify as verify_module
 
+    # each module's own kernels (one imported only to be called from inside another kernel, e.g. the motion
+    # models' turned_velocity in the forecast's kernel, is compiled into its caller, not on its own)
     return {(m.__name__, n): len(f.signatures) for m in (confidence, kernels, selection, verify_module)
-            for n, f in vars(m).items() if isinstance(f, numba.core.registry.CPUDispatcher)}
+            for n, f in vars(m).items()
+            if isinstance(f, numba.core.registry.CPUDispatcher) and f.py_func.__module__ == m.__name__}
 
 
 def test_a_controller_compiles_its_kernels_when_made_and_none_in_flight(tiny_checkpoint):

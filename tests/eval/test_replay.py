@@ -6,6 +6,7 @@ import io
 import json
 import re
 import time
+from contextlib import contextmanager
 from importlib import resources
 
 import numpy as np
@@ -83,13 +84,14 @@ def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
 
 
-def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
+@contextmanager
+def _opened(chromium, path, problems: list[str]):
+    """The replay page at ``path`` in headless Chromium, ready; console errors, page errors and any
+    request off the machine are appended to ``problems``."""
     from playwright.sync_api import sync_playwright
 
     from conftest import BROWSER_ARGS
 
-    tic = time.perf_counter()
-    problems: list[str] = []
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
         try:
@@ -98,76 +100,83 @@ def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
             page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
             page.on("request", lambda r: problems.append(f"request: {r.url}")
                     if not r.url.startswith(("file:", "blob:", "data:")) else None)
-            page.goto((replay_dir / "replay.html").as_uri())
+            page.goto(path.as_uri())
             page.wait_for_function("window.eraReplay && window.eraReplay.ready", timeout=30_000)
-            state = page.evaluate("({runs: eraReplay.runs, steps: eraReplay.steps, rendered: eraReplay.rendered})")
-            assert state["runs"] == ["era-verified", "vpf"] and state["steps"] > 10 and state["rendered"] >= 1
-
-            # moving the slider moves the scene: a moving intruder's rendered sphere
-            page.evaluate("eraReplay.setStep(0)")
-            slots = page.evaluate("eraReplay.activeSlots(0, 0)")
-            later = min(state["steps"], 40)
-            moving = [s for s in slots if s in page.evaluate(f"eraReplay.activeSlots(0, {later})")]
-            assert moving
-            before = [page.evaluate(f"eraReplay.intruder(0, {s})") for s in moving]
-            ego_before = page.evaluate("eraReplay.ego(0)")
-            page.locator("#slider").fill(str(later))  # as a user drags it: an input event
-            assert page.evaluate("eraReplay.step") == later
-            after = [page.evaluate(f"eraReplay.intruder(0, {s})") for s in moving]
-            assert all(a["visible"] for a in after)
-            shift = max(np.hypot(a["x"] - b["x"], a["y"] - b["y"]) for a, b in zip(after, before))
-            assert shift > 0.1
-            ego_after = page.evaluate("eraReplay.ego(0)")
-            assert np.hypot(ego_after["x"] - ego_before["x"], ego_after["y"] - ego_before["y"]) > 0.1
-
-            # clicking a retrieved entry shows the scene stored with it
-            steps = page.evaluate("eraReplay.retrievingSteps(0)")
-            assert steps
-            page.evaluate(f"eraReplay.setStep({steps[len(steps) // 2]})")
-            rows = page.locator("#cands tbody tr")
-            assert rows.count() == 5
-            rows.nth(1).click()
-            sel = page.evaluate("eraReplay.selected")
-            assert sel["rank"] == 1 and sel["found"] and sel["source"] == "expert" and sel["events"] >= 1
-            assert page.evaluate("eraReplay.ghosts") == sel["events"]
-            assert "sel" in rows.nth(1).get_attribute("class")
-
-            # the forecast column says what the check made of each entry, and the note what flew
-            said = [page.locator("#cands tbody tr").nth(i).locator("td.check").inner_text() for i in range(5)]
-            assert all(x == "flew" or x.startswith(("passed over", "predicted clearance")) or x == "–" for x in said)
-            assert "Forecast check:" in page.locator("#candnote").inner_text()
-            contact = page.evaluate("eraReplay.contactSteps(0)")
-            assert contact  # the tiny ERA's proposals often head into something
-            page.evaluate(f"eraReplay.setStep({contact[0]})")
-            cells = [page.locator("#cands tbody tr").nth(i).locator("td.check").inner_text()
-                     for i in range(page.locator("#cands tbody tr").count())]
-            assert any(x.startswith("passed over: contact with the") and " m in " in x for x in cells), cells
-
-            # the other run (VPF: no retrieval) in focus, then back
-            page.check("input[name=focus][value='1']")
-            assert page.evaluate("eraReplay.focus") == 1 and page.locator("#cands tbody tr").count() == 0
-            assert "retrieves nothing" in page.locator("#candnote").inner_text()
-            page.check("input[name=focus][value='0']")
-
-            # playback advances, the side-by-side layout renders
-            page.click("#play")
-            page.wait_for_function(f"eraReplay.step > {steps[len(steps) // 2]}", timeout=10_000)
-            page.click("#play")
-            assert not page.evaluate("eraReplay.playing")
-            page.check("#side")
-            page.wait_for_timeout(100)
-            assert page.evaluate("eraReplay.layout") == "side"
-            page.uncheck("#side")
-            page.wait_for_timeout(100)
-
-            # the 3-D view is drawn (not blank), and so is the whole page
-            view = _pixels(page.locator("#view canvas").screenshot())
-            assert view.std() > 8 and len(np.unique(view.reshape(-1, 3), axis=0)) > 50
-            shot = tmp_path / "replay.png"
-            page.screenshot(path=str(shot))
-            assert _pixels(shot.read_bytes()).std() > 8
+            yield page
         finally:
             browser.close()
+
+
+def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
+    tic = time.perf_counter()
+    problems: list[str] = []
+    with _opened(chromium, replay_dir / "replay.html", problems) as page:
+        state = page.evaluate("({runs: eraReplay.runs, steps: eraReplay.steps, rendered: eraReplay.rendered})")
+        assert state["runs"] == ["era-verified", "vpf"] and state["steps"] > 10 and state["rendered"] >= 1
+
+        # moving the slider moves the scene: a moving intruder's rendered sphere
+        page.evaluate("eraReplay.setStep(0)")
+        slots = page.evaluate("eraReplay.activeSlots(0, 0)")
+        later = min(state["steps"], 40)
+        moving = [s for s in slots if s in page.evaluate(f"eraReplay.activeSlots(0, {later})")]
+        assert moving
+        before = [page.evaluate(f"eraReplay.intruder(0, {s})") for s in moving]
+        ego_before = page.evaluate("eraReplay.ego(0)")
+        page.locator("#slider").fill(str(later))  # as a user drags it: an input event
+        assert page.evaluate("eraReplay.step") == later
+        after = [page.evaluate(f"eraReplay.intruder(0, {s})") for s in moving]
+        assert all(a["visible"] for a in after)
+        shift = max(np.hypot(a["x"] - b["x"], a["y"] - b["y"]) for a, b in zip(after, before))
+        assert shift > 0.1
+        ego_after = page.evaluate("eraReplay.ego(0)")
+        assert np.hypot(ego_after["x"] - ego_before["x"], ego_after["y"] - ego_before["y"]) > 0.1
+
+        # clicking a retrieved entry shows the scene stored with it
+        steps = page.evaluate("eraReplay.retrievingSteps(0)")
+        assert steps
+        page.evaluate(f"eraReplay.setStep({steps[len(steps) // 2]})")
+        rows = page.locator("#cands tbody tr")
+        assert rows.count() == 5
+        rows.nth(1).click()
+        sel = page.evaluate("eraReplay.selected")
+        assert sel["rank"] == 1 and sel["found"] and sel["source"] == "expert" and sel["events"] >= 1
+        assert page.evaluate("eraReplay.ghosts") == sel["events"]
+        assert "sel" in rows.nth(1).get_attribute("class")
+
+        # the forecast column says what the check made of each entry, and the note what flew
+        said = [page.locator("#cands tbody tr").nth(i).locator("td.check").inner_text() for i in range(5)]
+        assert all(x == "flew" or x.startswith(("passed over", "predicted clearance")) or x == "–" for x in said)
+        assert "Forecast check:" in page.locator("#candnote").inner_text()
+        contact = page.evaluate("eraReplay.contactSteps(0)")
+        assert contact  # the tiny ERA's proposals often head into something
+        page.evaluate(f"eraReplay.setStep({contact[0]})")
+        cells = [page.locator("#cands tbody tr").nth(i).locator("td.check").inner_text()
+             for i in range(page.locator("#cands tbody tr").count())]
+        assert any(x.startswith("passed over: contact with the") and " m in " in x for x in cells), cells
+
+        # the other run (VPF: no retrieval) in focus, then back
+        page.check("input[name=focus][value='1']")
+        assert page.evaluate("eraReplay.focus") == 1 and page.locator("#cands tbody tr").count() == 0
+        assert "retrieves nothing" in page.locator("#candnote").inner_text()
+        page.check("input[name=focus][value='0']")
+
+        # playback advances, the side-by-side layout renders
+        page.click("#play")
+        page.wait_for_function(f"eraReplay.step > {steps[len(steps) // 2]}", timeout=10_000)
+        page.click("#play")
+        assert not page.evaluate("eraReplay.playing")
+        page.check("#side")
+        page.wait_for_timeout(100)
+        assert page.evaluate("eraReplay.layout") == "side"
+        page.uncheck("#side")
+        page.wait_for_timeout(100)
+
+        # the 3-D view is drawn (not blank), and so is the whole page
+        view = _pixels(page.locator("#view canvas").screenshot())
+        assert view.std() > 8 and len(np.unique(view.reshape(-1, 3), axis=0)) > 50
+        shot = tmp_path / "replay.png"
+        page.screenshot(path=str(shot))
+        assert _pixels(shot.read_bytes()).std() > 8
     assert not problems, problems
     print(f"browser test: {time.perf_counter() - tic:.1f} s")
 
@@ -217,42 +226,29 @@ def test_the_page_carries_the_world_models_belief(tracked_page):
 
 
 def test_the_belief_layer_in_a_real_browser(tracked_page, chromium):
-    from playwright.sync_api import sync_playwright
-
-    from conftest import BROWSER_ARGS
-
     (tracked, _), page_path = tracked_page
     problems: list[str] = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, args=BROWSER_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 820})
-            page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-            page.goto(page_path.as_uri())
-            page.wait_for_function("window.eraReplay && window.eraReplay.ready", timeout=30_000)
-            steps = page.evaluate("eraReplay.beliefSteps(0)")
-            t = steps[len(steps) // 2]
-            page.evaluate(f"eraReplay.setStep({t})")
-            shown = page.evaluate("eraReplay.belief(0)")
-            assert shown["shown"] and shown["bodies"] == len(tracked.beliefs_at(t)) and shown["matched"] >= 1
-            assert shown["objects"] > 3 * shown["bodies"]  # a body, its forecast and its points at least
-            ego = tracked.arrays["ego_pos"][t]
-            np.testing.assert_allclose(shown["rows"][0]["at"], ego + tracked.arrays["belief_rel_pos"][
-                tracked.arrays["belief_offsets"][t]], atol=1e-4)  # at ego_pos[t] + rel_pos: the state the decision saw
-            assert page.locator("#belief-table tbody tr").count() == shown["bodies"]
-            on = _pixels(page.locator("#view canvas").screenshot())
-            page.uncheck("#belief")  # the toggle hides the layer
-            page.wait_for_timeout(100)
-            assert page.evaluate("eraReplay.belief(0)")["objects"] == 0
-            off = _pixels(page.locator("#view canvas").screenshot())
-            assert np.abs(on - off).max() > 50
-            page.check("#belief")
-            page.check("input[name=focus][value='1']")  # the plain planner: no world model
-            assert "keeps no world model" in page.locator("#beliefnote").inner_text()
-            assert not page.evaluate("eraReplay.belief(0)")["shown"]  # overlay: the focused run's belief only
-        finally:
-            browser.close()
+    with _opened(chromium, page_path, problems) as page:
+        steps = page.evaluate("eraReplay.beliefSteps(0)")
+        t = steps[len(steps) // 2]
+        page.evaluate(f"eraReplay.setStep({t})")
+        shown = page.evaluate("eraReplay.belief(0)")
+        assert shown["shown"] and shown["bodies"] == len(tracked.beliefs_at(t)) and shown["matched"] >= 1
+        assert shown["objects"] > 3 * shown["bodies"]  # a body, its forecast and its points at least
+        ego = tracked.arrays["ego_pos"][t]
+        np.testing.assert_allclose(shown["rows"][0]["at"], ego + tracked.arrays["belief_rel_pos"][
+            tracked.arrays["belief_offsets"][t]], atol=1e-4)  # at ego_pos[t] + rel_pos: the state the decision saw
+        assert page.locator("#belief-table tbody tr").count() == shown["bodies"]
+        on = _pixels(page.locator("#view canvas").screenshot())
+        page.uncheck("#belief")  # the toggle hides the layer
+        page.wait_for_timeout(100)
+        assert page.evaluate("eraReplay.belief(0)")["objects"] == 0
+        off = _pixels(page.locator("#view canvas").screenshot())
+        assert np.abs(on - off).max() > 50
+        page.check("#belief")
+        page.check("input[name=focus][value='1']")  # the plain planner: no world model
+        assert "keeps no world model" in page.locator("#beliefnote").inner_text()
+        assert not page.evaluate("eraReplay.belief(0)")["shown"]  # overlay: the focused run's belief only
     assert not problems, problems
 
 

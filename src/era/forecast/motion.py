@@ -80,7 +80,7 @@ class MotionModels:
         model is refitted; a coasting one keeps its model, one step older; a dead or new one starts over."""
         if tracker.alive.shape != self.count.shape:
             self.reset(*tracker.alive.shape)
-        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.hits, tracker.misses, tracker.age,
+        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.misses, tracker.age,
                        self.velocity, self.stamp, self.count, self.pending, self.params, self.clock, self._omegas,
                        self._trig, self._allowed, self._terms)
         self.clock += 1
@@ -348,7 +348,7 @@ def _fit_slot(vel, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma
 
 
 @numba.njit(cache=True, nogil=True)
-def observe_tracks(alive, kind, velocity, hits, misses, age, hist_v, hist_t, count, pending, params, clock, omegas,
+def observe_tracks(alive, kind, velocity, misses, age, hist_v, hist_t, count, pending, params, clock, omegas,
                    trig, allowed, terms):  # pragma: no cover - compiled
     """:meth:`MotionModels.observe` over every slot: push the detected velocities, refit every ``refit_every``
     detections (a young track every step), age the coasting and the models between fits."""

@@ -23,7 +23,7 @@ from typing import Any
 
 
 def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = True, backend: str | None = None,
-         failsafe_config: Any = None) -> Any:
+         failsafe_config: Any = None, forecast: str = "tracked") -> Any:
     """The deployed controller of an ERA checkpoint.
 
     Args:
@@ -34,6 +34,9 @@ def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = Tr
             :class:`era.controllers.era.ERAController`.
         backend: override the checkpoint's retrieval index (``exact``, ``hnsw``, ...).
         failsafe_config: an :class:`era.controllers.config.FailsafeConfig` for the wrapper.
+        forecast: what the check forecasts, a rung of :data:`era.forecast.config.FORECASTS`: the world
+            model (``tracked``, deployed: tracks, motion models, uncertainty, kept from call to call until
+            ``reset``) or the raw event list of each call (``cv``).
 
     Returns:
         A :class:`era.controllers.base.Controller`: ``act(obs)`` takes an
@@ -42,12 +45,14 @@ def load(checkpoint: str | os.PathLike, method: str = "era", failsafe: bool = Tr
     """
     from era.controllers.era import ERAController
     from era.errors import InputError
+    from era.forecast.config import forecast_config
     from era.retrieval.checkpoint import load as load_checkpoint
 
     ablations = {"era": {}, "era-nocws": {"cws": False}, "era-nofilter": {"stability_filter": False}}
     if method not in ablations:
         raise InputError(f"method: expected one of {', '.join(ablations)}, got {method!r}")
-    controller = ERAController(load_checkpoint(checkpoint, backend), name=method, **ablations[method])
+    controller = ERAController(load_checkpoint(checkpoint, backend), name=method, world_model=forecast_config(forecast),
+                               **ablations[method])
     if not failsafe:
         return controller
     from era.controllers.failsafe import Failsafe

@@ -106,8 +106,8 @@ def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
         "batch1", "batch4"}
     from era.eval.perf.latency import latency_rows
 
-    assert {name for name, _, _ in latency_rows(rep)} >= {"ERA (as deployed)", "planner", "VPF", "ERA (tracked)",
-                                                           "planner (tracked)"}
+    assert {name for name, _, _ in latency_rows(rep)} >= {"ERA (as deployed, raw list)", "planner (raw list)", "VPF",
+                                                           "ERA (world model)", "planner (world model)"}
     assert (tmp_path / "lat" / "latency.png").stat().st_size > 10_000
     assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "5000",
                  "--index", "exact,hnsw,hnsw-sq8,ivf-pq", "--pq-m", "4", "--rerank-factor", "8",

@@ -9,10 +9,8 @@ from era.forecast.config import SearchConfig
 
 
 def test_each_rung_and_weighting_is_a_row_of_the_methods_that_take_it():
-    specs = method_specs(["vpf", "planner", "planner-tracked"], None, forecast=["cv", "tracked"],
-                         warning_weights=[1.0, 3.0])
-    assert [s.label for s in specs] == ["vpf", "planner", "planner:w3", "planner-tracked:cv", "planner-tracked:cv:w3",
-                                        "planner-tracked", "planner-tracked:w3"]
+    specs = method_specs(["vpf", "planner"], None, forecast=["cv", "tracked"], warning_weights=[1.0, 3.0])
+    assert [s.label for s in specs] == ["vpf", "planner:cv", "planner:cv:w3", "planner", "planner:w3"]
     assert specs[-1].options == {"forecast": "tracked", "warning_weight": 3.0}
 
 
@@ -20,7 +18,7 @@ def test_a_rung_no_method_flies_or_an_unknown_rung_is_refused():
     with pytest.raises(InputError, match="--forecast"):
         method_specs(["vpf"], None, forecast=["tracked"])
     with pytest.raises(InputError, match="--forecast"):
-        method_specs(["planner-tracked"], None, forecast=["psychic"])
+        method_specs(["planner"], None, forecast=["psychic"])
     with pytest.raises(InputError, match="--warning-weights"):
         method_specs(["vpf"], None, warning_weights=[3.0])
 

@@ -109,7 +109,7 @@ def test_a_tracked_planners_steps_say_what_its_world_model_believed():
     from era.eval.config import BenchConfig
     from era.eval.explain import explain_episode
 
-    ex = explain_episode(make_controller("planner-tracked"), BenchConfig(seed=8191, max_steps=150), "medium", 0,
+    ex = explain_episode(make_controller("planner"), BenchConfig(seed=8191, max_steps=150), "medium", 0,
                          n_steps=3)
     believed = [w for t in ex.steps for w in ex.step(t)["trace"]["world_model"]]
     assert believed and {"type", "track", "model", "radius", "growth", "coasting", "path", "path_radius"} <= set(believed[0])

@@ -22,8 +22,8 @@ from era.world.rollout import run_episode
 CFG = BenchConfig(max_steps=150)
 
 
-def _record(ckpt_path, method="era", wrap=False, index=0):
-    ctrl = make_controller(method, checkpoint=str(ckpt_path))
+def _record(ckpt_path, method="era", wrap=False, index=0, **options):
+    ctrl = make_controller(method, checkpoint=str(ckpt_path), **options)
     if wrap:
         ctrl = Failsafe(ctrl)
     world, seed, kwargs = make_episode(CFG, "medium", index)
@@ -34,6 +34,12 @@ def _record(ckpt_path, method="era", wrap=False, index=0):
 @pytest.fixture(scope="module")
 def era_recording(tiny_checkpoint):
     return _record(tiny_checkpoint[0])
+
+
+@pytest.fixture(scope="module")
+def era_cv_recording(tiny_checkpoint):
+    """ERA whose check forecasts the raw list: no world model, so no belief columns."""
+    return _record(tiny_checkpoint[0], forecast="cv")
 
 
 def test_an_era_recording_holds_every_column_and_round_trips(era_recording, tmp_path):
@@ -164,11 +170,11 @@ def test_a_version_1_recording_loads_with_its_fallback_column_named_forced_neare
     assert "fallback" not in back
 
 
-def test_a_version_2_recording_loads_as_it_is(era_recording, tmp_path):
+def test_a_version_2_recording_loads_as_it_is(era_cv_recording, tmp_path):
     """Version 2 (before the belief columns) is today's recording of a controller without a world model."""
     from era.eval.recording import KIND
 
-    _, r = era_recording
+    _, r = era_cv_recording
     assert not r.has_beliefs
     save_arrays(tmp_path / "v2.npz", KIND, 2, r.arrays, r.meta, compress=True)
     back = Recording.load(tmp_path / "v2.npz")
@@ -177,10 +183,12 @@ def test_a_version_2_recording_loads_as_it_is(era_recording, tmp_path):
         np.testing.assert_array_equal(value, r.arrays[name], err_msg=name)
 
 
-def _tracked(method="planner-tracked"):
-    """A short episode of a controller with (planner-tracked) or without (planner) a world model, recorded."""
+def _tracked(forecast="tracked"):
+    """A short episode of the planner with (``tracked``) or without (``cv``) a world model, recorded."""
     world, seed, kwargs = make_episode(BenchConfig(seed=8191, max_steps=120), "medium", 0)
-    return record_episode(world, make_controller(method), seed, {"method": method, "label": method}, **kwargs)
+    return record_episode(world, make_controller("planner", forecast=forecast), seed,
+                          {"method": "planner", "label": "planner" if forecast == "tracked" else f"planner:{forecast}"},
+                          **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -231,9 +239,9 @@ def test_a_believed_body_is_matched_to_the_slot_it_saw_and_its_true_path(tracked
     assert np.median(np.linalg.norm(ahead - a["intr_pos"][t[cv] + 5, slots[cv]], axis=1)) < 0.05
 
 
-def test_a_recording_without_a_world_model_has_no_belief_columns(era_recording):
-    _, planner = _tracked("planner")
-    for r in (planner, era_recording[1]):
+def test_a_recording_without_a_world_model_has_no_belief_columns(era_cv_recording):
+    _, planner = _tracked("cv")
+    for r in (planner, era_cv_recording[1]):
         assert not r.has_beliefs and not any(name.startswith("belief") for name in r.arrays)
         assert "belief_times" not in r.meta
 
@@ -254,12 +262,25 @@ def test_belief_columns_that_do_not_fit_are_refused_naming_the_column(tracked_re
         belief_columns([{"world_model": [{**body, "model": "spin"}]}])
 
 
+def _inside_deflated_arrays(path, data: bytes) -> list[int]:
+    """The middle byte of three arrays' deflated data (a zip's local headers carry fields no reader checks)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        infos = sorted(z.infolist(), key=lambda i: i.header_offset)
+    out = []
+    for i in (infos[len(infos) // 3], infos[len(infos) // 2], infos[-2]):
+        name_len, extra_len = np.frombuffer(data[i.header_offset + 26: i.header_offset + 30], "<u2")
+        out.append(i.header_offset + 30 + int(name_len) + int(extra_len) + i.compress_size // 2)
+    return out
+
+
 def test_a_corrupt_or_foreign_file_is_refused(era_recording, tmp_path):
     _, r = era_recording
     good = r.save(tmp_path / "r.npz")
     data = good.read_bytes()
     bad = tmp_path / "bad.npz"
-    for at in (len(data) // 3, len(data) // 2, 2 * len(data) // 3):  # inside the deflated arrays
+    for at in _inside_deflated_arrays(good, data):
         blob = bytearray(data)
         blob[at] ^= 0xFF
         bad.write_bytes(bytes(blob))
@@ -272,12 +293,13 @@ def test_a_corrupt_or_foreign_file_is_refused(era_recording, tmp_path):
         Recording.load(tmp_path / "missing.npz")
 
 
-def test_size_per_thousand_steps(era_recording, tmp_path):
-    _, r = era_recording
-    size = r.save(tmp_path / "r.npz").stat().st_size
-    per_1000 = size / r.steps * 1000
-    print(f"recording: {r.steps} steps, {size} bytes, {per_1000 / 1e6:.2f} MB per 1,000 steps")
-    assert per_1000 < 0.8e6
+def test_size_per_thousand_steps(era_recording, era_cv_recording, tmp_path):
+    """ERA's decision trace, and its world model's belief on top."""
+    for (_, r), bound in ((era_cv_recording, 0.8e6), (era_recording, 1.2e6)):
+        size = r.save(tmp_path / "r.npz").stat().st_size
+        per_1000 = size / r.steps * 1000
+        print(f"recording ({r.meta['label']}): {r.steps} steps, {size} bytes, {per_1000 / 1e6:.2f} MB per 1,000 steps")
+        assert per_1000 < bound
 
 
 def test_bench_record_writes_every_episode_and_the_same_results(tiny_checkpoint, tmp_path, capsys):

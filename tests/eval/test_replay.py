@@ -183,17 +183,18 @@ def test_the_page_in_a_real_browser(replay_dir, chromium, tmp_path):
 
 @pytest.fixture(scope="module")
 def tracked_page(tmp_path_factory):
-    """The planner on a world model's belief (planner-tracked) beside the plain planner, same seed, on one page."""
+    """The planner on a world model's belief beside the planner on the raw list (planner:cv), same seed, on one
+    page."""
     from era.controllers.registry import make_controller
     from era.eval.config import BenchConfig
     from era.eval.protocol import make_episode
     from era.eval.recording import record_episode
 
     recordings = []
-    for method in ("planner-tracked", "planner"):
+    for label, forecast in (("planner", "tracked"), ("planner:cv", "cv")):
         world, seed, kwargs = make_episode(BenchConfig(seed=8191, max_steps=120), "medium", 0)
-        recordings.append(record_episode(world, make_controller(method), seed, {"method": method, "label": method},
-                                         **kwargs)[1])
+        recordings.append(record_episode(world, make_controller("planner", forecast=forecast), seed,
+                                         {"method": "planner", "label": label}, **kwargs)[1])
     return recordings, write_replay(recordings, tmp_path_factory.mktemp("tracked"))
 
 

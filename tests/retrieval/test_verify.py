@@ -154,7 +154,7 @@ def test_the_compiled_check_is_the_rule_on_the_numpy_forecast_bit_for_bit():
     obs = engaged_observations(80, 2, "extreme")
     k = 5
     for slack in (1.0, 50.0):
-        config = VerifyConfig(slack=slack)
+        config = VerifyConfig(slack=slack, search_trigger="contact")  # the rule below: the search on contact only
         rows = np.sort(rng.choice(80, 60, replace=False))
         n = len(rows)
         nominal = rng.normal(0.0, 2.0, (n, 3))
@@ -209,7 +209,7 @@ def test_the_search_on_warning_runs_where_no_retrieved_candidate_keeps_out_of_wa
     warning range; its command replaces the chosen one only where it is safer by more than the slack,
     and every row the search does not take flies what the contact trigger flies."""
     _, ckpt, _ = tiny_checkpoint
-    contact = replace(ckpt.era, verify=True)
+    contact = replace(ckpt.era, verify=True, verification=replace(ckpt.era.verification, search_trigger="contact"))
     warning = replace(contact, verification=replace(contact.verification, search_trigger="warning"))
     teacher = coverage_teacher(contact)
     newly = 0

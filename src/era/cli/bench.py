@@ -133,8 +133,9 @@ def add_bench(sub, methods: str) -> None:
                         "inconclusive verdict)")
     b.add_argument("--models", help="baseline models, e.g. bc=DIR,ppo=DIR")
     b.add_argument("--forecast", type=comma_list, metavar="RUNG[,RUNG]",
-                   help=f"the world model the tracked methods fly, among {', '.join(FORECASTS)} (default: tracked); "
-                        "several: one row each, named METHOD:RUNG, on the same episodes")
+                   help=f"the forecast the planner and ERA's check fly, among {', '.join(FORECASTS)} (default: tracked, "
+                        "the world model; cv: the raw event list's); several: one row each, named METHOD:RUNG, on "
+                        "the same episodes")
     b.add_argument("--warning-weights", type=positive_floats, metavar="W[,W]",
                    help="the planners' warning terms scaled by W (default: 1); several: one row each, named "
                         "METHOD:wW, on the same episodes")

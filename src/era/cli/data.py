@@ -128,7 +128,8 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
 
 _REFINE = {"episodes": Flag(), "save_every": Flag(positive=True), "seed": Flag(), "max_steps": Flag(positive=True)}
 _REFINE_BANK = {"capacity": Flag(positive=True), "replacement": Flag(choices=REPLACEMENT_RULES)}
-_REFINE_LEVERS = {"recalibrate_every": Flag(), "label": Flag(choices=REFINE_LABELS, unset=True, note="default: the mode's")}
+_REFINE_LEVERS = {"recalibrate_every": Flag(), "label": Flag(choices=REFINE_LABELS, unset=True, note="default: the mode's"),
+                  "forecast": Flag(choices=FORECASTS, unset=True, note="default: the mode's")}
 
 
 def cmd_refine(args: argparse.Namespace) -> int:

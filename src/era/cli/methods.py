@@ -58,8 +58,8 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
     all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
-    every method that flies a world model expands to one row per rung (``METHOD:RUNG``; the default
-    rung ``tracked`` keeps the plain name), and with ``--warning-weights W,...`` every planner to
+    every method that forecasts the event list (the planner, ERA's check) expands to one row per rung
+    (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), and with ``--warning-weights W,...`` every planner to
     one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name)."""
     from era.forecast.config import FORECASTS
 
@@ -70,12 +70,12 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
             raise InputError(f"--forecast: expected distinct rungs among {', '.join(FORECASTS)}, "
                              f"got {','.join(forecast)}")
         specs = _expand(specs, "forecast", forecast, lambda f: "" if f == "tracked" else f":{f}",
-                        "--forecast: none of the methods flies a world model (planner-tracked, era-tracked, ...)")
+                        "--forecast: none of the methods forecasts the event list (planner, era, ...)")
     if warning_weights:
         if len(set(warning_weights)) != len(warning_weights):
             raise InputError(f"--warning-weights: expected distinct weights, got {warning_weights}")
         specs = _expand(specs, "warning_weight", warning_weights, lambda w: "" if w == 1 else f":w{w:g}",
-                        "--warning-weights: none of the methods is a planner (planner, planner-tracked)")
+                        "--warning-weights: none of the methods is the planner")
     return specs
 
 

@@ -37,7 +37,7 @@ class PlannerController(Controller):
         world_model: plan on a world model's belief (:mod:`era.forecast.world_model`: each body tracked,
             filtered, kept through missed detections, moved by its own motion model, its uncertainty
             subtracted from the clearance) instead of the raw list.
-        name: the method name rows carry (``planner``, or ``planner-tracked`` with a world model).
+        name: the method name rows carry (``planner``).
     """
 
     name = "planner"
@@ -51,7 +51,7 @@ class PlannerController(Controller):
         self.world = world or WorldConfig()
         self.events = events or EventConfig()
         self.world_model = None if world_model is None else WorldModel(world_model, self.world.dt)
-        self.name = name or ("planner" if world_model is None else "planner-tracked")
+        self.name = name or "planner"
         self.last_belief = None  # the world model's belief of the last decision
         self.v_max = float(self.world.v_max)
         self._pattern = direction_pattern(self.config)

@@ -1,7 +1,9 @@
 """The controller registry: every method ``era bench --methods`` accepts, found by name.
 
 ``CONTROLLERS`` maps each name to a :class:`ControllerSpec`: how to build it and the keyword
-options it takes (``checkpoint`` / ``backend`` for ERA methods, ``model`` for BC and PPO,
+options it takes (``checkpoint`` / ``backend`` for ERA methods, ``forecast`` / ``perception`` for those that
+forecast the event list (ERA's check and the planner: a rung of :data:`era.forecast.config.FORECASTS`, the
+world model ``tracked`` by default, ``cv`` the raw list), ``model`` for BC and PPO,
 ``sensing_radius`` / ``oracle_config`` for the privileged ``oracle``, ``vpf_config`` for ``vpf``).
 :func:`make_controller` refuses an option the method does not take, so a misspelt option is an
 error, never silently dropped. A new controller is its own module plus one ``ControllerSpec``
@@ -76,8 +78,11 @@ def _checkpoint(path: str, backend: str | None) -> Checkpoint:
     return load(path, backend)
 
 
-def _era(checkpoint: str, backend: str | None = None, *, name: str, **overrides: Any) -> Controller:
-    return ERAController(_checkpoint(str(checkpoint), backend), name=name, **overrides)
+def _era(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None,
+         forecast: str = "tracked", *, name: str, **overrides: Any) -> Controller:
+    """An ERA method whose check forecasts the world model of ``forecast`` (``cv``: the raw list)."""
+    return ERAController(_checkpoint(str(checkpoint), backend), name=name,
+                         world_model=_world_model(forecast, perception), **overrides)
 
 
 @lru_cache(maxsize=8)
@@ -101,7 +106,9 @@ def _oracle(sensing_radius: float | None = None, oracle_config: OracleConfig | N
     return OracleController(oracle_config, sensing_radius=sensing_radius)
 
 
-_ERA = ("checkpoint", "backend")
+#: The options every ERA method takes: the checkpoint, its index, the sensor and forecast of its check, and when
+#: its wide search runs (``VerifyConfig.search_trigger``; default: the checkpoint's).
+_ERA = ("checkpoint", "backend", "perception", "forecast", "search_trigger")
 
 
 def _world_model(forecast: str, perception: str | PerceptionConfig | None) -> WorldModelConfig | None:
@@ -121,28 +128,17 @@ def weighted_search(warning_weight: float = 1.0) -> SearchConfig:
                    warning_depth_cost=base.warning_depth_cost * warning_weight)
 
 
-def _planner(warning_weight: float = 1.0) -> PlannerController:
-    """The planner on the raw list."""
-    return PlannerController(weighted_search(warning_weight))
+def _planner(perception: str | PerceptionConfig | None = None, forecast: str = "tracked",
+             warning_weight: float = 1.0) -> PlannerController:
+    """The planner on the world model of ``forecast`` (``cv``: the raw list)."""
+    return PlannerController(weighted_search(warning_weight), world_model=_world_model(forecast, perception))
 
-
-def _planner_tracked(perception: str | PerceptionConfig | None = None, forecast: str = "tracked",
-                     warning_weight: float = 1.0) -> PlannerController:
-    """The planner on a world model's belief."""
-    return PlannerController(weighted_search(warning_weight), world_model=_world_model(forecast, perception),
-                             name="planner-tracked")
-
-
-def _era_tracked(checkpoint: str, backend: str | None = None, perception: str | PerceptionConfig | None = None,
-                 forecast: str = "tracked", *, name: str = "era-tracked", **overrides: Any) -> Controller:
-    """The verified ERA whose check forecasts a world model's belief."""
-    return ERAController(_checkpoint(str(checkpoint), backend), name=name, verify=True,
-                         world_model=_world_model(forecast, perception), **overrides)
 
 CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("vpf", _vpf, ("vpf_config",), doc="the virtual-potential-field teacher"),
     ControllerSpec("vpf-paper", _vpf_paper, doc="the authors' VPF, blind to the ground and a ceiling"),
-    ControllerSpec("era", partial(_era, name="era"), _ERA, needs="checkpoint", doc="ERA from a checkpoint",
+    ControllerSpec("era", partial(_era, name="era"), _ERA, needs="checkpoint",
+                   doc="ERA from a checkpoint, its check on the world model's forecast (deployed)",
                    ignores=frozenset()),
     ControllerSpec("era-nocws", partial(_era, name="era-nocws", cws=False), _ERA, needs="checkpoint",
                    doc="ERA without cluster-weighted selection", ignores=frozenset()),
@@ -153,32 +149,21 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("era-verified", partial(_era, name="era-verified", verify=True), _ERA, needs="checkpoint",
                    doc="ERA with the forecast's check of its candidates on, whatever the checkpoint says (the "
                        "paper's ERA, verified)", ignores=frozenset()),
-    ControllerSpec("era-paper", partial(_era, name="era-paper", paper=True), _ERA, needs="checkpoint",
+    ControllerSpec("era-paper", partial(_era, name="era-paper", paper=True, forecast="cv"), _ERA, needs="checkpoint",
                    doc="the paper's ERA on the checkpoint's bank: no reliability gate, coverage fallback or check",
                    ignores=frozenset()),
     ControllerSpec("era-nosearch", partial(_era, name="era-nosearch", search=False), _ERA, needs="checkpoint",
                    doc="ERA verified without the wide search", ignores=frozenset()),
-    ControllerSpec("era-tracked", _era_tracked, (*_ERA, "perception", "forecast"), needs="checkpoint",
-                   doc="ERA whose check forecasts the world model's tracks, motion models and uncertainty, its "
-                       "sensor model the benchmark's",
-                   ignores=frozenset()),
-    ControllerSpec("era-tracked-search", partial(_era_tracked, name="era-tracked-search", search_trigger="warning"),
-                   (*_ERA, "perception", "forecast"), needs="checkpoint",
-                   doc="era-tracked whose wide search also runs when no retrieved candidate keeps out of warning range",
-                   ignores=frozenset()),
-    ControllerSpec("era-tracked-seeded", partial(_era_tracked, name="era-tracked-seeded", search_trigger="warning",
-                                                 search_candidates="seeded"),
-                   (*_ERA, "perception", "forecast"), needs="checkpoint",
-                   doc="era-tracked-search whose wide search scores a quarter of the planner's candidates: a coarse ring "
-                       "and perturbations of the best retrieved ones", ignores=frozenset()),
+    ControllerSpec("era-seeded", partial(_era, name="era-seeded", search_trigger="warning",
+                                         search_candidates="seeded"), _ERA, needs="checkpoint",
+                   doc="ERA whose wide search runs on warning and scores a quarter of the planner's candidates: a "
+                       "coarse ring and perturbations of the best retrieved ones", ignores=frozenset()),
     ControllerSpec("bc", partial(_mlp, name="bc"), ("model",), needs="model", doc="behaviour-cloned MLP policy"),
     ControllerSpec("ppo", partial(_mlp, name="ppo"), ("model",), needs="model", doc="PPO-trained MLP policy"),
     ControllerSpec("mpc", MPCController, doc="acados model predictive control"),
-    ControllerSpec("planner", _planner, ("warning_weight",),
-                   doc="the oracle's search on the event list's forecast (deployable)"),
-    ControllerSpec("planner-tracked", _planner_tracked, ("perception", "forecast", "warning_weight"),
-                   doc="the planner on the world model's tracks, motion models and uncertainty, its sensor model "
-                       "the benchmark's (deployable)"),
+    ControllerSpec("planner", _planner, ("perception", "forecast", "warning_weight"),
+                   doc="the oracle's search on the world model's forecast of the event list: tracks, motion models "
+                       "and uncertainty, its sensor model the benchmark's (deployable)"),
     ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,
                    doc="privileged planner on the true state: the ceiling, never deployable"),
 )}

@@ -94,7 +94,8 @@ ceiling, intruder_radius (by type), checkpoint, the era version, and with a beli
 (era.forecast.world_model.PATH_TIMES) and ``belief_models``. The file is deflated: 0.35 to
 0.46 MB per 1,000 steps of an ERA episode in the benchmark world's 25 slots, 0.23 to 0.25 MB for a
 controller without a decision trace (raw arrays: 1.0 and 0.67 MB); a belief adds about 75 bytes per
-believed body (0.48 MB per 1,000 steps of ``planner-tracked``, 6.4 bodies a step).
+believed body (0.48 MB per 1,000 steps of the planner, 6.4 bodies a step; about 0.9 MB per 1,000 steps of
+the deployed ERA, its belief included).
 
 The columns of a flight recording (:mod:`era.eval.recording`), built from one episode's steps:
 its event lists, its decision traces and the stored scenes of the entries it retrieved.

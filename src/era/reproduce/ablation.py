@@ -85,8 +85,9 @@ _PROGRESS = {k: IMPROVED_REFINEMENT[k] for k in ("min_growth_speed", "min_growth
 _FALLBACK = {"confidence_fallback": True}
 #: The deployed ERA's settings beside the paper's (the gate and the fallback), unverified ...
 DEPLOYED_UNVERIFIED: dict[str, Any] = {**{k: getattr(ERAConfig(), k) for k in PAPER_ERA}, "verify": False}
-#: ... and verified, with or without the wide search (``ERAConfig``'s defaults).
-_VERIFIED = {**DEPLOYED_UNVERIFIED, "verify": True}
+#: ... and verified, with or without the wide search (the search where every retrieved candidate is predicted to
+#: collide, as the ablation was first measured).
+_VERIFIED = {**DEPLOYED_UNVERIFIED, "verify": True, "verification": VerifyConfig(search_trigger="contact")}
 _VERIFIED_NOSEARCH = {**_VERIFIED, "verification": VerifyConfig(search=False)}
 
 #: Every row, by name (``AblationConfig.rows`` picks them).
@@ -329,7 +330,7 @@ def _data(out: Path, source: str, cfg: AblationConfig, progress: bool) -> Path:
     path = out / "data" / f"{source}.npz"
     if not path.is_file():
         tic = time.perf_counter()
-        config = cfg.paper_dataset if source == "paper" else replace(cfg.dataset, teacher=source)
+        config = cfg.paper_dataset if source == "paper" else replace(cfg.dataset, teacher=source, forecast=cfg.forecast)
         ds = dataset.generate(config, workers=cfg.bench.workers, progress=progress)
         path.parent.mkdir(parents=True, exist_ok=True)
         dataset.save(ds, path)
@@ -371,7 +372,8 @@ def _retrained(out: Path, given: Path, v: Variant, cfg: AblationConfig, progress
     def build(data: tuple[Path, ...], path: Path) -> int:
         return _build(path, given, data, v, cfg, progress)
 
-    rounds = dagger(start, [_data(out, cfg.given_data, cfg, progress)], v.retrain_rounds, cfg.dataset,
+    rounds = dagger(start, [_data(out, cfg.given_data, cfg, progress)], v.retrain_rounds,
+                    replace(cfg.dataset, forecast=cfg.forecast),
                     corrections_path=lambda r: out / "data" / f"{name(r)}.npz",
                     checkpoint_path=lambda r: out / "models" / name(r), build=build, workers=cfg.bench.workers,
                     progress=progress, log=_log)
@@ -407,7 +409,8 @@ def _refine(out: Path, row: str, source: Path, v: Variant, cfg: AblationConfig, 
     final = run / checkpoint_name(cfg.refine.episodes)
     if not (final / "manifest.json").is_file():
         tic = time.perf_counter()
-        episodes = refinement.refine(source, replace(cfg.refine, **v.levers), run, progress=progress)
+        episodes = refinement.refine(source, replace(cfg.refine, **{**v.levers, "forecast": cfg.forecast}), run,
+                                     progress=progress)
         _log(f"refined {row}: {len(episodes)} episodes, bank {episodes[-1]['bank_size'] if episodes else '-'}, "
              f"{time.perf_counter() - tic:.0f} s (this process)")
     return final
@@ -452,7 +455,8 @@ def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.Pat
     given = Path(checkpoint)
     _open(out, given, cfg)
     # specs: references, then each distinct ERA-0, then each variant's ERA-N
-    specs: list[tuple[str, str, dict[str, Any]]] = [(m, m, {}) for m in cfg.references]
+    forecast = {"forecast": cfg.forecast}
+    specs: list[tuple[str, str, dict[str, Any]]] = [(m, m, forecast if m == "planner" else {}) for m in cfg.references]
     seen: set[str] = set()
     runs: list[tuple[str, Variant, Path]] = []
     for row in cfg.rows:
@@ -461,12 +465,12 @@ def ablate(checkpoint: str | os.PathLike, cfg: AblationConfig, out: str | os.Pat
             src = _source(out, given, w, cfg, progress)
             if source_name(w, cfg) not in seen:
                 seen.add(source_name(w, cfg))
-                specs.append((era0_label(w, cfg), "era", {"checkpoint": str(src)}))
+                specs.append((era0_label(w, cfg), "era", {"checkpoint": str(src), **forecast}))
             if w is v and v.refined:
                 runs.append((row, v, src))
     for row, v, src in runs:
         final = _refine(out, row, src, v, cfg, progress)
-        specs.append((variant_label(row, cfg), "era", {"checkpoint": str(final)}))
+        specs.append((variant_label(row, cfg), "era", {"checkpoint": str(final), **forecast}))
     rows, episodes = [], []
     for label, name, options in specs:
         r = _bench(out, label, name, options, cfg.bench, progress)

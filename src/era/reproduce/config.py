@@ -18,6 +18,7 @@ from era.eval.config import (
     BenchConfig,
     RobustnessConfig,
 )
+from era.forecast.config import FORECASTS
 from era.retrieval.config import INDEX_KINDS, ERAConfig, PretrainConfig
 from era.train.config import BCConfig, DatasetConfig, PPOConfig
 from era.train.refine.config import RefineConfig
@@ -61,12 +62,18 @@ class AblationConfig:
     references: tuple[str, ...] = ("vpf", "planner", "oracle")
     """Methods benchmarked beside the variants: the VPF teacher, the deployable planner on the event list's
     forecast, and the privileged ceiling."""
+    forecast: str = "cv"
+    """The forecast every variant's check, its refinement, the ``planner`` data's teacher and the planner
+    reference fly (a rung of :data:`era.forecast.config.FORECASTS`; ``cv``, the raw event list's, as the
+    ablation was first measured; ``tracked``, the world model, as ``era bench`` flies them)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rows, tuple) and self.rows and all(r in ABLATION_ROWS for r in self.rows)):
             raise ConfigError("rows", self.rows, f"a non-empty tuple among {', '.join(ABLATION_ROWS)}")
         if len(set(self.rows)) != len(self.rows):
             raise ConfigError("rows", self.rows, "distinct rows")
+        if self.forecast not in FORECASTS:
+            raise ConfigError("forecast", self.forecast, f"one of {', '.join(FORECASTS)}")
         if self.given_data not in (None, "paper", "vpf", "oracle", "planner"):
             raise ConfigError("given_data", self.given_data, "paper, vpf, oracle, planner or None")
         if not isinstance(self.references, tuple) or "vpf" not in self.references:

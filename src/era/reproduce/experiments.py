@@ -36,8 +36,21 @@ from era.train.refine.state import checkpoint_name
 MAIN_METHODS = ("era", "vpf", "bc", "ppo", "mpc")
 
 
+#: The reproduction flies the forecast the paper's protocol was first measured on: the raw event list's, its
+#: wide search only where every retrieved candidate is predicted to collide (the deployed ERA and planner fly
+#: the world model: ``era bench``).
+AS_FIRST_MEASURED = {"era": {"forecast": "cv"}, "era-nocws": {"forecast": "cv"},
+                     "era-verified": {"forecast": "cv", "search_trigger": "contact"}, "planner": {"forecast": "cv"}}
+
+
 def method_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
-    """Every row of Table II: ERA at each checkpoint, the ablations, the baselines, the data fractions."""
+    """Every row of Table II: ERA at each checkpoint, the ablations, the baselines, the data fractions
+    (forecast as :data:`AS_FIRST_MEASURED`)."""
+    return [MethodSpec(s.label, s.name, {**s.options, **AS_FIRST_MEASURED.get(s.name, {})})
+            for s in _method_specs(lay, cfg)]
+
+
+def _method_specs(lay: Layout, cfg: ReproduceConfig) -> list[MethodSpec]:
     ab = checkpoint_name(cfg.ablation_episodes)
     specs = [MethodSpec(f"era@ep{ep}", "era", {"checkpoint": str(lay.main_run / checkpoint_name(ep))})
              for ep in refinement_checkpoints(cfg)]

@@ -98,7 +98,7 @@ def _run_training(task: TrainTask) -> dict[str, Any]:
         rcfg = replace(cfg.refine, episodes=task.episodes or cfg.refine.episodes, use_rphys=task.rphys,
                        save_every=min(cfg.refine.save_every, task.episodes or cfg.refine.episodes))
         if task.mode == "improved":
-            rcfg = replace(rcfg, **IMPROVED_REFINEMENT)
+            rcfg = replace(rcfg, **{**IMPROVED_REFINEMENT, "forecast": "cv"})  # the reproduction flies the raw list
         episodes = refine(task.source, rcfg, out, progress=False)
         return {"episodes": len(episodes), "bank_size": episodes[-1]["bank_size"] if episodes else None}
     if task.kind == "bc":

@@ -109,10 +109,12 @@ class VerifyConfig:
     search: bool = True
     """... when every retrieved candidate is predicted to collide, the planner's wide search decides
     (false: the safer of the nominal and a brake)."""
-    search_trigger: str = "contact"
+    search_trigger: str = "warning"
     """When the wide search runs: ``contact``, when every retrieved candidate is predicted to collide;
     ``warning``, also when none is predicted to keep out of warning range (its command then flies only
-    where its safety cost is lower than the chosen candidate's by more than ``slack``)."""
+    where its safety cost is lower than the chosen candidate's by more than ``slack``). ``warning`` is
+    the default since it measured safer and more successful on the world model's forecast (docs/results.md,
+    "The world model"); checkpoints written before keep the ``contact`` they stored."""
     planner: SearchConfig = field(default_factory=SearchConfig)
     """The forecast's horizon and cost weights, and the wide search's candidates (the planner's search)."""
     search_candidates: str = "full"

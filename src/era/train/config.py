@@ -63,10 +63,10 @@ class DatasetConfig:
     (the checkpoint ``teacher_checkpoint``, verified: what flew after the check of its candidates)."""
     teacher_checkpoint: str | None = None
     """``teacher = "era"``: the ERA checkpoint folder that flies."""
-    forecast: str = "cv"
+    forecast: str = "tracked"
     """The forecast the ``planner`` teacher and the ``era`` teacher's check fly: a rung of
-    :data:`era.forecast.config.FORECASTS` (``cv``: the event list's own; ``tracked``: the world model's
-    tracks, motion models and uncertainty)."""
+    :data:`era.forecast.config.FORECASTS` (``tracked``, as they are deployed: the world model's tracks, motion
+    models and uncertainty; ``cv``: the raw event list's own, as before)."""
     profiles: tuple[str, ...] = ("medium", "extreme")
     """Blocks the curriculum episodes alternate over (the benchmark's): curriculum profiles, or
     ``manoeuvre`` / ``gust`` / ``pursuit``."""

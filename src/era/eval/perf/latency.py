@@ -203,9 +203,9 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
             out.setdefault("planner", {})[f"batch{b}"] = act_timings(PlannerController(), scenes, warmup, iters)
             # the same decisions on the world model's belief (scenes in turn: every track starts, coasts, is dropped)
             out.setdefault("planner_tracked", {})[f"batch{b}"] = act_timings(
-                PlannerController(world_model=WorldModelConfig(), name="planner-tracked"), scenes, warmup, iters)
+                PlannerController(world_model=WorldModelConfig()), scenes, warmup, iters)
             out.setdefault("era_tracked", {})[f"batch{b}"] = act_timings(
-                ERAController(first, name="era-tracked", verify=True, world_model=WorldModelConfig()), scenes, warmup,
+                ERAController(first, verify=True, world_model=WorldModelConfig()), scenes, warmup,
                 iters)
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
@@ -283,9 +283,10 @@ def format_latency(report: dict[str, Any]) -> str:
     for key, t in report.get("unverified", {}).items():
         lines.append(f"ERA without verification, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("planner", {}).items():
-        lines.append(f"planner (the search on the forecast), {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
-    for name, label in (("planner_tracked", "planner-tracked (the planner on the tracker's list)"),
-                        ("era_tracked", "era-tracked (verified ERA, its check on the tracker's list)")):
+        lines.append(f"planner:cv (the search on the raw list's forecast), {key}: mean {t['mean_ms']:.3f} ms, "
+                     f"p50 {t['p50_ms']:.3f} ms")
+    for name, label in (("planner_tracked", "planner (deployed: the search on the world model's forecast)"),
+                        ("era_tracked", "era (deployed: verified ERA, its check on the world model's forecast)")):
         for key, t in report.get(name, {}).items():
             lines.append(f"{label}, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("vpf", {}).items():
@@ -302,10 +303,10 @@ def latency_rows(report: dict[str, Any]) -> list[tuple[str, str, dict[str, float
     deployed (its checkpoint's settings), ERA without the check, ERA and the planner on tracks, the planner, VPF
     and the MPC."""
     verified = "verified" if any(k.endswith("batch1") for k in report.get("unverified", {})) else "as deployed"
-    rows = [(f"ERA ({verified})", key.split("/")[-1], t["end_to_end"]) for key, t in report["results"].items()
+    rows = [(f"ERA ({verified}, raw list)", key.split("/")[-1], t["end_to_end"]) for key, t in report["results"].items()
             if key.startswith("float32/")]
-    for name, label in (("unverified", "ERA (unverified)"), ("era_tracked", "ERA (tracked)"), ("planner", "planner"),
-                        ("planner_tracked", "planner (tracked)"), ("vpf", "VPF")):
+    for name, label in (("unverified", "ERA (unverified)"), ("era_tracked", "ERA (world model)"),
+                        ("planner", "planner (raw list)"), ("planner_tracked", "planner (world model)"), ("vpf", "VPF")):
         rows += [(label, key, t) for key, t in report.get(name, {}).items()]
     if report.get("mpc_batch1"):
         rows.append(("MPC (acados)", "batch1", report["mpc_batch1"]))

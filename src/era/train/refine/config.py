@@ -8,6 +8,7 @@ from typing import Any
 from era.config import require_integer, require_non_negative
 from era.controllers.config import OracleConfig
 from era.errors import ConfigError
+from era.forecast.config import FORECASTS
 from era.world.config import EventConfig, GoalSamplingConfig, RewardConfig, VPFConfig, WorldConfig
 
 #: Which entry a full bank gives up for a new one (``RefineConfig.replacement``).
@@ -62,6 +63,9 @@ class RefineConfig:
     """The teacher of ``label = teacher``."""
     oracle: OracleConfig = field(default_factory=lambda: OracleConfig(sensing_radius=EventConfig().sensing_radius))
     """The planner of ``label = hindsight``: it sees only intruders within the event trigger's 5 m."""
+    forecast: str = "cv"
+    """The forecast the refined ERA's check flies: a rung of :data:`era.forecast.config.FORECASTS` (``cv``, the
+    paper's: the raw event list; ``tracked``: the world model, as the deployed ERA flies)."""
     min_growth_speed: float = 0.0
     """Progress-aware growth: no entry whose command ``‖clip(v_nominal + a)‖`` is below this is appended
     (m/s; 0: no check, the paper) ..."""
@@ -110,6 +114,8 @@ class RefineConfig:
         require_integer(self, 0, "episodes", "seed", "blame_steps")
         require_integer(self, 1, "save_every", "max_steps", "psi_window", "ramp_steps", "recent_window")
         require_integer(self, 0, "recalibrate_every")
+        if self.forecast not in FORECASTS:
+            raise ConfigError("forecast", self.forecast, f"one of {', '.join(FORECASTS)}")
         require_integer(self, 2, "growth_horizon")
         if self.episodes and self.save_every > self.episodes:
             raise ConfigError("save_every", self.save_every, f"at most the run's {self.episodes} episodes")
@@ -182,17 +188,18 @@ REFINE_MODES = ("paper", "improved")
 
 #: The fields the two modes differ in (every other one is shared).
 REFINE_LEVERS = ("label", "relabel", "teacher", "oracle", "min_growth_speed", "min_growth_progress", "stall_steps",
-                 "stall_progress", "stall_factor", "reliability_gate", "corrections", "override_factor")
+                 "stall_progress", "stall_factor", "reliability_gate", "corrections", "override_factor", "forecast")
 
 
 #: ``RefineConfig.improved()``: hindsight labels from the sensing-limited oracle for the decisions
 #: whose window was unsafe; no hover or no-progress entries; stalls cost reliability; candidates
 #: below reliability 0.05 (one collision, or five warnings) are gated out; every decision the
 #: verification overrode becomes an entry, and the entries of its proposal lose half their reliability
-#: (the warning factor). Chosen by design (docs/design.md, "Online refinement"), not by the benchmark.
+#: (the warning factor); the check flies the world model, as deployed. Chosen by design (docs/design.md,
+#: "Online refinement"), not by the benchmark.
 IMPROVED_REFINEMENT: dict[str, Any] = {
     "label": "hindsight", "min_growth_speed": 0.5, "min_growth_progress": 0.05, "stall_steps": 40,
-    "reliability_gate": 0.05, "corrections": True, "override_factor": 0.5,
+    "reliability_gate": 0.05, "corrections": True, "override_factor": 0.5, "forecast": "tracked",
 }
 
 

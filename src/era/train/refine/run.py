@@ -47,6 +47,7 @@ from era.config import to_dict
 from era.controllers.era import ERAController
 from era.errors import InputError
 from era.eval.metrics import step_rates
+from era.forecast.config import forecast_config
 from era.retrieval import checkpoint as ckpt_io
 from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.dynamics import update_psi
@@ -77,7 +78,7 @@ def refine_episode(ckpt: Checkpoint, cfg: RefineConfig, state: RefineState, log:
     seed = derive_seed(cfg.seed, "refine", ep)
     goal = sample_goal(cfg.goals, cfg.world, cfg.seed, "refine", ep)
     world = World(cfg.world, 1, CurriculumSpawner(CurriculumConfig(profile=profile), difficulty=d))
-    ctrl = ERAController(ckpt, world=cfg.world, events=cfg.events)
+    ctrl = ERAController(ckpt, world=cfg.world, events=cfg.events, world_model=forecast_config(cfg.forecast))
     start_goal = float(np.linalg.norm(goal - np.asarray(cfg.world.start)))
     learner = _EpisodeLearner(ckpt, cfg, ctrl, ep, start_goal)
     actor = TruthTap(ctrl, learner.truths) if cfg.label == "hindsight" else ctrl

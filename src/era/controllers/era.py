@@ -48,14 +48,17 @@ class ERAController(Controller):
         world_model: the verification forecasts a world model's belief (:mod:`era.forecast.world_model`:
             tracks, their motion models and uncertainty) instead of the raw list; retrieval still reads
             the raw list, as its bank was built on raw lists.
+        compiled: encoder to confidence in one compiled pass (:mod:`era.retrieval.compiled`) where the bank's
+            index has one; false: through the NumPy stages, the definition.
     """
 
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
                  name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
                  search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None,
                  paper: bool = False, world_model: WorldModelConfig | None = None, search_trigger: str | None = None,
-                 search_candidates: str | None = None):
+                 search_candidates: str | None = None, compiled: bool = True):
         self.checkpoint = checkpoint
+        self.compiled = compiled
         self.world_model = None if world_model is None else WorldModel(world_model, (world or WorldConfig()).dt)
         self.world, self.events = world, events
         cfg = replace(checkpoint.era, **PAPER_ERA) if paper else checkpoint.era
@@ -91,7 +94,8 @@ class ERAController(Controller):
     def _decide(self, obs: Observation) -> Decision:
         self.last_belief = belief = None if self.world_model is None else self.world_model.step(obs)
         dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher,
-                     None if belief is None else belief.observation, None if belief is None else belief.motion)
+                     None if belief is None else belief.observation, None if belief is None else belief.motion,
+                     self.compiled)
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size

@@ -78,6 +78,9 @@ class KnowledgeBank:
             "span": np.zeros(0, np.int32), "inserted": np.zeros(0, np.int64),
         }
         self._clock = 0  # insertion counter: entry ages for FIFO replacement
+        #: bumped by every change of the entries' latents (``add``, ``replace``): what a prepared copy of the
+        #: search structure (:mod:`era.retrieval.compiled`) checks before it flies
+        self.generation = 0
         self._index = make_index(self.dim, self.backend, self.index_config)
         #: ``auto``: the last measured choice (era.retrieval.index; cached in the index file) and its timings
         self.auto_choice: dict | None = None
@@ -144,6 +147,11 @@ class KnowledgeBank:
 
     def __len__(self) -> int:
         return self._n
+
+    @property
+    def search_index(self) -> ExactIndex | FaissIndex:
+        """The index that searches now (the one :meth:`using` put in place, inside its block)."""
+        return self._index
 
     @property
     def tombstones(self) -> int:
@@ -214,6 +222,7 @@ class KnowledgeBank:
         b["inserted"][rows] = self._clock + np.arange(n)
         self._clock += n
         self._n = start + n
+        self.generation += 1
         self._index.add(z)
         self._maybe_switch()
         return np.arange(start, start + n)
@@ -230,6 +239,7 @@ class KnowledgeBank:
         b["source"][i], b["episode"][i], b["step"][i], b["span"][i] = source, episode, step, 1
         b["inserted"][i] = self._clock
         self._clock += 1
+        self.generation += 1
         self._index.replace(i, z, self.z)  # O(1) amortised: a tombstone, rarely a rebuild
 
     def _matrix(self, name: str, x: np.ndarray) -> np.ndarray:

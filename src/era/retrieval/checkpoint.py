@@ -65,6 +65,9 @@ class Checkpoint:
     calibration: Calibration | None = field(default=None, repr=False, compare=False)
     """The bank's confidence calibration (an :class:`era.retrieval.confidence.Calibration`; None: none, so no
     confidence and no coverage fallback). Recomputed on save when the bank, Ψ, Γ or τ changed."""
+    compiled: Any = field(default=None, init=False, repr=False, compare=False)
+    """The decision's compiled pass, prepared from this checkpoint on first use (:func:`era.retrieval.compiled.prepared`,
+    which makes it again when the encoder, bank, dynamics, calibration or τ it was made from changed)."""
 
 
 def save(ckpt: Checkpoint, out: str | os.PathLike,

@@ -21,6 +21,8 @@ import numpy as np
 
 from era.errors import InputError
 from era.forecast.kernels import forecast_events
+from era.retrieval.compiled import Pass, Prepared, prepared
+from era.retrieval.compiled import run as compiled_pass
 from era.retrieval.confidence import (
     ACTION_BRAKE,
     ACTION_TEACHER,
@@ -144,15 +146,41 @@ def stage_fuse(actions: np.ndarray, w: np.ndarray, accepted: np.ndarray, cfg: ER
     return fused, cluster, chosen
 
 
+def stage_compiled(prep: Prepared, cfg: ERAConfig, obs: Observation, rows: np.ndarray) -> Pass:
+    """Encoder to confidence of the engaged rows in one compiled pass (:mod:`era.retrieval.compiled`)."""
+    return compiled_pass(prep, cfg, obs, rows)
+
+
+def _definition(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, rows: np.ndarray) -> Pass:
+    """Encoder to confidence of the engaged rows through the NumPy stages: the definition of the compiled pass."""
+    z = stage_encode(ckpt, obs, rows)
+    d, idx, w, actions, rel, gated = stage_retrieve(ckpt, cfg, z)
+    found = idx >= 0
+    valid = found if gated is None else found & ~gated
+    dv, accepted, forced_nearest = stage_filter(ckpt, cfg, z, actions, valid)
+    none_left = ~valid.any(axis=1)  # nothing found was reliable enough: no candidate is used
+    fused, cluster, chosen = stage_fuse(actions, w, accepted, cfg, none_left)
+    conf, inside = np.zeros(len(rows)), np.ones(len(rows), bool)
+    cal = ckpt.calibration
+    if cal is not None:
+        conf = decision_confidence(d, rel, w, accepted, cluster, chosen, found, cal)
+        inside = cal.in_range(obs, rows)
+        conf = np.where(inside, conf, 0.0)  # a value no stored scene held: not covered, whatever the latent says
+    return Pass(z, d, idx, w, actions, rel, np.zeros(idx.shape, bool) if gated is None else gated, dv, accepted,
+                forced_nearest, fused, cluster, chosen, conf, inside)
+
+
 def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfig | None = None,
            events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None,
-           forecast: Observation | None = None, motion: np.ndarray | None = None) -> Decision:
+           forecast: Observation | None = None, motion: np.ndarray | None = None, compiled: bool = True) -> Decision:
     """Run the ERA pipeline on a batch of observations; ``world`` / ``events``: the radii, limits,
     planes and sensing radius the verification's forecast uses (the defaults when None); ``teacher``:
     the policy the coverage fallback flies (:func:`era.controllers.era.coverage_teacher`; a decision
     that needs it without one is refused); ``forecast``: the event list the verification forecasts
     (a world model's filtered list of the same batch; ``obs`` when None), while retrieval reads ``obs``,
-    and ``motion`` its rows' motion models (:class:`era.forecast.world_model.Belief`; None: constant velocity)."""
+    and ``motion`` its rows' motion models (:class:`era.forecast.world_model.Belief`; None: constant velocity);
+    ``compiled``: encoder to confidence in one compiled pass (:mod:`era.retrieval.compiled`) where the bank's
+    index has one, false: through the NumPy stages, the definition."""
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
     B = obs.batch_size
     residual = np.zeros((B, 3))
@@ -161,22 +189,19 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
     conf = gated = None
     reason, action = np.zeros(n, np.int8), np.zeros(n, np.int8)
     if n:
-        z = stage_encode(ckpt, obs, rows)
-        d, idx, w, actions, rel, gated = stage_retrieve(ckpt, cfg, z)
-        found = idx >= 0
-        valid = found if gated is None else found & ~gated
-        dv, accepted, forced_nearest = stage_filter(ckpt, cfg, z, actions, valid)
-        none_left = ~valid.any(axis=1)  # nothing found was reliable enough: no candidate is used
-        fused, cluster, chosen = stage_fuse(actions, w, accepted, cfg, none_left)
-        residual[rows] = fused
+        prep = prepared(ckpt) if compiled else None
+        p = _definition(ckpt, cfg, obs, rows) if prep is None else stage_compiled(prep, cfg, obs, rows)
+        z, d, idx, w, actions = p.z, p.distances, p.indices, p.weights, p.actions
+        dv, accepted, forced_nearest, cluster, chosen = p.delta_v, p.accepted, p.forced_nearest, p.cluster, p.chosen
+        gated = p.gated if cfg.reliability_floor > 0 and p.gated.any() else None
+        none_left = ~(idx >= 0).any(axis=1) if gated is None else ~((idx >= 0) & ~gated).any(axis=1)
+        residual[rows] = p.fused
         cal = ckpt.calibration
         if cal is not None:
-            conf = decision_confidence(d, rel, w, accepted, cluster, chosen, found, cal)
-            inside = cal.in_range(obs, rows)
-            conf = np.where(inside, conf, 0.0)  # a value no stored scene held: not covered, whatever the latent says
+            conf = p.confidence
             low = conf < cal.threshold
             if cfg.confidence_fallback and low.any():
-                reason = np.where(low, np.where(inside, REASON_LOW_CONFIDENCE, REASON_OUT_OF_RANGE), 0).astype(np.int8)
+                reason = np.where(low, np.where(p.inside, REASON_LOW_CONFIDENCE, REASON_OUT_OF_RANGE), 0).astype(np.int8)
         if none_left.any():
             reason = np.where(none_left, REASON_NO_RELIABLE, reason).astype(np.int8)
         if reason.any():
@@ -216,6 +241,7 @@ def compile_kernels(ckpt: Checkpoint, cfg: ERAConfig, world: WorldConfig | None 
     made, so that no decision in flight pays for it, the wide search's and the coverage fallback's included."""
     obs = warm_up_observation()
     decide(ckpt, cfg, obs, world, events, teacher)
+    decide(ckpt, cfg, obs, world, events, teacher, compiled=False)  # the definition's kernels (and other backends')
     rows = np.zeros(1, np.int64)
     forecast_events(obs, rows, obs.ego_velocity[:, None], obs.ego_velocity, cfg.verification.planner, cfg.v_max,
                     world, events)  # the wide search's entry to the forecast

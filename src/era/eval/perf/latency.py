@@ -11,7 +11,8 @@ flight; mean, p50, p95, p99 in ms.
 same kind of calls*: a second run of ``act()`` with the stage functions of :mod:`era.retrieval.decide`
 wrapped by timers (validation; encoder; knowledge bank: search + weights; stabilizer: ΔV +
 accept; action fusion: CWS + mean; confidence: the coverage confidence and its fallback, where
-the checkpoint has one), and ``glue`` is that call's time outside those stages (decide's joins,
+the checkpoint has one; where the decision's compiled pass flies, :mod:`era.retrieval.compiled`, these are
+one stage, ``retrieval``), and ``glue`` is that call's time outside those stages (decide's joins,
 the nominal command, the controller's counters). The stages sum to the instrumented call, which
 is reported beside ``end_to_end`` (the timers' own cost is their difference).
 """
@@ -54,7 +55,8 @@ FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no 
 #: decision takes from :mod:`era.retrieval.confidence`).
 STAGES = {"validation": ((controller_base, "validate"),), "encoder": ((policy, "stage_encode"),),
           "knowledge_bank": ((policy, "stage_retrieve"),), "stabilizer": ((policy, "stage_filter"),),
-          "action_fusion": ((policy, "fuse"),), "confidence": (), "verification": ((policy, "verify"),)}
+          "action_fusion": ((policy, "fuse"),), "confidence": (), "verification": ((policy, "verify"),),
+          "retrieval": ((policy, "stage_compiled"),)}  # the compiled pass: encoder to confidence in one call
 
 
 @contextlib.contextmanager
@@ -119,7 +121,7 @@ def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup:
                     per[stage][j] = v
                 per["glue"][j] = total - sum(acc.values())
                 per["instrumented_total"][j] = total
-    out.update({stage: summary_ms(t) for stage, t in per.items() if stage not in ("confidence", "verification") or t.any()})
+    out.update({stage: summary_ms(t) for stage, t in per.items() if stage in ("validation", "glue") or t.any()})
     return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
 
 

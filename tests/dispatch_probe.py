@@ -44,7 +44,8 @@ def probe(steps: int = 120) -> dict[str, str]:
     ckpt = checkpoint.load(SOURCE, backend="exact")
     era_cfg = ERAConfig()
     teacher = coverage_teacher(era_cfg)
-    decisions = [decide(ckpt, era_cfg, obs, teacher=teacher) for obs in observations]
+    decisions = [decide(ckpt, era_cfg, obs, teacher=teacher) for obs in observations]  # the compiled pass
+    definition = [decide(ckpt, era_cfg, obs, teacher=teacher, compiled=False) for obs in observations]
     latents = np.concatenate([encode_arrays(ckpt.encoder, o.events, o.mask) for o in observations])
     live = latents[np.abs(latents).sum(axis=1) > 0]
     fixed = np.random.default_rng(0).normal(size=live.shape).astype(np.float32)  # latents no encoder made
@@ -55,9 +56,12 @@ def probe(steps: int = 120) -> dict[str, str]:
         "planner: commands": _hash([planner.act(o)[0] for o in observations]),
         "bank: search of fixed latents, one at a time": _hash([a for z in fixed for a in ckpt.bank.search(z[None], 5)]),
         "bank: search of fixed latents, batched": _hash(ckpt.bank.search(fixed, 5)),
-        "encoder: latents": _hash([latents]),
+        "encoder: latents": _hash([d.z for d in decisions]),
         "verified ERA: fusion weights": _hash([d.weights for d in decisions]),
         "verified ERA: commands": _hash([d.command for d in decisions]),
+        "NumPy definition: encoder latents": _hash([latents]),
+        "NumPy definition: fusion weights": _hash([d.weights for d in definition]),
+        "NumPy definition: commands": _hash([d.command for d in definition]),
     }
 
 

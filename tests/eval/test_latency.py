@@ -11,8 +11,11 @@ def test_stage_timers_wrap_the_policy_stages_and_restore_them(tiny_checkpoint):
     before = {(module, n): getattr(module, n) for fns in STAGES.values() for module, n in fns}
     acc = dict.fromkeys(STAGES, 0.0)
     obs = engaged_observations(2)
+    compiled, definition = ERAController(ckpt), ERAController(ckpt, compiled=False)
     with stage_timers(acc):
-        with_timers = ERAController(ckpt).act(obs)
+        with_timers = compiled.act(obs)  # the compiled pass: one stage
+        assert acc["retrieval"] > 0 and acc["encoder"] == 0
+        definition.act(obs)  # the NumPy stages, one by one
     assert all(acc[s] > 0 for s in ("validation", "encoder", "knowledge_bank", "stabilizer", "action_fusion"))
     assert {(module, n): getattr(module, n) for module, n in before} == before
     np.testing.assert_array_equal(with_timers, ERAController(ckpt).act(obs))  # timers change nothing
@@ -34,4 +37,4 @@ def test_latency_cycles_through_distinct_scenes_each_trimmed_to_its_own_events(t
     assert len(scenes) == 8 and all(s.batch_size == 1 and s.mask.any() and s.mask.all() for s in scenes)
     assert len({s.events.tobytes() for s in scenes}) == 8  # no two alike: caches are as cold as in flight
     table = act_table(ckpt, scenes, warmup=2, iters=16)
-    assert table["end_to_end"]["p50_ms"] > 0 and "encoder" in table
+    assert table["end_to_end"]["p50_ms"] > 0 and "retrieval" in table and "encoder" not in table

@@ -186,9 +186,12 @@ def _compiled_signatures():
 
     # each module's own kernels (one imported only to be called from inside another kernel, e.g. the motion
     # models' turned_velocity in the forecast's kernel, is compiled into its caller, not on its own)
-    return {(m.__name__, n): len(f.signatures) for m in (confidence, kernels, selection, verify_module)
-            for n, f in vars(m).items()
-            if isinstance(f, numba.core.registry.CPUDispatcher) and f.py_func.__module__ == m.__name__}
+    from era.retrieval.compiled import _decide_rows
+
+    own = {(m.__name__, n): len(f.signatures) for m in (confidence, kernels, selection, verify_module)
+           for n, f in vars(m).items()
+           if isinstance(f, numba.core.registry.CPUDispatcher) and f.py_func.__module__ == m.__name__}
+    return {**own, ("era.retrieval.compiled", "_decide_rows"): len(_decide_rows.signatures)}  # its helpers: inside it
 
 
 def test_a_controller_compiles_its_kernels_when_made_and_none_in_flight(tiny_checkpoint):

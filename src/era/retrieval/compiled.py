@@ -16,13 +16,16 @@ holds the two to these tolerances):
   (an input that the ReLU zeroed adds nothing and is skipped: the same bits), ``ρ(0)`` subtracted as
   the definition does; ``sgemm`` sums in another order, so they agree to ~1e-6 relative
   (``Z_RTOL``, ``Z_ATOL``);
-* the search: squared L2 in float64 over the float32 latents (eight strided partial sums over the
-  dimension, added in one fixed tree), rounded to float32; the top k by (distance, bank row), so ties
-  are ordered by bank row, ``-1`` / ``inf`` where fewer exist. ``exact`` and ``faiss-flat`` banks scan
-  every entry; ``ivf`` banks mirror FAISS's IVF-Flat: the ``nprobe`` nearest centroids (ties by list),
-  then the entries of those lists (:class:`Prepared` holds the centroids and lists extracted from the
-  built FAISS index, tombstones dropped). FAISS's own float32 sums agree to ``D_RTOL`` relative; other
-  backends (HNSW, PQ, SQ) have no compiled pass and fly the definition;
+* the search: squared L2 in float64 over the float32 latents, each entry's sum over the dimension in
+  order, rounded to float32; the top k by (distance, bank row), so ties are ordered by bank row, ``-1`` /
+  ``inf`` where fewer exist. The latents are laid out in segments, dimension-major (:class:`Layout`), so
+  the scan vectorises over a segment's entries and never over a sum. ``exact`` and ``faiss-flat`` banks
+  scan every entry (about 3x FAISS's float32 scan per query on an AVX2 machine: ~0.3 ms at ``auto``'s
+  5,000-entry threshold, ~0.7 ms at 10,000, measured under load); ``ivf`` banks mirror FAISS's IVF-Flat:
+  the ``nprobe`` nearest centroids (ties by list), then the entries of those lists (the centroids and
+  inverted lists extracted from the built FAISS index, internal ids mapped to bank rows, tombstones
+  dropped). FAISS's own float32 sums agree to ``D_RTOL`` relative; other backends (HNSW, PQ, SQ) have no
+  compiled pass and fly the definition;
 * weights ``softmax(−d²/τ + log ρ)`` in float64 with ``math.exp``, stored as float32 (the definition's
   dtype) and used as stored by the fusion and the confidence; ΔV in float64 (the definition's
   expansion ``‖Ψz‖² − ‖z‖² + 2a·ΓᵀΨz + aᵀΓᵀΓa``), stored as float32, accepted where the stored value

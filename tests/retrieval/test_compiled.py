@@ -1,11 +1,8 @@
-"""The compiled decision (era.retrieval.compiled) against its definition, the NumPy stages of era.retrieval.decide.
-
-Tolerances, and why: the definition's encoder sums its float32 products in ``sgemm``'s order, FAISS sums
-squared distances in float32 (its BLAS path as ‖q‖² + ‖x‖² − 2q·x), and its softmax runs in float32; the
-compiled pass sums in index order, distances and ΔV in float64. So the latents agree to ``Z_RTOL`` /
-``Z_ATOL``, distances to ``D_RTOL`` relative (plus ``D_ATOL`` absolute), weights, ΔV, the fused residual and
-the commands to ``W_ATOL``; indices and the discrete outcomes are equal wherever the definition's own
-distances do not tie within that tolerance (where they do, the two may order the tied entries otherwise).
+"""The compiled decision (era.retrieval.compiled) against its definition, the NumPy stages of era.retrieval.decide:
+bit for bit. Both sum in float64 and round to float32 at each stage's end (the encoder's layers and pooling, the
+squared distances, ΔV) and take the softmax through the same ``math.exp`` kernel, so the order of a sum (BLAS's,
+NumPy's, the kernel's) moves a float32 only at a rounding boundary; the exact search's distances are summed in the
+same order by both.
 """
 
 from __future__ import annotations
@@ -16,20 +13,26 @@ import numpy as np
 import pytest
 
 from era.controllers.era import ERAController, coverage_teacher
-from era.retrieval.compiled import D_ATOL, D_RTOL, Z_ATOL, Z_RTOL, prepared
+from era.retrieval import compiled
+from era.retrieval.compiled import prepared
 from era.retrieval.decide import decide
+from era.retrieval.index import exact_distances
 from era.world.events import Observation
 from era.world.probe import engaged_observations
 from utils import curriculum_observations
 
-#: Weights, ΔV (relative to its scale), fused residuals and commands (m/s).
-W_ATOL = 1e-4
+FIELDS = ("rows", "z", "distances", "indices", "weights", "delta_v", "accepted", "forced_nearest", "cluster", "chosen",
+          "confidence", "coverage_fallback_reason", "coverage_fallback_action", "residual", "command")
 
 
 def _observations() -> list[Observation]:
     """Engaged event lists of both blocks and of a curriculum world."""
     return [engaged_observations(48, 3, "medium"), engaged_observations(48, 4, "extreme"),
             *curriculum_observations(batch=6, steps=12, seed=5)[::3]]
+
+
+def _rows(obs: Observation, a: int, b: int) -> Observation:
+    return Observation(obs.events[a:b], obs.mask[a:b], obs.ego_velocity[a:b], obs.goal_delta[a:b])
 
 
 @pytest.fixture(scope="module", params=["exact", "ivf"])
@@ -44,48 +47,45 @@ def ckpt(request, tiny_checkpoint):
     return replace(base, bank=bank)
 
 
-def _compare(a, b, samples: int) -> dict[str, int]:
-    """Hold compiled ``a`` to definition ``b`` (``samples``: the calibration's distances); returns how many rows
-    tie (indices ordered otherwise)."""
-    np.testing.assert_array_equal(a.rows, b.rows)
-    np.testing.assert_allclose(a.z, b.z, rtol=Z_RTOL, atol=Z_ATOL)
-    found = np.isfinite(b.distances)
-    np.testing.assert_array_equal(np.isfinite(a.distances), found)
-    scale = np.einsum("nd,nd->n", b.z.astype(float), b.z)[:, None] + 1.0
-    assert (np.abs(np.where(found, a.distances.astype(float) - b.distances, 0))
-            <= D_RTOL * np.where(found, b.distances, 0) + D_ATOL * scale).all()
-    tie = (a.indices != b.indices).any(axis=1)  # explained by the check above: the sorted distances agree
-    same = ~tie
-    for field in ("accepted", "cluster", "chosen", "forced_nearest", "coverage_fallback_reason"):
-        np.testing.assert_array_equal(getattr(a, field)[same], getattr(b, field)[same], err_msg=field)
+def _same(a, b) -> None:
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     np.testing.assert_array_equal(a.gated is None, b.gated is None)
     if a.gated is not None:
-        np.testing.assert_array_equal(a.gated[same], b.gated[same])
-    np.testing.assert_allclose(a.weights[same], b.weights[same], atol=W_ATOL)
-    dv_scale = np.abs(b.delta_v[same]).max(initial=1.0)
-    np.testing.assert_allclose(a.delta_v[same], b.delta_v[same], atol=W_ATOL * dv_scale)
-    rows = a.rows[same]
-    np.testing.assert_allclose(a.residual[rows], b.residual[rows], atol=W_ATOL)
-    np.testing.assert_allclose(a.command[rows], b.command[rows], atol=W_ATOL)
-    if b.confidence is not None:  # coverage is a step function of d: a distance at a step moves it by one sample
-        step = 1.0 / samples
-        assert (np.abs(a.confidence - b.confidence)[same] <= step + 1e-6).all()
-    return {"rows": len(a.rows), "ties": int(tie.sum())}
+        np.testing.assert_array_equal(a.gated, b.gated)
 
 
+@pytest.mark.every_dispatch
+@pytest.mark.parametrize("search", ["kernel", "bank"])
 @pytest.mark.parametrize("verify", [False, True])
-def test_the_compiled_decision_is_the_numpy_definitions(ckpt, verify):
-    """Every observation: the compiled pass's decision against the NumPy stages', within the stated tolerances."""
+def test_the_compiled_decision_is_the_numpy_definitions_bit_for_bit(ckpt, verify, search, monkeypatch):
+    """Every observation, whole and row by row, searched in the kernel or by the bank's search between the
+    kernel's encoder and the rest: the compiled pass's decision is the NumPy stages', bit for bit."""
+    big = 10 ** 12 if search == "kernel" else 0
+    monkeypatch.setattr(compiled, "KERNEL_SCAN", big)
+    monkeypatch.setattr(compiled, "KERNEL_IVF", big)
     cfg = replace(ckpt.era, verify=verify)
     teacher = coverage_teacher(cfg)
-    assert prepared(ckpt) is not None
-    counts = {"rows": 0, "ties": 0}
+    prep = prepared(ckpt)
+    assert prep is not None and compiled.in_kernel(prep, 1) == (search == "kernel")
+    rows = 0
     for obs in _observations():
-        c = _compare(decide(ckpt, cfg, obs, teacher=teacher), decide(ckpt, cfg, obs, teacher=teacher, compiled=False),
-                     len(ckpt.calibration.nn_distances))
-        counts = {key: counts[key] + c[key] for key in counts}
-    assert counts["rows"] > 100
-    assert counts["ties"] <= 0.25 * counts["rows"], counts  # ties are the bank's near-duplicate latents
+        for part in (obs, _rows(obs, 0, 1), _rows(obs, 1, 4)):
+            _same(decide(ckpt, cfg, part, teacher=teacher), decide(ckpt, cfg, part, teacher=teacher, compiled=False))
+        rows += obs.batch_size
+    assert rows > 100
+
+
+def test_exact_distances_sum_over_the_dimension_in_order():
+    """The definition's float64 sums are taken in index order, as the kernel's (NumPy's reduction over a first axis)."""
+    rng = np.random.default_rng(0)
+    z = (rng.standard_normal((50, 128)) * 10.0 ** rng.uniform(-3, 3, (50, 128))).astype(np.float32)
+    q = z[:7] + rng.standard_normal((7, 128)).astype(np.float32)
+    rows = np.tile(np.arange(50), (7, 1))
+    want = np.zeros((7, 50))
+    for d in range(128):
+        want += (z[:, d].astype(np.float64)[None] - q[:, d, None].astype(np.float64)) ** 2
+    np.testing.assert_array_equal(exact_distances(q, z, rows), want.astype(np.float32))
 
 
 @pytest.mark.every_dispatch

@@ -45,7 +45,6 @@ every call (views, no copy), so a downweighted reliability is never stale.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -57,17 +56,12 @@ from era.retrieval.config import ERAConfig
 from era.retrieval.dynamics import LatentDynamics
 from era.retrieval.encoder import EncoderParams
 from era.retrieval.index import ExactIndex, FaissIndex
-from era.retrieval.selection import _fuse_rows
+from era.retrieval.selection import _fuse_rows, _weight_row
 from era.world.events import Observation
 
 if TYPE_CHECKING:  # annotations only: a checkpoint holds the bank
     from era.retrieval.checkpoint import Checkpoint
 
-#: The compiled latents against the definition's (``sgemm`` sums in another order): |Δz| ≤ Z_ATOL + Z_RTOL |z|.
-Z_RTOL, Z_ATOL = 1e-4, 1e-5
-#: Squared distances against FAISS's float32 sums (its BLAS path expands ‖q‖² + ‖x‖² − 2q·x): relative, plus
-#: an absolute part of this times ‖q‖² + ‖x‖² for the cancellation of that expansion.
-D_RTOL, D_ATOL = 1e-4, 1e-5
 #: Search backends with a compiled pass: every entry scanned, or FAISS's IVF-Flat mirrored.
 EXACT_KINDS, IVF_KINDS = ("exact", "faiss-flat"), ("ivf",)
 #: The scan's layout: segments of entries, dimension-major inside a segment (so the scan vectorises over a
@@ -77,6 +71,9 @@ LANES = 64
 #: Entries added or replaced since the layout was made are scanned one by one (the same sums) until they are
 #: more than this share of the bank (and at least ``EXTRA_MIN``); then the layout is made again.
 EXTRA_SHARE, EXTRA_MIN = 1 / 16, 256
+#: The kernel scans itself up to this many query-entry distances per call (exact) or this many queries (IVF);
+#: a larger batch is searched by the bank's own search between the kernel's encoder and the rest (see :func:`in_kernel`).
+KERNEL_SCAN, KERNEL_IVF = 50_000, 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,7 +239,7 @@ class Prepared:
     bank: Any
     layout: Layout
     weights: tuple[np.ndarray, ...]
-    """The encoder's float32 arrays in the kernel's order: mean, std, φ₁ (W, b), φ₂, ρ₁, ρ₂ (W as [in, out])."""
+    """The encoder's arrays in the kernel's order: mean, std (float32), φ₁ (W, b), φ₂, ρ₁, ρ₂ (float64 copies, W as [in, out])."""
     rho_empty: np.ndarray
     """[D] float32 ``ρ(0)``, computed by the kernel's own layers."""
     psi_t: np.ndarray
@@ -269,18 +266,17 @@ def prepare(ckpt: Checkpoint) -> Prepared | None:
     if layout is None:
         return None
     f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
-    weights = (f32(enc.norm_mean), f32(enc.norm_std), f32(enc.phi_w1), f32(enc.phi_b1), f32(enc.phi_w2),
-               f32(enc.phi_b2), f32(enc.rho_w1), f32(enc.rho_b1), f32(enc.rho_w2), f32(enc.rho_b2))
+    weights = (f32(enc.norm_mean), f32(enc.norm_std), *enc.float64)
     rho_empty = np.empty(enc.latent_dim, np.float32)
-    _rho(np.zeros(enc.rho_w1.shape[0], np.float32), weights[6], weights[7], weights[8], weights[9], rho_empty)
-    gamma = np.ascontiguousarray(dyn.gamma, np.float64)
+    _rho(np.zeros(enc.rho_w1.shape[0], np.float32), weights[6], weights[7], weights[8], weights[9], rho_empty,
+         np.empty(max(enc.rho_w1.shape[1], enc.latent_dim)))
+    psi, gamma, gram = dyn.float64
     nn = np.zeros(0) if cal is None else np.ascontiguousarray(cal.nn_distances, np.float64)
     ranged = cal is not None and cal.feature_low is not None
     low = np.ascontiguousarray(cal.feature_low, np.float64) if ranged else np.zeros((0, 13))
     high = np.ascontiguousarray(cal.feature_high, np.float64) if ranged else np.zeros((0, 13))
-    return Prepared(enc, dyn, cal, float(ckpt.tau), bank, layout, weights, rho_empty,
-                    np.ascontiguousarray(dyn.psi.astype(np.float64).T), gamma, np.ascontiguousarray(gamma.T @ gamma), nn,
-                    low, high)
+    return Prepared(enc, dyn, cal, float(ckpt.tau), bank, layout, weights, rho_empty, np.ascontiguousarray(psi.T), gamma,
+                    gram, nn, low, high)
 
 
 def prepared(ckpt: Checkpoint) -> Prepared | None:
@@ -320,18 +316,35 @@ class Pass:
     inside: np.ndarray  # [n] bool: every event inside the calibration's feature ranges
 
 
+def in_kernel(prep: Prepared, n: int) -> bool:
+    """Whether the kernel searches ``n`` queries itself (else the bank's own search, FAISS's candidates re-ranked
+    exactly, runs between the encoder and the rest): an exact scan up to ``KERNEL_SCAN`` distances in all, IVF up
+    to ``KERNEL_IVF`` queries."""
+    lay = prep.layout
+    return n * lay.rows <= KERNEL_SCAN if lay.kind == "exact" else n <= KERNEL_IVF
+
+
 def run(prep: Prepared, cfg: ERAConfig, obs: Observation, rows: np.ndarray) -> Pass:
     """The compiled pass on the engaged ``rows`` of a validated observation."""
     bank, lay = prep.bank, prep.layout
     k = min(cfg.k, len(bank))
     floor = float(np.float32(cfg.reliability_floor)) if cfg.reliability_floor > 0 else -1.0  # as NumPy compares float32
     idmap = lay.index.rows if lay.kind == "ivf" and lay.index.rows is not None else _IDENTITY
-    out = _decide_rows(np.ascontiguousarray(obs.events, np.float64), np.ascontiguousarray(obs.mask, np.bool_),
-                       np.ascontiguousarray(rows, np.int64), *prep.weights, prep.rho_empty, bank.z, bank.action,
+    events, mask = np.ascontiguousarray(obs.events, np.float64), np.ascontiguousarray(obs.mask, np.bool_)
+    rows = np.ascontiguousarray(rows, np.int64)
+    n = len(rows)
+    search = in_kernel(prep, n)
+    z = np.zeros((n, prep.rho_empty.shape[0]), np.float32)
+    top_d, top_i = np.empty((n, k), np.float32), np.empty((n, k), np.int64)
+    if not search:
+        _encode_rows(events, mask, rows, *prep.weights, prep.rho_empty, z)
+        top_d, top_i = bank.search(z, k)
+    out = _decide_rows(events, mask, rows, *prep.weights, prep.rho_empty, bank.z, bank.action,
                        bank.reliability, *_segment_args(lay.entries), *_segment_args(lay.centroids),
                        lay.nprobe, lay.extra, lay.extra_list, idmap, prep.psi_t, prep.gamma, prep.gram, k, prep.tau, floor,
-                       cfg.stability_filter, cfg.cws, float(cfg.cws_threshold), prep.nn, prep.low, prep.high)
-    return Pass(*out)
+                       cfg.stability_filter, cfg.cws, float(cfg.cws_threshold), prep.nn, prep.low, prep.high,
+                       z, top_d, top_i, search)
+    return Pass(z, top_d, top_i, *out)
 
 
 _IDENTITY = np.zeros(0, np.int64)  # an empty id -> row map: internal ids are bank rows
@@ -344,28 +357,65 @@ def _segment_args(seg: Segments) -> tuple[Any, ...]:
 # -- the kernel ------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True)
-def _layer(x, w, b, out, relu):  # pragma: no cover - compiled
-    """``out = x @ w + b`` (ReLU'd) in float32, each output summed over the inputs in order (zero inputs skipped)."""
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def _layer(x, w, b, out, relu, acc):  # pragma: no cover - compiled
+    """``out = x @ w + b`` (ReLU'd) of float32 ``x``: float64 ``w`` [in,out], ``b``, each output's products summed in
+    float64 over the inputs in order (a zero input adds nothing and is skipped), plus the bias, rounded to float32.
+    (A product of two float32 values is exact in float64, so a fused multiply-add rounds as the add alone would:
+    contracting them leaves the same bits.)"""
     n_in, n_out = w.shape
     for o in range(n_out):
-        out[o] = 0.0
+        acc[o] = 0.0
     for i in range(n_in):
-        xi = x[i]
-        if xi == 0.0:  # adds exactly nothing: skipping it leaves the same bits
+        xi = np.float64(x[i])
+        if xi == 0.0:
             continue
         for o in range(n_out):
-            out[o] += xi * w[i, o]
+            acc[o] += xi * w[i, o]
     for o in range(n_out):
-        v = out[o] + b[o]
-        out[o] = v if (v > 0.0 or not relu) else 0.0
+        v = np.float32(acc[o] + b[o])
+        out[o] = v if (v > 0.0 or not relu) else np.float32(0.0)
 
 
 @numba.njit(cache=True, nogil=True)
-def _rho(pooled, w1, b1, w2, b2, out):  # pragma: no cover - compiled
+def _rho(pooled, w1, b1, w2, b2, out, acc):  # pragma: no cover - compiled
     hidden = np.empty(w1.shape[1], np.float32)
-    _layer(pooled, w1, b1, hidden, True)
-    _layer(hidden, w2, b2, out, False)
+    _layer(pooled, w1, b1, hidden, True, acc)
+    _layer(hidden, w2, b2, out, False, acc)
+
+
+@numba.njit(cache=True, nogil=True)
+def _encode_rows(events, mask, rows, mean, std, w1, b1, w2, b2, rw1, rb1, rw2, rb2, rho_empty, z):  # pragma: no cover
+    """The latents ``z`` [n,D] of the engaged ``rows``: φ on each event, the float64 sum over the events rounded to
+    float32, ρ, minus ρ(0) (in float32)."""
+    K = mask.shape[1]
+    F = mean.shape[0]
+    D = rw2.shape[1]
+    x = np.empty(F, np.float32)
+    h1 = np.empty(w1.shape[1], np.float32)
+    h2 = np.empty(w2.shape[1], np.float32)
+    pooled = np.empty(w2.shape[1], np.float32)
+    sums = np.empty(w2.shape[1])
+    acc = np.empty(max(w1.shape[1], w2.shape[1], rw1.shape[1], D))
+    zr = np.empty(D, np.float32)
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        for o in range(sums.shape[0]):
+            sums[o] = 0.0
+        for e in range(K):
+            if not mask[b, e]:
+                continue
+            for f in range(F):
+                x[f] = (np.float32(events[b, e, f]) - mean[f]) / std[f]
+            _layer(x, w1, b1, h1, True, acc)
+            _layer(h1, w2, b2, h2, True, acc)
+            for o in range(sums.shape[0]):
+                sums[o] += np.float64(h2[o])
+        for o in range(sums.shape[0]):
+            pooled[o] = np.float32(sums[o])
+        _rho(pooled, rw1, rb1, rw2, rb2, zr, acc)
+        for d in range(D):
+            z[j, d] = zr[d] - rho_empty[d]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -462,16 +512,13 @@ _IDENTITY_K = np.zeros(0, np.int64)  # the kernel's empty id map (a global array
 def _decide_rows(events, mask, rows, mean, std, w1, b1, w2, b2, rw1, rb1, rw2, rb2, rho_empty, bank_z, bank_action,
                  bank_rel, data, ids, start, groups, width, c_data, c_ids, c_start, c_groups, c_width, nprobe, extra,
                  extra_list, idmap, psi_t, gamma, gram, k, tau, floor, use_filter, use_cws, cws_threshold, nn, low,
-                 high):  # pragma: no cover - compiled
-    """The engaged ``rows`` of ``events`` [B,K,13] / ``mask`` [B,K] through encoder, search, gate, weights, ΔV,
-    filter, fusion, confidence and range check: the fields of :class:`Pass`, in order."""
+                 high, z, dist, idx, search):  # pragma: no cover - compiled
+    """The engaged ``rows`` of ``events`` [B,K,13] / ``mask`` [B,K] through encoder and search (``search``: into
+    ``z``, ``dist``, ``idx``; else those hold the latents and the bank's top k already), gate, weights, ΔV, filter,
+    fusion, confidence and range check: the fields of :class:`Pass` after ``indices``, in order."""
     n = rows.shape[0]
     K = mask.shape[1]
-    F = mean.shape[0]
     D = rw2.shape[1]
-    z = np.zeros((n, D), np.float32)
-    dist = np.empty((n, k), np.float32)
-    idx = np.empty((n, k), np.int64)
     weights = np.zeros((n, k), np.float32)
     actions = np.empty((n, k, 3), np.float32)
     rel = np.empty((n, k), np.float32)
@@ -486,11 +533,6 @@ def _decide_rows(events, mask, rows, mean, std, w1, b1, w2, b2, rw1, rb1, rw2, r
     inside = np.ones(n, np.bool_)
     live = np.zeros(n, np.bool_)
 
-    x = np.empty(F, np.float32)
-    h1 = np.empty(w1.shape[1], np.float32)
-    h2 = np.empty(w2.shape[1], np.float32)
-    pooled = np.empty(w2.shape[1], np.float32)
-    zr = np.empty(D, np.float32)
     q = np.empty(D)
     p = np.empty(D)
     top_d = np.empty(k)
@@ -500,51 +542,30 @@ def _decide_rows(events, mask, rows, mean, std, w1, b1, w2, b2, rw1, rb1, rw2, r
     probed = np.zeros(max(c_ids.shape[0], 1), np.bool_)
     acc = np.empty(max(width, c_width, 1))
     logits = np.empty(k)
+    wd = np.empty(k)
+    wr = np.empty(k)
+    if search:
+        _encode_rows(events, mask, rows, mean, std, w1, b1, w2, b2, rw1, rb1, rw2, rb2, rho_empty, z)
     for j in range(n):
-        b = rows[j]
-        # the encoder: φ on each event, masked sum, ρ, minus ρ(0)
-        for o in range(pooled.shape[0]):
-            pooled[o] = 0.0
-        for e in range(K):
-            if not mask[b, e]:
-                continue
-            for f in range(F):
-                x[f] = (np.float32(events[b, e, f]) - mean[f]) / std[f]
-            _layer(x, w1, b1, h1, True)
-            _layer(h1, w2, b2, h2, True)
-            for o in range(pooled.shape[0]):
-                pooled[o] += h2[o]
-        _rho(pooled, rw1, rb1, rw2, rb2, zr)
         for d in range(D):
-            z[j, d] = zr[d] - rho_empty[d]
             q[d] = z[j, d]
-        # the search, the gate and the weights softmax(−d²/τ + log ρ) over the candidates left
-        _search(bank_z, q, data, ids, start, groups, width, c_data, c_ids, c_start, c_groups, c_width, nprobe, extra,
-                extra_list, idmap, k, top_d, top_i, probe_d, probe_i, probed, acc)
-        top = -np.inf
+        # the search, the gate and the weights softmax(−d²/τ + log ρ) over the candidates left (the definition's kernel)
+        if search:
+            _search(bank_z, q, data, ids, start, groups, width, c_data, c_ids, c_start, c_groups, c_width, nprobe,
+                    extra, extra_list, idmap, k, top_d, top_i, probe_d, probe_i, probed, acc)
+            for c in range(k):
+                idx[j, c] = top_i[c]
+                dist[j, c] = np.float32(top_d[c]) if top_i[c] >= 0 else np.float32(np.inf)
         for c in range(k):
-            i = top_i[c]
-            idx[j, c] = i
-            dist[j, c] = np.float32(top_d[c]) if i >= 0 else np.float32(np.inf)
+            i = idx[j, c]
             s = max(i, 0)  # a missing candidate carries row 0's action and reliability, as the definition's
             rel[j, c] = bank_rel[s]
             for a in range(3):
                 actions[j, c, a] = bank_action[s, a]
             gated[j, c] = i >= 0 and np.float64(rel[j, c]) < floor
-            if i >= 0 and not gated[j, c]:
-                logits[c] = -np.float64(dist[j, c]) / tau + math.log(max(np.float64(rel[j, c]), 1e-30))
-                top = max(top, logits[c])
-            else:
-                logits[c] = -np.inf
-        total = 0.0
-        for c in range(k):
-            if logits[c] > -np.inf:
-                logits[c] = math.exp(logits[c] - top)
-                total += logits[c]
-            else:
-                logits[c] = 0.0
-        for c in range(k):
-            weights[j, c] = np.float32(logits[c] / total) if total > 0.0 else np.float32(0.0)
+            wd[c] = np.float64(dist[j, c]) if (i >= 0 and not gated[j, c]) else np.inf
+            wr[c] = np.float64(rel[j, c])
+        _weight_row(wd, wr, tau, logits, weights[j])
         # ΔV = ‖Ψz‖² − ‖z‖² + a·(2ΓᵀΨz + ΓᵀΓa) and the stability filter
         for o in range(D):
             p[o] = 0.0
@@ -639,4 +660,4 @@ def _decide_rows(events, mask, rows, mean, std, w1, b1, w2, b2, rw1, rb1, rw2, r
             for j in range(n):
                 if not inside[j]:
                     conf[j] = 0.0
-    return z, dist, idx, weights, actions, rel, gated, dv, accepted, forced, fused, cluster, chosen, conf, inside
+    return weights, actions, rel, gated, dv, accepted, forced, fused, cluster, chosen, conf, inside

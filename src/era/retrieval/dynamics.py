@@ -25,20 +25,33 @@ class LatentDynamics:
         return (z @ self.psi.T)[:, None, :] + actions @ self.gamma.T
 
     def energy_change(self, z: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """``ΔV = ‖Ψz + Γa‖² − ‖z‖²`` [B,k] for every candidate.
+        """``ΔV = ‖Ψz + Γa‖² − ‖z‖²`` [B,k] float32 for every candidate.
 
         Expanded as ``‖Ψz‖² − ‖z‖² + 2 a·(ΓᵀΨz) + aᵀ(ΓᵀΓ)a`` so that no [B,k,D] successor is
-        formed: the per-candidate work is in the 3-d action space.
+        formed: the per-candidate work is in the 3-d action space. Computed in float64 from the
+        float32 inputs and rounded to float32 once (so the order of the sums, BLAS's or
+        :mod:`era.retrieval.compiled`'s, moves it only at a float32 rounding boundary).
         """
-        p = z @ self.psi.T
-        u = p @ self.gamma  # [B,3]
-        base = np.einsum("bd,bd->b", p, p) - np.einsum("bd,bd->b", z, z)
-        return base[:, None] + np.einsum("bkc,bkc->bk", actions, 2.0 * u[:, None, :] + actions @ self.gram)
+        psi, gamma, gram = self.float64
+        z64 = np.asarray(z, np.float64)
+        a64 = np.asarray(actions, np.float64)
+        p = z64 @ psi.T
+        u = p @ gamma  # [B,3]
+        base = np.einsum("bd,bd->b", p, p) - np.einsum("bd,bd->b", z64, z64)
+        dv = base[:, None] + np.einsum("bkc,bkc->bk", a64, 2.0 * u[:, None, :] + a64 @ gram)
+        return dv.astype(np.float32)
 
     @functools.cached_property
     def gram(self) -> np.ndarray:
         """``ΓᵀΓ`` [3,3] (symmetric), computed once."""
         return self.gamma.T @ self.gamma
+
+    @functools.cached_property
+    def float64(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ψ [D,D] and Γ [D,3] as float64 (exact copies) and ``ΓᵀΓ`` [3,3] in float64, made once."""
+        psi = np.ascontiguousarray(self.psi, np.float64)
+        gamma = np.ascontiguousarray(self.gamma, np.float64)
+        return psi, gamma, np.ascontiguousarray(gamma.T @ gamma)
 
 
 def clamp_spectrum(psi: np.ndarray, cap: float = SPECTRAL_CAP) -> np.ndarray:

@@ -3,8 +3,16 @@
 ``z = ρ(Σ_i φ(norm(e_i))) − ρ(0)``: a per-event MLP ``φ: 13 → 128 → 128`` (ReLU), masked sum
 pooling (permutation-invariant, and the count of threats matters), an MLP ``ρ: 128 → 128 → 128``,
 shifted so that the empty event list encodes to exactly ``0`` and ``V(z) = ‖z‖²`` reads as
-threat energy. This module is the lean float32 NumPy forward that the controller calls; the
-same weights are trained by :mod:`era.train.pretrain` (PyTorch), and a test checks both agree.
+threat energy. This module is the NumPy forward that the controller calls; the same weights are
+trained by :mod:`era.train.pretrain` (PyTorch), and a test checks both agree.
+
+**Arithmetic.** Weights, activations and latents are float32; every sum (a layer's products and its
+bias, the pooling over events) is taken in float64 and rounded to float32 once, at the layer's end.
+A product of two float32 values is exact in float64, so the float64 sum of a layer's 128 products
+is within a few float64 ulps of the exact sum whatever the order BLAS takes, and its float32
+rounding is the same on every CPU and in :mod:`era.retrieval.compiled` (which sums in index order)
+unless that sum lies within those few ulps of a float32 rounding boundary (measured: never, on the
+values of ``tests/retrieval/test_compiled.py``).
 """
 
 from __future__ import annotations
@@ -52,6 +60,11 @@ class EncoderParams:
         """``ρ(0)``, the shift that makes the empty list encode to 0 (computed once)."""
         return _rho(self, np.zeros((1, self.rho_w1.shape[0]), self.rho_w1.dtype))
 
+    @functools.cached_property
+    def float64(self) -> tuple[np.ndarray, ...]:
+        """The φ and ρ weights and biases (``phi_w1`` … ``rho_b2``) as float64 (exact copies), made once."""
+        return tuple(np.ascontiguousarray(getattr(self, n), np.float64) for n in PARAM_NAMES[2:10])
+
     def as_dict(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in PARAM_NAMES}
 
@@ -79,8 +92,15 @@ class EncoderParams:
         return p
 
 
+def _layer(x: np.ndarray, w: np.ndarray, b: np.ndarray, relu: bool) -> np.ndarray:
+    """``x @ w + b`` (ReLU'd) of float32 ``x``, summed in float64 (``w``, ``b``: float64), rounded to float32."""
+    v = (x.astype(np.float64) @ w + b).astype(np.float32)
+    return np.where(v > 0, v, np.float32(0)) if relu else v  # +0 where cut (np.maximum keeps a -0)
+
+
 def _rho(p: EncoderParams, pooled: np.ndarray) -> np.ndarray:
-    return np.maximum(pooled @ p.rho_w1 + p.rho_b1, 0.0) @ p.rho_w2 + p.rho_b2
+    w = p.float64
+    return _layer(_layer(pooled, w[4], w[5], True), w[6], w[7], False)
 
 
 def encode(p: EncoderParams, obs: Observation) -> np.ndarray:
@@ -89,9 +109,9 @@ def encode(p: EncoderParams, obs: Observation) -> np.ndarray:
 
 
 def _phi(p: EncoderParams, events: np.ndarray) -> np.ndarray:
-    x = (events.astype(p.phi_w1.dtype, copy=False) - p.norm_mean) / p.norm_std
-    h = np.maximum(x @ p.phi_w1 + p.phi_b1, 0.0)
-    return np.maximum(h @ p.phi_w2 + p.phi_b2, 0.0)
+    x = (events.astype(np.float32, copy=False) - p.norm_mean) / p.norm_std
+    w = p.float64
+    return _layer(_layer(x, w[0], w[1], True), w[2], w[3], True)
 
 
 def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -103,7 +123,7 @@ def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.
     at batch 256 ~3x faster; ``era latency`` measures it.)
     """
     B, K = mask.shape
-    z = np.zeros((B, p.latent_dim), dtype=p.phi_w1.dtype)
+    z = np.zeros((B, p.latent_dim), dtype=np.float32)
     if K == 0:
         return z
     mask = mask.astype(bool, copy=False)
@@ -113,7 +133,8 @@ def encode_arrays(p: EncoderParams, events: np.ndarray, mask: np.ndarray) -> np.
     if not len(c):
         return z
     h = _phi(p, events[mask])  # [N,H], the real events, list by list
-    z[live] = _rho(p, np.add.reduceat(h, np.cumsum(c) - c, axis=0)) - p.rho_of_empty
+    pooled = np.add.reduceat(h.astype(np.float64), np.cumsum(c) - c, axis=0).astype(np.float32)
+    z[live] = _rho(p, pooled) - p.rho_of_empty
     return z
 
 

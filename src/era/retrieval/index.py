@@ -1,8 +1,14 @@
 """The bank's index backends, all with FAISS's shape: ``search(q [B,D], k, z) -> (d² [B,k], rows [B,k])``.
 
 ``exact`` is brute force with :func:`faiss.knn` (FAISS's SIMD scan with a heap, or its BLAS path
-for large batches), ties at the k-th distance ordered by bank row; ``faiss-flat`` (``IndexFlatL2``)
-gives the same neighbours. ``hnsw``, ``ivf``, ``ivf-pq``, ``hnsw-sq8`` (8-bit codes per dimension)
+for large batches), ``faiss-flat`` (``IndexFlatL2``) the same scan in an index, and ``ivf``
+IVF-Flat with the lists it probes chosen here; for these three FAISS only proposes candidates:
+:func:`exact_top` recomputes their squared distances in float64 from the float32 latents (summed
+over the dimension in index order, rounded to float32), orders them by (distance, bank row) and
+asks FAISS for more wherever its float32 error could have hidden a nearer entry. So their
+distances and neighbours are the same on every CPU (FAISS's own float32 sums are not: its BLAS
+path and its SIMD scan sum in other orders), and :mod:`era.retrieval.compiled`'s scan gives the
+same bits. ``hnsw``, ``ivf``, ``ivf-pq``, ``hnsw-sq8`` (8-bit codes per dimension)
 and ``sq-fp16`` (float16 codes) trade recall for speed or memory; ``ivf-pq`` and ``hnsw-sq8`` are
 re-ranked exactly on the float32 latents.
 
@@ -56,6 +62,8 @@ from era.retrieval.config import IndexConfig
 HNSW_KINDS = ("hnsw", "hnsw-sq8")
 #: Indexes over compressed codes: their top ``k · rerank_factor`` candidates are re-ranked exactly.
 RERANKED_KINDS = ("ivf-pq", "hnsw-sq8")
+#: FAISS indexes whose candidates :func:`exact_top` re-ranks exactly (``ivf``: over the lists :meth:`FaissIndex.probes` picks).
+EXACT_TOP_KINDS = ("faiss-flat", "ivf")
 
 
 def recall_at_k(found: np.ndarray, q: np.ndarray, z: np.ndarray, true_d: np.ndarray) -> float:
@@ -83,12 +91,53 @@ def probe_queries(z: np.ndarray, seed: int = 0) -> np.ndarray:
     return z[pick] + rng.normal(0.0, 1e-3, (len(pick), z.shape[1])).astype(np.float32)
 
 
+#: Extra candidates FAISS proposes beyond k (doubled where they may not hold the exact top k) ...
+TIE_MARGIN = 8
+#: ... judged by FAISS's float32 error: its distance of its last candidate within this relative
+#: slack of the exact k-th, plus this times ``2‖q‖² + 2d_k + 1`` (the BLAS expansion's cancellation).
+SLACK_RTOL, SLACK_ATOL = 1e-4, 1e-5
+
+
+def exact_distances(q: np.ndarray, z: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Squared L2 [n,c] float32 from ``q`` [n,D] to ``z[rows]`` (``rows`` [n,c], -1: inf): the float32 latents'
+    differences squared and summed over the dimension in float64, in index order (a reduction over the
+    first axis, which NumPy takes element by element in order), rounded to float32."""
+    t = np.ascontiguousarray(np.moveaxis(z[np.maximum(rows, 0)], -1, 0), np.float64)  # [D,n,c]
+    t -= np.asarray(q, np.float64).T[:, :, None]
+    np.multiply(t, t, out=t)
+    d = t.sum(axis=0).astype(np.float32)
+    d[rows < 0] = np.inf
+    return d
+
+
+def exact_top(q: np.ndarray, z: np.ndarray, k: int, candidates: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]],
+              limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k entries nearest each query by :func:`exact_distances`, ties by bank row (-1 / inf: missing), among
+    ``candidates(query rows, kk)`` -> (float32 distances, bank rows; -1 missing) [m,kk], ``kk`` doubled (up to
+    ``limit``) for the queries whose kk-th candidate FAISS put within its float32 error of the exact k-th."""
+    n = len(q)
+    out_d, out_i = np.full((n, k), np.inf, np.float32), np.full((n, k), -1, np.int64)
+    todo, kk = np.arange(n), min(limit, k + TIE_MARGIN)
+    while len(todo):
+        fd, fi = candidates(todo, kk)
+        fi = np.asarray(fi, np.int64)
+        d = exact_distances(q[todo], z, fi)
+        order = np.lexsort((np.where(fi >= 0, fi, np.iinfo(np.int64).max), d), axis=1)[:, :k]
+        dk, ik = np.take_along_axis(d, order, axis=1), np.take_along_axis(fi, order, axis=1)
+        out_d[todo, : dk.shape[1]], out_i[todo, : ik.shape[1]] = dk, ik
+        if kk >= limit:
+            break
+        kth = dk[:, -1].astype(np.float64)
+        qq = np.einsum("nd,nd->n", q[todo].astype(np.float64), q[todo])
+        more = (fi[:, -1] >= 0) & (np.asarray(fd[:, -1], np.float64)
+                                   <= kth * (1 + SLACK_RTOL) + SLACK_ATOL * (2 * qq + 2 * kth + 1))
+        todo, kk = todo[more], min(limit, 2 * kk)
+    return out_d, out_i
+
+
 class ExactIndex:
     """Brute force with :func:`faiss.knn`, one pass over the latents (FAISS's SIMD scan with a heap,
     or its BLAS path for large batches), then the candidates ordered by distance, ties by bank row."""
-
-    #: extra candidates fetched so that ties at the k-th distance are still ordered by index
-    TIE_MARGIN = 8
 
     def __init__(self, dim: int, cfg: IndexConfig):
         import faiss
@@ -108,10 +157,7 @@ class ExactIndex:
     def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import faiss
 
-        kk = min(len(z), k + self.TIE_MARGIN)
-        d, idx = faiss.knn(q, z, kk)
-        order = np.lexsort((idx, d), axis=1)[:, :k]
-        return np.maximum(np.take_along_axis(d, order, axis=1), 0.0), np.take_along_axis(idx, order, axis=1)
+        return exact_top(q, z, k, lambda rows, kk: faiss.knn(q[rows], z, kk), len(z))
 
 
 class FaissIndex:
@@ -259,7 +305,46 @@ class FaissIndex:
         if self.kind in HNSW_KINDS and self._params is not None:
             self._params[0].efSearch = -(-self.index.hnsw.efSearch * self.index.ntotal // max(self.size, 1))
 
+    def probes(self, q: np.ndarray) -> np.ndarray:
+        """IVF: the lists [n, nprobe] each query probes: the nearest centroids by squared L2 in float64
+        (``‖q‖² + ‖c‖² − 2q·c``) rounded to float32, ties by list."""
+        ivf, nprobe = self._ivf()
+        cached = getattr(self, "_centroids", None)
+        if cached is None or cached[0] is not self.index:
+            c = np.ascontiguousarray(ivf.quantizer.reconstruct_n(0, ivf.nlist), np.float64)
+            self._centroids = cached = (self.index, c, np.einsum("ld,ld->l", c, c))
+        _, c, cc = cached
+        q64 = np.asarray(q, np.float64)
+        d = (np.einsum("nd,nd->n", q64, q64)[:, None] + cc[None, :] - 2.0 * (q64 @ c.T)).astype(np.float32)
+        return np.lexsort((np.broadcast_to(np.arange(ivf.nlist), d.shape), d), axis=1)[:, :nprobe]
+
+    def _ivf(self) -> tuple[Any, int]:
+        import faiss
+
+        ivf = faiss.extract_index_ivf(self.index)
+        nprobe = self._params[0].nprobe if (self.rows is not None and self._params is not None) else ivf.nprobe
+        return ivf, int(min(nprobe, ivf.nlist))
+
+    def _candidates(self, q: np.ndarray, kk: int, lists: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """FAISS's kk nearest (float32 distances, bank rows; -1 missing), over ``lists`` [n,nprobe] where given."""
+        params = None if self.rows is None else (self._params[0] if self._params else self._search_params())
+        if lists is None:
+            d, ids = self.index.search(q, kk, params=params)
+        else:  # FAISS's Python wrapper of search_preassigned takes no parameters: its C++ entry does
+            import faiss
+
+            q, lists = np.ascontiguousarray(q, np.float32), np.ascontiguousarray(lists, np.int64)
+            d, ids = np.empty((len(q), kk), np.float32), np.empty((len(q), kk), np.int64)
+            self.index.search_preassigned_c(len(q), faiss.swig_ptr(q), kk, faiss.swig_ptr(lists),
+                                            faiss.swig_ptr(np.zeros(lists.shape, np.float32)), faiss.swig_ptr(d),
+                                            faiss.swig_ptr(ids), False, params)
+        return d, (ids if self.rows is None else np.where(ids >= 0, self.rows[np.maximum(ids, 0)], -1))
+
     def search(self, q: np.ndarray, k: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.kind in EXACT_TOP_KINDS:
+            lists = self.probes(q) if self.kind == "ivf" else None
+            return exact_top(q, z, k, lambda rows, kk: self._candidates(
+                q[rows], kk, None if lists is None else lists[rows]), len(z))
         rerank = self.kind in RERANKED_KINDS
         kk = min(len(z), k * self.cfg.rerank_factor) if rerank else k
         if self.rows is None:  # no replacement since the last build: internal ids are bank rows

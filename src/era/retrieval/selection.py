@@ -9,6 +9,8 @@ former split (plain Python for small batches, NumPy arrays for large ones) cost 
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -26,16 +28,47 @@ def members(accepted: np.ndarray, cluster: np.ndarray, chosen: np.ndarray) -> np
 
 
 def retrieval_weights(distances: np.ndarray, reliability: np.ndarray, tau: float) -> np.ndarray:
-    """``softmax(−d²/τ + log ρ)`` over the last axis; ``distances`` are squared L2 (inf: missing)."""
-    logits = -distances / tau + np.log(np.maximum(reliability, 1e-30))
-    if np.isfinite(distances).all():  # the usual case: every neighbour present
-        e = np.exp(logits - logits.max(axis=-1, keepdims=True))
-        return e / e.sum(axis=-1, keepdims=True)
-    logits = np.where(np.isfinite(distances), logits, -np.inf)
-    top = logits.max(axis=-1, keepdims=True)
-    e = np.exp(logits - np.where(np.isfinite(top), top, 0.0))
-    total = e.sum(axis=-1, keepdims=True)
-    return e / np.where(total > 0, total, 1.0)
+    """``softmax(−d²/τ + log ρ)`` over the last axis, float32; ``distances`` are squared L2 (inf: missing).
+
+    Computed by :func:`_weight_rows` in float64 (``math.log``, ``math.exp``: no NumPy SIMD loop, which
+    NumPy picks by CPU) and rounded to float32; :mod:`era.retrieval.compiled` calls the same kernel."""
+    d = np.asarray(distances)
+    flat_d = np.ascontiguousarray(d.reshape(-1, d.shape[-1]), np.float64)
+    flat_r = np.ascontiguousarray(np.broadcast_to(reliability, d.shape).reshape(flat_d.shape), np.float64)
+    out = np.empty(flat_d.shape, np.float32)
+    _weight_rows(flat_d, flat_r, float(tau), out)
+    return out.reshape(d.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _weight_row(d, rel, tau, logits, out):  # pragma: no cover - compiled
+    """One row of :func:`retrieval_weights`: ``d``, ``rel`` [k] float64 (``d`` inf: left out), ``out`` [k] float32;
+    the logits' maximum subtracted, their exponentials summed in index order."""
+    k = d.shape[0]
+    top = -np.inf
+    for c in range(k):
+        if d[c] < np.inf:
+            logits[c] = -d[c] / tau + math.log(max(rel[c], 1e-30))
+            top = max(top, logits[c])
+        else:
+            logits[c] = -np.inf
+    total = 0.0
+    for c in range(k):
+        if logits[c] > -np.inf:
+            logits[c] = math.exp(logits[c] - top)
+            total += logits[c]
+        else:
+            logits[c] = 0.0
+    for c in range(k):
+        out[c] = np.float32(logits[c] / total) if total > 0.0 else np.float32(0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _weight_rows(d, rel, tau, out):  # pragma: no cover - compiled
+    """:func:`_weight_row` on every row of ``d``, ``rel`` [n,k] float64 into ``out`` [n,k] float32."""
+    logits = np.empty(d.shape[1])
+    for j in range(d.shape[0]):
+        _weight_row(d[j], rel[j], tau, logits, out[j])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -44,7 +44,7 @@ def probe(steps: int = 120) -> dict[str, str]:
     ckpt = checkpoint.load(SOURCE, backend="exact")
     era_cfg = ERAConfig()
     teacher = coverage_teacher(era_cfg)
-    decisions = [decide(ckpt, era_cfg, obs, teacher=teacher) for obs in observations]  # the compiled pass
+    decisions = [decide(ckpt, era_cfg, obs, teacher=teacher, compiled=True) for obs in observations]
     definition = [decide(ckpt, era_cfg, obs, teacher=teacher, compiled=False) for obs in observations]
     latents = np.concatenate([encode_arrays(ckpt.encoder, o.events, o.mask) for o in observations])
     live = latents[np.abs(latents).sum(axis=1) > 0]

@@ -50,20 +50,14 @@ def test_the_world_the_planner_and_the_bank_search_do_not_move_with_the_dispatch
     assert here[stage] == other[stage]
 
 
-@pytest.mark.parametrize("stage", ["encoder: latents", "verified ERA: fusion weights", "verified ERA: commands"])
+@pytest.mark.parametrize("stage", ["encoder: latents", "verified ERA: fusion weights", "verified ERA: commands",
+                                   "NumPy definition: encoder latents", "NumPy definition: fusion weights",
+                                   "NumPy definition: commands"])
 def test_the_verified_decision_is_the_same_under_every_dispatch(probes, stage):
     """The decision's compiled pass (era.retrieval.compiled: fixed summation orders, float64 ``math.exp``, no
-    BLAS, no NumPy ufunc) and the verification give the same bits on both paths."""
-    here, other = probes
-    assert here[stage] == other[stage]
-
-
-@pytest.mark.xfail(strict=True, reason="the NumPy definition's encoder goes through OpenBLAS's sgemm kernel and its "
-                   "softmax through NumPy's SIMD float32 exp, both chosen by CPU (docs/hardening.md); the compiled "
-                   "pass is what flies, this is what it is held to within tolerances")
-@pytest.mark.parametrize("stage", ["NumPy definition: encoder latents", "NumPy definition: fusion weights",
-                                   "NumPy definition: commands"])
-def test_the_numpy_definition_moves_with_the_dispatch(probes, stage):
+    BLAS, no NumPy ufunc) and its NumPy definition (float64 sums rounded to float32 at each stage's end, so BLAS's
+    order moves no float32 but at a rounding boundary; the softmax through the same ``math.exp`` kernel) and the
+    verification give the same bits on both paths."""
     here, other = probes
     assert here[stage] == other[stage]
 

@@ -71,7 +71,8 @@ def test_the_compiled_decision_is_the_numpy_definitions_bit_for_bit(ckpt, verify
     rows = 0
     for obs in _observations():
         for part in (obs, _rows(obs, 0, 1), _rows(obs, 1, 4)):
-            _same(decide(ckpt, cfg, part, teacher=teacher), decide(ckpt, cfg, part, teacher=teacher, compiled=False))
+            a = decide(ckpt, cfg, part, teacher=teacher, compiled=True)
+            _same(a, decide(ckpt, cfg, part, teacher=teacher, compiled=False))
         rows += obs.batch_size
     assert rows > 100
 
@@ -94,15 +95,15 @@ def test_the_compiled_pass_repeats_bit_for_bit_and_batched_is_per_row(ckpt):
     cfg = replace(ckpt.era, verify=False)
     teacher = coverage_teacher(cfg)
     obs = engaged_observations(24, 9, "extreme")
-    a = decide(ckpt, cfg, obs, teacher=teacher)
+    a = decide(ckpt, cfg, obs, teacher=teacher, compiled=True)
     ckpt.compiled = None
-    b = decide(ckpt, cfg, obs, teacher=teacher)
+    b = decide(ckpt, cfg, obs, teacher=teacher, compiled=True)
     fields = ("z", "distances", "indices", "weights", "delta_v", "accepted", "cluster", "chosen", "confidence", "command")
     for f in fields:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     for j in range(obs.batch_size):
         one = Observation(obs.events[j:j + 1], obs.mask[j:j + 1], obs.ego_velocity[j:j + 1], obs.goal_delta[j:j + 1])
-        c = decide(ckpt, cfg, one, teacher=teacher)
+        c = decide(ckpt, cfg, one, teacher=teacher, compiled=True)
         for f in ("z", "distances", "indices", "weights", "delta_v", "confidence"):
             np.testing.assert_array_equal(getattr(c, f)[0], getattr(a, f)[j], err_msg=f)
         np.testing.assert_array_equal(c.command[0], a.command[j])
@@ -114,23 +115,23 @@ def test_a_changed_bank_is_prepared_again(ckpt):
     cfg = replace(ckpt.era, verify=False, reliability_floor=0.0)
     teacher = coverage_teacher(cfg)
     obs = engaged_observations(8, 11, "medium")
-    first = decide(ckpt, cfg, obs, teacher=teacher)
+    first = decide(ckpt, cfg, obs, teacher=teacher, compiled=True)
     before = prepared(ckpt)
     bank = ckpt.bank
     q = np.unique(first.z, axis=0, return_index=True)[1][:3]  # three queries of distinct latents
     new = bank.add(first.z[q[:2]], np.ones((2, 3), np.float32), first.z[q[:2]], 1)  # entries at two of them
-    got = decide(ckpt, cfg, obs, teacher=teacher)
+    got = decide(ckpt, cfg, obs, teacher=teacher, compiled=True)
     assert prepared(ckpt).layout is not before.layout
     np.testing.assert_array_equal(got.indices[q[:2], 0], new)
     np.testing.assert_array_equal(got.distances[q[:2], 0], 0.0)
     bank.replace(int(new[0]), first.z[q[2]], np.ones(3, np.float32), first.z[q[2]], 1)  # now at the third's
-    got = decide(ckpt, cfg, obs, teacher=teacher)
+    got = decide(ckpt, cfg, obs, teacher=teacher, compiled=True)
     assert got.indices[q[2], 0] == new[0] and got.distances[q[2], 0] == 0.0
     assert new[0] not in got.indices[q[0]]
     ref = decide(ckpt, cfg, obs, teacher=teacher, compiled=False)  # the definition on the changed bank
     np.testing.assert_array_equal(got.indices[:, 0], ref.indices[:, 0])
     bank.downweight(got.indices[:, 0], 1e-3)  # read live: no preparation needed
-    gated = decide(ckpt, replace(cfg, reliability_floor=0.05), obs, teacher=teacher)
+    gated = decide(ckpt, replace(cfg, reliability_floor=0.05), obs, teacher=teacher, compiled=True)
     assert gated.gated is not None and gated.gated[:, 0].all()
 
 
@@ -139,5 +140,5 @@ def test_a_backend_without_a_compiled_search_flies_the_definition(tiny_checkpoin
     ckpt = replace(base, bank=base.bank.with_backend("hnsw"))
     assert prepared(ckpt) is None
     obs = engaged_observations(8, 2, "extreme")
-    a = ERAController(ckpt).act(obs)
-    np.testing.assert_array_equal(a, ERAController(ckpt, compiled=False).act(obs))
+    a = ERAController(ckpt, compiled=True).act(obs)
+    np.testing.assert_array_equal(a, ERAController(ckpt).act(obs))

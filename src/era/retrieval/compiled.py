@@ -1,41 +1,32 @@
 """ERA's retrieval decision as one compiled pass: encode, search, gate, weigh, filter, fuse, confidence.
 
-:func:`era.retrieval.decide.decide` flies this pass by default; its NumPy stages (``stage_encode`` …
-``stage_fuse``, :func:`era.retrieval.confidence.confidence`) stay the definition (``decide(...,
-compiled=False)``). One ``numba`` kernel, :func:`_decide_rows`, computes for the engaged rows of a
-validated observation what those stages compute, with no BLAS and no NumPy ufunc on the way: explicit
-loops, each sum in a fixed order, ``math.exp`` in float64, no ``fastmath``. So the same inputs give the
-same bits on every x86-64 CPU, whatever its SIMD width (the definition's encoder goes through OpenBLAS's
-``sgemm`` and its softmax through NumPy's SIMD ``exp``, both picked by the CPU), and a batch-1 decision
-pays one call instead of a dozen.
+:func:`era.retrieval.decide.decide` flies this pass with ``compiled=True`` (``ERAController(compiled=True)``);
+its NumPy stages (``stage_encode`` … ``stage_fuse``, :func:`era.retrieval.confidence.confidence`) are the
+definition and the default. The pass gives the definition's decision bit for bit
+(``tests/retrieval/test_compiled.py``, under both dispatches of ``tests/test_portability.py``), because both
+compute the same float32 values:
 
-**What it computes, and how it differs from the definition** (``tests/retrieval/test_compiled.py``
-holds the two to these tolerances):
-
-* the latents: the definition's float32 layers, each product summed over its inputs in index order
-  (an input that the ReLU zeroed adds nothing and is skipped: the same bits), ``ρ(0)`` subtracted as
-  the definition does; ``sgemm`` sums in another order, so they agree to ~1e-6 relative
-  (``Z_RTOL``, ``Z_ATOL``);
-* the search: squared L2 in float64 over the float32 latents, each entry's sum over the dimension in
-  order, rounded to float32; the top k by (distance, bank row), so ties are ordered by bank row, ``-1`` /
-  ``inf`` where fewer exist. The latents are laid out in segments, dimension-major (:class:`Layout`), so
-  the scan vectorises over a segment's entries and never over a sum. ``exact`` and ``faiss-flat`` banks
-  scan every entry (about 3x FAISS's float32 scan per query on an AVX2 machine: ~0.3 ms at ``auto``'s
-  5,000-entry threshold, ~0.7 ms at 10,000, measured under load); ``ivf`` banks mirror FAISS's IVF-Flat:
-  the ``nprobe`` nearest centroids (ties by list), then the entries of those lists (the centroids and
-  inverted lists extracted from the built FAISS index, internal ids mapped to bank rows, tombstones
-  dropped). FAISS's own float32 sums agree to ``D_RTOL`` relative; other backends (HNSW, PQ, SQ) have no
-  compiled pass and fly the definition;
-* weights ``softmax(−d²/τ + log ρ)`` in float64 with ``math.exp``, stored as float32 (the definition's
-  dtype) and used as stored by the fusion and the confidence; ΔV in float64 (the definition's
-  expansion ``‖Ψz‖² − ‖z‖² + 2a·ΓᵀΨz + aᵀΓᵀΓa``), stored as float32, accepted where the stored value
-  is below 0;
+* the latents: each layer's float32 products summed in float64 with the bias, rounded to float32 (the
+  kernel in index order, the definition through BLAS's ``dgemm``: a product of float32 values is exact in
+  float64, so the orders differ by a few float64 ulps and the float32 roundings agree unless the sum lies
+  that close to a float32 rounding boundary), the pooling over events likewise, ``ρ(0)`` subtracted in float32;
+* the search: squared L2 in float64 over the float32 latents, summed over the dimension in index order (the
+  definition's :func:`era.retrieval.index.exact_distances` the same order), rounded to float32, the top k by
+  (distance, bank row), ``-1`` / ``inf`` where fewer exist. The kernel scans itself for a few queries
+  (:func:`in_kernel`): every entry of an ``exact`` / ``faiss-flat`` bank, laid out in segments
+  dimension-major (:class:`Layout`) so the scan vectorises over a segment's entries and never over a sum;
+  for ``ivf`` the lists of the ``nprobe`` nearest centroids (float64 sums rounded to float32, ties by list;
+  the definition's :meth:`era.retrieval.index.FaissIndex.probes` sums them as ``‖q‖² + ‖c‖² − 2q·c``, so the
+  two may pick another list only where a centroid distance lies within float64 ulps of a float32 rounding
+  boundary and that rounding ties two lists at the ``nprobe``-th place). A larger batch is searched by the
+  bank's own search (FAISS's candidates re-ranked by those distances) between the kernel's encoder and the
+  rest. Other backends (HNSW, PQ, SQ) have no compiled pass and fly the definition;
+* weights ``softmax(−d²/τ + log ρ)`` by :func:`era.retrieval.selection._weight_row` (float64, ``math.exp``,
+  stored as float32), the definition's own kernel; ΔV in float64 (``‖Ψz‖² − ‖z‖² + 2a·ΓᵀΨz + aᵀΓᵀΓa``, the
+  definition's ``Ψz`` through BLAS), rounded to float32, accepted where below 0;
 * the fusion, the confidence and the range check are the definition's own kernels
   (:func:`era.retrieval.selection._fuse_rows`, :func:`era.retrieval.confidence._confidence_rows`,
   :func:`era.retrieval.confidence._in_range_rows`), called from inside this one.
-
-Discrete outcomes (indices, gate, accept, cluster, chosen) are the definition's except where its own
-distances (or ΔV, or a cluster's cosine) tie within those tolerances.
 
 **Freshness.** :func:`prepared` makes a :class:`Prepared` once per checkpoint and makes it again when
 its encoder, dynamics, calibration, τ, the bank's search index or the bank's ``generation`` (bumped by

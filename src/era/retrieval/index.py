@@ -316,7 +316,7 @@ class FaissIndex:
         _, c, cc = cached
         q64 = np.asarray(q, np.float64)
         d = (np.einsum("nd,nd->n", q64, q64)[:, None] + cc[None, :] - 2.0 * (q64 @ c.T)).astype(np.float32)
-        return np.lexsort((np.broadcast_to(np.arange(ivf.nlist), d.shape), d), axis=1)[:, :nprobe]
+        return np.argsort(d, axis=1, kind="stable")[:, :nprobe]  # stable: ties by list
 
     def _ivf(self) -> tuple[Any, int]:
         import faiss

@@ -3,7 +3,8 @@
 import numpy as np
 
 from era.controllers.era import ERAController
-from era.eval.perf.latency import STAGES, act_table, engaged_observations, stage_timers
+from era.eval.perf.latency import STAGES, act_table, stage_timers
+from era.world.probe import engaged_observations
 
 
 def test_stage_timers_wrap_the_policy_stages_and_restore_them(tiny_checkpoint):
@@ -26,12 +27,15 @@ def test_the_stages_and_the_glue_sum_to_the_instrumented_call(tiny_checkpoint):
     assert all(0 <= t["p50_ms"] <= t["p99_ms"] for k, t in table.items() if k != "glue")
 
 
-def test_latency_cycles_through_distinct_scenes_each_trimmed_to_its_own_events(tiny_checkpoint):
-    from era.eval.perf.latency import engaged_scenes
+def test_latency_cycles_through_consecutive_mid_flight_scenes_each_trimmed_to_its_own_events(tiny_checkpoint):
+    """The scenes are a flight's steps from mid-flight on: as many events as a flying controller sees."""
+    from era.eval.perf.latency import flight_scenes
 
     _, ckpt, _ = tiny_checkpoint
-    scenes = engaged_scenes(1, 8)
-    assert len(scenes) == 8 and all(s.batch_size == 1 and s.mask.any() and s.mask.all() for s in scenes)
+    scenes = flight_scenes(2, 8)
+    assert len(scenes) == 8 and all(s.batch_size == 2 and s.mask.any(axis=1).all() for s in scenes)
+    assert all(s.mask.sum(axis=1).max() == s.mask.shape[1] for s in scenes)  # trimmed to the longest row
     assert len({s.events.tobytes() for s in scenes}) == 8  # no two alike: caches are as cold as in flight
+    assert np.mean([s.mask.sum(axis=1).mean() for s in scenes]) > 6  # mid-flight lists are long
     table = act_table(ckpt, scenes, warmup=2, iters=16)
     assert table["end_to_end"]["p50_ms"] > 0 and "encoder" in table

@@ -3,9 +3,9 @@
 One definition of a decision's latency: ``ERAController.act`` on one observation batch, what a
 user's control loop pays (validation of the observation, then :func:`era.retrieval.decide.decide`); the
 benchmark's reaction time times the same call. Protocol: 30 warm-up calls, then 200 timed calls
-cycling through 64 distinct scenes (real non-empty event lists from the extreme block, each
-trimmed to its own events as a flying controller sees it), so that no cache is warmer than in
-flight; mean, p50, p95, p99 in ms.
+cycling through 64 consecutive mid-flight scenes (:func:`flight_scenes`: steps 100–163 of an extreme
+flight, event lists as long as in the benchmark's flights, each trimmed to its own events as a flying
+controller sees it); mean, p50, p95, p99 in ms.
 
 ``end_to_end`` is ``act()`` as deployed, uninstrumented. The stages are measured *inside the
 same kind of calls*: a second run of ``act()`` with the stage functions of :mod:`era.retrieval.decide`
@@ -43,7 +43,6 @@ from era.retrieval import confidence
 from era.retrieval import decide as policy
 from era.retrieval.checkpoint import Checkpoint
 from era.world.events import Observation
-from era.world.probe import engaged_observations
 
 WARMUP, ITERS, SCENES = LATENCY_WARMUP, LATENCY_ITERATIONS, 64
 FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
@@ -123,18 +122,43 @@ def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup:
     return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
 
 
-def engaged_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme") -> list[Observation]:
-    """``scenes`` distinct observation batches of ``batch`` real, non-empty event lists, each
-    trimmed to its own longest list (as the world hands a flying controller its batch)."""
-    obs = engaged_observations(batch * scenes, seed, block)
+#: The flight step ``era latency``'s scenes start at: mid-flight, where an event list is as long as in the
+#: benchmark's flights (10.6 events on average in extreme, against 3.5 in the first engaged step).
+FLIGHT_START = 100
+
+
+def flight_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme",
+                  start: int = FLIGHT_START) -> list[Observation]:
+    """``scenes`` consecutive observation batches of ``batch`` benchmark flights of ``block`` (the VPF
+    teacher flying them to the protocol's goals) from step ``start`` on, each trimmed to its own longest
+    list (as the world hands a flying controller its batch): event lists as long as in flight, and in
+    flight order, so a world model's tracks live as they do in flight."""
+    from era.eval.config import BenchConfig
+    from era.eval.protocol import sample_goal
+    from era.world.events import observe
+    from era.world.sim import World
+    from era.world.spawners.registry import make_spawner
+
+    cfg = BenchConfig()
+    world = World(cfg.world, batch, make_spawner(block))
+    world.reset(np.random.default_rng(seed), goal=np.stack([sample_goal(cfg, block, j) for j in range(batch)]))
+    pilot = VPFController()
+    pilot.reset(seed, batch)
     out = []
-    for j in range(scenes):
-        rows = slice(j * batch, (j + 1) * batch)
-        mask = obs.mask[rows]
-        order = np.argsort(~mask, axis=1, kind="stable")[:, : max(int(mask.sum(axis=1).max()), 1)]
-        take = lambda a: np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
-        out.append(Observation(take(obs.events[rows]), take(mask), obs.ego_velocity[rows], obs.goal_delta[rows]))
+    for t in range(start + scenes):
+        obs = observe(world.state, cfg.events)
+        if t >= start:
+            out.append(_trimmed(obs))
+        world.step(pilot.act(obs))
     return out
+
+
+def _trimmed(obs: Observation) -> Observation:
+    """``obs`` with its events moved to the front of each row and cut to the longest row (at least one slot)."""
+    mask = obs.mask
+    order = np.argsort(~mask, axis=1, kind="stable")[:, : max(int(mask.sum(axis=1).max()), 1)]
+    take = lambda a: np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
+    return Observation(take(obs.events), take(mask), obs.ego_velocity, obs.goal_delta)
 
 
 #: Precisions ``era latency`` measures: ``float32`` is the checkpoint as deployed.
@@ -191,7 +215,7 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
         with threadpool_limits(threads, user_api="blas"):
             faiss.omp_set_num_threads(n_threads)
             out["thread_info"][f"batch{b}"] = thread_info()
-            scenes = engaged_scenes(b, SCENES if b == 1 else 4)
+            scenes = flight_scenes(b, SCENES if b == 1 else 4)
             for name, model in models.items():
                 out["results"][f"{name}/batch{b}"] = act_table(model, scenes, warmup, iters)
                 bar.update()
@@ -213,7 +237,7 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
     faiss.omp_set_num_threads(threads)
     if compare_mpc:
         with threadpool_limits(threads, user_api="blas"):
-            out["mpc_batch1"] = mpc_latency(engaged_scenes(1), warmup, iters)
+            out["mpc_batch1"] = mpc_latency(flight_scenes(1), warmup, iters)
         bar.update()
         if out["mpc_batch1"] is not None and "float32/batch1" in out["results"]:
             out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \

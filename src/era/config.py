@@ -79,8 +79,10 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 def from_dict(cls: type, data: dict[str, Any]) -> Any:
     """Rebuild a (nested) config written by :func:`to_dict`; unknown keys are refused, a field the
-    class renamed (its ``RENAMED_FIELDS``: old name -> new) is read under its new name, and one it
-    no longer has (its ``RETIRED_FIELDS``, a field that set nothing there) is dropped."""
+    class renamed (its ``RENAMED_FIELDS``: old name -> new) is read under its new name, one it
+    no longer has (its ``RETIRED_FIELDS``, a field that set nothing there) is dropped, and one added
+    since with a default other than what the file's writer flew (its ``ABSENT_FIELDS``: name -> the
+    value a file without it means) gets that value."""
     if not isinstance(data, dict):
         raise ConfigError(cls.__name__, data, "a mapping of fields")
     known = {f.name: f for f in fields(cls)}
@@ -101,6 +103,8 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
             kwargs[key] = tuple(value)
         else:
             kwargs[key] = value
+    for key, value in getattr(cls, "ABSENT_FIELDS", {}).items():
+        kwargs.setdefault(key, value)
     return cls(**kwargs)
 
 

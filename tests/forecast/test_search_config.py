@@ -56,3 +56,14 @@ def test_a_verification_written_with_the_oracles_sensing_radius_reads_as_its_sea
     assert era.verification.planner == search and type(era.verification.planner) is SearchConfig
     with pytest.raises(ConfigError, match="SearchConfig.sensing_raduis"):  # a misspelt field is still refused
         from_dict(SearchConfig, {"sensing_raduis": 5.0})
+
+
+def test_a_verification_written_before_its_search_trigger_existed_reads_as_it_flew():
+    """The wide search's trigger is ``warning`` by default now; a file without the field flew ``contact``."""
+    written = to_dict(VerifyConfig())
+    assert VerifyConfig().search_trigger == "warning" and from_dict(VerifyConfig, written) == VerifyConfig()
+    del written["search_trigger"]
+    assert from_dict(VerifyConfig, written).search_trigger == "contact"
+    era = to_dict(ERAConfig())
+    del era["verification"]["search_trigger"]
+    assert from_dict(ERAConfig, era).verification.search_trigger == "contact"

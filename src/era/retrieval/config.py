@@ -103,6 +103,9 @@ class VerifyConfig:
     """Verified retrieval: every decision's candidates checked against the event list's forecast
     (:mod:`era.retrieval.verify`) before one flies."""
 
+    #: A checkpoint written before ``search_trigger`` existed flew the search on contact only.
+    ABSENT_FIELDS: ClassVar[dict[str, Any]] = {"search_trigger": "contact"}
+
     slack: float = 1.0
     """The fused action flies while its predicted safety cost (the collision and warning terms) is within
     this of the safest candidate's, and it is predicted contact-free whenever some candidate is ..."""
@@ -114,7 +117,7 @@ class VerifyConfig:
     ``warning``, also when none is predicted to keep out of warning range (its command then flies only
     where its safety cost is lower than the chosen candidate's by more than ``slack``). ``warning`` is
     the default since it measured safer and more successful on the world model's forecast (docs/results.md,
-    "The world model"); checkpoints written before keep the ``contact`` they stored."""
+    "The world model"); checkpoints written before keep the ``contact`` they flew (:attr:`ABSENT_FIELDS`)."""
     planner: SearchConfig = field(default_factory=SearchConfig)
     """The forecast's horizon and cost weights, and the wide search's candidates (the planner's search)."""
     search_candidates: str = "full"

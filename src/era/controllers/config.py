@@ -87,3 +87,33 @@ class MPCConfig:
         require_integer(self, 1, "horizon_steps")
         require_integer(self, 0, "max_obstacles")
         require_non_negative(self, "margin", "w_pos", "w_vel", "w_acc", "slack_l1", "slack_l2")
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """The ``mppi`` controller's own parameters (``era.controllers.mppi``): pytorch-mppi's sampling on the
+    world model's forecast, its cost the planner's (``cost``); the step, limits and radii come from the
+    injected :class:`~era.world.config.WorldConfig`."""
+
+    num_samples: int = 256
+    """Sampled command sequences per environment and decision (pytorch-mppi's K)."""
+    horizon: float = SearchConfig.horizon
+    """How far ahead each sequence is rolled out (s): the planner's forecast horizon, one command per physics
+    step (30 steps of 0.05 s)."""
+    lambda_: float = 1.0
+    """The temperature of the path-integral weights (pytorch-mppi's default): samples costing this much more
+    than the best weigh ``1/e`` of it (cost units: one is a metre of goal distance left)."""
+    noise_sigma: float = 2.0
+    """Std of the sampling noise on every axis of every step's velocity command (m/s)."""
+    threads: int = 1
+    """torch's intra-op threads inside ``act`` (set and restored each call): one, so that the benchmark's
+    worker processes do not compete for cores."""
+    cost: SearchConfig = field(default_factory=SearchConfig)
+    """The planner's cost: its collision, warning, progress and nominal weights, discount, margin and nominal
+    velocity (its candidate pattern, ``check_every`` and ``smoothness_cost`` are not read)."""
+
+    def __post_init__(self) -> None:
+        require_integer(self, 1, "num_samples", "threads")
+        require_positive(self, "horizon", "lambda_", "noise_sigma")
+        if type(self.cost) is not SearchConfig:
+            raise ConfigError("cost", self.cost, "a SearchConfig")

@@ -2,7 +2,7 @@
 
 ``CONTROLLERS`` maps each name to a :class:`ControllerSpec`: how to build it and the keyword
 options it takes (``checkpoint`` / ``backend`` for ERA methods, ``forecast`` / ``perception`` for those that
-forecast the event list (ERA's check and the planner: a rung of :data:`era.forecast.config.FORECASTS`, the
+forecast the event list (ERA's check, the planner and ``mppi``: a rung of :data:`era.forecast.config.FORECASTS`, the
 world model ``tracked`` by default, ``cv`` the raw list), ``model`` for BC and PPO,
 ``sensing_radius`` / ``oracle_config`` for the privileged ``oracle``, ``vpf_config`` for ``vpf``).
 :func:`make_controller` refuses an option the method does not take, so a misspelt option is an
@@ -22,6 +22,7 @@ from era.controllers.config import OracleConfig
 from era.controllers.era import ERAController
 from era.controllers.mlp import MLPController, MLPPolicy, load_policy
 from era.controllers.mpc import MPCController
+from era.controllers.mppi import MPPIController
 from era.controllers.oracle import OracleController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
@@ -128,6 +129,11 @@ def weighted_search(warning_weight: float = 1.0) -> SearchConfig:
                    warning_depth_cost=base.warning_depth_cost * warning_weight)
 
 
+def _mppi(perception: str | PerceptionConfig | None = None, forecast: str = "tracked") -> MPPIController:
+    """MPPI on the world model of ``forecast`` (``cv``: the raw list), with the planner's cost."""
+    return MPPIController(world_model=_world_model(forecast, perception))
+
+
 def _planner(perception: str | PerceptionConfig | None = None, forecast: str = "tracked",
              warning_weight: float = 1.0) -> PlannerController:
     """The planner on the world model of ``forecast`` (``cv``: the raw list)."""
@@ -164,6 +170,9 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
     ControllerSpec("planner", _planner, ("perception", "forecast", "warning_weight"),
                    doc="the oracle's search on the world model's forecast of the event list: tracks, motion models "
                        "and uncertainty, its sensor model the benchmark's (deployable)"),
+    ControllerSpec("mppi", _mppi, ("perception", "forecast"),
+                   doc="pytorch-mppi's sampling MPC on the planner's world model and cost: the same forecast, another "
+                       "optimiser (deployable)"),
     ControllerSpec("oracle", _oracle, ("sensing_radius", "oracle_config"), privileged=True,
                    doc="privileged planner on the true state: the ceiling, never deployable"),
 )}

@@ -93,7 +93,7 @@ def test_bad_checkpoint_is_one_line(tmp_path):
 def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     path = str(tiny_checkpoint[0])
     assert main(["latency", "--checkpoint", path, "--out", str(tmp_path / "lat"), "--batch", "1,4",
-                 "--index", "hnsw"]) == 0
+                 "--index", "hnsw", "--iterations", "40", "--warmup", "5"]) == 0  # few calls: every controller is timed
     rep = json.loads((tmp_path / "lat" / "latency.json").read_text())
     assert set(rep["results"]) == {"float32/batch1", "float32/batch4"}
     stages = rep["results"]["float32/batch1"]
@@ -102,12 +102,13 @@ def test_latency_and_scale_commands(tiny_checkpoint, tmp_path):
     assert all(0 < s["p50_ms"] <= s["p99_ms"] for s in stages.values())
     assert rep["footprint"]["parameters_mb"] > 0 and rep["threads"] == 1
     # the other controllers on the same scenes, and one figure of them all
-    assert set(rep["planner"]) == set(rep["vpf"]) == set(rep["planner_tracked"]) == set(rep["era_tracked"]) == {
-        "batch1", "batch4"}
+    assert set(rep["planner"]) == set(rep["vpf"]) == set(rep["planner_tracked"]) == set(rep["era_tracked"]) == set(
+        rep["mppi"]) == {"batch1", "batch4"}
     from era.eval.perf.latency import latency_rows
 
     assert {name for name, _, _ in latency_rows(rep)} >= {"ERA (as deployed, raw list)", "planner (raw list)", "VPF",
-                                                           "ERA (world model)", "planner (world model)"}
+                                                           "ERA (world model)", "planner (world model)",
+                                                           "MPPI (world model)"}
     assert (tmp_path / "lat" / "latency.png").stat().st_size > 10_000
     assert main(["scale", "--checkpoint", path, "--out", str(tmp_path / "scale"), "--sizes", "5000",
                  "--index", "exact,hnsw,hnsw-sq8,ivf-pq", "--pq-m", "4", "--rerank-factor", "8",

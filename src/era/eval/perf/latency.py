@@ -32,6 +32,7 @@ from era.artifacts.tables import text_table
 from era.controllers import base as controller_base
 from era.controllers.era import ERAController
 from era.controllers.mpc import AcadosUnavailable, MPCController
+from era.controllers.mppi import MPPIController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError
@@ -208,6 +209,9 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
                 ERAController(first, verify=True, world_model=WorldModelConfig()), scenes, warmup,
                 iters)
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
+            # MPPI on the planner's world model and cost (batched: every row in one pytorch-mppi call)
+            out.setdefault("mppi", {})[f"batch{b}"] = act_timings(MPPIController(world_model=WorldModelConfig()),
+                                                                scenes, warmup, iters)
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
@@ -291,6 +295,9 @@ def format_latency(report: dict[str, Any]) -> str:
             lines.append(f"{label}, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("vpf", {}).items():
         lines.append(f"VPF, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for key, t in report.get("mppi", {}).items():
+        lines.append(f"mppi (deployed: pytorch-mppi on the world model's forecast, the planner's cost), {key}: "
+                     f"mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     mpc = report.get("mpc_batch1")
     if mpc:
         lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "
@@ -300,13 +307,14 @@ def format_latency(report: dict[str, Any]) -> str:
 
 def latency_rows(report: dict[str, Any]) -> list[tuple[str, str, dict[str, float]]]:
     """``(controller, batch, timings)`` of every ``act()`` the report timed on the same scenes: ERA as
-    deployed (its checkpoint's settings), ERA without the check, ERA and the planner on tracks, the planner, VPF
-    and the MPC."""
+    deployed (its checkpoint's settings), ERA without the check, ERA and the planner on tracks, the planner, MPPI on
+    tracks, VPF and the MPC."""
     verified = "verified" if any(k.endswith("batch1") for k in report.get("unverified", {})) else "as deployed"
     rows = [(f"ERA ({verified}, raw list)", key.split("/")[-1], t["end_to_end"]) for key, t in report["results"].items()
             if key.startswith("float32/")]
     for name, label in (("unverified", "ERA (unverified)"), ("era_tracked", "ERA (world model)"),
-                        ("planner", "planner (raw list)"), ("planner_tracked", "planner (world model)"), ("vpf", "VPF")):
+                        ("planner", "planner (raw list)"), ("planner_tracked", "planner (world model)"),
+                        ("mppi", "MPPI (world model)"), ("vpf", "VPF")):
         rows += [(label, key, t) for key, t in report.get(name, {}).items()]
     if report.get("mpc_batch1"):
         rows.append(("MPC (acados)", "batch1", report["mpc_batch1"]))

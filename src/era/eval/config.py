@@ -13,6 +13,9 @@ from era.world.spawners.registry import BLOCKS
 #: ``era latency``'s defaults (Table IV of ``era reproduce`` too): batch sizes, timed decisions per stage
 #: and batch size, untimed decisions before them.
 LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP = (1, 256), 200, 30
+#: ``mppi`` above batch 1 (its sampling costs milliseconds per row: seconds a decision at batch 256) is timed on at
+#: most this many decisions, after at most this many untimed ones.
+LATENCY_MPPI_BATCH_ITERATIONS, LATENCY_MPPI_BATCH_WARMUP = 20, 3
 
 
 @dataclass(frozen=True)

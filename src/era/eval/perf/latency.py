@@ -36,7 +36,13 @@ from era.controllers.mppi import MPPIController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError
-from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
+from era.eval.config import (
+    LATENCY_BATCHES,
+    LATENCY_ITERATIONS,
+    LATENCY_MPPI_BATCH_ITERATIONS,
+    LATENCY_MPPI_BATCH_WARMUP,
+    LATENCY_WARMUP,
+)
 from era.eval.perf.scale import queries_from
 from era.eval.perf.timing import summary_ms, timings
 from era.forecast.config import WorldModelConfig
@@ -209,9 +215,12 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
                 ERAController(first, verify=True, world_model=WorldModelConfig()), scenes, warmup,
                 iters)
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
-            # MPPI on the planner's world model and cost (batched: every row in one pytorch-mppi call)
-            out.setdefault("mppi", {})[f"batch{b}"] = act_timings(MPPIController(world_model=WorldModelConfig()),
-                                                                scenes, warmup, iters)
+            # MPPI on the planner's world model and cost (batched: every row in one pytorch-mppi call), on fewer
+            # calls above batch 1 (LATENCY_MPPI_BATCH_ITERATIONS)
+            calls = (warmup, iters) if b == 1 else (min(warmup, LATENCY_MPPI_BATCH_WARMUP),
+                                                    min(iters, LATENCY_MPPI_BATCH_ITERATIONS))
+            out.setdefault("mppi", {})[f"batch{b}"] = {
+                **act_timings(MPPIController(world_model=WorldModelConfig()), scenes, *calls), "iterations": calls[1]}
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
@@ -297,7 +306,7 @@ def format_latency(report: dict[str, Any]) -> str:
         lines.append(f"VPF, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("mppi", {}).items():
         lines.append(f"mppi (deployed: pytorch-mppi on the world model's forecast, the planner's cost), {key}: "
-                     f"mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+                     f"mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms ({t['iterations']} timed calls)")
     mpc = report.get("mpc_batch1")
     if mpc:
         lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "

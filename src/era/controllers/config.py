@@ -1,4 +1,4 @@
-"""The controllers' configs: fail-safe wrapper, privileged oracle planner, acados MPC. The VPF teacher's
+"""The controllers' configs: fail-safe wrapper, privileged oracle planner, acados MPC, MPPI. The VPF teacher's
 is :class:`era.world.config.VPFConfig` (retrieval's coverage fallback flies it too); the search's,
 :class:`era.forecast.config.SearchConfig`.
 """
@@ -96,7 +96,8 @@ class MPPIConfig:
     injected :class:`~era.world.config.WorldConfig`."""
 
     num_samples: int = 256
-    """Sampled command sequences per environment and decision (pytorch-mppi's K)."""
+    """Sampled command sequences per environment and decision (pytorch-mppi's K; its default 100 collided more
+    on training seeds: ``era.controllers.mppi`` says how this was chosen)."""
     horizon: float = SearchConfig.horizon
     """How far ahead each sequence is rolled out (s): the planner's forecast horizon, one command per physics
     step (30 steps of 0.05 s)."""
@@ -104,7 +105,8 @@ class MPPIConfig:
     """The temperature of the path-integral weights (pytorch-mppi's default): samples costing this much more
     than the best weigh ``1/e`` of it (cost units: one is a metre of goal distance left)."""
     noise_sigma: float = 2.0
-    """Std of the sampling noise on every axis of every step's velocity command (m/s)."""
+    """Std of the sampling noise on every axis of every step's velocity command (m/s; pytorch-mppi has no default:
+    chosen on training seeds)."""
     threads: int = 1
     """torch's intra-op threads inside ``act`` (set and restored each call): one, so that the benchmark's
     worker processes do not compete for cores."""

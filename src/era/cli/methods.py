@@ -58,7 +58,7 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
     all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
-    every method that forecasts the event list (the planner, ERA's check) expands to one row per rung
+    every method that forecasts the event list (the planner, mppi, ERA's check) expands to one row per rung
     (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), and with ``--warning-weights W,...`` every planner to
     one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name)."""
     from era.forecast.config import FORECASTS

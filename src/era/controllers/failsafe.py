@@ -55,7 +55,8 @@ class Failsafe(Controller):
     controller's, so result rows keep the method's name; a trace's
     ``failsafe`` key and the ``failsafe_*`` counters of :meth:`stats` say what the failsafe did.
     The wrapped controller is asked about the valid, fresh rows only, as one sub-batch in order
-    (no controller here keeps per-row state, so this changes nothing for them; the oracle's
+    (a controller with per-row state, a world model's tracks or MPPI's warm start, starts afresh on a
+    sub-batch of another size: its memory of the rows is lost then, never mixed up; the oracle's
     truth snapshot covers the whole batch, so on a partial batch it raises and the teacher
     steps in); a clean batch is passed through unchanged, and so is its command, bit for bit.
     Only ``Exception`` is caught: KeyboardInterrupt and SystemExit still stop the loop.

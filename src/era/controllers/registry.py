@@ -110,6 +110,8 @@ def _oracle(sensing_radius: float | None = None, oracle_config: OracleConfig | N
 #: The options every ERA method takes: the checkpoint, its index, the sensor and forecast of its check, and when
 #: its wide search runs (``VerifyConfig.search_trigger``; default: the checkpoint's).
 _ERA = ("checkpoint", "backend", "perception", "forecast", "search_trigger")
+#: ... and those of an ERA method without a check, which forecasts nothing.
+_UNCHECKED = ("checkpoint", "backend")
 
 
 def _world_model(forecast: str, perception: str | PerceptionConfig | None) -> WorldModelConfig | None:
@@ -150,12 +152,14 @@ CONTROLLERS: dict[str, ControllerSpec] = {s.name: s for s in (
                    doc="ERA without cluster-weighted selection", ignores=frozenset()),
     ControllerSpec("era-nofilter", partial(_era, name="era-nofilter", stability_filter=False), _ERA,
                    needs="checkpoint", doc="ERA without the stability filter", ignores=frozenset()),
-    ControllerSpec("era-unverified", partial(_era, name="era-unverified", verify=False), _ERA, needs="checkpoint",
+    ControllerSpec("era-unverified", partial(_era, name="era-unverified", verify=False, forecast="cv"), _UNCHECKED,
+                   needs="checkpoint",
                    doc="ERA without the forecast's check of its candidates", ignores=frozenset()),
     ControllerSpec("era-verified", partial(_era, name="era-verified", verify=True), _ERA, needs="checkpoint",
                    doc="ERA with the forecast's check of its candidates on, whatever the checkpoint says (the "
                        "paper's ERA, verified)", ignores=frozenset()),
-    ControllerSpec("era-paper", partial(_era, name="era-paper", paper=True, forecast="cv"), _ERA, needs="checkpoint",
+    ControllerSpec("era-paper", partial(_era, name="era-paper", paper=True, forecast="cv"), _UNCHECKED,
+                   needs="checkpoint",
                    doc="the paper's ERA on the checkpoint's bank: no reliability gate, coverage fallback or check",
                    ignores=frozenset()),
     ControllerSpec("era-nosearch", partial(_era, name="era-nosearch", search=False), _ERA, needs="checkpoint",

@@ -35,9 +35,9 @@ def test_conditions_set_perception_and_dynamics():
 
 
 def test_default_methods_are_every_available_one():
-    assert [s.label for s in default_methods(None)] == ["planner", "planner:cv", "vpf", "mpc", "oracle"]
+    assert [s.label for s in default_methods(None)] == ["planner", "planner:cv", "mppi", "vpf", "mpc", "oracle"]
     specs = default_methods("CK", {"bc": "M"})
-    assert [s.label for s in specs] == ["era", "era:cv", "era-paper", "era-nocws", "planner", "planner:cv", "vpf", "bc",
+    assert [s.label for s in specs] == ["era", "era:cv", "era-paper", "era-nocws", "planner", "planner:cv", "mppi", "vpf", "bc",
                                         "mpc", "oracle"]
     assert specs[1].options == {"checkpoint": "CK", "forecast": "cv"}
     assert {"manoeuvre", "pursuit", "gust"} <= set(RobustnessConfig().blocks)

@@ -306,14 +306,14 @@ def read_robustness(path: str | os.PathLike) -> dict[str, Any]:
 def default_methods(checkpoint: str | None, models: dict[str, str] | None = None) -> list[MethodSpec]:
     """Every method available: ERA as deployed (its check on the world model), ERA on the raw list's forecast
     (``era:cv``), the paper's ERA and ERA without CWS (with a checkpoint), the planner as deployed and on the raw
-    list (``planner:cv``), VPF, BC / PPO (with their models), MPC and the oracle."""
+    list (``planner:cv``), MPPI (on the world model), VPF, BC / PPO (with their models), MPC and the oracle."""
     specs = []
     if checkpoint:
         specs += [MethodSpec("era", "era", {"checkpoint": checkpoint}),
                   MethodSpec("era:cv", "era", {"checkpoint": checkpoint, "forecast": "cv"})]
         specs += [MethodSpec(m, m, {"checkpoint": checkpoint}) for m in ("era-paper", "era-nocws")]
     specs += [MethodSpec("planner", "planner"), MethodSpec("planner:cv", "planner", {"forecast": "cv"}),
-              MethodSpec("vpf", "vpf")]
+              MethodSpec("mppi", "mppi"), MethodSpec("vpf", "vpf")]
     for m, path in (models or {}).items():
         specs.append(MethodSpec(m, m, {"model": path}))
     specs += [MethodSpec("mpc", "mpc"), MethodSpec("oracle", "oracle")]

@@ -171,3 +171,31 @@ def test_the_commands_page_is_what_the_cli_says():
 
     page = (ROOT / "docs" / "commands.md").read_text(encoding="utf-8")
     assert page == commands_markdown(), "docs/commands.md is stale: run python -m era.cli.docs"
+
+
+def _heading_anchors(text: str) -> set[str]:
+    """The anchors GitHub gives a page's headings: lower case, punctuation but ``-`` and ``_`` dropped, spaces
+    as ``-``; a repeated heading gets ``-1``, ``-2``, ..."""
+    import re
+
+    seen: dict[str, int] = {}
+    for heading in re.findall(r"^#{1,6} (.*?)\s*$", text, re.M):
+        slug = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        seen.setdefault(f"{slug}-{n}" if n else slug, 1)
+    return set(seen)
+
+
+def test_every_link_into_a_page_names_a_heading_it_has():
+    import re
+
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    anchors = {p.resolve(): _heading_anchors(p.read_text(encoding="utf-8")) for p in pages}
+    broken = []
+    for page in pages:
+        for target, anchor in re.findall(r"\]\(([\w./-]*\.md|)#([^)\s]+)\)", page.read_text(encoding="utf-8")):
+            linked = (page.parent / target).resolve() if target else page.resolve()
+            if linked in anchors and anchor not in anchors[linked]:
+                broken.append(f"{page.name} -> {target or page.name}#{anchor}")
+    assert not broken, f"links to headings that do not exist: {broken}"

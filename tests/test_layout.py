@@ -199,3 +199,13 @@ def test_every_link_into_a_page_names_a_heading_it_has():
             if linked in anchors and anchor not in anchors[linked]:
                 broken.append(f"{page.name} -> {target or page.name}#{anchor}")
     assert not broken, f"links to headings that do not exist: {broken}"
+
+
+def test_every_relative_link_and_image_in_the_docs_exists():
+    import re
+
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    missing = [f"{page.name} -> {target}" for page in pages
+               for target in re.findall(r"\]\(([^)\s#]+)(?:#[^)\s]*)?\)", page.read_text(encoding="utf-8"))
+               if not re.match(r"[a-z]+:", target) and not (page.parent / target).exists()]
+    assert not missing, f"links to files that do not exist (a link is relative to its page): {missing}"

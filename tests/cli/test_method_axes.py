@@ -1,4 +1,5 @@
-"""``era bench --forecast`` and ``--warning-weights``: one row per rung or weighting, on the same episodes."""
+"""``era bench --forecast``, ``--warning-weights`` and ``--search-trigger``: one row per rung, weighting or trigger, on
+the same episodes."""
 
 import pytest
 
@@ -30,3 +31,13 @@ def test_a_weighting_scales_the_warning_terms_only():
     assert make_controller("planner", warning_weight=3.0).config.warning_cost == 3 * base.warning_cost
     with pytest.raises(ConfigError, match="warning_weight"):
         weighted_search(0.0)
+
+
+def test_each_search_trigger_is_a_row_of_the_era_methods_with_a_check():
+    specs = method_specs(["era", "era-paper", "planner"], "CKPT", search_triggers=["contact", "warning"])
+    assert [s.label for s in specs] == ["era:contact", "era:warning", "era-paper", "planner"]
+    assert specs[0].options == {"checkpoint": "CKPT", "backend": None, "search_trigger": "contact"}
+    with pytest.raises(InputError, match="--search-trigger"):
+        method_specs(["planner"], None, search_triggers=["contact"])
+    with pytest.raises(InputError, match="--search-trigger"):
+        method_specs(["era"], "CKPT", search_triggers=["always"])

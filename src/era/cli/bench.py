@@ -44,7 +44,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         table = run_bench(args.methods, cfg, out, args.scenario, args.quiet, args.checkpoint,
                           parse_models(args.models), args.index, jitter=args.jitter, record=args.record,
                           paired=args.paired, forecast=args.forecast,
-                          warning_weights=args.warning_weights)
+                          warning_weights=args.warning_weights, search_triggers=args.search_trigger)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -139,6 +139,10 @@ def add_bench(sub, methods: str) -> None:
     b.add_argument("--warning-weights", type=positive_floats, metavar="W[,W]",
                    help="the planners' warning terms scaled by W (default: 1); several: one row each, named "
                         "METHOD:wW, on the same episodes")
+    b.add_argument("--search-trigger", type=comma_list, metavar="T[,T]",
+                   help="when the wide search of ERA's check runs, among contact (every retrieved candidate predicted "
+                        "to touch) and warning (none predicted to keep out of warning range) (default: the "
+                        "checkpoint's own); one row each, named METHOD:T, on the same episodes")
     common.index(b, "retrieval index for ERA methods (default: the checkpoint's own)")
     add_flags(b, BenchConfig, {**BLOCKS_FLAG, **_PROTOCOL})
     common.workers(b)

@@ -54,14 +54,16 @@ def parse_checkpoints(text: str | None) -> dict[str, str] | None:
 
 def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
                  index: str | None = None, forecast: list[str] | None = None,
-                 warning_weights: list[float] | None = None) -> list:
+                 warning_weights: list[float] | None = None, search_triggers: list[str] | None = None) -> list:
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
     all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
     every method that forecasts the event list (the planner, mppi, ERA's check) expands to one row per rung
-    (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), and with ``--warning-weights W,...`` every planner to
-    one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name)."""
+    (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), with ``--warning-weights W,...`` every planner to
+    one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name), and with ``--search-trigger
+    T,...`` every ERA method with a check to one row per trigger of its wide search (``METHOD:T``)."""
     from era.forecast.config import FORECASTS
+    from era.retrieval.config import SEARCH_TRIGGERS
 
     specs = _checkpoint_specs(methods, checkpoint, models, index)
     if forecast:
@@ -76,6 +78,13 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
             raise InputError(f"--warning-weights: expected distinct weights, got {warning_weights}")
         specs = _expand(specs, "warning_weight", warning_weights, lambda w: "" if w == 1 else f":w{w:g}",
                         "--warning-weights: none of the methods is the planner")
+    if search_triggers:
+        bad = [t for t in search_triggers if t not in SEARCH_TRIGGERS]
+        if bad or len(set(search_triggers)) != len(search_triggers):
+            raise InputError(f"--search-trigger: expected distinct triggers among {', '.join(SEARCH_TRIGGERS)}, "
+                             f"got {','.join(search_triggers)}")
+        specs = _expand(specs, "search_trigger", search_triggers, lambda t: f":{t}",
+                        "--search-trigger: none of the methods has a check with a wide search (era, era-seeded, ...)")
     return specs
 
 
@@ -132,7 +141,8 @@ def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
               quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
               index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None,
-              forecast: list[str] | None = None, warning_weights: list[float] | None = None) -> str:
+              forecast: list[str] | None = None, warning_weights: list[float] | None = None,
+              search_triggers: list[str] | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
     every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
     other is compared with, episode by episode; ``A,B``: each in turn)."""
@@ -149,13 +159,14 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     cfg = replace(cfg, scenario_jitter=jitter)
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
-    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights)
+    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights, search_triggers)
     baselines = [] if paired is None else [p.strip() for p in paired.split(",") if p.strip()]
     for p in baselines:
         if p not in [s.label for s in specs]:
             raise InputError(f"--paired: {p!r} is not one of the methods ({', '.join(s.label for s in specs)})")
     result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
     meta = {"era_version": __version__, "methods": methods, "forecast": forecast, "warning_weights": warning_weights,
+            "search_triggers": search_triggers,
             "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}

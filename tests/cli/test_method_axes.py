@@ -1,5 +1,5 @@
-"""``era bench --forecast``, ``--warning-weights`` and ``--search-trigger``: one row per rung, weighting or trigger, on
-the same episodes."""
+"""``era bench --forecast``, ``--warning-weights``, ``--search-trigger`` and ``--sensing-radius``: one row per rung,
+weighting, trigger or radius, on the same episodes."""
 
 import pytest
 
@@ -41,3 +41,12 @@ def test_each_search_trigger_is_a_row_of_the_era_methods_with_a_check():
         method_specs(["planner"], None, search_triggers=["contact"])
     with pytest.raises(InputError, match="--search-trigger"):
         method_specs(["era"], "CKPT", search_triggers=["always"])
+
+
+def test_each_sensing_radius_is_a_row_of_the_oracle():
+    specs = method_specs(["planner", "oracle"], None, sensing_radii=[5.0, 12.5])
+    assert [s.label for s in specs] == ["planner", "oracle:5m", "oracle:12.5m"]
+    assert specs[1].options == {"sensing_radius": 5.0}
+    assert make_controller("oracle", **specs[1].options).config.sensing_radius == 5.0
+    with pytest.raises(InputError, match="--sensing-radius"):
+        method_specs(["planner"], None, sensing_radii=[5.0])

@@ -44,7 +44,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         table = run_bench(args.methods, cfg, out, args.scenario, args.quiet, args.checkpoint,
                           parse_models(args.models), args.index, jitter=args.jitter, record=args.record,
                           paired=args.paired, forecast=args.forecast,
-                          warning_weights=args.warning_weights, search_triggers=args.search_trigger)
+                          warning_weights=args.warning_weights, search_triggers=args.search_trigger,
+                          sensing_radii=args.sensing_radius)
     print(table)
     print(f"results -> {args.out}/results.json, results.csv, results.png")
     return 0
@@ -143,6 +144,9 @@ def add_bench(sub, methods: str) -> None:
                    help="when the wide search of ERA's check runs, among contact (every retrieved candidate predicted "
                         "to touch) and warning (none predicted to keep out of warning range) (default: the "
                         "checkpoint's own); one row each, named METHOD:T, on the same episodes")
+    b.add_argument("--sensing-radius", type=positive_floats, metavar="R[,R]",
+                   help="the oracle sees the true state of what an event trigger of R metres would list (default: "
+                        "everything); one row each, named oracle:Rm, on the same episodes")
     common.index(b, "retrieval index for ERA methods (default: the checkpoint's own)")
     add_flags(b, BenchConfig, {**BLOCKS_FLAG, **_PROTOCOL})
     common.workers(b)

@@ -54,14 +54,17 @@ def parse_checkpoints(text: str | None) -> dict[str, str] | None:
 
 def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
                  index: str | None = None, forecast: list[str] | None = None,
-                 warning_weights: list[float] | None = None, search_triggers: list[str] | None = None) -> list:
+                 warning_weights: list[float] | None = None, search_triggers: list[str] | None = None,
+                 sensing_radii: list[float] | None = None) -> list:
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
     all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
     every method that forecasts the event list (the planner, mppi, ERA's check) expands to one row per rung
     (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), with ``--warning-weights W,...`` every planner to
     one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name), and with ``--search-trigger
-    T,...`` every ERA method with a check to one row per trigger of its wide search (``METHOD:T``)."""
+    T,...`` every ERA method with a check to one row per trigger of its wide search (``METHOD:T``), and with
+    ``--sensing-radius R,...`` the oracle to one row per sensing radius (``oracle:Rm``: the true state of what an
+    event trigger of that radius would list)."""
     from era.forecast.config import FORECASTS
     from era.retrieval.config import SEARCH_TRIGGERS
 
@@ -85,6 +88,11 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
                              f"got {','.join(search_triggers)}")
         specs = _expand(specs, "search_trigger", search_triggers, lambda t: f":{t}",
                         "--search-trigger: none of the methods has a check with a wide search (era, era-seeded, ...)")
+    if sensing_radii:
+        if len(set(sensing_radii)) != len(sensing_radii):
+            raise InputError(f"--sensing-radius: expected distinct radii, got {sensing_radii}")
+        specs = _expand(specs, "sensing_radius", sensing_radii, lambda r: f":{r:g}m",
+                        "--sensing-radius: none of the methods is the oracle")
     return specs
 
 
@@ -142,7 +150,7 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
               quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
               index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None,
               forecast: list[str] | None = None, warning_weights: list[float] | None = None,
-              search_triggers: list[str] | None = None) -> str:
+              search_triggers: list[str] | None = None, sensing_radii: list[float] | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
     every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
     other is compared with, episode by episode; ``A,B``: each in turn)."""
@@ -159,14 +167,15 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     cfg = replace(cfg, scenario_jitter=jitter)
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
-    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights, search_triggers)
+    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights, search_triggers,
+                         sensing_radii)
     baselines = [] if paired is None else [p.strip() for p in paired.split(",") if p.strip()]
     for p in baselines:
         if p not in [s.label for s in specs]:
             raise InputError(f"--paired: {p!r} is not one of the methods ({', '.join(s.label for s in specs)})")
     result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
     meta = {"era_version": __version__, "methods": methods, "forecast": forecast, "warning_weights": warning_weights,
-            "search_triggers": search_triggers,
+            "search_triggers": search_triggers, "sensing_radii": sensing_radii,
             "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}

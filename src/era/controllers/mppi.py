@@ -46,7 +46,7 @@ from era.errors import ConfigError, InputError
 from era.forecast.config import WorldModelConfig
 from era.forecast.motion import CV, GROWTH, MODEL, PARAMS, RADIUS, body_positions
 from era.forecast.scene import world_terms
-from era.forecast.world_model import WorldModel
+from era.forecast.world_model import WorldModel, believe
 from era.world.actions import nominal_velocity, speed_clip
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation
@@ -231,10 +231,7 @@ class MPPIController(Controller):
 
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         torch = self._torch
-        motion = None
-        if self.world_model is not None:
-            self.last_belief = belief = self.world_model.step(obs)
-            obs, motion = belief.observation, belief.motion
+        self.last_belief, obs, motion = believe(self.world_model, obs)
         n = obs.batch_size
         if n != self.batch_size:
             self._build(n)

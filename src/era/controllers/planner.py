@@ -20,7 +20,7 @@ from era.controllers.base import Controller
 from era.errors import ConfigError
 from era.forecast.config import SearchConfig, WorldModelConfig
 from era.forecast.search import SEARCH_KINDS, direction_pattern, search_events
-from era.forecast.world_model import WorldModel
+from era.forecast.world_model import WorldModel, believe
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import Observation
 from era.world.probe import warm_up_observation
@@ -69,10 +69,7 @@ class PlannerController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> tuple[np.ndarray, dict[str, Any]]:
-        motion = None
-        if self.world_model is not None:
-            self.last_belief = belief = self.world_model.step(obs)
-            obs, motion = belief.observation, belief.motion
+        self.last_belief, obs, motion = believe(self.world_model, obs)
         cmd, info = search_events(obs, np.arange(obs.batch_size), self.config, self._pattern, self.v_max, self.world,
                                   self.events, self._prev, motion)
         self._prev = cmd.copy()

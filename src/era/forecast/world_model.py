@@ -104,6 +104,16 @@ class WorldModel:
         return Belief(tracked.observation, params, tracked)
 
 
+def believe(world_model: WorldModel | None, obs: Observation) -> tuple[Belief | None, Observation, np.ndarray | None]:
+    """What a controller that forecasts decides on: ``(belief, observation, motion)``, the world model's belief
+    of ``obs`` stepped once (its list and each row's motion parameters), or with no world model the raw list
+    (``(None, obs, None)``)."""
+    if world_model is None:
+        return None, obs, None
+    belief = world_model.step(obs)
+    return belief, belief.observation, belief.motion
+
+
 def _with_ground(obs: Observation, tracked: Observation, listed: np.ndarray) -> Observation:
     """``obs`` with the tracker's ground row added to the environments that list none (``~listed``)."""
     add = tracked.mask & (tracked.events[..., TYPE] == GROUND) & ~listed[:, None]
@@ -113,4 +123,4 @@ def _with_ground(obs: Observation, tracked: Observation, listed: np.ndarray) -> 
     return make_observation(events, mask, obs.ego_velocity, obs.goal_delta)
 
 
-__all__ = ["Belief", "WorldModel"]
+__all__ = ["Belief", "WorldModel", "believe"]

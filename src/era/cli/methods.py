@@ -69,43 +69,34 @@ def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, s
     from era.retrieval.config import SEARCH_TRIGGERS
 
     specs = _checkpoint_specs(methods, checkpoint, models, index)
-    if forecast:
-        bad = [f for f in forecast if f not in FORECASTS]
-        if bad or len(set(forecast)) != len(forecast):
-            raise InputError(f"--forecast: expected distinct rungs among {', '.join(FORECASTS)}, "
-                             f"got {','.join(forecast)}")
-        specs = _expand(specs, "forecast", forecast, lambda f: "" if f == "tracked" else f":{f}",
-                        "--forecast: none of the methods forecasts the event list (planner, era, ...)")
-    if warning_weights:
-        if len(set(warning_weights)) != len(warning_weights):
-            raise InputError(f"--warning-weights: expected distinct weights, got {warning_weights}")
-        specs = _expand(specs, "warning_weight", warning_weights, lambda w: "" if w == 1 else f":w{w:g}",
-                        "--warning-weights: none of the methods is the planner")
-    if search_triggers:
-        bad = [t for t in search_triggers if t not in SEARCH_TRIGGERS]
-        if bad or len(set(search_triggers)) != len(search_triggers):
-            raise InputError(f"--search-trigger: expected distinct triggers among {', '.join(SEARCH_TRIGGERS)}, "
-                             f"got {','.join(search_triggers)}")
-        specs = _expand(specs, "search_trigger", search_triggers, lambda t: f":{t}",
-                        "--search-trigger: none of the methods has a check with a wide search (era, era-seeded, ...)")
-    if sensing_radii:
-        if len(set(sensing_radii)) != len(sensing_radii):
-            raise InputError(f"--sensing-radius: expected distinct radii, got {sensing_radii}")
-        specs = _expand(specs, "sensing_radius", sensing_radii, lambda r: f":{r:g}m",
-                        "--sensing-radius: none of the methods is the oracle")
+    axes = (("--forecast", "forecast", forecast, FORECASTS, lambda f: "" if f == "tracked" else f":{f}",
+             "forecasts the event list (planner, era, ...)"),
+            ("--warning-weights", "warning_weight", warning_weights, None, lambda w: "" if w == 1 else f":w{w:g}",
+             "is the planner"),
+            ("--search-trigger", "search_trigger", search_triggers, SEARCH_TRIGGERS, lambda t: f":{t}",
+             "has a check with a wide search (era, era-seeded, ...)"),
+            ("--sensing-radius", "sensing_radius", sensing_radii, None, lambda r: f":{r:g}m", "is the oracle"))
+    for flag, option, values, allowed, suffix, takes in axes:
+        if values:
+            specs = _expand(specs, flag, option, values, allowed, suffix, takes)
     return specs
 
 
-def _expand(specs: list, option: str, values: list, suffix: Callable[[Any], str], none_takes: str) -> list:
-    """Every spec whose method takes ``option``, one row per value (its label plus ``suffix(value)``)."""
+def _expand(specs: list, flag: str, option: str, values: list, allowed: tuple | None, suffix: Callable[[Any], str],
+            takes: str) -> list:
+    """Every spec whose method takes ``option``, one row per value of ``flag`` (its label plus ``suffix(value)``);
+    the values distinct, and among ``allowed`` where given."""
     from era.controllers.registry import CONTROLLERS
     from era.eval.protocol import MethodSpec
 
-    takes = [s.name in CONTROLLERS and option in CONTROLLERS[s.name].options for s in specs]
-    if not any(takes):
-        raise InputError(none_takes)
+    if len(set(values)) != len(values) or (allowed is not None and any(v not in allowed for v in values)):
+        among = f" among {', '.join(allowed)}" if allowed is not None else ""
+        raise InputError(f"{flag}: expected distinct values{among}, got {','.join(map(str, values))}")
+    on = [s.name in CONTROLLERS and option in CONTROLLERS[s.name].options for s in specs]
+    if not any(on):
+        raise InputError(f"{flag}: none of the methods {takes}")
     out = []
-    for s, t in zip(specs, takes):
+    for s, t in zip(specs, on):
         out += [MethodSpec(s.label + suffix(v), s.name, {**s.options, option: v}) for v in values] if t else [s]
     return out
 

@@ -39,3 +39,15 @@ def test_latency_cycles_through_consecutive_mid_flight_scenes_each_trimmed_to_it
     assert np.mean([s.mask.sum(axis=1).mean() for s in scenes]) > 6  # mid-flight lists are long
     table = act_table(ckpt, scenes, warmup=2, iters=16)
     assert table["end_to_end"]["p50_ms"] > 0 and "encoder" in table
+
+
+def test_the_verified_decision_is_timed_apart_where_its_check_runs_the_wide_search(tiny_checkpoint):
+    from era.eval.perf.latency import by_search, flight_scenes
+    from era.forecast.config import WorldModelConfig
+
+    _, ckpt, _ = tiny_checkpoint
+    split = by_search(ERAController(ckpt, verify=True, world_model=WorldModelConfig()), flight_scenes(1, 8), 2, 16)
+    assert 0.0 <= split["searched"] <= 1.0
+    sides = [split[k] for k in ("no_search", "search") if split[k] is not None]
+    assert sides and all(0 < t["p50_ms"] <= t["p99_ms"] for t in sides)
+    assert (split["search"] is None) == (split["searched"] == 0.0)

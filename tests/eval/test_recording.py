@@ -207,7 +207,7 @@ def test_a_tracked_recording_keeps_what_the_world_model_believed(tracked_recordi
     B = sum(len(tr["world_model"]) for tr in rec.traces)
     assert B and a["belief_offsets"].shape == (T + 1,) and a["belief_offsets"][-1] == B
     assert a["belief_path"].shape == (B, P, 3) and a["belief_path_radius"].shape == (B, P)
-    assert back.meta["belief_times"] == PATH_TIMES.tolist() and back.meta["belief_models"] == ["cv", "sway", "turn"]
+    assert back.meta["belief_times"] == PATH_TIMES.tolist() and back.meta["belief_models"] == ["cv", "sway", "turn", "pursuit"]
     for t in (0, T // 2, T - 1):  # each step's bodies read back as its trace kept them (float32)
         got, want = back.beliefs_at(t), rec.traces[t]["world_model"]
         assert [(w["type"], w["track"], w["coasting"], w["model"]) for w in got] == \

@@ -37,14 +37,15 @@ def _observation(rng, n=6):
 
 
 def _motion(rng, obs):
-    """Random models for every row: cv, sway and turn, with uncertainty."""
+    """Random models for every row: cv, sway, turn and pursuit, with uncertainty."""
     m = np.zeros((*obs.mask.shape, PARAMS))
     for j in range(obs.mask.shape[1]):
-        kind = j % 3
+        kind = j % 4
         m[0, j, 0] = kind
         m[0, j, 1:10] = rng.uniform(-2, 2, 9)
         m[0, j, 10] = rng.uniform(2.0, 6.0) if kind == 1 else 0.0
         m[0, j, 11], m[0, j, 12] = (rng.uniform(-1, 1), rng.uniform(-1, 1)) if kind == 2 else (0.0, 0.0)
+        m[0, j, 11] = rng.uniform(0.2, 1.5) if kind == 3 else m[0, j, 11]  # a pursuit's largest rate
         m[0, j, 13] = rng.uniform(0, 0.3) if kind in (1, 2) else 0.0  # since the last fit
         m[0, j, GROWTH], m[0, j, RADIUS] = rng.uniform(0, 0.5), rng.uniform(0, 0.3)
     return m
@@ -63,7 +64,8 @@ def test_each_row_flies_its_own_model_in_the_kernel_as_body_positions_defines_it
         pred = predict(scene, cmds, cfg)
         body = scene.active[0]
         vel = scene.vel[0, body]
-        q = body_positions(scene.rel_pos[0, body], vel, motion[0, body], pred.t, world.dt)  # [n,K,3]
+        q = body_positions(scene.rel_pos[0, body], vel, motion[0, body], pred.t, world.dt,
+                           np.broadcast_to(scene.ego_vel[0], vel.shape))  # [n,K,3]
         q[..., 2] = np.clip(q[..., 2], (scene.z_min[0, body] - scene.ego_z[0])[:, None],
                             (scene.z_max[0, body] - scene.ego_z[0])[:, None])
         reach = (world.ego_radius + scene.radius[0, body][:, None] + motion[0, body, RADIUS][:, None]
@@ -99,7 +101,7 @@ def test_the_forecast_ladder_adds_one_thing_per_rung():
     assert [c.tracks for c in cfgs] == [False, True, True, True, True]
     assert [c.motion is not None for c in cfgs] == [False, False, True, True, True]
     assert [c.uncertainty for c in cfgs] == [False, False, False, False, True]
-    assert "turn" not in cfgs[2].motion.models and "turn" in cfgs[3].motion.models
+    assert "turn" not in cfgs[2].motion.models and {"turn", "pursuit"} <= set(cfgs[3].motion.models)
 
 
 def test_the_ground_rung_is_the_raw_list_with_the_ground_remembered_once_it_is_no_longer_listed():

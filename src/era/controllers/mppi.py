@@ -203,7 +203,8 @@ class MPPIController(Controller):
             path = rel[:, None, :] + times[None, :, None] * vel[:, None, :]  # cv: body_positions' own formula
             other = params[:, MODEL] != CV
             if other.any():
-                path[other] = body_positions(rel[other], vel[other], params[other], times, world.dt)
+                path[other] = body_positions(rel[other], vel[other], params[other], times, world.dt,
+                                             obs.ego_velocity[b[other]])
             path[..., 2] = np.clip(path[..., 2], (lo[kind] - z0[b])[:, None], (hi[kind] - z0[b])[:, None])
             q[b, :, slot] = path
             reach[b, slot] = world.ego_radius + radius_of[kind] + params[:, RADIUS]

@@ -150,7 +150,9 @@ def format_step(item: dict[str, Any]) -> str:
         lines.append(f"    world model: {len(believed)} bod{'y' if len(believed) == 1 else 'ies'} believed")
         for w in believed:
             terms = {"sway": lambda w: f" {w['sway_hz']:.2f} Hz, {w['sway_amplitude']:.2f} m",
-                     "turn": lambda w: f" {w['turn_rate_deg']:+.1f} deg/s, {w['accel']:+.2f} m/s²"}.get(w["model"])
+                     "turn": lambda w: f" {w['turn_rate_deg']:+.1f} deg/s, {w['accel']:+.2f} m/s²",
+                     "pursuit": lambda w: f" at most {w['pursuit_rate_deg']:.1f} deg/s toward the ego, "
+                                          f"{w['speed']:.2f} m/s"}.get(w["model"])
             track = "untracked" if w["track"] is None or w["track"] < 0 else f"track {w['track']}"
             lines.append(f"      {w['type']:<7} {track}{' (coasting)' if w['coasting'] else ''} at "
                          f"{np.round(w['rel_pos'], 2).tolist()} m: {w['model']}{terms(w) if terms else ''}, "

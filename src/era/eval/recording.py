@@ -261,7 +261,8 @@ BELIEF_SPEC = {
 }
 BELIEF_COLUMNS = ("belief_offsets", *BELIEF_SPEC)
 #: ``belief_terms`` by model: the trace keys of its two terms (cv has none: nan).
-BELIEF_TERMS = {"sway": ("sway_hz", "sway_amplitude"), "turn": ("turn_rate_deg", "accel")}
+BELIEF_TERMS = {"sway": ("sway_hz", "sway_amplitude"), "turn": ("turn_rate_deg", "accel"),
+                "pursuit": ("pursuit_rate_deg", "speed")}
 #: A believed body is matched to a true slot within its uncertainty radius plus this (m): see
 #: :meth:`Recording.believed_slots`.
 MATCH_SLACK = 1.0

@@ -81,7 +81,7 @@ class SearchConfig:
             raise ConfigError("speeds", v, "a non-empty tuple of speeds > 0")
 
 #: The motion models a track may fly, in the order of their codes (:mod:`era.forecast.motion`).
-MODELS = ("cv", "sway", "turn")
+MODELS = ("cv", "sway", "turn", "pursuit")
 
 
 @dataclass(frozen=True)
@@ -151,9 +151,9 @@ class MotionConfig:
     truth: the grid spans it with room on both sides.
     """
 
-    models: tuple[str, ...] = ("cv", "sway", "turn")
+    models: tuple[str, ...] = ("cv", "sway", "turn", "pursuit")
     """The models a track may fly (``cv`` always; ``sway``: base velocity plus a sinusoid; ``turn``:
-    a coordinated turn with a speed change)."""
+    a coordinated turn with a speed change; ``pursuit``: a turn toward the ego at a fitted largest rate)."""
     history: int = 40
     """Detections a track keeps (2 s at the world's 20 Hz): the sway fit's window."""
     holdout: int = 4
@@ -176,7 +176,7 @@ class MotionConfig:
     sway_grid: int = 18
     """... on this many evenly spaced frequencies."""
     min_turn_speed: float = 0.5
-    """A body slower than this (m/s) has no heading to turn: no turn model."""
+    """A body slower than this (m/s) has no heading to turn: no turn or pursuit model."""
     refit_every: int = 3
     """A track's model is chosen and fitted anew every this many detections (a young track's every one);
     in between it flies on from its last fit, as a coasting track does."""
@@ -227,7 +227,8 @@ FORECASTS = ("cv", "ground", "tracks", "sway", "turn", "tracked")
 def forecast_config(name: str, perception: PerceptionConfig | None = None) -> WorldModelConfig | None:
     """The world model of a rung of :data:`FORECASTS` for a sensor (None for ``cv``: the raw list, no world model):
     ``ground`` the raw list with the ground remembered, ``tracks`` the tracks at constant velocity, ``sway`` and
-    ``turn`` their motion models added in turn, ``tracked`` the uncertainty radius too."""
+    ``turn`` their motion models added in turn (``turn``: both turning models, ``turn`` and ``pursuit``),
+    ``tracked`` the uncertainty radius too."""
     if name not in FORECASTS:
         raise ConfigError("forecast", name, f"one of {FORECASTS}")
     if name == "cv":

@@ -18,7 +18,7 @@ import numpy as np
 
 from era.errors import InputError
 from era.forecast.config import SearchConfig
-from era.forecast.motion import PARAMS, turned_velocity
+from era.forecast.motion import PARAMS, pursuit_path, turned_velocity
 from era.forecast.predict import checked_steps, step_weights
 from era.forecast.scene import world_terms
 from era.world.config import EventConfig, WorldConfig
@@ -181,7 +181,9 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
                 model, r0, grow = int(motion[b, m, 0]), motion[b, m, 15], motion[b, m, 14]
             elif has_motion:
                 r0 = motion[b, m, 15]
-            if model == 2:  # a turn: stepped every physics step, moved before it turns
+            if model == 3:  # a pursuit: stepped every physics step, toward the ego flying on at its velocity
+                pursuit_path(px, py, pz, vx, vy, vz, v0x, v0y, v0z, motion[b, m, 11] * dt, dt, path)
+            elif model == 2:  # a turn: stepped every physics step, moved before it turns
                 yaw = motion[b, m, 11] * dt
                 cy_, sy_ = np.cos(yaw), np.sin(yaw)
                 w0 = turned_velocity(motion[b, m])
@@ -205,7 +207,7 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
                     qx = px + tk * motion[b, m, 1] + dc * motion[b, m, 4] / w + ds * motion[b, m, 7] / w
                     qy = py + tk * motion[b, m, 2] + dc * motion[b, m, 5] / w + ds * motion[b, m, 8] / w
                     qz = pz + tk * motion[b, m, 3] + dc * motion[b, m, 6] / w + ds * motion[b, m, 9] / w
-                elif model == 2:
+                elif model == 2 or model == 3:
                     qx, qy, qz = path[ks[k], 0], path[ks[k], 1], path[ks[k], 2]
                 else:
                     qx, qy = px + tk * vx, py + tk * vy

@@ -7,16 +7,21 @@ but its last ``holdout`` samples, and scored by how well it predicts those held-
 - ``cv``: the velocity held (today's forecast);
 - ``sway``: a base velocity plus a sinusoid, ``v(t) = c + a·sin ωt + b·cos ωt`` (a bird's lateral
   oscillation), least squares for each ω on a grid, the best ω kept;
+- ``pursuit``: a turn whose rate follows the bearing: each step the velocity turns toward the ego
+  (the line of sight the track's history keeps beside its velocity) by at most a fitted largest
+  rate, at constant speed, as a pure pursuer with a turn-rate limit flies; the forecast chases the
+  ego along its current velocity. A drone's model only: birds sway, they do not chase;
 - ``turn``: a coordinated turn, the horizontal heading and the speed each linear in time over the
-  last ``turn_window`` samples (a manoeuvring or pursuing intruder: a pursuer is a turn whose rate
-  follows the bearing, which over a horizon of 1.5 s the last rate approximates).
+  last ``turn_window`` samples (a manoeuvring intruder).
 
-A richer model replaces a simpler one only where its held-out error is below ``improvement`` times
-the simpler one's (and above the noise floor): predictive validation, so that every model is judged
-by the one thing the forecast needs. The chosen model is refitted on the whole history and its
-held-out error sets the track's uncertainty growth (m/s): what its forecast subtracts from the
-clearance, per second ahead. A track too young to fit flies ``cv`` and grows by ``young_growth``.
-Nothing here reads the world's truth: only the tracker's state, step by step.
+The models are tried in turn (``cv``, ``turn``, ``pursuit``, ``sway``): each replaces the one chosen
+before only where its held-out error is below ``improvement`` times that one's (and above the noise
+floor): predictive validation, so that every model is judged by the one thing the forecast needs. A
+pursuer still turning at its largest rate flies a constant turn, which the turn model fits as well;
+once the bearing no longer asks for the largest rate, only the pursuit predicts it. The chosen model
+is refitted on the whole history and its held-out error sets the track's uncertainty growth (m/s):
+what its forecast subtracts from the clearance, per second ahead. A track too young to fit flies
+``cv`` and grows by ``young_growth``. Nothing here reads the world's truth: only the tracker's state, step by step.
 
 Each row's parameters, ``[B,T,PARAMS]`` per track slot (:data:`PARAM_NAMES`), are what the
 forecast's kernel reads; positions over the horizon follow :func:`body_positions`, the definition.
@@ -30,11 +35,11 @@ import numpy as np
 from era.codes import BIRD, STATIC
 from era.forecast.config import MODELS, MotionConfig
 
-CV, SWAY, TURN = (MODELS.index(name) for name in ("cv", "sway", "turn"))
+CV, SWAY, TURN, PURSUIT = (MODELS.index(name) for name in ("cv", "sway", "turn", "pursuit"))
 
 #: The parameter vector of one track (``MotionModels.params[b, t]``): the model's code, its velocity terms
 #: (``c``: the velocity, or the sway's base; ``a``, ``b``: the sway's sine and cosine terms), ``omega``
-#: (rad/s), ``turn_rate`` (rad/s), ``accel`` (m/s²), ``since`` (s since the last sample), ``growth`` (the
+#: (rad/s), ``turn_rate`` (rad/s; a pursuit's largest), ``accel`` (m/s²), ``since`` (s since the last sample), ``growth`` (the
 #: uncertainty radius's, m/s) and ``radius`` (its value now, m: set per listed row, a coasting track's).
 PARAM_NAMES = ("model", "cx", "cy", "cz", "ax", "ay", "az", "bx", "by", "bz", "omega", "turn_rate", "accel",
                "since", "growth", "radius")
@@ -69,6 +74,7 @@ class MotionModels:
         """Forget every history: a new episode in each of ``batch_size`` environments of ``slots`` tracks."""
         B, T, H = int(batch_size), int(slots), self.config.history
         self.velocity = np.zeros((B, T, H, 3))
+        self.sight = np.zeros((B, T, H, 3))  # the line of sight to the ego at each sample (ego − track)
         self.stamp = np.zeros((B, T, H), np.int64)
         self.count = np.zeros((B, T), np.int64)
         self.pending = np.zeros((B, T), np.int64)  # detections since the slot's model was last fitted
@@ -76,13 +82,14 @@ class MotionModels:
         self.clock = 0
 
     def observe(self, tracker) -> None:
-        """Take the tracker's state after its step: a detected track's velocity joins its history and its
+        """Take the tracker's state after its step: a detected track's velocity (and its line of sight to the
+        ego) joins its history and its
         model is refitted; a coasting one keeps its model, one step older; a dead or new one starts over."""
         if tracker.alive.shape != self.count.shape:
             self.reset(*tracker.alive.shape)
-        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.misses, tracker.age,
-                       self.velocity, self.stamp, self.count, self.pending, self.params, self.clock, self._omegas,
-                       self._trig, self._allowed, self._terms)
+        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.ego[:, None, :] - tracker.position,
+                       tracker.misses, tracker.age, self.velocity, self.sight, self.stamp, self.count, self.pending,
+                       self.params, self.clock, self._omegas, self._trig, self._allowed, self._terms)
         self.clock += 1
 
     def rows(self, slot: np.ndarray, radius: np.ndarray | None = None) -> np.ndarray:
@@ -124,16 +131,62 @@ def row_params(params, slot, radius, has_radius):  # pragma: no cover - compiled
     return out
 
 
-def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: np.ndarray, dt: float) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def pursued(vx, vy, vz, lx, ly, lz, step, speed):  # pragma: no cover - compiled
+    """A velocity turned toward the line of sight ``l`` by at most ``step`` rad in the plane they span, at
+    ``speed`` (head-on: to its left): :func:`era.world.state.pursue`, the world's pursuer, one body."""
+    ln = max(np.sqrt(lx * lx + ly * ly + lz * lz), 1e-12)
+    ux, uy, uz = lx / ln, ly / ln, lz / ln
+    vn = max(np.sqrt(vx * vx + vy * vy + vz * vz), 1e-12)
+    ax, ay, az = vx / vn, vy / vn, vz / vn
+    cos = min(max(ax * ux + ay * uy + az * uz, -1.0), 1.0)
+    angle = np.arccos(cos)
+    if angle <= step:
+        return ux * speed, uy * speed, uz * speed
+    px, py, pz = ux - cos * ax, uy - cos * ay, uz - cos * az
+    pn = np.sqrt(px * px + py * py + pz * pz)
+    if pn > 1e-9:
+        px, py, pz = px / pn, py / pn, pz / pn
+    else:
+        px, py, pz = -ay, ax, 0.0
+    c, s = np.cos(step), np.sin(step)
+    return (c * ax + s * px) * speed, (c * ay + s * py) * speed, (c * az + s * pz) * speed
+
+
+@numba.njit(cache=True, nogil=True)
+def pursuit_path(px, py, pz, vx, vy, vz, ex, ey, ez, step, dt, out):  # pragma: no cover - compiled
+    """A pursuer's positions ``out`` [N+1,3] now and after each of the next N physics steps, relative to the
+    ego's position now, stepped as the world steps one: move, then turn toward the ego (flying on at
+    ``e``) by at most ``step`` rad (:func:`pursued`), at its speed now."""
+    speed = np.sqrt(vx * vx + vy * vy + vz * vz)
+    out[0, 0], out[0, 1], out[0, 2] = px, py, pz
+    for j in range(1, out.shape[0]):
+        px, py, pz = px + vx * dt, py + vy * dt, pz + vz * dt
+        out[j, 0], out[j, 1], out[j, 2] = px, py, pz
+        tj = j * dt
+        vx, vy, vz = pursued(vx, vy, vz, ex * tj - px, ey * tj - py, ez * tj - pz, step, speed)
+
+
+def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: np.ndarray, dt: float,
+                   ego_vel: np.ndarray | None = None) -> np.ndarray:
     """[n,K,3] where bodies at ``rel_pos`` [n,3] with velocity ``vel`` [n,3] and models ``params`` [n,PARAMS]
     are ``t`` [K] seconds ahead (the altitude bands aside). ``cv``: ``p + v·t``; ``sway``:
     ``p + c·t + (a/ω)(cos ωδ − cos ω(δ+t)) + (b/ω)(sin ω(δ+t) − sin ωδ)``, δ the time since the last
     sample; ``turn``: the velocity stepped every ``dt``, turned by ``turn_rate·dt`` about the vertical,
     its speed moved by ``accel·dt`` (never below 0), the position advanced by it before each turn, from
-    the velocity its fit gives now (:func:`turned_velocity`)."""
+    the velocity its fit gives now (:func:`turned_velocity`); ``pursuit``: :func:`pursuit_path`, chasing
+    an ego flying on at ``ego_vel`` [n,3] (None: hovering)."""
     out = np.empty((len(rel_pos), len(t), 3))
     for i in range(len(rel_pos)):
         model = int(params[i, MODEL])
+        if model == PURSUIT:
+            n = int(round(t[-1] / dt))
+            path = np.empty((n + 1, 3))
+            e = np.zeros(3) if ego_vel is None else ego_vel[i]
+            pursuit_path(rel_pos[i, 0], rel_pos[i, 1], rel_pos[i, 2], vel[i, 0], vel[i, 1], vel[i, 2],
+                         e[0], e[1], e[2], params[i, TURN_RATE] * dt, dt, path)
+            out[i] = path[np.rint(t / dt).astype(int)]
+            continue
         if model == SWAY:
             w, d = params[i, OMEGA], params[i, SINCE]
             c, a, b = params[i, C0:C0 + 3], params[i, A0:A0 + 3] / w, params[i, B0:B0 + 3] / w
@@ -272,6 +325,64 @@ def _turn_fit(vel, stamp, lo, hi, last, dt, min_speed, out):  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
+def _pursuit_fit(vel, sight, stamp, lo, hi, dt, min_speed):  # pragma: no cover - compiled
+    """The largest turn rate (rad/s) of a pursuer seen on samples ``[lo, hi)``: each step's turn of the
+    velocity, toward the line of sight it then had; the mean over the steps that turned less than the
+    bearing asked (saturated), or the largest turn where none did. Returns -1 where the body is too slow
+    for a heading, or turned away from the ego more than toward it."""
+    toward = 0.0
+    away = 0.0
+    sat_sum = 0.0
+    sat_n = 0
+    largest = 0.0
+    for h in range(lo + 1, hi):
+        lag = stamp[h] - stamp[h - 1]
+        v1, v2, los = vel[h - 1], vel[h], sight[h]
+        s1 = np.sqrt(v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2])
+        s2 = np.sqrt(v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2])
+        ln = np.sqrt(los[0] * los[0] + los[1] * los[1] + los[2] * los[2])
+        if s1 < min_speed or s2 < min_speed:
+            return -1.0
+        if lag <= 0 or ln < 1e-9:
+            continue
+        turn = np.arccos(min(max((v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2]) / (s1 * s2), -1.0), 1.0))
+        cos_b = min(max((v1[0] * los[0] + v1[1] * los[1] + v1[2] * los[2]) / (s1 * ln), -1.0), 1.0)
+        bearing = np.arccos(cos_b)
+        # the side the bearing asks for: the line of sight less its part along the velocity
+        side = 0.0
+        for j in range(3):
+            side += (los[j] / ln - cos_b * v1[j] / s1) * v2[j]
+        if side >= 0.0:
+            toward += turn
+        else:
+            away += turn
+        rate = turn / (lag * dt)
+        largest = max(largest, rate)
+        if bearing > 2.0 * turn:
+            sat_sum += rate
+            sat_n += 1
+    if not toward > away:
+        return -1.0
+    return sat_sum / sat_n if sat_n else largest
+
+
+@numba.njit(cache=True, nogil=True)
+def _pursuit_error(vel, sight, stamp, lo, hi, last, rate, dt):  # pragma: no cover - compiled
+    """Mean squared velocity error, per axis, of a pursuer turning at most ``rate`` toward its recorded
+    lines of sight, flown from sample ``last`` at its speed then, on samples ``[lo, hi)``."""
+    vx, vy, vz = vel[last, 0], vel[last, 1], vel[last, 2]
+    speed = np.sqrt(vx * vx + vy * vy + vz * vz)
+    at, err = stamp[last], 0.0
+    for h in range(lo, hi):
+        while at < stamp[h]:  # a missed detection's steps turn toward the sight of the sample ending them
+            vx, vy, vz = pursued(vx, vy, vz, sight[h, 0], sight[h, 1], sight[h, 2], rate * dt, speed)
+            at += 1
+        ex, ey, ez = vel[h, 0] - vx, vel[h, 1] - vy, vel[h, 2] - vz
+        err += ex * ex + ey * ey + ez * ez
+    return err / (3.0 * max(hi - lo, 1))
+
+
+@numba.njit(cache=True, nogil=True)
 def _predicted_error(vel, stamp, lo, hi, last, model, coef, trig):  # pragma: no cover - compiled
     """Mean squared velocity error of a fitted model (``coef``: :func:`_sway_fit`'s or :func:`_turn_fit`'s,
     relative to sample ``last``; cv: the velocity at ``last`` held) on samples ``[lo, hi)``, per axis."""
@@ -300,7 +411,7 @@ def _predicted_error(vel, stamp, lo, hi, last, model, coef, trig):  # pragma: no
 
 
 @numba.njit(cache=True, nogil=True)
-def _fit_slot(vel, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma: no cover - compiled
+def _fit_slot(vel, sight, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma: no cover - compiled
     """Choose and fit one track's model from its ``n`` samples (oldest first); writes ``out[0:PARAMS]``."""
     holdout, min_samples, turn_window = int(terms[0]), int(terms[1]), int(terms[2])
     improvement, floor, sigmas, young, dt, min_speed = terms[3], terms[4], terms[5], terms[6], terms[7], terms[8]
@@ -325,6 +436,12 @@ def _fit_slot(vel, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma
         e = _predicted_error(vel, stamp, cut, n, cut - 1, 2, coef, trig)
         if best_err > floor * floor and e < improvement * best_err:
             best_model, best_err = 2, e
+    if allowed[3] and kind != BIRD:
+        rate = _pursuit_fit(vel, sight, stamp, max(cut - turn_window, 0), cut, dt, min_speed)
+        if rate >= 0.0:
+            e = _pursuit_error(vel, sight, stamp, cut, n, cut - 1, rate, dt)
+            if best_err > floor * floor and e < improvement * best_err:
+                best_model, best_err = 3, e
     sway = np.zeros(11)
     if allowed[1] and kind == BIRD and np.isfinite(_sway_fit(vel, stamp, 0, cut, cut - 1, omegas, trig, dt, sway)):
         for j in range(10):
@@ -344,12 +461,16 @@ def _fit_slot(vel, stamp, n, kind, omegas, trig, allowed, terms, out):  # pragma
         s = max(turn[2], 0.0)
         out[1], out[2], out[3] = s * np.cos(turn[0]), s * np.sin(turn[0]), turn[4]
         out[11], out[12] = turn[1], turn[3]
+    elif best_model == 3:
+        rate = _pursuit_fit(vel, sight, stamp, max(n - turn_window, 0), n, dt, min_speed)
+        if rate >= 0.0:
+            out[0], out[11] = 3.0, rate
     out[14] = sigmas * np.sqrt(max(best_err, floor * floor))
 
 
 @numba.njit(cache=True, nogil=True)
-def observe_tracks(alive, kind, velocity, misses, age, hist_v, hist_t, count, pending, params, clock, omegas,
-                   trig, allowed, terms):  # pragma: no cover - compiled
+def observe_tracks(alive, kind, velocity, sight, misses, age, hist_v, hist_s, hist_t, count, pending, params, clock,
+                   omegas, trig, allowed, terms):  # pragma: no cover - compiled
     """:meth:`MotionModels.observe` over every slot: push the detected velocities, refit every ``refit_every``
     detections (a young track every step), age the coasting and the models between fits."""
     B, T = alive.shape
@@ -374,17 +495,20 @@ def observe_tracks(alive, kind, velocity, misses, age, hist_v, hist_t, count, pe
                     hist_t[b, t, h] = hist_t[b, t, h + 1]
                     for j in range(3):
                         hist_v[b, t, h, j] = hist_v[b, t, h + 1, j]
+                        hist_s[b, t, h, j] = hist_s[b, t, h + 1, j]
                 n -= 1
             hist_t[b, t, n] = clock
             for j in range(3):
                 hist_v[b, t, n, j] = velocity[b, t, j]
+                hist_s[b, t, n, j] = sight[b, t, j]
             count[b, t] = n + 1
             pending[b, t] += 1
             if n + 1 <= young_until or pending[b, t] >= refit_every:
-                _fit_slot(hist_v[b, t], hist_t[b, t], n + 1, kind[b, t], omegas, trig, allowed, terms, params[b, t])
+                _fit_slot(hist_v[b, t], hist_s[b, t], hist_t[b, t], n + 1, kind[b, t], omegas, trig, allowed, terms, params[b, t])
                 pending[b, t] = 0
             else:  # between fits the model flies on from its last sample, as a coasting one does
                 params[b, t, 13] += terms[7]
 
 
-__all__ = ["CV", "MODELS", "MotionModels", "PARAMS", "PARAM_NAMES", "SWAY", "TURN", "body_positions"]
+__all__ = ["CV", "MODELS", "MotionModels", "PARAMS", "PARAM_NAMES", "PURSUIT", "SWAY", "TURN", "body_positions",
+           "pursuit_path"]

@@ -41,7 +41,8 @@ class Belief:
         obs, m = self.observation, self.motion
         vel = obs.events[b, :, REL_VEL] + obs.ego_velocity[b]
         params = np.zeros((obs.mask.shape[1], PARAMS)) if m is None else m[b]
-        paths = body_positions(obs.events[b, :, REL_POS], vel, params, PATH_TIMES, dt)
+        paths = body_positions(obs.events[b, :, REL_POS], vel, params, PATH_TIMES, dt,
+                               np.broadcast_to(obs.ego_velocity[b], vel.shape))
         names = {code: name for name, code in INTRUDER_TYPES.items()}
         out = []
         for j in np.flatnonzero(obs.mask[b] & (obs.events[b, :, TYPE] < GROUND)):
@@ -60,6 +61,9 @@ class Belief:
                                sway_amplitude=round(float(np.linalg.norm(p[A0:A0 + 6].reshape(2, 3), axis=1).max()) / w, 3))
                 elif row["model"] == "turn":
                     row.update(turn_rate_deg=round(float(np.degrees(p[TURN_RATE])), 2), accel=round(float(p[ACCEL]), 3))
+                elif row["model"] == "pursuit":
+                    row.update(pursuit_rate_deg=round(float(np.degrees(p[TURN_RATE])), 2),
+                               speed=round(float(np.linalg.norm(vel[j])), 3))
             if obs.events[b, j, TYPE] == STATIC:
                 paths[j] = obs.events[b, j, REL_POS]
             row["path"] = paths[j].round(3).tolist()

@@ -44,7 +44,7 @@ from era.eval.config import (
     LATENCY_WARMUP,
 )
 from era.eval.perf.scale import queries_from
-from era.eval.perf.timing import summary_ms, timings
+from era.eval.perf.timing import call_times, summary_ms, timings
 from era.forecast.config import WorldModelConfig
 from era.retrieval import confidence
 from era.retrieval import decide as policy
@@ -168,6 +168,10 @@ def _trimmed(obs: Observation) -> Observation:
     return Observation(take(obs.events), take(mask), obs.ego_velocity, obs.goal_delta)
 
 
+#: The blocks whose mid-flight scenes ``era latency`` splits the deployed ERA's calls on, by whether its check
+#: ran the wide search (it runs on most extreme decisions, on about a tenth of medium ones).
+SEARCH_SPLIT_BLOCKS = ("medium", "extreme")
+
 #: Precisions ``era latency`` measures: ``float32`` is the checkpoint as deployed.
 PRECISIONS = ("float32",)
 
@@ -238,6 +242,14 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
             out.setdefault("era_tracked", {})[f"batch{b}"] = act_timings(
                 ERAController(first, verify=True, world_model=WorldModelConfig()), scenes, warmup,
                 iters)
+            if b == 1:  # its calls split by whether the check ran the wide search, beside the planner, per block
+                out["era_tracked_by_search"] = {}
+                for block in SEARCH_SPLIT_BLOCKS:
+                    on = scenes if block == "extreme" else flight_scenes(1, SCENES, block=block)
+                    out["era_tracked_by_search"][block] = {
+                        **by_search(ERAController(first, verify=True, world_model=WorldModelConfig()), on, warmup,
+                                    iters),
+                        "planner": act_timings(PlannerController(world_model=WorldModelConfig()), on, warmup, iters)}
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
             # MPPI on the planner's world model and cost (batched: every row in one pytorch-mppi call), on fewer
             # calls above batch 1 (LATENCY_MPPI_BATCH_ITERATIONS)
@@ -274,6 +286,25 @@ def act_timings(controller, scenes: Observation | list[Observation], warmup: int
     scene = cycling(scenes)
     controller.reset(0, scene().batch_size)
     return timings(lambda: controller.act(scene()), warmup, iters)
+
+
+def by_search(controller: ERAController, scenes: Observation | list[Observation], warmup: int = WARMUP,
+              iters: int = ITERS) -> dict[str, Any]:
+    """A verified ERA's ``act`` on ``scenes`` in turn (batch 1), its calls split by whether its check ran the
+    wide search: ``{"searched": share, "no_search": timings, "search": timings}`` (a side that no call took:
+    None). Where retrieval is cheaper than planning is the ``no_search`` side."""
+    scene = cycling(scenes)
+    controller.reset(0, scene().batch_size)
+    ran = np.zeros(iters, bool)
+
+    def call(i: int) -> None:
+        controller.act(scene())
+        ver = controller.last_decision.verification if controller.last_decision is not None else None
+        ran[i] = ver is not None and bool(ver.searched.any())  # a boolean read: inside the call's time, ~1 µs
+
+    t = call_times(call, iters, warmup, warm=lambda _: controller.act(scene()))
+    return {"searched": float(ran.mean()), "no_search": summary_ms(t[~ran]) if (~ran).any() else None,
+            "search": summary_ms(t[ran]) if ran.any() else None}
 
 
 def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
@@ -326,6 +357,12 @@ def format_latency(report: dict[str, Any]) -> str:
                         ("era_tracked", "era (deployed: verified ERA, its check on the world model's forecast)")):
         for key, t in report.get(name, {}).items():
             lines.append(f"{label}, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for block, split in report.get("era_tracked_by_search", {}).items():
+        sides = [f"{name} {t['p50_ms']:.3f} ms p50 ({t['p99_ms']:.3f} p99)" if t else f"{name}: none"
+                 for name, t in (("without the wide search", split["no_search"]), ("with it", split["search"]))]
+        lines.append(f"era (deployed), batch1, {block} scenes, split by its check's wide search (run on "
+                     f"{split['searched']:.0%} of the calls): {'; '.join(sides)}; the planner on the same scenes "
+                     f"{split['planner']['p50_ms']:.3f} ms p50")
     for key, t in report.get("vpf", {}).items():
         lines.append(f"VPF, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
     for key, t in report.get("mppi", {}).items():

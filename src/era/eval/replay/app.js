@@ -162,7 +162,7 @@ const ghostMaterial = new THREE.MeshBasicMaterial({color: GHOST, wireframe: true
 // its motion model; beside it, the true path of the world slot it was matched to over the same horizon (page.py
 // belief_truth: belief_slot and belief_truth, the states the true path covers).
 
-const MODEL_DASH = {cv: [0.3, 0.2], sway: null, turn: [0.07, 0.11]};  // dash and gap (m); null: solid
+const MODEL_DASH = {cv: [0.3, 0.2], sway: null, turn: [0.07, 0.11], pursuit: [0.3, 0.08]};  // dash and gap (m); null: solid
 const TRUE_PATH = '#263238';
 const hasBelief = r => r.c.belief_offsets !== undefined;
 const anyBelief = runs.some(hasBelief);
@@ -463,7 +463,7 @@ legend.innerHTML = runs.map(r => `<span class="sw" style="background:${r.colour}
   + ' <span class="sw" style="background:#2e9e5b"></span>nominal (1 m per m/s)'
   + `<br><span class="sw" style="background:${OUTCOME_COLOURS[1]};opacity:.5"></span>warning envelope (safe / warning / collision)`
   + `<br><span class="sw" style="background:${GHOST}"></span>stored scene of the selected entry`
-  + (anyBelief ? '<br>world model: ' + [['cv', '6 4'], ['sway', ''], ['turn', '2 3']].map(([m, dash]) => dashSwatch('#555', dash) + m).join(' ')
+  + (anyBelief ? '<br>world model: ' + [['cv', '6 4'], ['sway', ''], ['turn', '2 3'], ['pursuit', '6 2']].map(([m, dash]) => dashSwatch('#555', dash) + m).join(' ')
     + ` forecast (the body's colour)<br><span class="sw" style="border:1.5px solid #555;background:none;width:8px;height:8px"></span>`
     + `its uncertainty radius, ${dashSwatch(TRUE_PATH, '')}the true path it flew` : '')
   + (runs.length > 1 ? '<br><span class="muted">overlay: the focused run\'s intruders' + (anyBelief ? ' and belief' : '') + '</span>' : '');

@@ -1,4 +1,5 @@
-"""``era bench --forecast`` and ``--warning-weights``: one row per rung or weighting, on the same episodes."""
+"""``era bench --forecast``, ``--warning-weights``, ``--search-trigger`` and ``--sensing-radius``: one row per rung,
+weighting, trigger or radius, on the same episodes."""
 
 import pytest
 
@@ -30,3 +31,22 @@ def test_a_weighting_scales_the_warning_terms_only():
     assert make_controller("planner", warning_weight=3.0).config.warning_cost == 3 * base.warning_cost
     with pytest.raises(ConfigError, match="warning_weight"):
         weighted_search(0.0)
+
+
+def test_each_search_trigger_is_a_row_of_the_era_methods_with_a_check():
+    specs = method_specs(["era", "era-paper", "planner"], "CKPT", search_triggers=["contact", "warning"])
+    assert [s.label for s in specs] == ["era:contact", "era:warning", "era-paper", "planner"]
+    assert specs[0].options == {"checkpoint": "CKPT", "backend": None, "search_trigger": "contact"}
+    with pytest.raises(InputError, match="--search-trigger"):
+        method_specs(["planner"], None, search_triggers=["contact"])
+    with pytest.raises(InputError, match="--search-trigger"):
+        method_specs(["era"], "CKPT", search_triggers=["always"])
+
+
+def test_each_sensing_radius_is_a_row_of_the_oracle():
+    specs = method_specs(["planner", "oracle"], None, sensing_radii=[5.0, 12.5])
+    assert [s.label for s in specs] == ["planner", "oracle:5m", "oracle:12.5m"]
+    assert specs[1].options == {"sensing_radius": 5.0}
+    assert make_controller("oracle", **specs[1].options).config.sensing_radius == 5.0
+    with pytest.raises(InputError, match="--sensing-radius"):
+        method_specs(["planner"], None, sensing_radii=[5.0])

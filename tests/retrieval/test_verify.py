@@ -194,17 +194,22 @@ def _compiled_signatures():
     return {**own, ("era.retrieval.compiled", "_decide_rows"): len(_decide_rows.signatures)}  # its helpers: inside it
 
 
-def test_a_controller_compiles_its_kernels_when_made_and_none_in_flight(tiny_checkpoint):
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_controller_compiles_its_kernels_when_made_and_none_in_flight(tiny_checkpoint, compiled):
     _, ckpt, _ = tiny_checkpoint
-    controller = ERAController(ckpt, verify=True)
-    made = _compiled_signatures()
-    assert made and all(made.values())  # every kernel a decision can reach, the wide search's and the fallback's too
+    controller = ERAController(ckpt, verify=True, compiled=compiled)
+    # _weight_row is called only from inside other kernels (compiled there); the NumPy stages never reach the pass
+    skip = {("era.retrieval.selection", "_weight_row")} | (set() if compiled else {("era.retrieval.compiled",
+                                                                                       "_decide_rows")})
+    reachable = lambda: {k: v for k, v in _compiled_signatures().items() if k not in skip}  # noqa: E731
+    made = reachable()
+    assert made and all(made.values()), made  # every kernel a decision can reach, the search's and fallback's too
     for obs in busy_observations(steps=6):
         sliced = Observation(obs.events[:, ::-1], obs.mask[:, ::-1], obs.ego_velocity, obs.goal_delta)  # views
         for o in (obs, sliced, _static_ahead(2)):
             controller.reset(0, o.batch_size)
             controller.act(o)
-    assert _compiled_signatures() == made
+    assert reachable() == made
 
 
 def test_the_search_on_warning_runs_where_no_retrieved_candidate_keeps_out_of_warning_range(tiny_checkpoint):

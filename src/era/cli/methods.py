@@ -54,41 +54,49 @@ def parse_checkpoints(text: str | None) -> dict[str, str] | None:
 
 def method_specs(methods: list[str], checkpoint: str | None, models: dict[str, str] | None = None,
                  index: str | None = None, forecast: list[str] | None = None,
-                 warning_weights: list[float] | None = None) -> list:
+                 warning_weights: list[float] | None = None, search_triggers: list[str] | None = None,
+                 sensing_radii: list[float] | None = None) -> list:
     """The benchmark's labelled methods. With ``--checkpoint LABEL=DIR,...`` every ERA method
     expands to one row per checkpoint (``era`` -> ``LABEL``, ``era-nocws`` -> ``era-nocws:LABEL``),
     all on the same seeded episodes, so they can be compared pairwise; with ``--forecast RUNG,...``
-    every method that forecasts the event list (the planner, ERA's check) expands to one row per rung
-    (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), and with ``--warning-weights W,...`` every planner to
-    one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name)."""
+    every method that forecasts the event list (the planner, mppi, ERA's check) expands to one row per rung
+    (``METHOD:RUNG``; the default rung ``tracked`` keeps the plain name), with ``--warning-weights W,...`` every planner to
+    one row per weighting of its warning terms (``METHOD:wW``; 1 keeps the plain name), and with ``--search-trigger
+    T,...`` every ERA method with a check to one row per trigger of its wide search (``METHOD:T``), and with
+    ``--sensing-radius R,...`` the oracle to one row per sensing radius (``oracle:Rm``: the true state of what an
+    event trigger of that radius would list)."""
     from era.forecast.config import FORECASTS
+    from era.retrieval.config import SEARCH_TRIGGERS
 
     specs = _checkpoint_specs(methods, checkpoint, models, index)
-    if forecast:
-        bad = [f for f in forecast if f not in FORECASTS]
-        if bad or len(set(forecast)) != len(forecast):
-            raise InputError(f"--forecast: expected distinct rungs among {', '.join(FORECASTS)}, "
-                             f"got {','.join(forecast)}")
-        specs = _expand(specs, "forecast", forecast, lambda f: "" if f == "tracked" else f":{f}",
-                        "--forecast: none of the methods forecasts the event list (planner, era, ...)")
-    if warning_weights:
-        if len(set(warning_weights)) != len(warning_weights):
-            raise InputError(f"--warning-weights: expected distinct weights, got {warning_weights}")
-        specs = _expand(specs, "warning_weight", warning_weights, lambda w: "" if w == 1 else f":w{w:g}",
-                        "--warning-weights: none of the methods is the planner")
+    axes = (("--forecast", "forecast", forecast, FORECASTS, lambda f: "" if f == "tracked" else f":{f}",
+             "forecasts the event list (planner, era, ...)"),
+            ("--warning-weights", "warning_weight", warning_weights, None, lambda w: "" if w == 1 else f":w{w:g}",
+             "is the planner"),
+            ("--search-trigger", "search_trigger", search_triggers, SEARCH_TRIGGERS, lambda t: f":{t}",
+             "has a check with a wide search (era, era-seeded, ...)"),
+            ("--sensing-radius", "sensing_radius", sensing_radii, None, lambda r: f":{r:g}m", "is the oracle"))
+    for flag, option, values, allowed, suffix, takes in axes:
+        if values:
+            specs = _expand(specs, flag, option, values, allowed, suffix, takes)
     return specs
 
 
-def _expand(specs: list, option: str, values: list, suffix: Callable[[Any], str], none_takes: str) -> list:
-    """Every spec whose method takes ``option``, one row per value (its label plus ``suffix(value)``)."""
+def _expand(specs: list, flag: str, option: str, values: list, allowed: tuple | None, suffix: Callable[[Any], str],
+            takes: str) -> list:
+    """Every spec whose method takes ``option``, one row per value of ``flag`` (its label plus ``suffix(value)``);
+    the values distinct, and among ``allowed`` where given."""
     from era.controllers.registry import CONTROLLERS
     from era.eval.protocol import MethodSpec
 
-    takes = [s.name in CONTROLLERS and option in CONTROLLERS[s.name].options for s in specs]
-    if not any(takes):
-        raise InputError(none_takes)
+    if len(set(values)) != len(values) or (allowed is not None and any(v not in allowed for v in values)):
+        among = f" among {', '.join(allowed)}" if allowed is not None else ""
+        raise InputError(f"{flag}: expected distinct values{among}, got {','.join(map(str, values))}")
+    on = [s.name in CONTROLLERS and option in CONTROLLERS[s.name].options for s in specs]
+    if not any(on):
+        raise InputError(f"{flag}: none of the methods {takes}")
     out = []
-    for s, t in zip(specs, takes):
+    for s, t in zip(specs, on):
         out += [MethodSpec(s.label + suffix(v), s.name, {**s.options, option: v}) for v in values] if t else [s]
     return out
 
@@ -132,7 +140,8 @@ def paired_lines(result, baseline: str, cfg: BenchConfig) -> str:
 def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: str | None = None,
               quiet: bool = False, checkpoint: str | None = None, models: dict[str, str] | None = None,
               index: str | None = None, jitter: float = 0.0, record: bool = False, paired: str | None = None,
-              forecast: list[str] | None = None, warning_weights: list[float] | None = None) -> str:
+              forecast: list[str] | None = None, warning_weights: list[float] | None = None,
+              search_triggers: list[str] | None = None, sensing_radii: list[float] | None = None) -> str:
     """Run the benchmark, write results under ``out`` and return the printed table (``record``:
     every episode's flight recording too, under ``out/recordings``; ``paired``: a method every
     other is compared with, episode by episode; ``A,B``: each in turn)."""
@@ -149,13 +158,15 @@ def run_bench(methods: list[str], cfg: BenchConfig, out: Path, scenario_path: st
     cfg = replace(cfg, scenario_jitter=jitter)
     tic = time.perf_counter()
     record_dir = out / "recordings" if record else None
-    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights)
+    specs = method_specs(methods, checkpoint, models, index, forecast, warning_weights, search_triggers,
+                         sensing_radii)
     baselines = [] if paired is None else [p.strip() for p in paired.split(",") if p.strip()]
     for p in baselines:
         if p not in [s.label for s in specs]:
             raise InputError(f"--paired: {p!r} is not one of the methods ({', '.join(s.label for s in specs)})")
     result = run_methods(specs, cfg, scenario=scenario, progress=not quiet, record_dir=record_dir)
     meta = {"era_version": __version__, "methods": methods, "forecast": forecast, "warning_weights": warning_weights,
+            "search_triggers": search_triggers, "sensing_radii": sensing_radii,
             "config": to_dict(cfg),
             "scenario": scenario_path, "checkpoint": checkpoint, "models": models, "index": index,
             "executor": current_backend(), "wall_s": round(time.perf_counter() - tic, 2)}

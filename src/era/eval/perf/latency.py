@@ -3,9 +3,9 @@
 One definition of a decision's latency: ``ERAController.act`` on one observation batch, what a
 user's control loop pays (validation of the observation, then :func:`era.retrieval.decide.decide`); the
 benchmark's reaction time times the same call. Protocol: 30 warm-up calls, then 200 timed calls
-cycling through 64 distinct scenes (real non-empty event lists from the extreme block, each
-trimmed to its own events as a flying controller sees it), so that no cache is warmer than in
-flight; mean, p50, p95, p99 in ms.
+cycling through 64 consecutive mid-flight scenes (:func:`flight_scenes`: steps 100–163 of an extreme
+flight, event lists as long as in the benchmark's flights, each trimmed to its own events as a flying
+controller sees it); mean, p50, p95, p99 in ms.
 
 ``end_to_end`` is ``act()`` as deployed, uninstrumented. The stages are measured *inside the
 same kind of calls*: a second run of ``act()`` with the stage functions of :mod:`era.retrieval.decide`
@@ -33,18 +33,24 @@ from era.artifacts.tables import text_table
 from era.controllers import base as controller_base
 from era.controllers.era import ERAController
 from era.controllers.mpc import AcadosUnavailable, MPCController
+from era.controllers.mppi import MPPIController
 from era.controllers.planner import PlannerController
 from era.controllers.vpf import VPFController
 from era.errors import InputError
-from era.eval.config import LATENCY_BATCHES, LATENCY_ITERATIONS, LATENCY_WARMUP
+from era.eval.config import (
+    LATENCY_BATCHES,
+    LATENCY_ITERATIONS,
+    LATENCY_MPPI_BATCH_ITERATIONS,
+    LATENCY_MPPI_BATCH_WARMUP,
+    LATENCY_WARMUP,
+)
 from era.eval.perf.scale import queries_from
-from era.eval.perf.timing import summary_ms, timings
+from era.eval.perf.timing import call_times, summary_ms, timings
 from era.forecast.config import WorldModelConfig
 from era.retrieval import confidence
 from era.retrieval import decide as policy
 from era.retrieval.checkpoint import Checkpoint
 from era.world.events import Observation
-from era.world.probe import engaged_observations
 
 WARMUP, ITERS, SCENES = LATENCY_WARMUP, LATENCY_ITERATIONS, 64
 FORMAT, VERSION = "era-latency", 2  # 2: act() end to end, stages inside it, no float16
@@ -125,19 +131,48 @@ def act_table(ckpt: Checkpoint, scenes: Observation | list[Observation], warmup:
     return {k: out[k] for k in (*STAGES, "glue", "instrumented_total", "end_to_end") if k in out}
 
 
-def engaged_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme") -> list[Observation]:
-    """``scenes`` distinct observation batches of ``batch`` real, non-empty event lists, each
-    trimmed to its own longest list (as the world hands a flying controller its batch)."""
-    obs = engaged_observations(batch * scenes, seed, block)
+#: The flight step ``era latency``'s scenes start at: mid-flight, where an event list is as long as in the
+#: benchmark's flights (10.6 events on average in extreme, against 3.5 in the first engaged step).
+FLIGHT_START = 100
+
+
+def flight_scenes(batch: int, scenes: int = SCENES, seed: int = 0, block: str = "extreme",
+                  start: int = FLIGHT_START) -> list[Observation]:
+    """``scenes`` consecutive observation batches of ``batch`` benchmark flights of ``block`` (the VPF
+    teacher flying them to the protocol's goals) from step ``start`` on, each trimmed to its own longest
+    list (as the world hands a flying controller its batch): event lists as long as in flight, and in
+    flight order, so a world model's tracks live as they do in flight."""
+    from era.eval.config import BenchConfig
+    from era.eval.protocol import sample_goal
+    from era.world.events import observe
+    from era.world.sim import World
+    from era.world.spawners.registry import make_spawner
+
+    cfg = BenchConfig()
+    world = World(cfg.world, batch, make_spawner(block))
+    world.reset(np.random.default_rng(seed), goal=np.stack([sample_goal(cfg, block, j) for j in range(batch)]))
+    pilot = VPFController()
+    pilot.reset(seed, batch)
     out = []
-    for j in range(scenes):
-        rows = slice(j * batch, (j + 1) * batch)
-        mask = obs.mask[rows]
-        order = np.argsort(~mask, axis=1, kind="stable")[:, : max(int(mask.sum(axis=1).max()), 1)]
-        take = lambda a: np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
-        out.append(Observation(take(obs.events[rows]), take(mask), obs.ego_velocity[rows], obs.goal_delta[rows]))
+    for t in range(start + scenes):
+        obs = observe(world.state, cfg.events)
+        if t >= start:
+            out.append(_trimmed(obs))
+        world.step(pilot.act(obs))
     return out
 
+
+def _trimmed(obs: Observation) -> Observation:
+    """``obs`` with its events moved to the front of each row and cut to the longest row (at least one slot)."""
+    mask = obs.mask
+    order = np.argsort(~mask, axis=1, kind="stable")[:, : max(int(mask.sum(axis=1).max()), 1)]
+    take = lambda a: np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
+    return Observation(take(obs.events), take(mask), obs.ego_velocity, obs.goal_delta)
+
+
+#: The blocks whose mid-flight scenes ``era latency`` splits the deployed ERA's calls on, by whether its check
+#: ran the wide search (it runs on most extreme decisions, on about a tenth of medium ones).
+SEARCH_SPLIT_BLOCKS = ("medium", "extreme")
 
 #: Precisions ``era latency`` measures: ``float32`` is the checkpoint as deployed.
 PRECISIONS = ("float32",)
@@ -193,7 +228,7 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
         with threadpool_limits(threads, user_api="blas"):
             faiss.omp_set_num_threads(n_threads)
             out["thread_info"][f"batch{b}"] = thread_info()
-            scenes = engaged_scenes(b, SCENES if b == 1 else 4)
+            scenes = flight_scenes(b, SCENES if b == 1 else 4)
             for name, model in models.items():
                 out["results"][f"{name}/batch{b}"] = act_table(model, scenes, warmup, iters)
                 bar.update()
@@ -209,13 +244,27 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
             out.setdefault("era_tracked", {})[f"batch{b}"] = act_timings(
                 ERAController(first, verify=True, world_model=WorldModelConfig()), scenes, warmup,
                 iters)
+            if b == 1:  # its calls split by whether the check ran the wide search, beside the planner, per block
+                out["era_tracked_by_search"] = {}
+                for block in SEARCH_SPLIT_BLOCKS:
+                    on = scenes if block == "extreme" else flight_scenes(1, SCENES, block=block)
+                    out["era_tracked_by_search"][block] = {
+                        **by_search(ERAController(first, verify=True, world_model=WorldModelConfig()), on, warmup,
+                                    iters),
+                        "planner": act_timings(PlannerController(world_model=WorldModelConfig()), on, warmup, iters)}
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
+            # MPPI on the planner's world model and cost (batched: every row in one pytorch-mppi call), on fewer
+            # calls above batch 1 (LATENCY_MPPI_BATCH_ITERATIONS)
+            calls = (warmup, iters) if b == 1 else (min(warmup, LATENCY_MPPI_BATCH_WARMUP),
+                                                    min(iters, LATENCY_MPPI_BATCH_ITERATIONS))
+            out.setdefault("mppi", {})[f"batch{b}"] = {
+                **act_timings(MPPIController(world_model=WorldModelConfig()), scenes, *calls), "iterations": calls[1]}
         e2e = out["results"][f"float32/batch{b}"]["end_to_end"]
         out.setdefault("decisions_per_s", {})[f"batch{b}"] = b / (e2e["mean_ms"] / 1e3)
     faiss.omp_set_num_threads(threads)
     if compare_mpc:
         with threadpool_limits(threads, user_api="blas"):
-            out["mpc_batch1"] = mpc_latency(engaged_scenes(1), warmup, iters)
+            out["mpc_batch1"] = mpc_latency(flight_scenes(1), warmup, iters)
         bar.update()
         if out["mpc_batch1"] is not None and "float32/batch1" in out["results"]:
             out["era_speedup_over_mpc"] = out["mpc_batch1"]["mean_ms"] / \
@@ -239,6 +288,25 @@ def act_timings(controller, scenes: Observation | list[Observation], warmup: int
     scene = cycling(scenes)
     controller.reset(0, scene().batch_size)
     return timings(lambda: controller.act(scene()), warmup, iters)
+
+
+def by_search(controller: ERAController, scenes: Observation | list[Observation], warmup: int = WARMUP,
+              iters: int = ITERS) -> dict[str, Any]:
+    """A verified ERA's ``act`` on ``scenes`` in turn (batch 1), its calls split by whether its check ran the
+    wide search: ``{"searched": share, "no_search": timings, "search": timings}`` (a side that no call took:
+    None). Where retrieval is cheaper than planning is the ``no_search`` side."""
+    scene = cycling(scenes)
+    controller.reset(0, scene().batch_size)
+    ran = np.zeros(iters, bool)
+
+    def call(i: int) -> None:
+        controller.act(scene())
+        ver = controller.last_decision.verification if controller.last_decision is not None else None
+        ran[i] = ver is not None and bool(ver.searched.any())  # a boolean read: inside the call's time, ~1 µs
+
+    t = call_times(call, iters, warmup, warm=lambda _: controller.act(scene()))
+    return {"searched": float(ran.mean()), "no_search": summary_ms(t[~ran]) if (~ran).any() else None,
+            "search": summary_ms(t[ran]) if ran.any() else None}
 
 
 def mpc_latency(scenes: Observation | list[Observation], warmup: int = WARMUP, iters: int = ITERS
@@ -291,8 +359,17 @@ def format_latency(report: dict[str, Any]) -> str:
                         ("era_tracked", "era (deployed: verified ERA, its check on the world model's forecast)")):
         for key, t in report.get(name, {}).items():
             lines.append(f"{label}, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for block, split in report.get("era_tracked_by_search", {}).items():
+        sides = [f"{name} {t['p50_ms']:.3f} ms p50 ({t['p99_ms']:.3f} p99)" if t else f"{name}: none"
+                 for name, t in (("without the wide search", split["no_search"]), ("with it", split["search"]))]
+        lines.append(f"era (deployed), batch1, {block} scenes, split by its check's wide search (run on "
+                     f"{split['searched']:.0%} of the calls): {'; '.join(sides)}; the planner on the same scenes "
+                     f"{split['planner']['p50_ms']:.3f} ms p50")
     for key, t in report.get("vpf", {}).items():
         lines.append(f"VPF, {key}: mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms")
+    for key, t in report.get("mppi", {}).items():
+        lines.append(f"mppi (deployed: pytorch-mppi on the world model's forecast, the planner's cost), {key}: "
+                     f"mean {t['mean_ms']:.3f} ms, p50 {t['p50_ms']:.3f} ms ({t['iterations']} timed calls)")
     mpc = report.get("mpc_batch1")
     if mpc:
         lines.append(f"acados MPC decision, batch 1: mean {mpc['mean_ms']:.3f} ms, p50 {mpc['p50_ms']:.3f} ms; "
@@ -302,13 +379,14 @@ def format_latency(report: dict[str, Any]) -> str:
 
 def latency_rows(report: dict[str, Any]) -> list[tuple[str, str, dict[str, float]]]:
     """``(controller, batch, timings)`` of every ``act()`` the report timed on the same scenes: ERA as
-    deployed (its checkpoint's settings), ERA without the check, ERA and the planner on tracks, the planner, VPF
-    and the MPC."""
+    deployed (its checkpoint's settings), ERA without the check, ERA and the planner on tracks, the planner, MPPI on
+    tracks, VPF and the MPC."""
     verified = "verified" if any(k.endswith("batch1") for k in report.get("unverified", {})) else "as deployed"
     rows = [(f"ERA ({verified}, raw list)", key.split("/")[-1], t["end_to_end"]) for key, t in report["results"].items()
             if key.startswith("float32/")]
     for name, label in (("unverified", "ERA (unverified)"), ("era_tracked", "ERA (world model)"),
-                        ("planner", "planner (raw list)"), ("planner_tracked", "planner (world model)"), ("vpf", "VPF")):
+                        ("planner", "planner (raw list)"), ("planner_tracked", "planner (world model)"),
+                        ("mppi", "MPPI (world model)"), ("vpf", "VPF")):
         rows += [(label, key, t) for key, t in report.get(name, {}).items()]
     if report.get("mpc_batch1"):
         rows.append(("MPC (acados)", "batch1", report["mpc_batch1"]))

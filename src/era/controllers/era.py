@@ -13,7 +13,7 @@ from era.codes import GROUND
 from era.controllers.base import Controller
 from era.controllers.vpf import VPFController
 from era.forecast.config import WorldModelConfig
-from era.forecast.world_model import WorldModel
+from era.forecast.world_model import WorldModel, believe
 from era.retrieval.checkpoint import Checkpoint
 from era.retrieval.confidence import ACTION_BRAKE
 from era.retrieval.config import PAPER_ERA, ERAConfig
@@ -89,9 +89,8 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(self._counts, 0)
 
     def _decide(self, obs: Observation) -> Decision:
-        self.last_belief = belief = None if self.world_model is None else self.world_model.step(obs)
-        dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher,
-                     None if belief is None else belief.observation, None if belief is None else belief.motion)
+        self.last_belief, forecast, motion = believe(self.world_model, obs)  # retrieval reads obs, the check forecast
+        dec = decide(self.checkpoint, self.config, obs, self.world, self.events, self._teacher, forecast, motion)
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size

@@ -83,13 +83,13 @@ class MotionModels:
 
     def observe(self, tracker) -> None:
         """Take the tracker's state after its step: a detected track's velocity (and its line of sight to the
-        ego) joins its history and its
-        model is refitted; a coasting one keeps its model, one step older; a dead or new one starts over."""
+        ego) joins its history and its model is refitted; a coasting one keeps its model, one step older; a
+        dead or new one starts over."""
         if tracker.alive.shape != self.count.shape:
             self.reset(*tracker.alive.shape)
-        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.ego[:, None, :] - tracker.position,
-                       tracker.misses, tracker.age, self.velocity, self.sight, self.stamp, self.count, self.pending,
-                       self.params, self.clock, self._omegas, self._trig, self._allowed, self._terms)
+        observe_tracks(tracker.alive, tracker.kind, tracker.velocity, tracker.ego, tracker.position, tracker.misses,
+                       tracker.age, self.velocity, self.sight, self.stamp, self.count, self.pending, self.params,
+                       self.clock, self._omegas, self._trig, self._allowed, self._terms)
         self.clock += 1
 
     def rows(self, slot: np.ndarray, radius: np.ndarray | None = None) -> np.ndarray:
@@ -469,8 +469,8 @@ def _fit_slot(vel, sight, stamp, n, kind, omegas, trig, allowed, terms, out):  #
 
 
 @numba.njit(cache=True, nogil=True)
-def observe_tracks(alive, kind, velocity, sight, misses, age, hist_v, hist_s, hist_t, count, pending, params, clock,
-                   omegas, trig, allowed, terms):  # pragma: no cover - compiled
+def observe_tracks(alive, kind, velocity, ego, position, misses, age, hist_v, hist_s, hist_t, count, pending, params,
+                   clock, omegas, trig, allowed, terms):  # pragma: no cover - compiled
     """:meth:`MotionModels.observe` over every slot: push the detected velocities, refit every ``refit_every``
     detections (a young track every step), age the coasting and the models between fits."""
     B, T = alive.shape
@@ -500,7 +500,7 @@ def observe_tracks(alive, kind, velocity, sight, misses, age, hist_v, hist_s, hi
             hist_t[b, t, n] = clock
             for j in range(3):
                 hist_v[b, t, n, j] = velocity[b, t, j]
-                hist_s[b, t, n, j] = sight[b, t, j]
+                hist_s[b, t, n, j] = ego[b, j] - position[b, t, j]  # the line of sight, in the tracker's frame
             count[b, t] = n + 1
             pending[b, t] += 1
             if n + 1 <= young_until or pending[b, t] >= refit_every:

@@ -245,11 +245,13 @@ def measure_latency(ckpt: Checkpoint, batches: tuple[int, ...] = LATENCY_BATCHES
             if b == 1:  # its calls split by whether the check ran the wide search, beside the planner, per block
                 out["era_tracked_by_search"] = {}
                 for block in SEARCH_SPLIT_BLOCKS:
-                    on = scenes if block == "extreme" else flight_scenes(1, SCENES, block=block)
+                    same = block == "extreme"  # the scenes above: the planner on them is timed already
+                    on = scenes if same else flight_scenes(1, SCENES, block=block)
+                    planner = out["planner_tracked"]["batch1"] if same else act_timings(
+                        PlannerController(world_model=WorldModelConfig()), on, warmup, iters)
                     out["era_tracked_by_search"][block] = {
                         **by_search(ERAController(first, verify=True, world_model=WorldModelConfig()), on, warmup,
-                                    iters),
-                        "planner": act_timings(PlannerController(world_model=WorldModelConfig()), on, warmup, iters)}
+                                    iters), "planner": planner}
             out.setdefault("vpf", {})[f"batch{b}"] = act_timings(VPFController(), scenes, warmup, iters)
             # MPPI on the planner's world model and cost (batched: every row in one pytorch-mppi call), on fewer
             # calls above batch 1 (LATENCY_MPPI_BATCH_ITERATIONS)
@@ -300,7 +302,7 @@ def by_search(controller: ERAController, scenes: Observation | list[Observation]
     def call(i: int) -> None:
         controller.act(scene())
         ver = controller.last_decision.verification if controller.last_decision is not None else None
-        ran[i] = ver is not None and bool(ver.searched.any())  # a boolean read: inside the call's time, ~1 µs
+        ran[i] = ver is not None and bool(ver.searched.any())  # read inside the timed call: a few attribute reads
 
     t = call_times(call, iters, warmup, warm=lambda _: controller.act(scene()))
     return {"searched": float(ran.mean()), "no_search": summary_ms(t[~ran]) if (~ran).any() else None,

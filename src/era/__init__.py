@@ -20,6 +20,15 @@ def _register() -> None:
 _register()
 
 
+def _kernel_cache() -> None:
+    from era.kernel_cache import configure
+
+    configure()
+
+
+_kernel_cache()
+
+
 def load(checkpoint, method: str = "era", failsafe: bool = True, backend=None, failsafe_config=None):
     """The deployed controller of an ERA checkpoint (see :func:`era.api.load`)."""
     from era.api import load as _load

@@ -3,6 +3,7 @@ search had a config of its own read as they did."""
 
 import pytest
 
+from conftest import needs_kernel_order
 from era.config import from_dict, to_dict
 from era.controllers.config import OracleConfig
 from era.controllers.planner import PlannerController
@@ -67,3 +68,43 @@ def test_a_verification_written_before_its_search_trigger_existed_reads_as_it_fl
     era = to_dict(ERAConfig())
     del era["verification"]["search_trigger"]
     assert from_dict(ERAConfig, era).verification.search_trigger == "contact"
+
+
+def _numpy_candidates(goal_delta, ego_vel, config, pattern, v_max):
+    """The search's commands as NumPy arrays, the way they were written before the compiled pass."""
+    import numpy as np
+
+    from era.world.actions import nominal_velocity, speed_clip
+
+    B = goal_delta.shape[0]
+    yaw = np.arctan2(goal_delta[:, 1], goal_delta[:, 0])
+    c, s, zero = np.cos(yaw), np.sin(yaw), np.zeros(B)
+    frame = np.stack([np.stack([c, s, zero], axis=1), np.stack([-s, c, zero], axis=1),
+                      np.tile([0.0, 0.0, 1.0], (B, 1))], axis=1)
+    dirs = np.einsum("dj,bjk->bdk", pattern, frame)
+    sampled = (np.asarray(config.speeds)[None, :, None, None] * dirs[:, None]).reshape(B, -1, 3)
+    fixed = np.stack([nominal_velocity(goal_delta, config.nominal), ego_vel, np.zeros((B, 3))], axis=1)
+    return speed_clip(np.concatenate([fixed, sampled], axis=1), v_max)
+
+
+@needs_kernel_order
+def test_the_search_candidates_are_the_numpy_arrays_bit_for_bit():
+    """The compiled candidates equal the array expression, signs of zero included, on goals along the axes
+    (where the heading frame's products vanish) and anywhere else, under and over the speed limit."""
+    import numpy as np
+
+    from era.forecast.search import direction_pattern, search_candidates, seeded_candidates
+
+    rng = np.random.default_rng(3)
+    cfg = SearchConfig()
+    pattern = direction_pattern(cfg)
+    for trial in range(200):
+        g = rng.normal(size=(3, 3)) * rng.uniform(0.05, 60.0)
+        g[0, trial % 3] = 0.0
+        g[1, :2] = 0.0 if trial % 2 else -0.0
+        v = rng.normal(size=(3, 3)) * 3.0
+        v_max = (3.0, 5.0, 100.0)[trial % 3]
+        assert search_candidates(g, v, cfg, pattern, v_max).tobytes() == \
+            _numpy_candidates(g, v, cfg, pattern, v_max).tobytes()
+    seeds = rng.normal(size=(3, 2, 3))
+    assert seeded_candidates(g, v, seeds, cfg, 5.0).shape == (3, 3 + 2 * 18 + 2 * 9, 3)  # coarse ring at two speeds, 9 per seed

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from era.codes import GROUND
@@ -20,6 +21,7 @@ from era.retrieval.config import PAPER_ERA, ERAConfig
 from era.retrieval.decide import Decision, compile_kernels, decide, traces
 from era.world.config import EventConfig, VPFConfig, WorldConfig
 from era.world.events import Observation
+from era.world.probe import warm_up_observation
 
 
 def coverage_teacher(cfg: ERAConfig) -> Callable[[Observation], np.ndarray]:
@@ -80,7 +82,8 @@ class ERAController(Controller):
         self._counts = dict.fromkeys(_COUNTERS, 0)
         self.last_decision: Decision | None = None
         self.last_belief = None  # the world model's belief of the last decision (None: the raw list)
-        compile_kernels(checkpoint, cfg, world, events, self._teacher)  # now, not in the first decision in flight
+        warm = compile_kernels(checkpoint, cfg, world, events, self._teacher)  # now, not in the first decision in flight
+        tally_decision(warm, warm_up_observation(), cfg.stability_filter)
 
     def reset(self, seed: int | None = None, batch_size: int = 1) -> None:
         super().reset(seed, batch_size)
@@ -94,34 +97,13 @@ class ERAController(Controller):
         self.last_decision = dec
         c = self._counts
         c["decisions"] += obs.batch_size
-        n = len(dec.rows)
-        if not n:
+        if not len(dec.rows):
             return dec
-        c["retrievals"] += n
-        c["candidates"] += dec.accepted.size
-        gated = 0 if dec.gated is None else count(dec.gated)
-        forced = count(dec.forced_nearest)
-        c["gated"] += gated
-        c["rejected"] += dec.accepted.size - count(dec.accepted) - gated + forced if self.config.stability_filter else 0
-        c["forced_nearest"] += forced
-        # engaged: an intruder in the list, as the benchmark counts engaged steps
-        engaged = (obs.mask[dec.rows] & (obs.events[dec.rows, :, 0] < GROUND)).any(axis=1)
-        n_engaged = count(engaged)
-        c["engaged_decisions"] += n_engaged
-        if dec.coverage_fallback_action is not None and dec.coverage_fallback_action.any():
-            cover = dec.coverage_fallback_action != 0
-            c["coverage_fallbacks"] += count(cover)
-            c["brakes"] += count(dec.coverage_fallback_action == ACTION_BRAKE)
-            c["engaged_coverage_fallbacks"] += count(cover & engaged)
-        ver = dec.verification
-        if ver is not None:
-            c["verified_decisions"] += n_engaged
-            c["unsafe_proposals"] += count(ver.unsafe_proposal & engaged)
-            c["overrides"] += count(ver.overridden & engaged)
-            c["searches"] += count(ver.searched & engaged)
-            c["candidates_scored"] += int(ver.scored[engaged].sum())
+        tally, engaged = tally_decision(dec, obs, self.config.stability_filter)
+        for name, value in zip(_TALLIED, tally):
+            c[name] += int(value)
         if dec.confidence is not None:
-            c["confidence_decisions"] += n_engaged
+            c["confidence_decisions"] += int(tally[_ENGAGED])
             c["confidence_sum"] += float(dec.confidence[engaged].sum())
         return dec
 
@@ -150,9 +132,58 @@ class ERAController(Controller):
         return dict(self._counts)
 
 
-def count(a: np.ndarray) -> int:
-    """True entries of a mask, as a plain int (the counters go into JSON rows)."""
-    return int(np.count_nonzero(a))
+def tally_decision(dec: Decision, obs: Observation, filtered: bool) -> tuple[np.ndarray, np.ndarray]:
+    """What :meth:`ERAController.stats` counts of one decision with engaged rows: the counts of :data:`_TALLIED`
+    and the engaged rows ([n] bool), in one compiled pass (``filtered``: the stability filter was on)."""
+    ver, cover, n = dec.verification, dec.coverage_fallback_action, len(dec.rows)
+    flags = np.zeros(n, bool)
+    return _tally(np.ascontiguousarray(obs.mask), np.ascontiguousarray(obs.events), dec.rows, dec.accepted,
+                  dec.forced_nearest, _NO_GATE if dec.gated is None else dec.gated, dec.gated is not None,
+                  np.zeros(n, np.int8) if cover is None else cover, ACTION_BRAKE,
+                  flags if ver is None else ver.unsafe_proposal, flags if ver is None else ver.overridden,
+                  flags if ver is None else ver.searched, _NO_SCORES if ver is None else ver.scored, ver is not None,
+                  bool(filtered))
+
+
+#: The counters :func:`_tally` counts, in its order.
+_TALLIED = ("retrievals", "candidates", "gated", "rejected", "forced_nearest", "engaged_decisions",
+            "coverage_fallbacks", "brakes", "engaged_coverage_fallbacks", "verified_decisions", "unsafe_proposals",
+            "overrides", "searches", "candidates_scored")
+_ENGAGED = _TALLIED.index("engaged_decisions")
+_NO_GATE = np.zeros((1, 1), bool)
+_NO_SCORES = np.zeros(1, np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _tally(mask, events, rows, accepted, forced, gated, has_gate, cover, brake, unsafe, overridden, searched, scored,
+           verified, filtered):  # pragma: no cover - compiled
+    """One decision's counts, in :data:`_TALLIED`'s order, and which of its rows were engaged (an intruder in
+    the list, as the benchmark counts engaged steps); integer counts only, so no bit depends on their order."""
+    n, k = accepted.shape
+    out = np.zeros(len(_TALLIED), np.int64)
+    engaged = np.zeros(n, np.bool_)
+    out[0], out[1] = n, n * k
+    for j in range(n):
+        b = rows[j]
+        for e in range(mask.shape[1]):
+            engaged[j] = engaged[j] or (mask[b, e] and events[b, e, 0] < GROUND)
+        for i in range(k):
+            out[2] += has_gate and gated[j, i]
+            out[3] -= accepted[j, i]
+        out[4] += forced[j]
+        out[5] += engaged[j]
+        out[6] += cover[j] != 0
+        out[7] += cover[j] == brake
+        out[8] += cover[j] != 0 and engaged[j]
+        if verified and engaged[j]:
+            out[9] += 1
+            out[10] += unsafe[j]
+            out[11] += overridden[j]
+            out[12] += searched[j]
+            out[13] += scored[j]
+    # rejected by the filter: candidates neither accepted nor gated, the forced nearest counted back
+    out[3] = out[1] + out[3] - out[2] + out[4] if filtered else 0
+    return out, engaged
 
 
 #: ERAController's counters (see :meth:`ERAController.stats`).

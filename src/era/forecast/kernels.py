@@ -83,14 +83,43 @@ def compiled_inputs(obs: Observation, rows: np.ndarray, config: SearchConfig, v_
                          f"got {motion.shape}")
     else:
         motion_args = (np.ascontiguousarray(motion, dtype=np.float64), True)
+    key = (id(config), id(world), id(events), smooth)
+    held = _STATIC.get(key)
+    if held is None or held[0] is not config or held[1] is not world or held[2] is not events:
+        if len(_STATIC) >= 64:
+            _STATIC.clear()
+        held = _STATIC[key] = (config, world, events, _static_inputs(config, world, events, smooth))
+    static = held[3]
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    v_reach = max(static[-1] if v_max is None else float(v_max), static[-1],
+                  _fastest(np.ascontiguousarray(obs.ego_velocity), rows))
+    return rows, (*static[:8], v_reach, static[8], *motion_args)
+
+
+#: :func:`_static_inputs` by the identity of its arguments (held, so an id is not reused while its entry lives):
+#: hashing a world's configuration costs more than the rest of a single decision's forecast inputs.
+_STATIC: dict[tuple, tuple] = {}
+
+
+@lru_cache(maxsize=32)
+def _static_inputs(config: SearchConfig, world: WorldConfig | None, events: EventConfig | None, smooth: bool) -> tuple:
+    """What :func:`compiled_inputs` passes that depends on the setting alone, made once per setting:
+    ``(radius_of, lo, hi, ks, t, ramp_max, step weights, cost terms, has_ceiling, world v_max)``."""
     world, sensing, radius_of, lo, hi = world_terms(world, events)
     ks, t, ramp_max = checked_steps(config.horizon, config.check_every, float(world.dt), float(world.a_max))
-    rows = np.ascontiguousarray(rows, dtype=np.int64)
-    v0 = obs.ego_velocity[rows]
-    v_reach = max(float(world.v_max) if v_max is None else float(v_max), float(world.v_max),
-                  float(np.sqrt((v0 * v0).sum(axis=1)).max(initial=0.0)))
-    return rows, (radius_of, lo, hi, ks, t, ramp_max, _step_weights(config, float(world.dt), float(world.a_max)),
-                  _cost_terms(config, world, sensing, smooth), v_reach, world.ceiling is not None, *motion_args)
+    return (radius_of, lo, hi, ks, t, ramp_max, _step_weights(config, float(world.dt), float(world.a_max)),
+            _cost_terms(config, world, sensing, smooth), world.ceiling is not None, float(world.v_max))
+
+
+@numba.njit(cache=True, nogil=True)
+def _fastest(ego_vel, rows):  # pragma: no cover - compiled
+    """The largest ego speed among ``rows`` (0 for none), its squares summed ``(x² + y²) + z²`` as NumPy's
+    ``(v * v).sum(axis=1)`` adds them."""
+    m = 0.0
+    for b in rows:
+        x, y, z = ego_vel[b, 0], ego_vel[b, 1], ego_vel[b, 2]
+        m = max(m, np.sqrt((x * x + y * y) + z * z))
+    return m
 
 
 #: The motion argument of a forecast without one (the kernel reads no row of it).

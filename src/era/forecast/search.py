@@ -11,7 +11,9 @@ earliest, nominal first.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
 
+import numba
 import numpy as np
 
 from era.forecast.config import SearchConfig
@@ -42,18 +44,54 @@ def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: Searc
     """The search's commands [B,C,3] (m/s) for egos with ``goal_delta`` and ``ego_vel`` [B,3]: nominal,
     hold, brake, then ``pattern`` [Nd,3] (a heading frame's unit directions, :func:`direction_pattern`)
     at each of ``config.speeds``, clipped to ``v_max``."""
-    B = goal_delta.shape[0]
-    g = goal_delta
+    g = np.asarray(goal_delta, dtype=np.float64)
     yaw = np.arctan2(g[:, 1], g[:, 0])
-    c, s = np.cos(yaw), np.sin(yaw)
-    zero = np.zeros(B)
-    frame = np.stack([np.stack([c, s, zero], axis=1), np.stack([-s, c, zero], axis=1),
-                      np.tile([0.0, 0.0, 1.0], (B, 1))], axis=1)  # [B,3,3]
-    dirs = np.einsum("dj,bjk->bdk", pattern, frame)  # [B,Nd,3]
-    speeds = np.asarray(config.speeds, dtype=np.float64)
-    sampled = (speeds[None, :, None, None] * dirs[:, None]).reshape(B, -1, 3)
-    fixed = np.stack([nominal_velocity(g, config.nominal), ego_vel, np.zeros((B, 3))], axis=1)
-    return speed_clip(np.concatenate([fixed, sampled], axis=1), v_max)
+    return _candidate_rows(np.cos(yaw), np.sin(yaw), nominal_velocity(g, config.nominal),
+                           np.ascontiguousarray(ego_vel, dtype=np.float64), _pattern_array(pattern),
+                           _speeds(config.speeds), float(v_max))
+
+
+def _pattern_array(pattern: np.ndarray) -> np.ndarray:
+    """``pattern`` as the kernel reads it (float64, C order; a view when it already is)."""
+    return np.ascontiguousarray(pattern, dtype=np.float64)
+
+
+@lru_cache(maxsize=16)
+def _speeds(speeds: tuple[float, ...]) -> np.ndarray:
+    """A config's speeds as a read-only float64 array, made once."""
+    a = np.asarray(speeds, dtype=np.float64)
+    a.flags.writeable = False
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def _candidate_rows(cos_yaw, sin_yaw, nominal, ego_vel, pattern, speeds, v_max):  # pragma: no cover - compiled
+    """:func:`search_candidates`' commands, row by row: each direction turned into the goal's heading frame
+    as ``einsum("dj,bjk->bdk", pattern, frame)`` sums it (two non-zero products and a zero one, so the
+    order changes no bit), scaled by each speed, then every command clipped as ``speed_clip`` clips
+    (its norm ``(x² + z²) + y²``, as ``einsum`` adds a 3-vector's squares)."""
+    B, Nd, S = len(cos_yaw), len(pattern), len(speeds)
+    C = 3 + S * Nd
+    out = np.empty((B, C, 3))
+    for b in range(B):
+        c, s = cos_yaw[b], sin_yaw[b]
+        for j in range(3):
+            out[b, 0, j] = nominal[b, j]
+            out[b, 1, j] = ego_vel[b, j]
+            out[b, 2, j] = 0.0
+        for d in range(Nd):
+            p0, p1, p2 = pattern[d, 0], pattern[d, 1], pattern[d, 2]
+            x = (p0 * c + p1 * -s) + p2 * 0.0
+            y = (p0 * s + p1 * c) + p2 * 0.0
+            z = (p0 * 0.0 + p1 * 0.0) + p2 * 1.0
+            for i in range(S):
+                col = 3 + i * Nd + d
+                out[b, col, 0], out[b, col, 1], out[b, col, 2] = speeds[i] * x, speeds[i] * y, speeds[i] * z
+        for col in range(C):
+            x, y, z = out[b, col, 0], out[b, col, 1], out[b, col, 2]
+            scale = min(1.0, v_max / max(np.sqrt((x * x + z * z) + y * y), 1e-12))
+            out[b, col, 0], out[b, col, 1], out[b, col, 2] = x * scale, y * scale, z * scale
+    return out
 
 
 #: The seeded search's coarse ring: directions in the goal's heading frame (8 level, 4 at ±35°, up and

@@ -201,25 +201,29 @@ def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfi
         ver = verify(obs if forecast is None else forecast, rows, command[rows], nominal[rows], actions, w, accepted,
                      cluster, cfg.verification, cfg.v_max, world, events, motion)
         proposal = command.copy()
-        over = rows[ver.overridden]
-        command[over] = ver.command[ver.overridden]
-        residual[over] = command[over] - nominal[over]
+        overridden = ver.overridden
+        if overridden.any():
+            over = rows[overridden]
+            command[over] = ver.command[overridden]
+            residual[over] = command[over] - nominal[over]
     return Decision(command, residual, nominal, rows, z, d, idx, w, dv, accepted, forced_nearest, cluster, chosen,
                     gated, conf, reason, action, proposal, ver)
 
 
 def compile_kernels(ckpt: Checkpoint, cfg: ERAConfig, world: WorldConfig | None = None,
                     events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None
-                    ) -> None:
+                    ) -> Decision:
     """Call every compiled kernel a decision can reach once, on :func:`era.world.probe.warm_up_observation`
     (numba compiles them, or loads them from its cache, on a first call): a controller does this when
-    made, so that no decision in flight pays for it, the wide search's and the coverage fallback's included."""
+    made, so that no decision in flight pays for it, the wide search's and the coverage fallback's included.
+    Returns the decision on that observation."""
     obs = warm_up_observation()
-    decide(ckpt, cfg, obs, world, events, teacher)
+    dec = decide(ckpt, cfg, obs, world, events, teacher)
     rows = np.zeros(1, np.int64)
     forecast_events(obs, rows, obs.ego_velocity[:, None], obs.ego_velocity, cfg.verification.planner, cfg.v_max,
                     world, events)  # the wide search's entry to the forecast
     predicted_clearance(obs, np.zeros((1, 3)), cfg)  # the coverage fallback's check
+    return dec
 
 
 def _take(obs: Observation, rows: np.ndarray) -> Observation:

@@ -105,20 +105,14 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
     planner = config.planner
     rows, world_args = compiled_inputs(obs, rows, planner, v_max, world, events, motion=motion)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - the kernel's dtypes
-    (cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0, searched,
-     free_any) = _verify_rows(*observation_arrays(obs), rows, f64(proposal), f64(nominal),
-                              f64(actions), f64(weights), np.ascontiguousarray(accepted, dtype=np.bool_),
-                              np.ascontiguousarray(cluster, dtype=np.int64), v_lim, float(config.slack),
-                              bool(config.search), 0.0 if world.ceiling is None else float(world.ceiling), *world_args)
-    scored = valid.sum(axis=1)
-    warned = np.zeros(n, bool)  # searched because no retrieved candidate keeps out of warning range
-    if config.search and config.search_trigger == "warning":
-        retrieved = slice(0, 2 * k + 1)
-        keeps_out = valid[:, retrieved] & (clear[:, retrieved] >= float(world.warning_distance))
-        warned = ~keeps_out.any(axis=1) & ~searched
-        searched = searched | warned
-    if searched.any():
-        s = np.nonzero(searched)[0]
+    warning = config.search and config.search_trigger == "warning"
+    (cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0, searched, warned, free_any,
+     scored) = _verify_rows(*observation_arrays(obs), rows, f64(proposal), f64(nominal), f64(actions), f64(weights),
+                            np.ascontiguousarray(accepted, dtype=np.bool_), np.ascontiguousarray(cluster, dtype=np.int64),
+                            v_lim, float(config.slack), bool(config.search), warning, float(world.warning_distance),
+                            0.0 if world.ceiling is None else float(world.ceiling), *world_args)
+    if config.search and searched.any():
+        s = np.flatnonzero(searched)
         if config.search_candidates == "seeded":  # around the retrieved candidates of least safety cost
             retrieved = np.where(valid[s, :2 * k + 1], safety[s, :2 * k + 1], np.inf)
             best = np.argsort(retrieved, axis=1, kind="stable")[:, :config.seeds]
@@ -128,28 +122,21 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
             wide = search_candidates(obs.goal_delta[rows[s]], obs.ego_velocity[rows[s]], planner, _pattern(planner),
                                      v_lim)
         wide_fc = forecast_events(obs, rows[s], wide, wide[:, 0], planner, v_max, world, events, motion=motion)
-        wide_free = wide_fc.min_clearance >= 0.0
-        wide_cost = np.where(wide_free | ~wide_free.any(axis=1, keepdims=True), wide_fc.cost, np.inf)
-        best = wide_cost.argmin(axis=1)
-        # the search's command flies unless it makes contact where a local candidate (nominal, brake) does not;
-        # searched on warning alone, only where it is safer than the chosen candidate by more than the slack
-        use = wide_free.any(axis=1) | ~free_any[s]
-        safer = wide_fc.safety[np.arange(len(s)), best] < safety[s, flown[s]] - float(config.slack)
-        use &= ~warned[s] | safer
-        command[s[use]] = wide[np.arange(len(s)), best][use]
-        flown[s[use]] = SEARCHED
-        scored = scored + np.where(searched, wide.shape[1], 0)
+        _take_wide(s, wide, wide_fc.cost, wide_fc.safety, wide_fc.min_clearance, free_any, warned, safety,
+                   float(config.slack), command, flown, scored)
     return Verification(cmds, valid, safety, cost, clear, time, body, kind, rng, flown, command, contact0,
                         searched, scored)
 
 
 @numba.njit(cache=True, nogil=True)
 def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, actions, weights, accepted, cluster,
-                 v_lim, slack, search, ceiling, radius_of, lo_of, hi_of, ks, t, ramp_max, w_step, terms, v_reach,
-                 has_ceiling, motion, has_motion):  # pragma: no cover - compiled
+                 v_lim, slack, search, warning, warning_distance, ceiling, radius_of, lo_of, hi_of, ks, t, ramp_max,
+                 w_step, terms, v_reach, has_ceiling, motion, has_motion):  # pragma: no cover - compiled
     """:func:`verify`'s candidates, their forecast and the rule, row by row in one compiled pass (the
-    wide search aside). Cluster means are the fusion's (members of zero total weight count equally),
-    summed over the members in turn; the speed clip is ``speed_clip``'s, its norm summed as ``einsum`` adds it."""
+    wide search aside: which rows it runs on, ``searched``, and ``warned``, those where it runs with
+    ``warning`` because no retrieved candidate keeps out of ``warning_distance`` alone). Cluster means are
+    the fusion's (members of zero total weight count equally), summed over the members in turn; the speed
+    clip is ``speed_clip``'s, its norm summed as ``einsum`` adds it."""
     n, k = accepted.shape
     C = 2 * k + 3
     cmds = np.empty((n, C, 3))
@@ -199,7 +186,9 @@ def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, act
     command = np.empty((n, 3))
     contact0 = np.empty(n, np.bool_)
     searched = np.zeros(n, np.bool_)
+    warned = np.zeros(n, np.bool_)
     free_any = np.zeros(n, np.bool_)
+    scored = np.zeros(n, np.int64)
     kind = np.empty((n, C), np.int64)
     rng = np.empty((n, C))
     for r in range(n):
@@ -233,6 +222,13 @@ def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, act
             command[r, j] = cmds[r, f, j]
         contact0[r] = clear[r, 0] < 0.0
         searched[r] = search and not free_retrieved and not first_ok
+        keeps_out = False
+        for c in range(2 * k + 1):
+            scored[r] += valid[r, c]
+            keeps_out = keeps_out or (valid[r, c] and clear[r, c] >= warning_distance)
+        scored[r] += valid[r, 2 * k + 1] + valid[r, 2 * k + 2]
+        warned[r] = warning and not keeps_out and not searched[r]
+        searched[r] = searched[r] or warned[r]
         b = rows[r]
         for c in range(C):  # what each candidate meets first: its type code and its distance now
             m = c_body[r, c]
@@ -243,7 +239,35 @@ def _verify_rows(events, mask, ego_vel, goal_delta, rows, proposal, nominal, act
             else:
                 kind[r, c] = m
                 rng[r, c] = ego_z[r] if m == -1 else (ceiling - ego_z[r] if m == -2 and has_ceiling else np.nan)
-    return cmds, valid, safety, cost, clear, c_time, c_body, kind, rng, flown, command, contact0, searched, free_any
+    return (cmds, valid, safety, cost, clear, c_time, c_body, kind, rng, flown, command, contact0, searched, warned,
+            free_any, scored)
+
+
+@numba.njit(cache=True, nogil=True)
+def _take_wide(s, wide, cost, safety, clear, free_any, warned, local_safety, slack, command, flown,
+               scored):  # pragma: no cover - compiled
+    """The wide search's choice on the searched rows ``s`` (its commands ``wide`` [m,W,3], their forecast
+    ``cost`` / ``safety`` / ``clear`` [m,W]), written into ``command``, ``flown`` and ``scored`` in place: each
+    row's cheapest contact-free command (its cheapest when none is; ties: the first), flown unless it makes
+    contact where a local candidate does not (``free_any``) or, searched on ``warned`` alone, unless its safety
+    cost is lower than the chosen candidate's (``local_safety``) by more than ``slack``."""
+    m, W = cost.shape
+    for i in range(m):
+        r = s[i]
+        wide_free = False
+        for c in range(W):
+            wide_free = wide_free or clear[i, c] >= 0.0
+        best, low = 0, np.inf
+        for c in range(W):
+            if (clear[i, c] >= 0.0 or not wide_free) and cost[i, c] < low:
+                best, low = c, cost[i, c]
+        use = wide_free or not free_any[r]
+        use = use and (not warned[r] or safety[i, best] < local_safety[r, flown[r]] - slack)
+        if use:
+            for j in range(3):
+                command[r, j] = wide[i, best, j]
+            flown[r] = SEARCHED
+        scored[r] += W
 
 
 #: What a forecast's contact is called in an explanation, by type code.

@@ -19,6 +19,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from era.codes import CEILING, EVENT_DIM, EVENT_TYPES, GROUND, MAX_MAGNITUDE
@@ -94,17 +95,37 @@ _CODES = np.asarray(EVENT_TYPES, dtype=np.float64)
 
 
 def _plausible(ev: np.ndarray, mk: np.ndarray, ego: np.ndarray, goal: np.ndarray) -> bool:
-    """Every value finite and within MAX_MAGNITUDE (a NaN fails ``<=``), padding zero, codes legal."""
-    if not (np.abs(ego).max(initial=0.0) <= MAX_MAGNITUDE and np.abs(goal).max(initial=0.0) <= MAX_MAGNITUDE):
-        return False
-    if not ev.size:
-        return True
-    a = np.abs(ev)
-    if not a.max() <= MAX_MAGNITUDE:
-        return False
-    holds_data = a.sum(axis=2) > 0.0  # [B,K] (bounded values: the sum cannot overflow)
-    legal = (ev[..., TYPE, None] == _CODES).any(axis=2)
-    return not np.any(np.where(mk, ~legal, holds_data))
+    """Every value finite and within MAX_MAGNITUDE (a NaN fails ``<=``), padding zero, codes legal: one
+    compiled pass over the arrays (C order, as the kernel is compiled for)."""
+    c = np.ascontiguousarray
+    return _plausible_rows(c(ev), c(mk), c(ego), c(goal), MAX_MAGNITUDE, _CODES)
+
+
+@numba.njit(cache=True, nogil=True)
+def _plausible_rows(ev, mk, ego, goal, bound, codes):  # pragma: no cover - compiled
+    """:func:`_plausible`'s checks, value by value (comparisons only: a NaN fails ``<=``)."""
+    for a in (ego, goal):
+        for b in range(a.shape[0]):
+            for j in range(a.shape[1]):
+                if not abs(a[b, j]) <= bound:
+                    return False
+    B, K, E = ev.shape
+    for b in range(B):
+        for k in range(K):
+            for j in range(E):
+                if not abs(ev[b, k, j]) <= bound:
+                    return False
+            if mk[b, k]:
+                legal = False
+                for code in codes:
+                    legal = legal or ev[b, k, 0] == code
+                if not legal:
+                    return False
+            else:
+                for j in range(E):
+                    if ev[b, k, j] != 0.0:
+                        return False
+    return True
 
 
 def _raise_first_problem(ev: np.ndarray, mk: np.ndarray, ego: np.ndarray, goal: np.ndarray) -> None:

@@ -22,7 +22,8 @@ from pathlib import Path
 #: The modules under ``era/`` that define numba kernels (a test holds this to the sources).
 KERNEL_MODULES = (
     "controllers/era.py", "forecast/kernels.py", "forecast/motion.py", "forecast/search.py",
-    "forecast/tracker_kernels.py", "retrieval/confidence.py", "retrieval/selection.py", "retrieval/verify.py",
+    "forecast/tracker_kernels.py", "retrieval/compiled.py", "retrieval/confidence.py", "retrieval/selection.py",
+    "retrieval/verify.py",
     "world/events.py",
 )
 #: Folders of other digests kept beside the current one (other checkouts, earlier edits), the most recent first.

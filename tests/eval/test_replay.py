@@ -249,7 +249,8 @@ def test_the_belief_layer_in_a_real_browser(tracked_page, chromium):
         page.check("#belief")
         page.check("input[name=focus][value='1']")  # the plain planner: no world model
         assert "keeps no world model" in page.locator("#beliefnote").inner_text()
-        assert not page.evaluate("eraReplay.belief(0)")["shown"]  # overlay: the focused run's belief only
+        # overlay: the focused run's belief only (the view redraws on its next frame, later under load)
+        page.wait_for_function("!eraReplay.belief(0).shown", timeout=10_000)
     assert not problems, problems
 
 

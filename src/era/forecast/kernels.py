@@ -18,7 +18,7 @@ import numpy as np
 
 from era.errors import InputError
 from era.forecast.config import SearchConfig
-from era.forecast.motion import PARAMS, pursuit_path, turned_velocity
+from era.forecast.motion import PARAMS, pursuit_path, turn_path
 from era.forecast.predict import checked_steps, step_weights
 from era.forecast.scene import world_terms
 from era.world.config import EventConfig, WorldConfig
@@ -213,19 +213,7 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
             if model == 3:  # a pursuit: stepped every physics step, toward the ego flying on at its velocity
                 pursuit_path(px, py, pz, vx, vy, vz, v0x, v0y, v0z, motion[b, m, 11] * dt, dt, path)
             elif model == 2:  # a turn: stepped every physics step, moved before it turns
-                yaw = motion[b, m, 11] * dt
-                cy_, sy_ = np.cos(yaw), np.sin(yaw)
-                w0 = turned_velocity(motion[b, m])
-                wx, wy, wz = w0[0], w0[1], w0[2]
-                path[0, 0], path[0, 1], path[0, 2] = px, py, pz
-                for j in range(1, N + 1):
-                    path[j, 0] = path[j - 1, 0] + wx * dt
-                    path[j, 1] = path[j - 1, 1] + wy * dt
-                    path[j, 2] = path[j - 1, 2] + wz * dt
-                    sp = np.hypot(wx, wy)
-                    wx, wy = cy_ * wx - sy_ * wy, sy_ * wx + cy_ * wy
-                    scale = max(sp + motion[b, m, 12] * dt, 0.0) / max(sp, 1e-12)
-                    wx, wy = wx * scale, wy * scale
+                turn_path(px, py, pz, motion[b, m], dt, path)
             gmin = np.inf
             for k in range(K):
                 tk = t[k]

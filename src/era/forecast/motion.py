@@ -154,6 +154,27 @@ def pursued(vx, vy, vz, lx, ly, lz, step, speed):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def turn_path(px, py, pz, p, dt, out):  # pragma: no cover - compiled
+    """A turning body's positions ``out`` [N+1,3] now and after each of the next N physics steps, from
+    ``(px, py, pz)`` and its model ``p`` [PARAMS]: its velocity now (:func:`turned_velocity`) moves it,
+    then turns by ``turn_rate·dt`` about the vertical, its horizontal speed moved by ``accel·dt`` (never
+    below 0)."""
+    yaw = p[11] * dt
+    c, s = np.cos(yaw), np.sin(yaw)
+    w = turned_velocity(p)
+    wx, wy, wz = w[0], w[1], w[2]
+    out[0, 0], out[0, 1], out[0, 2] = px, py, pz
+    for j in range(1, out.shape[0]):
+        out[j, 0] = out[j - 1, 0] + wx * dt
+        out[j, 1] = out[j - 1, 1] + wy * dt
+        out[j, 2] = out[j - 1, 2] + wz * dt
+        sp = np.hypot(wx, wy)
+        wx, wy = c * wx - s * wy, s * wx + c * wy
+        scale = max(sp + p[12] * dt, 0.0) / max(sp, 1e-12)
+        wx, wy = wx * scale, wy * scale
+
+
+@numba.njit(cache=True, nogil=True)
 def pursuit_path(px, py, pz, vx, vy, vz, ex, ey, ez, step, dt, out):  # pragma: no cover - compiled
     """A pursuer's positions ``out`` [N+1,3] now and after each of the next N physics steps, relative to the
     ego's position now, stepped as the world steps one: move, then turn toward the ego (flying on at
@@ -193,19 +214,9 @@ def body_positions(rel_pos: np.ndarray, vel: np.ndarray, params: np.ndarray, t: 
             out[i] = (rel_pos[i] + t[:, None] * c + (np.cos(w * d) - np.cos(w * (d + t)))[:, None] * a
                       + (np.sin(w * (d + t)) - np.sin(w * d))[:, None] * b)
         elif model == TURN:
-            n = int(round(t[-1] / dt))
-            p, v = rel_pos[i].copy(), turned_velocity(params[i])
-            path = np.empty((n + 1, 3))
-            path[0] = p
-            yaw = params[i, TURN_RATE] * dt
-            for j in range(1, n + 1):
-                p = p + v * dt
-                path[j] = p
-                s = np.hypot(v[0], v[1])
-                c, sn = np.cos(yaw), np.sin(yaw)
-                v = np.array([c * v[0] - sn * v[1], sn * v[0] + c * v[1], v[2]])
-                target = max(s + params[i, ACCEL] * dt, 0.0)
-                v[:2] *= target / max(s, 1e-12)
+            path = np.empty((int(round(t[-1] / dt)) + 1, 3))
+            turn_path(rel_pos[i, 0], rel_pos[i, 1], rel_pos[i, 2], np.ascontiguousarray(params[i], np.float64), dt,
+                      path)
             out[i] = path[np.rint(t / dt).astype(int)]
         else:
             out[i] = rel_pos[i] + t[:, None] * vel[i]

@@ -8,6 +8,7 @@ frozen dataclass whose ``__post_init__`` refuses out-of-range values with a
 
 from __future__ import annotations
 
+import functools
 import math
 import typing
 from dataclasses import asdict, fields, replace
@@ -125,3 +126,24 @@ def _has_all_defaults(cls: type) -> bool:
 
 __all__ = ["from_dict", "replace", "to_dict", "require_integer", "require_non_negative", "require_positive",
            "require_probabilities", "require_range", "require_vector3"]
+
+
+def cached_by_identity(fn, size: int = 64):
+    """``fn`` memoised on the identity of its arguments (frozen configs, ``None``, flags), each held so that an id
+    is not reused while its entry lives: for calls made every decision, where hashing a nested config costs more
+    than the rest of the call. Equal configs made apart compute again; at ``size`` entries the memo starts afresh."""
+    memo: dict[tuple, tuple] = {}
+
+    @functools.wraps(fn)
+    def wrapper(*args):
+        key = tuple(map(id, args))
+        hit = memo.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], args)):
+            return hit[1]
+        if len(memo) >= size:
+            memo.clear()
+        value = fn(*args)
+        memo[key] = (args, value)
+        return value
+
+    return wrapper

@@ -108,3 +108,21 @@ def test_the_search_candidates_are_the_numpy_arrays_bit_for_bit():
             _numpy_candidates(g, v, cfg, pattern, v_max).tobytes()
     seeds = rng.normal(size=(3, 2, 3))
     assert seeded_candidates(g, v, seeds, cfg, 5.0).shape == (3, 3 + 2 * 18 + 2 * 9, 3)  # coarse ring at two speeds, 9 per seed
+
+
+def test_the_forecasts_fixed_inputs_are_made_once_per_config_object():
+    """``cached_by_identity``: the same config objects give the same result without a call; an equal config made
+    apart is computed afresh, with an equal result."""
+    from era.config import cached_by_identity
+    from era.world.config import WorldConfig
+
+    calls = []
+
+    @cached_by_identity
+    def terms(config, world):
+        calls.append(1)
+        return (config.horizon, world.dt)
+
+    cfg, world = SearchConfig(), WorldConfig()
+    assert terms(cfg, world) is terms(cfg, world) and len(calls) == 1
+    assert terms(SearchConfig(), world) == terms(cfg, world) and len(calls) == 2

@@ -16,6 +16,7 @@ from functools import lru_cache
 import numba
 import numpy as np
 
+from era.config import cached_by_identity
 from era.errors import InputError
 from era.forecast.config import SearchConfig
 from era.forecast.motion import PARAMS, pursuit_path, turn_path
@@ -83,25 +84,14 @@ def compiled_inputs(obs: Observation, rows: np.ndarray, config: SearchConfig, v_
                          f"got {motion.shape}")
     else:
         motion_args = (np.ascontiguousarray(motion, dtype=np.float64), True)
-    key = (id(config), id(world), id(events), smooth)
-    held = _STATIC.get(key)
-    if held is None or held[0] is not config or held[1] is not world or held[2] is not events:
-        if len(_STATIC) >= 64:
-            _STATIC.clear()
-        held = _STATIC[key] = (config, world, events, _static_inputs(config, world, events, smooth))
-    static = held[3]
+    static = _static_inputs(config, world, events, smooth)
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     v_reach = max(static[-1] if v_max is None else float(v_max), static[-1],
                   _fastest(np.ascontiguousarray(obs.ego_velocity), rows))
     return rows, (*static[:8], v_reach, static[8], *motion_args)
 
 
-#: :func:`_static_inputs` by the identity of its arguments (held, so an id is not reused while its entry lives):
-#: hashing a world's configuration costs more than the rest of a single decision's forecast inputs.
-_STATIC: dict[tuple, tuple] = {}
-
-
-@lru_cache(maxsize=32)
+@cached_by_identity
 def _static_inputs(config: SearchConfig, world: WorldConfig | None, events: EventConfig | None, smooth: bool) -> tuple:
     """What :func:`compiled_inputs` passes that depends on the setting alone, made once per setting:
     ``(radius_of, lo, hi, ks, t, ramp_max, step weights, cost terms, has_ceiling, world v_max)``."""

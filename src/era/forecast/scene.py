@@ -17,6 +17,7 @@ from functools import lru_cache
 import numpy as np
 
 from era.codes import GROUND, STATIC
+from era.config import cached_by_identity
 from era.world.config import EventConfig, WorldConfig
 from era.world.events import REL_POS, REL_VEL, TYPE, Observation
 from era.world.sim import altitude_bands
@@ -97,6 +98,7 @@ def scene_from_events(obs: Observation, world: WorldConfig | None = None, events
                  None if world.ceiling is None else float(world.ceiling))
 
 
+@cached_by_identity
 @lru_cache(maxsize=32)
 def world_terms(world: WorldConfig | None, events: EventConfig | None) -> tuple:
     """``(world, sensing radius, radius per type code, lowest and highest centre altitude per type

@@ -47,13 +47,8 @@ def search_candidates(goal_delta: np.ndarray, ego_vel: np.ndarray, config: Searc
     g = np.asarray(goal_delta, dtype=np.float64)
     yaw = np.arctan2(g[:, 1], g[:, 0])
     return _candidate_rows(np.cos(yaw), np.sin(yaw), nominal_velocity(g, config.nominal),
-                           np.ascontiguousarray(ego_vel, dtype=np.float64), _pattern_array(pattern),
+                           np.ascontiguousarray(ego_vel, dtype=np.float64), np.ascontiguousarray(pattern, dtype=np.float64),
                            _speeds(config.speeds), float(v_max))
-
-
-def _pattern_array(pattern: np.ndarray) -> np.ndarray:
-    """``pattern`` as the kernel reads it (float64, C order; a view when it already is)."""
-    return np.ascontiguousarray(pattern, dtype=np.float64)
 
 
 @lru_cache(maxsize=16)

@@ -99,7 +99,7 @@ def verify(obs: Observation, rows: np.ndarray, proposal: np.ndarray, nominal: np
     """Check the engaged ``rows`` of a decision (a validated ``obs``; ``proposal`` / ``nominal`` [n,3]
     commands, ``actions`` [n,k,3], ``weights`` / ``accepted`` / ``cluster`` [n,k] of the retrieval;
     ``motion``: each event row's motion model, :func:`~era.forecast.kernels.forecast_events`')."""
-    n, k = accepted.shape
+    k = accepted.shape[1]
     world = world_terms(world, events)[0]
     v_lim = min(float(v_max), float(world.v_max))
     planner = config.planner

@@ -16,9 +16,10 @@ from functools import lru_cache
 import numba
 import numpy as np
 
+from era.config import cached_by_identity
 from era.errors import InputError
 from era.forecast.config import SearchConfig
-from era.forecast.motion import PARAMS, pursuit_path, turned_velocity
+from era.forecast.motion import PARAMS, pursuit_path, turn_path
 from era.forecast.predict import checked_steps, step_weights
 from era.forecast.scene import world_terms
 from era.world.config import EventConfig, WorldConfig
@@ -83,25 +84,14 @@ def compiled_inputs(obs: Observation, rows: np.ndarray, config: SearchConfig, v_
                          f"got {motion.shape}")
     else:
         motion_args = (np.ascontiguousarray(motion, dtype=np.float64), True)
-    key = (id(config), id(world), id(events), smooth)
-    held = _STATIC.get(key)
-    if held is None or held[0] is not config or held[1] is not world or held[2] is not events:
-        if len(_STATIC) >= 64:
-            _STATIC.clear()
-        held = _STATIC[key] = (config, world, events, _static_inputs(config, world, events, smooth))
-    static = held[3]
+    static = _static_inputs(config, world, events, smooth)
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     v_reach = max(static[-1] if v_max is None else float(v_max), static[-1],
                   _fastest(np.ascontiguousarray(obs.ego_velocity), rows))
     return rows, (*static[:8], v_reach, static[8], *motion_args)
 
 
-#: :func:`_static_inputs` by the identity of its arguments (held, so an id is not reused while its entry lives):
-#: hashing a world's configuration costs more than the rest of a single decision's forecast inputs.
-_STATIC: dict[tuple, tuple] = {}
-
-
-@lru_cache(maxsize=32)
+@cached_by_identity
 def _static_inputs(config: SearchConfig, world: WorldConfig | None, events: EventConfig | None, smooth: bool) -> tuple:
     """What :func:`compiled_inputs` passes that depends on the setting alone, made once per setting:
     ``(radius_of, lo, hi, ks, t, ramp_max, step weights, cost terms, has_ceiling, world v_max)``."""
@@ -213,19 +203,7 @@ def forecast_rows(events, mask, ego_vel, goal_delta, rows, cmds, nominal, prev, 
             if model == 3:  # a pursuit: stepped every physics step, toward the ego flying on at its velocity
                 pursuit_path(px, py, pz, vx, vy, vz, v0x, v0y, v0z, motion[b, m, 11] * dt, dt, path)
             elif model == 2:  # a turn: stepped every physics step, moved before it turns
-                yaw = motion[b, m, 11] * dt
-                cy_, sy_ = np.cos(yaw), np.sin(yaw)
-                w0 = turned_velocity(motion[b, m])
-                wx, wy, wz = w0[0], w0[1], w0[2]
-                path[0, 0], path[0, 1], path[0, 2] = px, py, pz
-                for j in range(1, N + 1):
-                    path[j, 0] = path[j - 1, 0] + wx * dt
-                    path[j, 1] = path[j - 1, 1] + wy * dt
-                    path[j, 2] = path[j - 1, 2] + wz * dt
-                    sp = np.hypot(wx, wy)
-                    wx, wy = cy_ * wx - sy_ * wy, sy_ * wx + cy_ * wy
-                    scale = max(sp + motion[b, m, 12] * dt, 0.0) / max(sp, 1e-12)
-                    wx, wy = wx * scale, wy * scale
+                turn_path(px, py, pz, motion[b, m], dt, path)
             gmin = np.inf
             for k in range(K):
                 tk = t[k]

@@ -41,7 +41,7 @@ def test_latency_cycles_through_consecutive_mid_flight_scenes_each_trimmed_to_it
     assert len({s.events.tobytes() for s in scenes}) == 8  # no two alike: caches are as cold as in flight
     assert np.mean([s.mask.sum(axis=1).mean() for s in scenes]) > 6  # mid-flight lists are long
     table = act_table(ckpt, scenes, warmup=2, iters=16)
-    assert table["end_to_end"]["p50_ms"] > 0 and "encoder" in table  # the default: the NumPy stages
+    assert table["end_to_end"]["p50_ms"] > 0 and "retrieval" in table and "encoder" not in table  # the compiled pass
 
 
 def test_the_verified_decision_is_timed_apart_where_its_check_runs_the_wide_search(tiny_checkpoint):

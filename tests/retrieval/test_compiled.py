@@ -13,12 +13,15 @@ import numpy as np
 import pytest
 
 from era.controllers.era import ERAController, coverage_teacher
+from era.eval.perf.latency import flight_scenes
+from era.forecast.config import WorldModelConfig
 from era.retrieval import compiled
 from era.retrieval.compiled import prepared
 from era.retrieval.decide import decide
 from era.retrieval.index import exact_distances
 from era.world.events import Observation
 from era.world.probe import engaged_observations
+from era.world.spawners.registry import BLOCKS
 from utils import curriculum_observations
 
 FIELDS = ("rows", "z", "distances", "indices", "weights", "delta_v", "accepted", "forced_nearest", "cluster", "chosen",
@@ -75,6 +78,21 @@ def test_the_compiled_decision_is_the_numpy_definitions_bit_for_bit(ckpt, verify
             _same(a, decide(ckpt, cfg, part, teacher=teacher, compiled=False))
         rows += obs.batch_size
     assert rows > 100
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_the_compiled_decision_is_the_definitions_on_mid_flight_scenes_of_every_block(ckpt, block):
+    """Mid-flight event lists of every benchmark block (VPF flying the protocol's goals, as ``era latency``
+    samples them), decided by the deployed controller (its check on the world model, the wide search on
+    warning) compiled and through the NumPy stages: the same commands and traces."""
+    scenes = flight_scenes(4, scenes=3, block=block)
+    compiled_era, definition = (ERAController(ckpt, world_model=WorldModelConfig(), compiled=c) for c in (True, False))
+    for c in (compiled_era, definition):
+        c.reset(0, 4)
+    for obs in scenes:
+        np.testing.assert_array_equal(compiled_era.act(obs), definition.act(obs))
+        _same(compiled_era.last_decision, definition.last_decision)
+    assert compiled_era.stats() == definition.stats()
 
 
 def test_exact_distances_sum_over_the_dimension_in_order():

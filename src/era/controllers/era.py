@@ -51,14 +51,14 @@ class ERAController(Controller):
             tracks, their motion models and uncertainty) instead of the raw list; retrieval still reads
             the raw list, as its bank was built on raw lists.
         compiled: encoder to confidence in one compiled pass (:mod:`era.retrieval.compiled`, bit for bit the
-            same decision) where the bank's index has one; false (the default): through the NumPy stages.
+            same decision) where the bank's index has one (the default); false: through the NumPy stages, its definition.
     """
 
     def __init__(self, checkpoint: Checkpoint, cws: bool | None = None, stability_filter: bool | None = None,
                  name: str = "era", confidence_fallback: bool | None = None, verify: bool | None = None,
                  search: bool | None = None, world: WorldConfig | None = None, events: EventConfig | None = None,
                  paper: bool = False, world_model: WorldModelConfig | None = None, search_trigger: str | None = None,
-                 search_candidates: str | None = None, compiled: bool = False):
+                 search_candidates: str | None = None, compiled: bool = True):
         self.checkpoint = checkpoint
         self.compiled = compiled
         self.world_model = None if world_model is None else WorldModel(world_model, (world or WorldConfig()).dt)

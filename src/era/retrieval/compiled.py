@@ -1,8 +1,9 @@
 """ERA's retrieval decision as one compiled pass: encode, search, gate, weigh, filter, fuse, confidence.
 
-:func:`era.retrieval.decide.decide` flies this pass with ``compiled=True`` (``ERAController(compiled=True)``);
+:func:`era.retrieval.decide.decide` flies this pass by default (``compiled=True``, as ``ERAController``);
 its NumPy stages (``stage_encode`` … ``stage_fuse``, :func:`era.retrieval.confidence.confidence`) are the
-definition and the default. The pass gives the definition's decision bit for bit
+definition (``compiled=False``), and fly the backends without a compiled search. The pass gives the
+definition's decision bit for bit
 (``tests/retrieval/test_compiled.py``, under both dispatches of ``tests/test_portability.py``), because both
 compute the same float32 values:
 

@@ -172,15 +172,15 @@ def _definition(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, rows: np.nda
 
 def decide(ckpt: Checkpoint, cfg: ERAConfig, obs: Observation, world: WorldConfig | None = None,
            events: EventConfig | None = None, teacher: Callable[[Observation], np.ndarray] | None = None,
-           forecast: Observation | None = None, motion: np.ndarray | None = None, compiled: bool = False) -> Decision:
+           forecast: Observation | None = None, motion: np.ndarray | None = None, compiled: bool = True) -> Decision:
     """Run the ERA pipeline on a batch of observations; ``world`` / ``events``: the radii, limits,
     planes and sensing radius the verification's forecast uses (the defaults when None); ``teacher``:
     the policy the coverage fallback flies (:func:`era.controllers.era.coverage_teacher`; a decision
     that needs it without one is refused); ``forecast``: the event list the verification forecasts
     (a world model's filtered list of the same batch; ``obs`` when None), while retrieval reads ``obs``,
     and ``motion`` its rows' motion models (:class:`era.forecast.world_model.Belief`; None: constant velocity);
-    ``compiled``: encoder to confidence in one compiled pass (:mod:`era.retrieval.compiled`, bit for bit the
-    same decision) where the bank's index has one; false (the default): through the NumPy stages, the definition."""
+    ``compiled`` (the default): encoder to confidence in one compiled pass (:mod:`era.retrieval.compiled`, bit for
+    bit the same decision) where the bank's index has one; false: through the NumPy stages, its definition."""
     nominal = nominal_velocity(obs.goal_delta, cfg.nominal)
     B = obs.batch_size
     residual = np.zeros((B, 3))
@@ -243,8 +243,8 @@ def compile_kernels(ckpt: Checkpoint, cfg: ERAConfig, world: WorldConfig | None 
     made, so that no decision in flight pays for it, the wide search's and the coverage fallback's included.
     Returns the decision on that observation."""
     obs = warm_up_observation()
-    decide(ckpt, cfg, obs, world, events, teacher, compiled=True)  # the compiled pass (where the bank has one)
-    dec = decide(ckpt, cfg, obs, world, events, teacher)  # the definition's kernels (the default, and other backends')
+    decide(ckpt, cfg, obs, world, events, teacher, compiled=False)  # the definition's kernels (other backends fly them)
+    dec = decide(ckpt, cfg, obs, world, events, teacher)  # the compiled pass (the default, where the bank has one)
     rows = np.zeros(1, np.int64)
     forecast_events(obs, rows, obs.ego_velocity[:, None], obs.ego_velocity, cfg.verification.planner, cfg.v_max,
                     world, events)  # the wide search's entry to the forecast

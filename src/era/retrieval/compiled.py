@@ -141,14 +141,6 @@ def search_kind(index: Any) -> str | None:
     return None
 
 
-def _nprobe(index: Any) -> int:
-    """The lists an IVF search probes now (as :meth:`FaissIndex.search` would)."""
-    ivf = index.index
-    if index.rows is not None and index._params is not None:  # a search with tombstones takes its parameters' nprobe
-        return int(min(index._params[0].nprobe, ivf.nlist))
-    return int(min(ivf.nprobe, ivf.nlist))
-
-
 def _layout(bank: Any) -> Layout | None:
     """A fresh layout of ``bank``'s search index (None: no compiled search for it)."""
     index = bank.search_index
@@ -172,7 +164,7 @@ def _layout(bank: Any) -> Layout | None:
     if sum(map(len, ids)) != n:
         raise RuntimeError(f"ivf lists hold {sum(map(len, ids))} live entries, the bank {n}")  # a bug, not an input
     centroids = np.ascontiguousarray(ivf.quantizer.reconstruct_n(0, ivf.nlist), np.float32)
-    return Layout(kind, index, index.index, _nprobe(index), _segments(z, ids, None, mapping),
+    return Layout(kind, index, index.index, index.nprobe, _segments(z, ids, None, mapping),
                   _segments(centroids, [np.arange(ivf.nlist)], LANES), none, none, bank.generation, n, none, sizes)
 
 
@@ -189,7 +181,7 @@ def current(layout: Layout | None, bank: Any) -> Layout | None:
     if layout is None or kind != layout.kind or len(bank) < layout.rows:
         return _layout(bank)
     if kind == "ivf" and (layout.index is not index or layout.faiss_index is not index.index
-                          or layout.nprobe != _nprobe(index)):
+                          or layout.nprobe != index.nprobe):
         return _layout(bank)
     if layout.generation == bank.generation:
         return layout

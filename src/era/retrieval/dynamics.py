@@ -42,11 +42,6 @@ class LatentDynamics:
         return dv.astype(np.float32)
 
     @functools.cached_property
-    def gram(self) -> np.ndarray:
-        """``ΓᵀΓ`` [3,3] (symmetric), computed once."""
-        return self.gamma.T @ self.gamma
-
-    @functools.cached_property
     def float64(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ψ [D,D] and Γ [D,3] as float64 (exact copies) and ``ΓᵀΓ`` [3,3] in float64, made once."""
         psi = np.ascontiguousarray(self.psi, np.float64)

@@ -321,9 +321,14 @@ class FaissIndex:
     def _ivf(self) -> tuple[Any, int]:
         import faiss
 
-        ivf = faiss.extract_index_ivf(self.index)
+        return faiss.extract_index_ivf(self.index), self.nprobe
+
+    @property
+    def nprobe(self) -> int:
+        """IVF-Flat: the lists a search probes now (a search with tombstones takes its parameters' nprobe)."""
+        ivf = self.index
         nprobe = self._params[0].nprobe if (self.rows is not None and self._params is not None) else ivf.nprobe
-        return ivf, int(min(nprobe, ivf.nlist))
+        return int(min(nprobe, ivf.nlist))
 
     def _candidates(self, q: np.ndarray, kk: int, lists: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """FAISS's kk nearest (float32 distances, bank rows; -1 missing), over ``lists`` [n,nprobe] where given."""
